@@ -1,0 +1,1381 @@
+"""Robust triangle-mesh reading and atomic writing.
+
+Readers (``read_mesh``): OBJ, PLY (ascii, binary little/big endian), STL (ascii, binary) and
+legacy VTK polydata are parsed here with numpy; VTP goes through VTK's XML reader after its
+header counts have been checked. Every problem becomes a one-line :class:`MeshError` that
+starts with the file name; face indices are checked in numpy before any VTK object sees them
+(VTK crashes on out-of-range indices). Writers (``write_mesh``) validate the arrays first and
+replace the target atomically.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+import secrets
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from marble_core import meshutil
+
+__all__ = [
+    "MAX_FACES",
+    "MAX_FILE_BYTES",
+    "MAX_VERTICES",
+    "MeshError",
+    "READ_SUFFIXES",
+    "TriMesh",
+    "WRITE_SUFFIXES",
+    "read_mesh",
+    "read_vtp_arrays",
+    "validate_mesh_arrays",
+    "write_mesh",
+]
+
+MAX_FACES = 5_000_000
+MAX_VERTICES = 3 * MAX_FACES
+MAX_FILE_BYTES = 2 * 1024**3
+READ_SUFFIXES = (".obj", ".ply", ".stl", ".vtp", ".vtk")
+WRITE_SUFFIXES = (".vtp", ".ply", ".obj", ".stl", ".glb")
+_MAX_COMPONENTS = 256
+
+
+class MeshError(ValueError):
+    """A mesh file or mesh arrays cannot be used; the message is one line naming the source."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(" ".join(str(message).split()))
+
+
+@dataclass(eq=False)
+class TriMesh:
+    """Validated triangle mesh: ``vertices`` (N, 3) float64, ``faces`` (M, 3) int64."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+
+    @property
+    def closed(self) -> bool:
+        """Every edge has exactly two incident faces."""
+        return meshutil.is_closed(self.faces)
+
+    @property
+    def volume(self) -> float | None:
+        """Signed enclosed volume, or None when the mesh is open or inconsistently oriented."""
+        if not self.closed or not meshutil.is_manifold_oriented(self.faces, check_vertices=False):
+            return None
+        return meshutil.signed_volume(self.vertices, self.faces)
+
+    @property
+    def area(self) -> float:
+        """Total surface area."""
+        return meshutil.surface_area(self.vertices, self.faces)
+
+
+def _display_name(path: str | os.PathLike[str]) -> str:
+    name = Path(path).name or str(path)
+    return "".join(c if c.isprintable() else "?" for c in name)
+
+
+def _err(source: str, problem: str) -> MeshError:
+    return MeshError(f"{source}: {problem}")
+
+
+def _describe(x: float) -> str:
+    return "nan" if np.isnan(x) else ("inf" if x > 0 else "-inf")
+
+
+def _validate(
+    vertices: Any, faces: Any, *, source: str, where: str = "the mesh has"
+) -> TriMesh:
+    try:
+        v = np.asarray(vertices)
+        f = np.asarray(faces)
+    except (ValueError, TypeError) as exc:
+        raise _err(source, f"vertices and faces must be numeric arrays ({exc})") from None
+    if v.dtype.kind not in "fiu":
+        raise _err(source, f"vertices must be real numbers, got dtype {v.dtype}")
+    if v.ndim != 2 or v.shape[1] != 3:
+        raise _err(source, f"vertices must have shape (N, 3), got {v.shape}")
+    if v.shape[0] == 0:
+        raise _err(source, "the mesh has no vertices")
+    if v.shape[0] > MAX_VERTICES:
+        raise _err(source, f"too many vertices ({v.shape[0]}; the limit is {MAX_VERTICES})")
+    v = np.ascontiguousarray(v, dtype=np.float64)
+    finite = np.isfinite(v)
+    if not finite.all():
+        i = int(np.flatnonzero(~finite.all(axis=1))[0])
+        bad = v[i][~finite[i]][0]
+        raise _err(source, f"coordinates must be finite (vertex {i} has {_describe(bad)})")
+    if f.dtype.kind not in "iu":
+        raise _err(source, f"faces must be integer vertex indices, got dtype {f.dtype}")
+    if f.ndim != 2 or f.shape[1] != 3:
+        raise _err(source, f"faces must have shape (M, 3), got {f.shape}")
+    if f.shape[0] == 0:
+        raise _err(source, "the mesh has no faces")
+    if f.shape[0] > MAX_FACES:
+        raise _err(source, f"too many faces ({f.shape[0]}; the limit is {MAX_FACES})")
+    n = v.shape[0]
+    bad_rows = ((f < 0) | (f >= n)).any(axis=1)
+    if bad_rows.any():
+        i = int(np.flatnonzero(bad_rows)[0])
+        row = f[i]
+        j = int(row[(row < 0) | (row >= n)][0])
+        raise _err(source, f"face {i} refers to vertex {j}, but {where} {n} vertices")
+    return TriMesh(v, np.ascontiguousarray(f, dtype=np.int64))
+
+
+def validate_mesh_arrays(vertices: Any, faces: Any, *, source: str) -> TriMesh:
+    """Check mesh arrays and return them as a :class:`TriMesh` (float64 / int64 copies).
+
+    Parameters
+    ----------
+    vertices : array_like, (N, 3) real, finite, N >= 1
+    faces : array_like, (M, 3) integer indices in ``[0, N)``, 1 <= M <= MAX_FACES
+    source : str
+        Name used at the start of the error message (a file name).
+
+    Raises
+    ------
+    MeshError
+        Naming ``source`` and the first problem found.
+    """
+    return _validate(vertices, faces, source=source)
+
+
+# ---------------------------------------------------------------------------------------------
+# shared parsing helpers
+
+_WS_TABLE = bytes.maketrans(b"\t\r\f\v", b"    ")
+
+
+def _line_tokens(data: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Whitespace tokens of non-blank lines.
+
+    Returns ``tokens`` (object array of bytes), and per non-blank line its first token index,
+    its token count and its 1-based line number.
+    """
+    text = data.translate(_WS_TABLE).replace(b"\n", b" \n ")
+    tok = np.array(text.split(b" "), dtype=object)
+    tok = tok[tok != b""]
+    nl = tok == b"\n"
+    line = np.cumsum(nl)
+    tok, line = tok[~nl], line[~nl]
+    if tok.size == 0:
+        e = np.empty(0, np.int64)
+        return tok, e, e, e
+    starts = np.flatnonzero(np.r_[True, line[1:] != line[:-1]])
+    counts = np.diff(np.r_[starts, tok.size])
+    return tok, starts, counts, line[starts] + 1
+
+
+def _csr_positions(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Flat positions ``starts[i] + 0 .. counts[i]-1`` for every row, concatenated."""
+    total = int(counts.sum())
+    first = np.cumsum(counts) - counts
+    return np.repeat(starts - first, counts) + np.arange(total, dtype=np.int64)
+
+
+def _to_numbers(tokens: np.ndarray, dtype: type, source: str, what: str) -> np.ndarray:
+    try:
+        return tokens.astype(dtype)
+    except (ValueError, OverflowError, TypeError):
+        pass
+    conv = float if dtype is np.float64 else int
+    for t in tokens:  # error path only: find the offending token for the message
+        try:
+            conv(t)
+        except (ValueError, OverflowError, TypeError):
+            shown = t[:20].decode("ascii", "replace")
+            raise _err(source, f"{what}: {shown!r} is not a valid number") from None
+    raise _err(source, f"{what}: numbers out of range")
+
+
+def _check_polygons(
+    nverts: int, flat: np.ndarray, counts: np.ndarray, source: str, what: str = "face"
+) -> None:
+    """Polygon sizes >= 3, indices in range, triangle count within MAX_FACES."""
+    if counts.size == 0:
+        raise _err(source, "the file has no faces")
+    small = np.flatnonzero(counts < 3)
+    if small.size:
+        i = int(small[0])
+        raise _err(
+            source, f"{what} {i} has {int(counts[i])} vertices; a face needs at least 3"
+        )
+    ntri = int((counts - 2).sum())
+    if ntri > MAX_FACES:
+        raise _err(source, f"too many faces ({ntri} triangles; the limit is {MAX_FACES})")
+    bad = np.flatnonzero((flat < 0) | (flat >= nverts))
+    if bad.size:
+        k = int(bad[0])
+        poly = int(np.searchsorted(np.cumsum(counts), k, side="right"))
+        raise _err(
+            source,
+            f"{what} {poly} refers to vertex {int(flat[k])}, but the file has {nverts} vertices",
+        )
+
+
+def _polygons_to_triangles(
+    flat: np.ndarray, counts: np.ndarray, *, strips: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    tri, origin = meshutil.expand_polygons(counts, strips=strips)
+    return flat[tri].reshape(-1, 3), origin
+
+
+# ---------------------------------------------------------------------------------------------
+# OBJ
+
+_OBJ_COMMENT = re.compile(rb"#[^\n]*")
+_OBJ_SLASH = re.compile(rb"(?<=[^\s/])/[^\s]*")
+
+
+def _parse_obj(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    # cheap upper bounds before tokenising (each f line is at least one triangle)
+    n_f = data.count(b"\nf ") + data.count(b"\nf\t") + data.startswith(b"f ")
+    if n_f > MAX_FACES:
+        raise _err(source, f"too many faces (at least {n_f}; the limit is {MAX_FACES})")
+    n_v = data.count(b"\nv ") + data.count(b"\nv\t") + data.startswith(b"v ")
+    if n_v > MAX_VERTICES:
+        raise _err(source, f"too many vertices ({n_v}; the limit is {MAX_VERTICES})")
+    text = _OBJ_SLASH.sub(b"", _OBJ_COMMENT.sub(b"", data))
+    tok, starts, counts, lineno = _line_tokens(text)
+    if starts.size == 0:
+        raise _err(source, "the file has no vertices or faces")
+    kw = tok[starts]
+    is_v = kw == b"v"
+    is_f = kw == b"f"
+    if not is_v.any():
+        raise _err(source, "the file has no vertices ('v' lines)")
+    short = np.flatnonzero(is_v & (counts < 4))
+    if short.size:
+        raise _err(source, f"line {int(lineno[short[0]])}: a vertex needs 3 coordinates")
+    vs = starts[is_v]
+    coords = _to_numbers(tok[vs[:, None] + np.arange(1, 4)].ravel(), np.float64, source,
+                         "vertex coordinate").reshape(-1, 3)
+    finite = np.isfinite(coords).all(axis=1)
+    if not finite.all():
+        i = int(np.flatnonzero(~finite)[0])
+        bad = coords[i][~np.isfinite(coords[i])][0]
+        raise _err(
+            source,
+            f"coordinates must be finite (vertex {i + 1} on line {int(lineno[is_v][i])} "
+            f"has {_describe(bad)})",
+        )
+    nv = coords.shape[0]
+    if not is_f.any():
+        raise _err(source, "the file has no faces ('f' lines)")
+    fc = counts[is_f] - 1
+    flines = lineno[is_f]
+    small = np.flatnonzero(fc < 3)
+    if small.size:
+        i = int(small[0])
+        raise _err(
+            source, f"line {int(flines[i])}: a face needs at least 3 vertices, found {fc[i]}"
+        )
+    raw = _to_numbers(tok[_csr_positions(starts[is_f] + 1, fc)], np.int64, source, "face index")
+    before = np.repeat(np.cumsum(is_v)[is_f], fc)  # vertices defined before each face line
+    idx = np.where(raw > 0, raw - 1, before + raw)
+    bad = np.flatnonzero((raw == 0) | (idx < 0) | (idx >= nv))
+    if bad.size:
+        k = int(bad[0])
+        line = int(flines[np.searchsorted(np.cumsum(fc), k, side="right")])
+        r = int(raw[k])
+        if r == 0:
+            problem = "face index 0 is invalid (OBJ indices start at 1)"
+        elif r < 0:
+            problem = f"face refers to vertex {r}, but only {int(before[k])} vertices precede it"
+        else:
+            problem = f"face refers to vertex {r}, but the file has {nv} vertices"
+        raise _err(source, f"line {line}: {problem}")
+    return coords, idx, fc
+
+
+# ---------------------------------------------------------------------------------------------
+# PLY
+
+_PLY_TYPES = {
+    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
+    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
+    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+}  # fmt: skip
+
+
+@dataclass
+class _PlyProp:
+    name: str
+    dtype: np.dtype  # scalar type, or list item type
+    count_dtype: np.dtype | None = None  # set for list properties
+
+
+@dataclass
+class _PlyElement:
+    name: str
+    count: int
+    props: list[_PlyProp]
+
+
+def _ply_header(data: bytes, source: str) -> tuple[str, list[_PlyElement], int]:
+    if not re.match(rb"ply[ \t]*\r?\n", data):
+        raise _err(source, "not a PLY file (it must start with 'ply')")
+    m = re.search(rb"\nend_header[ \t]*\r?\n", data[: 1 << 20])
+    if not m:
+        raise _err(source, "PLY header has no 'end_header' line")
+    lines = data[: m.start()].decode("ascii", "replace").splitlines()[1:]
+    fmt = None
+    elements: list[_PlyElement] = []
+    for ln in lines:  # header lines, not mesh data
+        parts = ln.split()
+        if not parts or parts[0] in ("comment", "obj_info"):
+            continue
+        try:
+            if parts[0] == "format":
+                fmt = parts[1]
+                if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
+                    raise _err(source, f"unsupported PLY format {fmt!r}")
+            elif parts[0] == "element":
+                count = int(parts[2])
+                if count < 0:
+                    raise ValueError
+                elements.append(_PlyElement(parts[1], count, []))
+            elif parts[0] == "property":
+                if not elements:
+                    raise ValueError
+                if parts[1] == "list":
+                    ct, it = np.dtype(_PLY_TYPES[parts[2]]), np.dtype(_PLY_TYPES[parts[3]])
+                    if ct.kind not in "iu" or it.kind not in "iu":
+                        raise _err(source, f"PLY list {parts[4]!r} must have integer types")
+                    elements[-1].props.append(_PlyProp(parts[4], it, ct))
+                else:
+                    elements[-1].props.append(_PlyProp(parts[2], np.dtype(_PLY_TYPES[parts[1]])))
+            else:
+                raise ValueError
+        except (IndexError, KeyError, ValueError) as exc:
+            if isinstance(exc, MeshError):
+                raise
+            raise _err(source, f"bad PLY header line {ln.strip()[:60]!r}") from None
+    if fmt is None:
+        raise _err(source, "PLY header has no 'format' line")
+    return fmt, elements, m.end()
+
+
+def _gather(buf: np.ndarray, pos: np.ndarray, dtype: np.dtype) -> np.ndarray:
+    """Read one value of ``dtype`` at each (unaligned) byte position."""
+    size = dtype.itemsize
+    raw = np.empty((pos.size, size), dtype=np.uint8)
+    for j in range(size):  # bytes of one value, not a loop over the data
+        raw[:, j] = buf[pos + j]
+    return raw.view(dtype).ravel()
+
+
+def _chain(step: np.ndarray, valid: np.ndarray, n: int) -> np.ndarray | None:
+    """Positions ``0, step[0], step[step[0]], ...`` (n of them) by pointer doubling.
+
+    ``step`` has a sentinel last entry pointing to itself; None if the chain leaves the
+    valid positions before n steps.
+    """
+    pos = np.zeros(1, dtype=np.int64)
+    jump = step
+    while pos.size < n:
+        pos = np.concatenate([pos, jump[pos]])
+        jump = jump[jump]
+    pos = pos[:n]
+    return pos if bool(valid[pos].all()) else None
+
+
+def _ply_binary_rows(
+    buf: np.ndarray, start: int, el: _PlyElement, endian: str
+) -> tuple[np.ndarray, int] | None:
+    """Row start positions (absolute) of a binary element with list properties, and its end."""
+    n = el.count
+    if n == 0:
+        return np.empty(0, np.int64), start
+    size = buf.size
+
+    def walk(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        q = p.copy()
+        ok = np.ones(p.size, dtype=bool)
+        for pr in el.props:
+            if pr.count_dtype is None:
+                q = q + pr.dtype.itemsize
+                continue
+            cs = pr.count_dtype.itemsize
+            ok &= q + cs <= size
+            cnt = _gather(buf, np.where(ok, q, 0), pr.count_dtype.newbyteorder(endian))
+            cnt = cnt.astype(np.int64)
+            ok &= cnt >= 0
+            q = q + cs + np.where(ok, cnt, 0) * pr.dtype.itemsize
+        return q, ok & (q <= size)
+
+    end1, ok1 = walk(np.array([start], dtype=np.int64))
+    if not ok1[0]:
+        return None
+    rowsize = int(end1[0]) - start
+    if start + n * rowsize <= size:  # fast path: all rows like the first one
+        rows = start + np.arange(n, dtype=np.int64) * rowsize
+        ends, ok = walk(rows)
+        if ok.all() and np.array_equal(ends, rows + rowsize):
+            return rows, start + n * rowsize
+    domain = np.arange(start, size, dtype=np.int64)
+    q, ok = walk(domain)
+    rel = size - start
+    step = np.append(np.where(ok, q - start, rel), rel)
+    valid = np.append(ok, False)
+    rows = _chain(step, valid, n)
+    if rows is None:
+        return None
+    return rows + start, int(step[rows[-1]]) + start
+
+
+def _parse_ply(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    fmt, elements, body = _ply_header(data, source)
+    names = [e.name for e in elements]
+    if "vertex" not in names:
+        raise _err(source, "PLY file has no 'vertex' element")
+    if "face" not in names:
+        raise _err(source, "the file has no faces (no 'face' element)")
+    vel = elements[names.index("vertex")]
+    fel = elements[names.index("face")]
+    pnames = [p.name for p in vel.props]
+    for c in "xyz":
+        if c not in pnames or vel.props[pnames.index(c)].count_dtype is not None:
+            raise _err(source, f"PLY vertex element needs a scalar property {c!r}")
+    fprops = {p.name: p for p in fel.props}
+    fp = fprops.get("vertex_indices") or fprops.get("vertex_index")
+    if fp is None or fp.count_dtype is None:
+        raise _err(source, "PLY face element needs a list property 'vertex_indices'")
+    if vel.count > MAX_VERTICES:
+        raise _err(source, f"too many vertices ({vel.count}; the limit is {MAX_VERTICES})")
+    if fel.count > MAX_FACES:
+        raise _err(source, f"too many faces ({fel.count}; the limit is {MAX_FACES})")
+    if fel.count == 0:
+        raise _err(source, "the file has no faces")
+    if fmt == "ascii":
+        v, flat, counts = _ply_ascii(data[body:], elements, vel, fel, fp, source)
+    else:
+        v, flat, counts = _ply_binary(data, body, fmt, elements, vel, fel, fp, source)
+    finite = np.isfinite(v).all(axis=1)
+    if not finite.all():
+        i = int(np.flatnonzero(~finite)[0])
+        bad = v[i][~np.isfinite(v[i])][0]
+        raise _err(source, f"coordinates must be finite (vertex {i} has {_describe(bad)})")
+    return v, flat, counts
+
+
+def _ply_ascii(
+    body: bytes,
+    elements: list[_PlyElement],
+    vel: _PlyElement,
+    fel: _PlyElement,
+    fp: _PlyProp,
+    source: str,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    tok, starts, counts, _ = _line_tokens(body)
+    line = 0
+    v = flat = fcounts = None
+    for el in elements:  # a handful of elements; rows are handled vectorised
+        if line + el.count > starts.size:
+            raise _err(
+                source,
+                f"PLY data is truncated: element {el.name!r} needs {el.count} lines, "
+                f"only {starts.size - line} remain",
+            )
+        rs = starts[line:line + el.count]
+        re_ = rs + counts[line:line + el.count]
+        line += el.count
+        if el is not vel and el is not fel:
+            continue
+        q = rs.copy()
+        for pr in el.props:
+            if np.any(q >= re_):
+                raise _err(source, f"PLY element {el.name!r} has a row with too few values")
+            if pr.count_dtype is None:
+                if el is vel and pr.name in "xyz" and len(pr.name) == 1:
+                    col = _to_numbers(tok[q], np.float64, source, "vertex coordinate")
+                    v = np.zeros((el.count, 3)) if v is None else v
+                    v[:, "xyz".index(pr.name)] = col
+                q = q + 1
+                continue
+            cnt = _to_numbers(tok[q], np.int64, source, f"{el.name} list length")
+            if np.any(cnt < 0) or np.any(q + 1 + cnt > re_):
+                raise _err(source, f"PLY element {el.name!r} has a row with too few values")
+            if pr is fp:
+                flat = _to_numbers(tok[_csr_positions(q + 1, cnt)], np.int64, source,
+                                   "face index")
+                fcounts = cnt
+            q = q + 1 + cnt
+    if v is None or flat is None or fcounts is None:
+        raise _err(source, "PLY vertex or face data is missing")
+    return v, flat, fcounts
+
+
+def _ply_binary(
+    data: bytes,
+    body: int,
+    fmt: str,
+    elements: list[_PlyElement],
+    vel: _PlyElement,
+    fel: _PlyElement,
+    fp: _PlyProp,
+    source: str,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    endian = "<" if fmt == "binary_little_endian" else ">"
+    buf = np.frombuffer(data, dtype=np.uint8)
+    pos = body
+    v = flat = fcounts = None
+    for el in elements:  # a handful of elements; rows are handled vectorised
+        if all(p.count_dtype is None for p in el.props):
+            dt = np.dtype([(f"p{i}", p.dtype.newbyteorder(endian)) for i, p in
+                           enumerate(el.props)])
+            need = el.count * dt.itemsize
+            if pos + need > len(data):
+                raise _err(
+                    source,
+                    f"PLY data is truncated: element {el.name!r} needs {need} bytes, "
+                    f"only {len(data) - pos} remain",
+                )
+            rows = np.frombuffer(data, dtype=dt, count=el.count, offset=pos)
+            if el is vel:
+                cols = [f"p{[p.name for p in el.props].index(c)}" for c in "xyz"]
+                v = np.stack([rows[c].astype(np.float64) for c in cols], axis=1)
+            pos += need
+            continue
+        found = _ply_binary_rows(buf, pos, el, endian)
+        if found is None:
+            raise _err(
+                source, f"PLY data is truncated or corrupt in element {el.name!r}"
+            )
+        starts, pos = found
+        q = starts
+        for pr in el.props:
+            if pr.count_dtype is None:
+                if el is vel and pr.name in ("x", "y", "z"):
+                    col = _gather(buf, q, pr.dtype.newbyteorder(endian)).astype(np.float64)
+                    v = np.zeros((el.count, 3)) if v is None else v
+                    v[:, "xyz".index(pr.name)] = col
+                q = q + pr.dtype.itemsize
+                continue
+            cnt = _gather(buf, q, pr.count_dtype.newbyteorder(endian)).astype(np.int64)
+            items = q + pr.count_dtype.itemsize
+            if pr is fp:
+                isz = pr.dtype.itemsize
+                first = np.cumsum(cnt) - cnt
+                k = np.arange(int(cnt.sum()), dtype=np.int64) - np.repeat(first, cnt)
+                ipos = np.repeat(items, cnt) + k * isz
+                flat = _gather(buf, ipos, pr.dtype.newbyteorder(endian)).astype(np.int64)
+                fcounts = cnt
+            q = items + cnt * pr.dtype.itemsize
+    if v is None or flat is None or fcounts is None:
+        raise _err(source, "PLY vertex or face data is missing")
+    return v, flat, fcounts
+
+
+# ---------------------------------------------------------------------------------------------
+# STL
+
+_STL_VERTEX = re.compile(rb"vertex\s+(\S+)\s+(\S+)\s+(\S+)")
+_STL_DTYPE = np.dtype([("n", "<f4", (3,)), ("v", "<f4", (3, 3)), ("attr", "<u2")])
+
+
+def _parse_stl(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    size = len(data)
+    n = int(np.frombuffer(data, dtype="<u4", count=1, offset=80)[0]) if size >= 84 else -1
+    looks_ascii = data.lstrip()[:5].lower() == b"solid"
+    if n >= 0 and 84 + 50 * n == size:
+        return _stl_binary(data, n, source)
+    if looks_ascii:
+        found = _STL_VERTEX.findall(data)
+        if found:
+            loops = len(re.findall(rb"outer\s+loop", data))
+            if len(found) != 3 * loops:
+                raise _err(source, "ASCII STL facets must have exactly 3 vertices each")
+            v = _to_numbers(np.array(found, dtype=object).ravel(), np.float64, source,
+                            "vertex coordinate").reshape(-1, 3)
+            return _stl_finish(v, source)
+        if b"facet" not in data and n < 0:
+            raise _err(source, "the file has no faces")
+    if n > 0 and size > 84 + 50 * n:
+        return _stl_binary(data, n, source)
+    if n >= 0:
+        raise _err(
+            source,
+            f"binary STL is truncated: the header announces {n} triangles "
+            f"({84 + 50 * n} bytes) but the file has {size} bytes",
+        )
+    raise _err(source, f"not an STL file (only {size} bytes, no ASCII facets)")
+
+
+def _stl_binary(data: bytes, n: int, source: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    if n == 0:
+        raise _err(source, "the file has no faces")
+    if n > MAX_FACES:
+        raise _err(source, f"too many faces ({n}; the limit is {MAX_FACES})")
+    tri = np.frombuffer(data, dtype=_STL_DTYPE, count=n, offset=84)
+    return _stl_finish(tri["v"].reshape(-1, 3).astype(np.float64), source)
+
+
+def _stl_finish(v: np.ndarray, source: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    if v.shape[0] == 0:
+        raise _err(source, "the file has no faces")
+    if v.shape[0] // 3 > MAX_FACES:
+        raise _err(source, f"too many faces ({v.shape[0] // 3}; the limit is {MAX_FACES})")
+    finite = np.isfinite(v).all(axis=1)
+    if not finite.all():
+        i = int(np.flatnonzero(~finite)[0])
+        bad = v[i][~np.isfinite(v[i])][0]
+        raise _err(
+            source,
+            f"coordinates must be finite (triangle {i // 3} vertex {i % 3} has "
+            f"{_describe(bad)})",
+        )
+    m = v.shape[0] // 3
+    return v, np.arange(3 * m, dtype=np.int64), np.full(m, 3, dtype=np.int64)
+
+
+# ---------------------------------------------------------------------------------------------
+# legacy VTK (parsed here: VTK's own legacy reader reads out of bounds on bad cell sizes)
+
+_VTK_TYPES = {
+    "bit": None, "unsigned_char": "u1", "char": "i1", "unsigned_short": "u2", "short": "i2",
+    "unsigned_int": "u4", "int": "i4", "unsigned_long": "u8", "long": "i8", "float": "f4",
+    "double": "f8", "vtktypeint64": "i8", "vtktypeuint64": "u8", "vtktypeint32": "i4",
+    "vtktypeuint32": "u4",
+}  # fmt: skip
+
+
+_SECTIONS = (
+    "POINTS", "POLYGONS", "TRIANGLE_STRIPS", "VERTICES", "LINES", "POINT_DATA", "CELL_DATA",
+    "FIELD", "METADATA",
+)
+
+
+class _LegacyCursor:
+    """Sequential reader of a legacy VTK file: keyword lines and data blocks."""
+
+    def __init__(self, data: bytes, source: str) -> None:
+        self.data = data
+        self.pos = 0
+        self.source = source
+        self.binary = False
+
+    def line(self) -> str | None:
+        """Next non-blank line, or None at the end."""
+        while self.pos < len(self.data):
+            end = self.data.find(b"\n", self.pos)
+            end = len(self.data) if end < 0 else end
+            text = self.data[self.pos:end].decode("latin-1").strip()
+            self.pos = end + 1
+            if text:
+                return text
+        return None
+
+    def peek(self) -> str | None:
+        pos = self.pos
+        text = self.line()
+        self.pos = pos
+        return text
+
+    def values(self, n: int, type_name: str, what: str) -> np.ndarray:
+        code = _VTK_TYPES.get(type_name.lower())
+        if code is None:
+            raise _err(self.source, f"unsupported VTK data type {type_name!r} for {what}")
+        if n < 0:
+            raise _err(self.source, f"negative size for {what}")
+        if self.binary:
+            dt = np.dtype(">" + code)
+            need = n * dt.itemsize
+            if self.pos + need > len(self.data):
+                raise _err(
+                    self.source,
+                    f"VTK data is truncated: {what} needs {need} bytes, only "
+                    f"{len(self.data) - self.pos} remain",
+                )
+            out = np.frombuffer(self.data, dtype=dt, count=n, offset=self.pos)
+            self.pos += need
+            return out.astype(np.float64 if code[0] == "f" else np.int64)
+        parts = self.data[self.pos:].split(None, n)
+        if len(parts) < n:
+            raise _err(
+                self.source, f"VTK data is truncated: {what} needs {n} values, found {len(parts)}"
+            )
+        self.data = parts[n] if len(parts) > n else b""
+        self.pos = 0
+        kind = np.float64 if code[0] == "f" else np.int64
+        return _to_numbers(np.array(parts[:n], dtype=object), kind, self.source, what)
+
+
+def _legacy_cells(cur: _LegacyCursor, a: int, b: int, kind: str) -> tuple[np.ndarray, np.ndarray]:
+    """Connectivity and counts of one cell section (old ``n size`` or new offsets layout)."""
+    src = cur.source
+    nxt = cur.peek()
+    if nxt is not None and nxt.split()[0].upper() == "OFFSETS":
+        t_off = cur.line().split()  # type: ignore[union-attr]
+        offsets = cur.values(a, t_off[1] if len(t_off) > 1 else "", f"{kind} offsets")
+        t_conn = (cur.line() or "").split()
+        if not t_conn or t_conn[0].upper() != "CONNECTIVITY":
+            raise _err(src, f"{kind}: expected CONNECTIVITY after OFFSETS")
+        conn = cur.values(b, t_conn[1] if len(t_conn) > 1 else "", f"{kind} connectivity")
+        if a == 0:
+            return conn[:0], conn[:0]
+        if offsets[0] != 0 or offsets[-1] != b or np.any(np.diff(offsets) < 0):
+            raise _err(src, f"{kind} offsets are inconsistent with the connectivity size")
+        return conn, np.diff(offsets)
+    if a > MAX_FACES or b > 64 * MAX_FACES:
+        raise _err(src, f"too many {kind} ({a})")
+    arr = cur.values(b, "int", kind)
+    if a == 0:
+        return arr[:0], arr[:0]
+    # legacy layout: n, i1..in, n, ... ; follow the counts by pointer doubling
+    step = np.append(np.arange(b, dtype=np.int64) + 1 + np.maximum(arr, 0), b)
+    valid = np.append((arr >= 0) & (step[:-1] <= b), False)
+    step = np.minimum(step, b)
+    rows = _chain(step, valid, a)
+    if rows is None or int(step[rows[-1]]) != b:
+        raise _err(src, f"{kind}: cell sizes do not add up to the declared size {b}")
+    counts = arr[rows]
+    return arr[_csr_positions(rows + 1, counts)], counts
+
+
+def _parse_vtk_legacy(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    cur = _LegacyCursor(data, source)
+    first = cur.line() or ""
+    if not re.match(r"#\s*vtk DataFile Version", first, re.IGNORECASE):
+        raise _err(source, "not a legacy VTK file (missing '# vtk DataFile Version' line)")
+    # title line (may be blank): read it raw
+    end = data.find(b"\n", cur.pos)
+    cur.pos = len(data) if end < 0 else end + 1
+    mode = (cur.line() or "").upper()
+    if mode not in ("ASCII", "BINARY"):
+        raise _err(source, "legacy VTK file must say ASCII or BINARY on line 3")
+    cur.binary = mode == "BINARY"
+    ds = (cur.line() or "").split()
+    if len(ds) < 2 or ds[0].upper() != "DATASET":
+        raise _err(source, "legacy VTK file has no DATASET line")
+    if ds[1].upper() != "POLYDATA":
+        raise _err(source, f"only POLYDATA legacy VTK files are supported, not {ds[1]}")
+    points = None
+    polys: list[tuple[np.ndarray, np.ndarray, bool]] = []
+    other_cells = 0
+    while True:  # one iteration per section keyword
+        text = cur.line()
+        if text is None:
+            break
+        parts = text.split()
+        key = parts[0].upper()
+        try:
+            if key == "POINTS":
+                n = int(parts[1])
+                if n > MAX_VERTICES:
+                    raise _err(source, f"too many vertices ({n}; the limit is {MAX_VERTICES})")
+                points = cur.values(3 * n, parts[2], "POINTS").reshape(-1, 3)
+            elif key in ("POLYGONS", "TRIANGLE_STRIPS", "VERTICES", "LINES"):
+                a, b = int(parts[1]), int(parts[2])
+                if a < 0 or b < 0:
+                    raise ValueError
+                conn, counts = _legacy_cells(cur, a, b, key)
+                if key in ("POLYGONS", "TRIANGLE_STRIPS"):
+                    polys.append((conn, counts, key == "TRIANGLE_STRIPS"))
+                else:
+                    other_cells += counts.size
+            elif key == "METADATA":  # skip text lines up to the next section
+                while (t := cur.peek()) is not None and t.split()[0].upper() not in _SECTIONS:
+                    cur.line()
+            elif key in ("POINT_DATA", "CELL_DATA", "FIELD"):
+                break
+            else:
+                raise _err(source, f"unexpected legacy VTK section {parts[0][:30]!r}")
+        except (IndexError, ValueError) as exc:
+            if isinstance(exc, MeshError):
+                raise
+            raise _err(source, f"bad legacy VTK line {text[:60]!r}") from None
+    if points is None or points.shape[0] == 0:
+        raise _err(source, "the file has no points")
+    if not polys or all(c.size == 0 for _, c, _ in polys):
+        extra = f" (only {other_cells} vertex/line cells)" if other_cells else ""
+        raise _err(source, f"the file has no polygons{extra}")
+    finite = np.isfinite(points).all(axis=1)
+    if not finite.all():
+        i = int(np.flatnonzero(~finite)[0])
+        bad = points[i][~np.isfinite(points[i])][0]
+        raise _err(source, f"coordinates must be finite (vertex {i} has {_describe(bad)})")
+    faces = []
+    for conn, counts, strips in polys:  # at most two sections
+        if counts.size == 0:
+            continue
+        what = "strip" if strips else "polygon"
+        _check_polygons(points.shape[0], conn, counts, source, what)
+        faces.append(_polygons_to_triangles(conn, counts, strips=strips)[0])
+    tri = np.concatenate(faces)
+    return points, tri.ravel(), np.full(tri.shape[0], 3, dtype=np.int64)
+
+
+# ---------------------------------------------------------------------------------------------
+# VTP (VTK XML reader, header counts checked first: huge counts make VTK abort)
+
+_VTP_ATTR = re.compile(rb'\b(NumberOf\w+|header_type)\s*=\s*"([^"]*)"')
+
+
+def _check_vtp_header(data: bytes, source: str) -> None:
+    cut = data.find(b"<AppendedData")
+    head = data if cut < 0 else data[:cut]
+    if b"<VTKFile" not in head[:4096]:
+        raise _err(source, "not a VTK XML file (no <VTKFile> element)")
+    if not re.search(rb'<VTKFile[^>]*type\s*=\s*"PolyData"', head[:4096]):
+        raise _err(source, "not a VTK XML PolyData file")
+    totals: dict[bytes, int] = {}
+    for key, value in _VTP_ATTR.findall(head):  # one per XML attribute, not per vertex
+        if key == b"header_type":
+            if value not in (b"UInt32", b"UInt64"):
+                raise _err(source, f"unsupported header_type {value.decode('latin-1')!r}")
+            continue
+        if not value.isdigit() or len(value) > 12:
+            raise _err(source, f"bad {key.decode()}={value[:20].decode('latin-1')!r}")
+        if key == b"NumberOfComponents":  # per array: keep the largest
+            totals[key] = max(totals.get(key, 0), int(value))
+        else:  # per piece: add up
+            totals[key] = totals.get(key, 0) + int(value)
+    limits = {b"NumberOfPoints": MAX_VERTICES, b"NumberOfComponents": _MAX_COMPONENTS}
+    for key, total in totals.items():
+        limit = limits.get(key, MAX_FACES)
+        if total > limit:
+            raise _err(source, f"{key.decode()} is too large ({total}; the limit is {limit})")
+    _check_vtp_blocks(data, head, source)
+
+
+def _xml_attrs(tag: bytes) -> dict[bytes, bytes]:
+    return dict(re.findall(rb'(\w+)\s*=\s*"([^"]*)"', tag))
+
+
+def _b64_prefix(text: bytes, n: int) -> bytes | None:
+    """First ``n`` decoded bytes of base64 ``text`` (whitespace ignored), None if invalid."""
+    import base64
+    import binascii
+
+    chars = re.sub(rb"\s+", b"", text[: 4 * ((n + 2) // 3) * 2 + 4096])[: 4 * ((n + 2) // 3)]
+    try:
+        out = base64.b64decode(chars + b"=" * (-len(chars) % 4))
+    except (binascii.Error, ValueError):
+        return None
+    return out[:n] if len(out) >= n else None
+
+
+def _check_vtp_blocks(data: bytes, head: bytes, source: str) -> None:
+    """Check the size headers of binary data arrays; VTK aborts on absurd ones."""
+    root = re.search(rb"<VTKFile\b[^>]*>", head)
+    attrs = _xml_attrs(root.group(0)) if root else {}
+    hdt = np.dtype("<u8" if attrs.get(b"header_type") == b"UInt64" else "<u4")
+    if attrs.get(b"byte_order") == b"BigEndian":
+        hdt = hdt.newbyteorder(">")
+    compressed = bool(attrs.get(b"compressor"))
+    size = len(data)
+    appended = re.search(rb"<AppendedData\b([^>]*)>\s*_", data)
+    app_start = appended.end() if appended else -1
+    app_b64 = bool(appended) and _xml_attrs(appended.group(1)).get(b"encoding") == b"base64"
+    bad = _err(source, "corrupt binary data header in a VTP data array")
+    for m in re.finditer(rb"<DataArray\b[^>]*>", head):  # one per data array
+        a = _xml_attrs(m.group(0))
+        fmt = a.get(b"format", b"ascii")
+        if fmt == b"ascii":
+            continue
+        if fmt == b"appended":
+            off = a.get(b"offset", b"")
+            if app_start < 0 or not off.isdigit() or app_start + int(off) >= size:
+                raise bad
+            pos, b64 = app_start + int(off), app_b64
+        elif fmt == b"binary":
+            pos, b64 = m.end(), True
+        else:
+            raise _err(source, f"unknown DataArray format {fmt[:20].decode('latin-1')!r}")
+
+        def read(n_items: int, pos: int = pos, b64: bool = b64) -> np.ndarray:
+            n = n_items * hdt.itemsize
+            raw = _b64_prefix(data[pos:], n) if b64 else data[pos:pos + n]
+            if raw is None or len(raw) < n:
+                raise bad
+            return np.frombuffer(raw, dtype=hdt).astype(np.int64)
+
+        if not compressed:
+            if read(1)[0] > size:
+                raise bad
+            continue
+        nblocks, blocksize, last = (int(x) for x in read(3))
+        if nblocks > size or blocksize > (1 << 30) or last > blocksize or (
+            nblocks and blocksize == 0
+        ):
+            raise bad
+        sizes = read(3 + nblocks)[3:]
+        if int(sizes.sum()) > size:
+            raise bad
+
+
+@contextlib.contextmanager
+def _vtk_capture(*objects: Any) -> Iterator[list[str]]:
+    """Capture VTK error text instead of printing it; yields the list of messages.
+
+    The messages of ``objects`` arrive via observers; anything else VTK reports meanwhile is
+    collected by a string output window (and kept off the terminal) and added on exit.
+    """
+    from vtkmodules.util.misc import calldata_type
+    from vtkmodules.vtkCommonCore import (
+        VTK_STRING,
+        vtkLogger,
+        vtkOutputWindow,
+        vtkStringOutputWindow,
+    )
+
+    messages: list[str] = []
+
+    @calldata_type(VTK_STRING)
+    def on_error(_obj: Any, _event: str, calldata: Any = None) -> None:
+        messages.append(str(calldata))
+
+    for obj in objects:
+        obj.AddObserver("ErrorEvent", on_error)
+    prev_window = vtkOutputWindow.GetInstance()
+    prev_verbosity = vtkLogger.GetCurrentVerbosityCutoff()
+    sink = vtkStringOutputWindow()
+    vtkOutputWindow.SetInstance(sink)
+    vtkLogger.SetStderrVerbosity(vtkLogger.VERBOSITY_OFF)
+    try:
+        yield messages
+    finally:
+        vtkOutputWindow.SetInstance(prev_window)
+        vtkLogger.SetStderrVerbosity(prev_verbosity)
+        if sink.GetOutput().strip():
+            messages.append(sink.GetOutput())
+
+
+def _vtk_detail(messages: list[str], default: str) -> str:
+    """Short readable text of the first VTK error message."""
+    for text in messages:
+        for line in text.splitlines():
+            m = re.match(r"\s*\w+ \(0x[0-9a-fA-F]+\): (.+)", line)
+            if m:
+                return m.group(1).strip()[:200]
+    return default
+
+
+def _vtk_array(arr: Any) -> np.ndarray:
+    from vtkmodules.util import numpy_support
+
+    return np.array(numpy_support.vtk_to_numpy(arr), copy=True)
+
+
+def _read_vtp_raw(
+    path: Path, data: bytes, source: str, with_arrays: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Vertices, triangles, origin cell per triangle, point arrays and cell arrays of a VTP."""
+    from vtkmodules.vtkIOXML import vtkXMLPolyDataReader
+
+    _check_vtp_header(data, source)
+    reader = vtkXMLPolyDataReader()
+    with _vtk_capture(reader) as messages:
+        reader.SetFileName(str(path))
+        reader.Update()
+    out = reader.GetOutput()
+    if reader.GetErrorCode() != 0 or messages:
+        raise _err(source, f"cannot read VTP file ({_vtk_detail(messages, 'VTK reader failed')})")
+    if out is None or out.GetPoints() is None or out.GetNumberOfPoints() == 0:
+        raise _err(source, "the file has no points")
+    v = _vtk_array(out.GetPoints().GetData()).astype(np.float64)
+    if v.ndim != 2 or v.shape[1] != 3:
+        raise _err(source, "points must have 3 components")
+    finite = np.isfinite(v).all(axis=1)
+    if not finite.all():
+        i = int(np.flatnonzero(~finite)[0])
+        bad = v[i][~np.isfinite(v[i])][0]
+        raise _err(source, f"coordinates must be finite (vertex {i} has {_describe(bad)})")
+    base = out.GetNumberOfVerts() + out.GetNumberOfLines()
+    tris, origins = [], []
+    for cells, strips in ((out.GetPolys(), False), (out.GetStrips(), True)):
+        n = cells.GetNumberOfCells()
+        if n:
+            offsets = _vtk_array(cells.GetOffsetsArray()).astype(np.int64)
+            conn = _vtk_array(cells.GetConnectivityArray()).astype(np.int64)
+            if offsets[0] != 0 or offsets[-1] != conn.size or np.any(np.diff(offsets) < 0):
+                raise _err(source, "cell offsets are inconsistent with the connectivity")
+            counts = np.diff(offsets)
+            _check_polygons(v.shape[0], conn, counts, source, "strip" if strips else "polygon")
+            t, o = _polygons_to_triangles(conn, counts, strips=strips)
+            tris.append(t)
+            origins.append(o + base)
+        base += n
+    if not tris:
+        other = out.GetNumberOfVerts() + out.GetNumberOfLines()
+        extra = f" (only {other} vertex/line cells)" if other else ""
+        raise _err(source, f"the file has no polygons{extra}")
+    faces = np.concatenate(tris)
+    origin = np.concatenate(origins)
+    pa: dict[str, np.ndarray] = {}
+    ca: dict[str, np.ndarray] = {}
+    if with_arrays:
+        for attrs, store, n_expected in (
+            (out.GetPointData(), pa, v.shape[0]),
+            (out.GetCellData(), ca, out.GetNumberOfCells()),
+        ):
+            for i in range(attrs.GetNumberOfArrays()):  # loop over named arrays
+                arr = attrs.GetArray(i)
+                if arr is None or not arr.GetName():
+                    continue
+                values = _vtk_array(arr)
+                if values.shape[0] != n_expected:
+                    raise _err(source, f"array {arr.GetName()!r} has the wrong length")
+                store[arr.GetName()] = values
+        ca = {k: a[origin] for k, a in ca.items()}
+    return v, faces, origin, pa, ca
+
+
+# ---------------------------------------------------------------------------------------------
+# reading entry points
+
+
+def _load_bytes(path: str | os.PathLike[str], source: str) -> tuple[Path, str, bytes]:
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix not in READ_SUFFIXES:
+        shown = suffix or "(none)"
+        raise _err(
+            source, f"unsupported file type {shown!r} (supported: {', '.join(READ_SUFFIXES)})"
+        )
+    try:
+        st = p.stat()
+    except FileNotFoundError:
+        raise _err(source, "file not found") from None
+    except OSError as exc:
+        raise _err(source, f"cannot access file ({exc.strerror or exc})") from None
+    if p.is_dir():
+        raise _err(source, "is a directory, not a mesh file")
+    if st.st_size > MAX_FILE_BYTES:
+        raise _err(
+            source, f"file is too large ({st.st_size} bytes; the limit is {MAX_FILE_BYTES})"
+        )
+    if st.st_size == 0:
+        raise _err(source, "the file is empty")
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        raise _err(source, f"cannot read file ({exc.strerror or exc})") from None
+    return p, suffix, data
+
+
+_PARSERS: dict[str, Callable[[bytes, str], tuple[np.ndarray, np.ndarray, np.ndarray]]] = {
+    ".obj": _parse_obj,
+    ".ply": _parse_ply,
+    ".stl": _parse_stl,
+    ".vtk": _parse_vtk_legacy,
+}
+
+
+def _guarded(source: str, fn: Callable[[], Any], verb: str = "read") -> Any:
+    try:
+        return fn()
+    except MeshError:
+        raise
+    except MemoryError:
+        raise _err(source, f"not enough memory to {verb} this mesh") from None
+    except Exception as exc:  # never let a parser error escape as another type
+        raise _err(source, f"cannot {verb} mesh ({type(exc).__name__}: {exc})") from None
+
+
+def read_mesh(path: str | os.PathLike[str]) -> TriMesh:
+    """Read a triangle mesh from OBJ, PLY, STL, VTP or legacy VTK (suffix, any case).
+
+    Polygons are fan-triangulated (strips unrolled), then exactly coincident vertices are
+    welded, unreferenced vertices and degenerate or duplicate faces dropped.
+
+    Raises
+    ------
+    MeshError
+        One line starting with the file name, for any unreadable or invalid file.
+    """
+    source = _display_name(path)
+
+    def run() -> TriMesh:
+        p, suffix, data = _load_bytes(path, source)
+        if suffix == ".vtp":
+            v, faces, _, _, _ = _read_vtp_raw(p, data, source, with_arrays=False)
+        else:
+            v, flat, counts = _PARSERS[suffix](data, source)
+            _check_polygons(v.shape[0], flat, counts, source)
+            faces, _ = _polygons_to_triangles(flat, counts)
+        mesh = _validate(v, faces, source=source, where="the file has")
+        wv, wf = meshutil.weld_vertices(mesh.vertices, mesh.faces)
+        if wf.shape[0] == 0:
+            raise _err(source, "all faces are degenerate")
+        return TriMesh(wv, wf)
+
+    return _guarded(source, run)
+
+
+def read_vtp_arrays(
+    path: str | os.PathLike[str],
+) -> tuple[TriMesh, dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Read a VTP file with its point and cell arrays, without welding.
+
+    Returns
+    -------
+    mesh : TriMesh
+        Points as stored; polygons triangulated.
+    point_arrays : dict
+        Every named point array, dtype and values as stored, shape (N,) or (N, k).
+    cell_arrays : dict
+        Every named cell array, one row per returned triangle (values of its polygon).
+    """
+    source = _display_name(path)
+
+    def run() -> tuple[TriMesh, dict[str, np.ndarray], dict[str, np.ndarray]]:
+        p, suffix, data = _load_bytes(path, source)
+        if suffix != ".vtp":
+            raise _err(source, "read_vtp_arrays needs a .vtp file")
+        v, faces, _, pa, ca = _read_vtp_raw(p, data, source, with_arrays=True)
+        return _validate(v, faces, source=source, where="the file has"), pa, ca
+
+    return _guarded(source, run)
+
+
+# ---------------------------------------------------------------------------------------------
+# writing
+
+
+def _check_colors(colors: Any, n: int, source: str) -> np.ndarray:
+    c = np.asarray(colors)
+    if c.ndim != 2 or c.shape[0] != n or c.shape[1] not in (3, 4):
+        raise _err(source, f"colors must have shape ({n}, 3) or ({n}, 4), got {c.shape}")
+    if c.dtype == np.uint8:
+        return np.ascontiguousarray(c)
+    if c.dtype.kind == "f":
+        if not np.isfinite(c).all() or c.min() < 0 or c.max() > 1:
+            raise _err(source, "float colors must be finite and within [0, 1]")
+        return np.round(c * 255).astype(np.uint8)
+    if c.dtype.kind in "iu":
+        if c.min() < 0 or c.max() > 255:
+            raise _err(source, "integer colors must be within [0, 255]")
+        return c.astype(np.uint8)
+    raise _err(source, f"colors have unsupported dtype {c.dtype}")
+
+
+def _check_arrays(
+    arrays: Mapping[str, Any] | None, n: int, kind: str, source: str
+) -> dict[str, np.ndarray]:
+    out: dict[str, np.ndarray] = {}
+    for name, arr in (arrays or {}).items():  # loop over named arrays
+        if not isinstance(name, str) or not name or not name.isprintable():
+            raise _err(source, f"{kind} array names must be non-empty printable strings")
+        a = np.asarray(arr)
+        if a.dtype.kind not in "iuf" or a.dtype.itemsize not in (1, 2, 4, 8) or (
+            a.dtype.kind == "f" and a.dtype.itemsize < 4
+        ):
+            raise _err(source, f"{kind} array {name!r} has unsupported dtype {a.dtype}")
+        if a.ndim not in (1, 2) or a.shape[0] != n or (a.ndim == 2 and not a.shape[1]):
+            raise _err(
+                source, f"{kind} array {name!r} must have shape ({n},) or ({n}, k), got {a.shape}"
+            )
+        if a.ndim == 2 and a.shape[1] > _MAX_COMPONENTS:
+            raise _err(source, f"{kind} array {name!r} has too many components")
+        out[name] = np.ascontiguousarray(a)
+    return out
+
+
+def _fsync_dir(folder: Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _atomic_write(target: Path, source: str, produce: Callable[[Path], None]) -> None:
+    """Run ``produce(tmp)`` on a temporary file next to ``target``, then replace ``target``."""
+    folder = target.parent
+    tmp = folder / f".{target.name}.tmp-{secrets.token_hex(4)}{target.suffix}"
+    try:
+        fd = os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666)
+        os.close(fd)
+    except OSError as exc:
+        raise _err(source, f"cannot write to {str(folder)!r} ({exc.strerror or exc})") from None
+    try:
+        produce(tmp)
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, target)
+        _fsync_dir(folder)
+    except BaseException as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        if isinstance(exc, MeshError) or not isinstance(exc, Exception):
+            raise
+        detail = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
+        raise _err(source, f"cannot write file ({type(exc).__name__}: {detail})") from None
+
+
+def _write_bytes(payload: bytes) -> Callable[[Path], None]:
+    def produce(tmp: Path) -> None:
+        with open(tmp, "wb") as fh:
+            fh.write(payload)
+
+    return produce
+
+
+def _ply_bytes(v: np.ndarray, f: np.ndarray, colors: np.ndarray | None) -> bytes:
+    fields = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")]
+    header = [
+        "ply", "format binary_little_endian 1.0", "comment written by marble",
+        f"element vertex {v.shape[0]}",
+        "property double x", "property double y", "property double z",
+    ]  # fmt: skip
+    if colors is not None:
+        names = ["red", "green", "blue", "alpha"][: colors.shape[1]]
+        fields += [(c, "u1") for c in names]
+        header += [f"property uchar {c}" for c in names]
+    header += [f"element face {f.shape[0]}", "property list uchar int vertex_indices",
+               "end_header"]
+    vert = np.empty(v.shape[0], dtype=fields)
+    for i, c in enumerate("xyz"):
+        vert[c] = v[:, i]
+    if colors is not None:
+        for i, c in enumerate(["red", "green", "blue", "alpha"][: colors.shape[1]]):
+            vert[c] = colors[:, i]
+    face = np.empty(f.shape[0], dtype=[("n", "u1"), ("i", "<i4", (3,))])
+    face["n"] = 3
+    face["i"] = f
+    return ("\n".join(header) + "\n").encode("ascii") + vert.tobytes() + face.tobytes()
+
+
+def _obj_bytes(v: np.ndarray, f: np.ndarray, colors: np.ndarray | None) -> bytes:
+    if colors is None:
+        vtext = ("v %.17g %.17g %.17g\n" * v.shape[0]) % tuple(v.ravel())
+    else:
+        rows = np.concatenate([v, colors[:, :3] / 255.0], axis=1)
+        vtext = ("v %.17g %.17g %.17g %.6g %.6g %.6g\n" * v.shape[0]) % tuple(rows.ravel())
+    ftext = ("f %d %d %d\n" * f.shape[0]) % tuple((f + 1).ravel())
+    return ("# written by marble\n" + vtext + ftext).encode("ascii")
+
+
+def _stl_bytes(v: np.ndarray, f: np.ndarray) -> bytes:
+    tri = np.zeros(f.shape[0], dtype=_STL_DTYPE)
+    tri["n"] = meshutil.face_normals(v, f)
+    tri["v"] = v[f]
+    header = b"binary STL written by marble".ljust(80, b" ")
+    return header + np.uint32(f.shape[0]).tobytes() + tri.tobytes()
+
+
+def _glb_bytes(v: np.ndarray, f: np.ndarray, colors: np.ndarray | None) -> bytes:
+    import trimesh
+
+    mesh = trimesh.Trimesh(vertices=v, faces=f, vertex_colors=colors, process=False)
+    return bytes(mesh.export(file_type="glb"))
+
+
+def _vtp_producer(
+    v: np.ndarray, f: np.ndarray, pa: dict[str, np.ndarray], ca: dict[str, np.ndarray]
+) -> Callable[[Path], None]:
+    def produce(tmp: Path) -> None:
+        from vtkmodules.util import numpy_support
+        from vtkmodules.vtkCommonCore import vtkPoints
+        from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkPolyData
+        from vtkmodules.vtkIOXML import vtkXMLPolyDataWriter
+
+        poly = vtkPolyData()
+        pts = vtkPoints()
+        pts.SetData(numpy_support.numpy_to_vtk(v, deep=True))
+        poly.SetPoints(pts)
+        cells = vtkCellArray()
+        offsets = np.arange(0, 3 * f.shape[0] + 1, 3, dtype=np.int64)
+        cells.SetData(
+            numpy_support.numpy_to_vtkIdTypeArray(offsets, deep=True),
+            numpy_support.numpy_to_vtkIdTypeArray(f.ravel().astype(np.int64), deep=True),
+        )
+        poly.SetPolys(cells)
+        for store, arrays in ((poly.GetPointData(), pa), (poly.GetCellData(), ca)):
+            for name, arr in arrays.items():  # loop over named arrays
+                va = numpy_support.numpy_to_vtk(arr, deep=True)
+                va.SetName(name)
+                store.AddArray(va)
+        writer = vtkXMLPolyDataWriter()
+        with _vtk_capture(writer) as messages:
+            writer.SetFileName(str(tmp))
+            writer.SetInputData(poly)
+            writer.SetHeaderTypeToUInt64()
+            writer.SetDataModeToAppended()
+            writer.EncodeAppendedDataOff()
+            writer.SetCompressorTypeToZLib()
+            ok = writer.Write()
+        if ok != 1 or writer.GetErrorCode() != 0 or messages:
+            detail = _vtk_detail(messages, "writer failed")
+            raise OSError(0, f"VTK could not write the file: {detail}")
+
+    return produce
+
+
+def write_mesh(
+    path: str | os.PathLike[str],
+    vertices: Any,
+    faces: Any,
+    *,
+    colors: Any = None,
+    point_arrays: Mapping[str, Any] | None = None,
+    cell_arrays: Mapping[str, Any] | None = None,
+) -> None:
+    """Write a triangle mesh atomically; the format follows the suffix (any case).
+
+    ``.vtp`` keeps every point and cell array with its exact dtype (colours become the uint8
+    point array ``color``); ``.ply`` (binary, float64 coordinates) and ``.obj`` store vertex
+    colours; ``.stl`` is binary; ``.glb`` stores vertex colours. Formats other than ``.vtp``
+    ignore ``point_arrays`` and ``cell_arrays``.
+
+    Parameters
+    ----------
+    path : path-like
+    vertices, faces : array_like
+        Checked like :func:`validate_mesh_arrays`.
+    colors : array_like, optional
+        (N, 3) or (N, 4) uint8, integers in [0, 255] or floats in [0, 1].
+    point_arrays, cell_arrays : mapping of name to array, optional
+        Shapes (N,) / (N, k) and (M,) / (M, k); integer or float32/float64 dtypes.
+
+    Raises
+    ------
+    MeshError
+        Bad arrays, unsupported suffix or a failed write; the target is then unchanged.
+    """
+    target = Path(path)
+    source = _display_name(path)
+    suffix = target.suffix.lower()
+    if suffix not in WRITE_SUFFIXES:
+        shown = suffix or "(none)"
+        raise _err(
+            source, f"unsupported file type {shown!r} (supported: {', '.join(WRITE_SUFFIXES)})"
+        )
+    mesh = _validate(vertices, faces, source=source)
+    v, f = mesh.vertices, mesh.faces
+    c = None if colors is None else _check_colors(colors, v.shape[0], source)
+    if target.is_dir():
+        raise _err(source, "is a directory")
+    if suffix == ".vtp":
+        pa = _check_arrays(point_arrays, v.shape[0], "point", source)
+        ca = _check_arrays(cell_arrays, f.shape[0], "cell", source)
+        if c is not None:
+            if "color" in pa:
+                raise _err(source, "give colours either as colors= or as point array 'color'")
+            pa["color"] = c
+        produce = _vtp_producer(v, f, pa, ca)
+    elif suffix == ".ply":
+        produce = _write_bytes(_ply_bytes(v, f, c))
+    elif suffix == ".obj":
+        produce = _write_bytes(_obj_bytes(v, f, c))
+    elif suffix == ".stl":
+        produce = _write_bytes(_stl_bytes(v, f))
+    else:
+        produce = _write_bytes(_guarded(source, lambda: _glb_bytes(v, f, c), "write"))
+    _atomic_write(target, source, produce)
