@@ -1,0 +1,1 @@
+"""Marble application layer: the ``marble`` command line (and, later, the Qt GUI)."""

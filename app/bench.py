@@ -1,0 +1,95 @@
+"""``marble bench``: deformation throughput of the backends, measured side by side."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from marble_core.evaluate import DeformBackend, NumpyBackend
+from marble_core.tools import Comb, Line, Shell, SphereInsertion, Tool, Vortex, Wave, Weld
+
+__all__ = ["mixed_tools", "bench_deform", "run_bench"]
+
+
+def mixed_tools(k: int, seed: int = 0) -> list[Tool]:
+    """``k`` tools cycling through every type and variant, with random placements."""
+    rng = np.random.default_rng(seed)
+    makers = [
+        lambda a, m: Line(a, m, alpha=0.3, lam=0.4),
+        lambda a, m: Comb(a, m, alpha=0.2, lam=0.3, spacing=0.4),
+        lambda a, m: Comb(a, m, alpha=0.2, lam=0.3, spacing=0.4, layout="rake"),
+        lambda a, m: Shell(a, m, radius=0.6, alpha=0.8, lam=0.3),
+        lambda a, m: Vortex(a, m, radius=0.6, alpha=0.8, lam=0.3, shape="cylindrical"),
+        lambda a, m: Wave(a, m, amplitude=(0.05, 0.04), frequency=(6.0, 5.0)),
+        lambda a, m: Weld(a, m, twist=1.0),
+        lambda a, m: Line(a, m, alpha=0.3, lam=0.5, decay="hyperbolic"),
+        lambda a, m: Shell(a, m, radius=0.5, alpha=0.6, lam=0.3, shape="cylindrical"),
+        lambda a, m: SphereInsertion(a, 0.2),
+        lambda a, m: Vortex(a, m, radius=0.4, alpha=0.6, lam=0.4),
+        lambda a, m: Wave(a, m, amplitude=(0.05,), frequency=(8.0,), pattern="rings"),
+    ]
+    tools = []
+    for i in range(k):
+        a = tuple(rng.uniform(-0.5, 0.5, 3))
+        m = tuple(rng.normal(size=3))
+        tools.append(makers[i % len(makers)](a, m))
+    return tools
+
+
+def bench_points(n: int, seed: int = 1) -> np.ndarray:
+    """``n`` points on and around the unit sphere."""
+    rng = np.random.default_rng(seed)
+    p = rng.normal(size=(n, 3))
+    return p / np.linalg.norm(p, axis=1, keepdims=True) * rng.uniform(0.8, 1.2, (n, 1))
+
+
+def bench_deform(
+    backend: DeformBackend, tools: Sequence[Tool], points: np.ndarray, *, repeat: int = 3
+) -> float:
+    """Best wall time of ``repeat`` full-history evaluations (seconds)."""
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        backend.deform(tools, points)
+        best = min(best, time.perf_counter() - t0)
+    return float(best)
+
+
+def run_bench(
+    backends: Sequence[DeformBackend] | None = None,
+    *,
+    sizes: Sequence[int] = (100_000, 1_000_000, 4_000_000),
+    tool_counts: Sequence[int] = (1, 10, 50),
+    repeat: int = 3,
+) -> dict[str, Any]:
+    """Measure every backend on every (V, K) in one run; returns the ``--json`` document."""
+    backends = list(backends or [NumpyBackend()])
+    rows = []
+    for v in sizes:
+        pts = bench_points(v)
+        for k in tool_counts:
+            tools = mixed_tools(k)
+            for backend in backends:
+                if backend.name != "numpy":
+                    backend.deform(tools, pts)  # first call per size allocates device buffers
+                reps = repeat if v * k <= 10_000_000 else 1
+                seconds = bench_deform(backend, tools, pts, repeat=reps)
+                row = {
+                    "backend": backend.name,
+                    "vertices": v,
+                    "tools": k,
+                    "seconds": round(seconds, 6),
+                    "evals_per_s": round(v * k / seconds, 1),
+                }
+                device = getattr(backend, "device_name", None)
+                if device:
+                    row["device"] = device
+                rows.append(row)
+    doc: dict[str, Any] = {"deform": rows}
+    builds = {b.name: b.build_seconds for b in backends if getattr(b, "build_seconds", None)}
+    if builds:
+        doc["build_s"] = builds
+    return doc

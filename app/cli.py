@@ -1,0 +1,304 @@
+"""The ``marble`` command line: render, export, inspect and validate sessions; benchmark.
+
+Exit codes: 0 success, 1 failure (e.g. an image cannot be written), 2 invalid input or usage.
+User errors print one line on stderr, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, NoReturn
+
+import numpy as np
+
+from marble_core import __version__
+
+EXIT_OK, EXIT_FAILURE, EXIT_INVALID = 0, 1, 2
+EXPORT_SUFFIXES = (".vtp", ".ply", ".obj", ".stl", ".glb")
+
+
+class CliError(Exception):
+    """A user-facing error: ``code`` is the exit status, ``str(e)`` the one-line message."""
+
+    def __init__(self, message: str, code: int = EXIT_INVALID) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        raise CliError(f"{self.prog}: {message}", EXIT_INVALID)
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must look like WIDTHxHEIGHT, got {text!r}") from None
+    if not (16 <= w <= 8192 and 16 <= h <= 8192):
+        raise argparse.ArgumentTypeError(f"width and height must be in [16, 8192], got {text!r}")
+    return w, h
+
+
+def _add_backend_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--backend", choices=("auto", "opencl", "numpy"), default="auto",
+                   help="deformation backend (default auto: OpenCL when a device works)")
+    p.add_argument("--device", default=None, metavar="SELECTOR",
+                   help="OpenCL device, e.g. 0 or 0:1 or a name substring "
+                        "(default $MARBLE_OPENCL, else the first GPU, else the first device)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``marble``."""
+    parser = _Parser(prog="marble", description="Marbling-based creative 3D modelling.")
+    parser.add_argument("--version", action="version", version=f"marble {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    p = sub.add_parser("render", help="render a session to a PNG image (headless)")
+    p.add_argument("session", type=Path)
+    p.add_argument("-o", "--output", type=Path, required=True, help="output .png")
+    p.add_argument("--size", type=_size, default=(1024, 768), help="WxH (default 1024x768)")
+    p.add_argument("--transparent", action="store_true", help="transparent background")
+    _add_backend_options(p)
+
+    p = sub.add_parser("export", help="export all objects of a session into one mesh file")
+    p.add_argument("session", type=Path)
+    p.add_argument("-o", "--output", type=Path, required=True,
+                   help="output file: " + ", ".join(EXPORT_SUFFIXES))
+    p.add_argument("--no-remesh", action="store_true",
+                   help="export the tessellation as deformed (no adaptive remeshing)")
+    _add_backend_options(p)
+
+    p = sub.add_parser("info", help="per-object statistics of a session")
+    p.add_argument("session", type=Path)
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    _add_backend_options(p)
+
+    p = sub.add_parser("validate", help="load a session and report its errors")
+    p.add_argument("session", type=Path)
+
+    p = sub.add_parser("bench", help="measure deformation throughput")
+    p.add_argument("--json", action="store_true", help="print the JSON document only")
+    p.add_argument("--quick", action="store_true", help="small sizes (a smoke test)")
+    _add_backend_options(p)
+
+    sub.add_parser("devices", help="list OpenCL platforms and devices")
+    return parser
+
+
+def _backend(args: argparse.Namespace):
+    """The backend named by ``--backend``/``--device``; prints auto's fallback notice."""
+    from .backends import BackendError, resolve_backend
+
+    try:
+        backend, notice = resolve_backend(args.backend, args.device)
+    except BackendError as exc:
+        raise CliError(str(exc), EXIT_INVALID) from None
+    if notice:
+        print(f"marble: {notice}", file=sys.stderr)
+    return backend
+
+
+def _load_scene(path: Path):
+    from marble_core.scene import Scene
+    from marble_core.session import load_session
+
+    session = load_session(path)
+    return session, Scene.from_session(session)
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    from marble_core.render import render_png
+
+    if args.output.suffix.lower() != ".png":
+        raise CliError(f"{args.output}: output must be a .png file")
+    session, scene = _load_scene(args.session)
+    mesh = scene.evaluate(_backend(args))
+    render_png(mesh, args.output, size=args.size, view=session.view,
+               transparent=args.transparent)
+    print(f"wrote {args.output} ({args.size[0]}x{args.size[1]}, {len(mesh.faces)} triangles)")
+    return EXIT_OK
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from marble_core.export import export_scene_mesh
+
+    if args.output.suffix.lower() not in EXPORT_SUFFIXES:
+        raise CliError(
+            f"{args.output}: unsupported format {args.output.suffix!r}; "
+            f"use one of {', '.join(EXPORT_SUFFIXES)}"
+        )
+    _, scene = _load_scene(args.session)
+    mesh = scene.evaluate(_backend(args))
+    from marble_core.mesh_io import MeshError
+
+    try:
+        export_scene_mesh(mesh, args.output)
+    except MeshError as exc:  # the input was fine: writing failed
+        raise CliError(str(exc), EXIT_FAILURE) from exc
+    print(f"wrote {args.output} ({len(mesh.points)} vertices, {len(mesh.faces)} faces, "
+          f"{len(scene.objects)} objects)")
+    return EXIT_OK
+
+
+def scene_info(scene: Any, mesh: Any) -> dict[str, Any]:
+    """The ``info`` document of an evaluated scene."""
+    from marble_core.meshutil import signed_volume
+
+    objects = []
+    for obj in scene.objects:
+        pts, faces = mesh.object_slice(obj.id)
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        objects.append({
+            "id": obj.id,
+            "name": obj.name,
+            "kind": obj.shape.kind,
+            "step": obj.step_index,
+            "vertices": int(len(pts)),
+            "faces": int(len(faces)),
+            "closed": obj.closed,
+            "volume": float(signed_volume(pts, faces)) if obj.closed else None,
+            "rest_volume": obj.rest_volume,
+            "exact_rest_volume": obj.exact_rest_volume(),
+            "bounds": [lo.tolist(), hi.tolist()],
+        })
+    return {
+        "title": scene.session.metadata.get("title"),
+        "steps": len(scene.session.steps),
+        "tools": len(scene.tools),
+        "max_edge": scene.max_edge,
+        "min_edge": scene.min_edge,
+        "vertices": int(len(mesh.points)),
+        "faces": int(len(mesh.faces)),
+        "evaluation_seconds": mesh.seconds,
+        "objects": objects,
+    }
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    t0 = time.perf_counter()
+    _, scene = _load_scene(args.session)
+    build_s = time.perf_counter() - t0
+    backend = _backend(args)
+    mesh = scene.evaluate(backend)
+    info = scene_info(scene, mesh)
+    info["build_seconds"] = build_s
+    info["backend"] = backend.name
+    info["device"] = getattr(backend, "device_name", None)
+    info["kernel_build_seconds"] = getattr(backend, "build_seconds", None)
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return EXIT_OK
+    title = info["title"] or args.session.name
+    print(f"{title}: {info['steps']} steps ({info['tools']} tools), {len(info['objects'])} "
+          f"objects, {info['vertices']} vertices, {info['faces']} faces")
+    device = f" on {info['device']}" if info["device"] else ""
+    print(f"tessellation max_edge {info['max_edge']:.4g}, build {build_s * 1e3:.1f} ms, "
+          f"evaluation {mesh.seconds * 1e3:.1f} ms ({info['backend']}{device})")
+    for o in info["objects"]:
+        if o["closed"]:
+            vol = f"volume {o['volume']:.6g} (rest {o['rest_volume']:.6g})"
+        else:
+            vol = "open (volume undefined)"
+        lo, hi = np.round(o["bounds"][0], 4).tolist(), np.round(o["bounds"][1], 4).tolist()
+        print(f"  [{o['id']}] {o['name']} ({o['kind']}, step {o['step']}): {o['vertices']} "
+              f"vertices, {o['faces']} faces, {vol}, bounds {lo} .. {hi}")
+    return EXIT_OK
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    from marble_core.session import load_session
+
+    session = load_session(args.session)
+    print(f"{args.session.name}: valid ({len(session.steps)} steps)")
+    return EXIT_OK
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from marble_core.evaluate import NumpyBackend
+
+    from .bench import run_bench
+
+    backend = _backend(args)
+    backends = [NumpyBackend(), backend] if backend.name != "numpy" else [backend]
+    if args.quick:
+        doc = run_bench(backends, sizes=(10_000,), tool_counts=(1, 10), repeat=1)
+    else:
+        doc = run_bench(backends)
+    if args.json:
+        print(json.dumps(doc, indent=2))
+    else:
+        for row in doc["deform"]:
+            print(f"{row['backend']:>8}  V={row['vertices']:>9,}  K={row['tools']:>3}  "
+                  f"{row['evals_per_s'] / 1e6:9.1f} M evals/s  ({row['seconds'] * 1e3:.1f} ms)")
+    return EXIT_OK
+
+
+def cmd_devices(args: argparse.Namespace) -> int:
+    try:
+        from opencl import list_devices
+
+        devices = list_devices()
+    except ImportError:
+        devices = []
+    if not devices:
+        print("no OpenCL device (the numpy backend is used)")
+    for device in devices:
+        print(device)
+    return EXIT_OK
+
+
+COMMANDS = {
+    "render": cmd_render,
+    "export": cmd_export,
+    "info": cmd_info,
+    "validate": cmd_validate,
+    "bench": cmd_bench,
+    "devices": cmd_devices,
+}
+
+
+def _user_errors() -> tuple[type[BaseException], ...]:
+    from marble_core.mesh_io import MeshError
+    from marble_core.session import SessionError
+    from marble_core.tools import ToolError
+
+    return (SessionError, MeshError, ToolError)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``marble`` with ``argv`` (default ``sys.argv[1:]``); returns the exit status."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        if args.command is None:
+            parser.print_help(sys.stderr)
+            return EXIT_INVALID
+        return COMMANDS[args.command](args)
+    except CliError as exc:
+        print(f"marble: {exc}", file=sys.stderr)
+        return exc.code
+    except _user_errors() as exc:
+        print(f"marble: {exc}", file=sys.stderr)
+        return EXIT_INVALID
+    except KeyboardInterrupt:
+        print("marble: interrupted", file=sys.stderr)
+        return EXIT_FAILURE
+    except Exception as exc:
+        from marble_core.render import RenderError
+
+        if isinstance(exc, RenderError | OSError):
+            name = getattr(exc, "filename", None)
+            prefix = f"{name}: " if name else ""
+            print(f"marble: {prefix}{getattr(exc, 'strerror', None) or exc}", file=sys.stderr)
+            return EXIT_FAILURE
+        raise
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,330 @@
+"""Scenes: a session's objects and tool history, ready for evaluation.
+
+A session's steps apply in order. ``object`` steps create primitives or import meshes;
+``sphere`` steps insert a drop (pushing every earlier object) and create a sphere object.
+Each object is deformed only by the enabled tool steps after its creation.
+
+Examples
+--------
+>>> from marble_core.session import loads_session
+>>> s = loads_session('{"format": "marble-session", "version": 1, "steps": ['
+...     '{"type": "object", "shape": {"kind": "sphere", "center": [0, 0, 0], "radius": 1}},'
+...     '{"type": "weld", "point": [0, 0, 0], "direction": [0, 0, 1], "twist": 1.0}]}')
+>>> scene = Scene.from_session(s)
+>>> len(scene.objects), len(scene.tools), scene.objects[0].birth
+(1, 1, 0)
+>>> mesh = scene.evaluate()
+>>> mesh.points.shape == mesh.rest.shape
+True
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import primitives
+from .evaluate import DeformBackend, NumpyBackend
+from .meshutil import is_closed, signed_volume
+from .pattern import MARBLING_PALETTE, pattern_colors
+from .session import MeshShape, ObjectStep, Session, SphereShape, SphereStep
+from .tools import Tool
+
+__all__ = ["SceneObject", "Scene", "SceneMesh", "DEFAULT_MAX_EDGE"]
+
+#: max_edge of an empty scene (nothing to take 2% of).
+DEFAULT_MAX_EDGE = 0.04
+
+
+@dataclass
+class SceneObject:
+    """One object of a scene, in rest space.
+
+    Attributes
+    ----------
+    id : int
+        Creation order from 0 (the ``object_id`` of exports).
+    step_index : int
+        Index of the creating step in ``session.steps``.
+    birth : int
+        Number of enabled tools before the object's creation: it is deformed by
+        ``scene.tools[birth:]``.
+    shape : object
+        The session's shape model (a :class:`~marble_core.session.SphereShape` for drops).
+    """
+
+    id: int
+    name: str
+    color: str
+    pattern: Any
+    step_index: int
+    birth: int
+    shape: Any
+    rest_vertices: np.ndarray
+    faces: np.ndarray
+    closed: bool = field(init=False)
+    rest_volume: float | None = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.closed = bool(is_closed(self.faces))
+        self.rest_volume = (
+            float(signed_volume(self.rest_vertices, self.faces)) if self.closed else None
+        )
+
+    def exact_rest_volume(self) -> float | None:
+        """Analytic volume of a primitive's solid (``None`` for imported meshes)."""
+        return primitives_volume(self.shape)
+
+
+@dataclass
+class SceneMesh:
+    """All objects of a scene in one triangle mesh, deformed.
+
+    Attributes
+    ----------
+    points, rest : np.ndarray
+        Deformed and rest positions, float64 (N, 3).
+    faces : np.ndarray
+        int64 (M, 3), indices into ``points``.
+    object_id, face_object_id : np.ndarray
+        int32 object id of each vertex / face.
+    colors : np.ndarray
+        uint8 (N, 3) vertex colours (pattern evaluated at rest positions).
+    birth : np.ndarray
+        int32 per-vertex birth index into ``scene.tools``.
+    seconds : float
+        Time the deformation took.
+    """
+
+    points: np.ndarray
+    rest: np.ndarray
+    faces: np.ndarray
+    object_id: np.ndarray
+    face_object_id: np.ndarray
+    colors: np.ndarray
+    birth: np.ndarray
+    seconds: float = 0.0
+
+    def object_slice(self, object_id: int) -> tuple[np.ndarray, np.ndarray]:
+        """Deformed vertices and local faces of one object."""
+        idx = np.flatnonzero(self.object_id == object_id)
+        faces = self.faces[self.face_object_id == object_id] - (idx[0] if len(idx) else 0)
+        return self.points[idx], faces
+
+
+def primitives_volume(shape: Any) -> float | None:
+    """Exact volume of an analytic shape, ``None`` for meshes."""
+    kind = shape.kind
+    if kind == "sphere":
+        return 4.0 / 3.0 * np.pi * shape.radius**3
+    if kind == "torus":
+        return 2.0 * np.pi**2 * shape.major_radius * shape.minor_radius**2
+    if kind == "box":
+        return float(np.prod(shape.size))
+    if kind == "cylinder":
+        return np.pi * shape.radius**2 * shape.height
+    return None
+
+
+def _shape_bounds(shape: Any, base_dir: Path | None, mesh_cache: dict) -> np.ndarray:
+    """Axis-aligned bounds (2, 3) of a shape at rest."""
+    kind = shape.kind
+    if kind == "mesh":
+        verts = _load_mesh(shape, base_dir, mesh_cache)[0]
+        return np.array([verts.min(axis=0), verts.max(axis=0)])
+    c = np.asarray(shape.center, dtype=np.float64)
+    if kind == "sphere":
+        ext = np.full(3, shape.radius)
+    elif kind == "box":
+        ext = np.asarray(shape.size, dtype=np.float64) / 2
+    else:
+        a = np.asarray(shape.axis, dtype=np.float64)
+        a = a / np.linalg.norm(a)
+        # Exact bounds of a disc of radius R with normal a: R * sqrt(1 - a_i^2) per axis.
+        disc = np.sqrt(np.clip(1.0 - a**2, 0.0, 1.0))
+        if kind == "torus":
+            ext = shape.major_radius * disc + shape.minor_radius
+        else:  # cylinder
+            ext = shape.radius * disc + shape.height / 2 * np.abs(a)
+    return np.array([c - ext, c + ext])
+
+
+def _load_mesh(shape: Any, base_dir: Path | None, cache: dict) -> tuple[np.ndarray, np.ndarray]:
+    from .mesh_io import read_mesh
+
+    path = shape.resolve(base_dir)
+    key = str(path)
+    if key not in cache:
+        mesh = read_mesh(path)
+        cache[key] = (mesh.vertices, mesh.faces)
+    return cache[key]
+
+
+def _tessellate(shape: Any, max_edge: float, base_dir: Path | None, cache: dict):
+    kind = shape.kind
+    if kind == "sphere":
+        return primitives.icosphere(shape.center, shape.radius, max_edge)
+    if kind == "torus":
+        return primitives.torus(
+            shape.center, shape.axis, shape.major_radius, shape.minor_radius, max_edge
+        )
+    if kind == "box":
+        return primitives.box(shape.center, shape.size, max_edge)
+    if kind == "cylinder":
+        return primitives.cylinder(shape.center, shape.axis, shape.radius, shape.height, max_edge)
+    if kind == "mesh":
+        return _load_mesh(shape, base_dir, cache)
+    raise ValueError(f"unknown shape kind {kind!r}")
+
+
+@dataclass
+class Scene:
+    """A session prepared for evaluation: the enabled tools and the objects at rest.
+
+    Attributes
+    ----------
+    tools : list of Tool
+        Enabled deformation steps in history order (drop insertions included).
+    tool_steps : list of int
+        ``session.steps`` index of each tool.
+    objects : list of SceneObject
+        Objects in creation order.
+    max_edge, min_edge : float
+        Resolved remeshing edge bounds (session values or the defaults of session-v1.md).
+    """
+
+    session: Session
+    tools: list[Tool]
+    tool_steps: list[int]
+    objects: list[SceneObject]
+    max_edge: float
+    min_edge: float
+    bounds: np.ndarray
+
+    @classmethod
+    def from_session(
+        cls,
+        session: Session,
+        *,
+        base_dir: Path | None = None,
+        max_edge: float | None = None,
+        upto: int | None = None,
+    ) -> Scene:
+        """Build the scene of ``session``.
+
+        Parameters
+        ----------
+        session
+            A validated session.
+        base_dir
+            Folder that relative mesh paths are resolved against (default: the session's).
+        max_edge
+            Override the tessellation resolution (default: ``session.remesh.max_edge`` or 2% of
+            the rest scene's bounding-box diagonal).
+        upto
+            Only the first ``upto`` steps (the model "after step upto - 1").
+        """
+        base_dir = base_dir if base_dir is not None else getattr(session, "base_dir", None)
+        steps = list(session.steps if upto is None else session.steps[:upto])
+        mesh_cache: dict = {}
+        shapes = []
+        for step in steps:
+            if not step.enabled:
+                continue
+            if isinstance(step, ObjectStep):
+                shapes.append(step.shape)
+            elif isinstance(step, SphereStep):
+                shapes.append(SphereShape(kind="sphere", center=step.center, radius=step.radius))
+        if shapes:
+            b = np.stack([_shape_bounds(s, base_dir, mesh_cache) for s in shapes])
+            bounds = np.array([b[:, 0].min(axis=0), b[:, 1].max(axis=0)])
+        else:
+            bounds = np.zeros((2, 3))
+        diag = float(np.linalg.norm(bounds[1] - bounds[0]))
+        if max_edge is None:
+            max_edge = session.remesh.max_edge
+        if max_edge is None:
+            max_edge = 0.02 * diag if diag > 0 else DEFAULT_MAX_EDGE
+        min_edge = session.remesh.min_edge
+        if min_edge is None or not min_edge < max_edge / 2:
+            min_edge = max_edge / 4
+
+        tools: list[Tool] = []
+        tool_steps: list[int] = []
+        objects: list[SceneObject] = []
+        for index, step in enumerate(steps):
+            if not step.enabled:
+                continue
+            shape = None
+            if isinstance(step, ObjectStep):
+                shape = step.shape
+            else:
+                tools.append(step.tool())
+                tool_steps.append(index)
+                if isinstance(step, SphereStep):
+                    shape = SphereShape(kind="sphere", center=step.center, radius=step.radius)
+            if shape is None:
+                continue
+            verts, faces = _tessellate(shape, max_edge, base_dir, mesh_cache)
+            oid = len(objects)
+            default_name = (
+                Path(shape.path).stem if isinstance(shape, MeshShape) else f"{shape.kind} {oid}"
+            )
+            objects.append(
+                SceneObject(
+                    id=oid,
+                    name=step.name or (f"drop {oid}" if isinstance(step, SphereStep)
+                                       else default_name),
+                    color=step.color or MARBLING_PALETTE[oid % len(MARBLING_PALETTE)],
+                    pattern=step.pattern,
+                    step_index=index,
+                    birth=len(tools),
+                    shape=shape,
+                    rest_vertices=np.asarray(verts, dtype=np.float64),
+                    faces=np.asarray(faces, dtype=np.int64),
+                )
+            )
+        return cls(
+            session=session,
+            tools=tools,
+            tool_steps=tool_steps,
+            objects=objects,
+            max_edge=float(max_edge),
+            min_edge=float(min_edge),
+            bounds=bounds,
+        )
+
+    def rest_mesh(self) -> SceneMesh:
+        """All objects concatenated, undeformed (``points == rest``)."""
+        if not self.objects:
+            empty3 = np.zeros((0, 3))
+            ei = np.zeros(0, dtype=np.int32)
+            return SceneMesh(empty3, empty3.copy(), np.zeros((0, 3), np.int64), ei, ei.copy(),
+                             np.zeros((0, 3), np.uint8), ei.copy())
+        counts = np.array([len(o.rest_vertices) for o in self.objects])
+        offsets = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        rest = np.concatenate([o.rest_vertices for o in self.objects])
+        faces = np.concatenate([o.faces + off for o, off in zip(self.objects, offsets,
+                                                                   strict=True)])
+        object_id = np.repeat(np.arange(len(self.objects), dtype=np.int32), counts)
+        face_object_id = np.repeat(
+            np.arange(len(self.objects), dtype=np.int32), [len(o.faces) for o in self.objects]
+        )
+        birth = np.repeat(np.array([o.birth for o in self.objects], dtype=np.int32), counts)
+        colors = np.concatenate(
+            [pattern_colors(o.pattern, o.color, o.rest_vertices) for o in self.objects]
+        )
+        return SceneMesh(rest.copy(), rest, faces, object_id, face_object_id, colors, birth)
+
+    def evaluate(self, backend: DeformBackend | None = None) -> SceneMesh:
+        """Deform every object by the tools after its creation, in one backend call."""
+        backend = backend or NumpyBackend()
+        mesh = self.rest_mesh()
+        start = time.perf_counter()
+        mesh.points = backend.deform(self.tools, mesh.rest, mesh.birth)
+        mesh.seconds = time.perf_counter() - start
+        return mesh
