@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import MISSING, dataclass, fields
+from dataclasses import MISSING, dataclass, fields, replace
 from typing import Any, ClassVar, Literal
 
 import numpy as np
@@ -200,6 +200,21 @@ class Tool:
         """Map deformed points back; ``inverse(forward(p)) == p``."""
         raise NotImplementedError
 
+    #: Attributes scaled by :meth:`at_strength` (the tool's "amount").
+    _strength_fields: ClassVar[tuple[str, ...]] = ()
+
+    def at_strength(self, t: float) -> Tool:
+        """The same tool grown to fraction ``t`` of its strength (``t = 0``: the identity).
+
+        Used to animate a history, each step growing from zero to full strength (Fig. 8).
+        """
+        t = float(t)
+        changes: dict[str, Any] = {}
+        for name in self._strength_fields:
+            value = getattr(self, name)
+            changes[name] = tuple(t * x for x in value) if isinstance(value, tuple) else t * value
+        return replace(self, **changes)
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-style parameters (keys as in tools.md), including ``type``."""
         inv = {v: k for k, v in self._json_names.items()}
@@ -237,6 +252,10 @@ class SphereInsertion(Tool):
         # (P - C)/d * cbrt(d^3 + r^3) avoids overflow of r^3/d^3 near the centre.
         scale = np.cbrt(d**3 + self.radius**3) / d
         return np.asarray(self.center) + q * scale[:, None]
+
+    def at_strength(self, t: float) -> Tool:
+        """The drop grown to ``t`` of its volume (``t = 0``: a vanishing drop)."""
+        return replace(self, radius=max(float(t), 1e-9) ** (1.0 / 3.0) * self.radius)
 
     def inside(self, points: ArrayF) -> np.ndarray:
         """True where a deformed point lies inside the inserted sphere (no preimage)."""
@@ -280,6 +299,7 @@ class Line(_Translational):
     decay: Decay = "exponential"
     type: ClassVar[str] = "line"
     _json_names: ClassVar[dict[str, str]] = {"lambda": "lam"}
+    _strength_fields: ClassVar[tuple[str, ...]] = ("alpha",)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "point", _vec3(self.point, "point"))
@@ -347,6 +367,7 @@ class Shell(Tool):
     decay: Decay = "exponential"
     type: ClassVar[str] = "shell"
     _json_names: ClassVar[dict[str, str]] = {"lambda": "lam"}
+    _strength_fields: ClassVar[tuple[str, ...]] = ("alpha",)
     _signed: ClassVar[bool] = False
 
     def __post_init__(self) -> None:
@@ -406,6 +427,7 @@ class Wave(_Translational):
     pattern: Literal["eggcrate", "rings"] = "eggcrate"
     axis: tuple[float, float, float] | None = None
     type: ClassVar[str] = "wave"
+    _strength_fields: ClassVar[tuple[str, ...]] = ("amplitude",)
 
     def __post_init__(self) -> None:
         if self.pattern not in ("eggcrate", "rings"):
@@ -467,6 +489,7 @@ class Weld(Tool):
     direction: tuple[float, float, float]
     twist: float
     type: ClassVar[str] = "weld"
+    _strength_fields: ClassVar[tuple[str, ...]] = ("twist",)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "point", _vec3(self.point, "point"))

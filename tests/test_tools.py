@@ -284,3 +284,18 @@ def test_tool_from_dict_round_trips_to_dict():
     for tool in TOOLS:
         again = tool_from_dict(tool.to_dict())
         assert again == tool
+
+
+@pytest.mark.parametrize("tool", TOOLS, ids=_ids(TOOLS))
+def test_at_strength_grows_from_identity_to_the_tool(tool):
+    p = RNG.uniform(-1.5, 1.5, size=(300, 3))
+    np.testing.assert_array_equal(tool.at_strength(1.0).forward(p), tool.forward(p))
+    zero = tool.at_strength(0.0).forward(p)
+    if isinstance(tool, SphereInsertion):  # a vanishing drop: radius 1e-3 of the original
+        np.testing.assert_allclose(zero, p, atol=1e-6)
+    else:
+        np.testing.assert_allclose(zero, p, atol=1e-15)
+    half = tool.at_strength(0.5).forward(p)
+    moved_half = np.linalg.norm(half - p, axis=1).max()
+    moved_full = np.linalg.norm(tool.forward(p) - p, axis=1).max()
+    assert 0 < moved_half < moved_full
