@@ -299,3 +299,8 @@ def test_at_strength_grows_from_identity_to_the_tool(tool):
     moved_half = np.linalg.norm(half - p, axis=1).max()
     moved_full = np.linalg.norm(tool.forward(p) - p, axis=1).max()
     assert 0 < moved_half < moved_full
+
+
+def test_huge_direction_components_normalise_without_overflow():
+    line = Line((0, 0, 0), (1e308, 1e308, 1e308), alpha=1.0, lam=0.5)
+    np.testing.assert_allclose(line.direction, np.full(3, 1 / math.sqrt(3)))
