@@ -83,11 +83,12 @@ def _vec3(value: Any, name: str) -> tuple[float, float, float]:
 def _unit(value: Any, name: str) -> tuple[float, float, float]:
     v = np.asarray(_vec3(value, name))
     scale = float(np.max(np.abs(v)))
-    # Scale first so that huge components do not overflow the norm to infinity.
-    norm = float(np.linalg.norm(v / scale)) * scale if scale > 0 else 0.0
+    if scale > 1e150:  # the norm would overflow to infinity: scale first
+        v = v / scale
+    norm = float(np.linalg.norm(v))
     if not norm > 1e-12:
         raise ToolError(name, f"must be a nonzero vector, got {list(value)!r}")
-    u = (v / scale) / (norm / scale)
+    u = v / norm
     return (float(u[0]), float(u[1]), float(u[2]))
 
 
