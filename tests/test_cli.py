@@ -238,3 +238,18 @@ def test_devices_lists_the_pocl_device(capsys):
     assert main(["devices"]) == 0
     out = capsys.readouterr().out
     assert "0:0" in out and "Portable Computing Language" in out
+
+
+def test_outputs_respect_the_umask(small_session, tmp_path):
+    import os
+
+    old = os.umask(0o022)
+    try:
+        png, vtp = tmp_path / "a.png", tmp_path / "a.vtp"
+        assert main(["render", str(small_session), "-o", str(png), "--size", "64x48"]) == 0
+        assert main(["export", str(small_session), "-o", str(vtp)]) == 0
+    finally:
+        os.umask(old)
+    for path in (png, vtp):
+        assert path.stat().st_mode & 0o777 == 0o644
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
