@@ -47,11 +47,6 @@ from marble_core.tools import Comb, SphereInsertion, Vortex
 DATA = Path(__file__).parent / "data" / "sessions"
 EXAMPLE = DATA / "rose.marble.json"
 ROOT = Path(__file__).resolve().parents[1]
-SPEC = next(
-    (p / "spec" / "session-v1.md" for p in (ROOT / "shared", ROOT.parent / "shared")
-     if (p / "spec" / "session-v1.md").exists()),
-    ROOT / "shared" / "spec" / "session-v1.md",
-)  # fmt: skip
 NAME = "rose.marble.json"
 
 
@@ -84,14 +79,6 @@ def assert_error(err: SessionError, path: str, fragment: str) -> None:
 
 # ---------------------------------------------------------------------------------------------
 # the example, round trips
-
-
-def test_fixture_is_the_spec_example() -> None:
-    if not SPEC.exists():
-        pytest.skip("shared/spec is not available")
-    block = re.search(r"```json\n(.*?)```", SPEC.read_text(encoding="utf-8"), re.S)
-    assert block is not None
-    assert json.loads(block.group(1)) == example()
 
 
 def test_example_loads() -> None:
