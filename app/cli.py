@@ -87,6 +87,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="small sizes (a smoke test)")
     _add_backend_options(p)
 
+    from .section_cmd import add_section_parser
+
+    add_section_parser(sub)
+
     sub.add_parser("devices", help="list OpenCL platforms and devices")
     return parser
 
@@ -253,6 +257,12 @@ def cmd_devices(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_section(args: argparse.Namespace) -> int:
+    from .section_cmd import cmd_section as run
+
+    return run(args)
+
+
 COMMANDS = {
     "render": cmd_render,
     "export": cmd_export,
@@ -260,6 +270,7 @@ COMMANDS = {
     "validate": cmd_validate,
     "bench": cmd_bench,
     "devices": cmd_devices,
+    "section": cmd_section,
 }
 
 
