@@ -7,14 +7,16 @@ checkpoints on the device and upload only records when the history changes.
 
 Kernel variants (chosen by device type, or forced with ``variant=``):
 
-- ``"vector"`` (CPU devices): SoA ``float8`` lanes, two lane groups (16 vertices) per
-  work-item, inlined polynomial exp/sincos/cbrt; PoCL neither vectorises scalar code nor
-  inlines its builtins.
+- ``"vector"`` (CPU devices): SoA ``float8`` lanes, four lane groups (32 vertices) per
+  work-item, inlined polynomial exp/sincos/cbrt and, on x86, the hardware sqrt/rsqrt/rcp
+  instructions; PoCL neither vectorises scalar code nor inlines its builtins.
 - ``"scalar"`` (GPUs and others): one vertex per work-item, OpenCL builtin math.
 
 Programs are built once per (device, variant) and cached for the process; the ``Kernel``
 object is kept. Global sizes are padded to a multiple of a fixed local size (PoCL re-JITs
-for every new global size otherwise).
+for every new global size otherwise). A birth buffer is passed only where some vertex is born
+after step 0 (``NULL`` otherwise: no birth traffic). Host copies go through mapped device
+buffers (PoCL's CPU device maps without copying).
 """
 
 from __future__ import annotations
@@ -46,14 +48,19 @@ Variant = Literal["auto", "vector", "scalar"]
 #: Work-group size of every launch (fixed so PoCL compiles the work-group function once).
 LOCAL_SIZE = 64
 #: Vertices per work-item of each variant.
-SPAN = {"vector": 16, "scalar": 1}
+SPAN = {"vector": 32, "scalar": 1}
 #: Preprocessor options of each variant.
 VARIANT_OPTIONS = {
-    "vector": ["-DLANES=8", "-DGROUPS=2"],
+    "vector": ["-DLANES=8", "-DGROUPS=4"],
     "scalar": ["-DLANES=1", "-DGROUPS=1", "-DUSE_BUILTIN_MATH"],
 }
 _BIRTH_PAD = np.iinfo(np.int32).max
 _LOG_LINES = 8
+#: Point sets above this size take their origin from a subsample (see :func:`_origin`).
+_ORIGIN_SAMPLE = 65536
+#: Buffers of at least this many floats are filled and read through a map (no extra host
+#: copy); smaller ones through ``enqueue_copy`` (a map/unmap pair costs more than the copy).
+_MAP_MIN = 65536
 
 
 def kernel_source() -> str:
@@ -127,6 +134,19 @@ def _centre(points: np.ndarray) -> np.ndarray:
     return np.array([0.5 * (points[:, i].min() + points[:, i].max()) for i in range(3)])
 
 
+def _origin(points: np.ndarray) -> np.ndarray:
+    """An origin inside the bounding box, for float32 coordinates relative to it.
+
+    The bounding-box centre of a strided subsample for large sets: any point of the box
+    keeps every ``|p - origin|`` below the box diagonal, which is all float32 precision
+    needs, and the scan of every point (~9 ms per million) is saved.
+    """
+    n = len(points)
+    if n <= _ORIGIN_SAMPLE:
+        return _centre(points)
+    return _centre(points[:: n // (_ORIGIN_SAMPLE // 2)])
+
+
 class _PointSet:
     """SoA float32 positions (``3 * stride``) and padded birth indices on the device."""
 
@@ -184,8 +204,6 @@ class OpenCLBackend:
         self.queue = self._state.queue
         self._kernel = self._state.kernel(variant)
         self._scratch: dict[str, tuple[int, Any]] = {}
-        self._zero_key: tuple[str, int, int] | None = None
-        self._zero_buf: cl.Buffer | None = None
         # first launch: PoCL compiles the work-group function on the first enqueue
         self.deform([Weld((0, 0, 0), (0, 0, 1), 0.0)], np.zeros((1, 3)))
         self.build_seconds: float = time.perf_counter() - t0
@@ -204,39 +222,57 @@ class OpenCLBackend:
             self._scratch[key] = have
         return have[1]
 
-    def _zero_birth(self, layout: _PointSet) -> cl.Buffer:
-        """Birth buffer of ``layout.n`` zeros (padding excluded), cached for the last size."""
-        key = ("zero_birth", layout.n, layout.stride)
-        if self._zero_key != key:
-            buf = cl.Buffer(self.context, cl.mem_flags.READ_ONLY, layout.stride * 4)
-            self._upload_birth(layout, np.zeros(layout.n, dtype=np.int32), buf)
-            self._zero_key, self._zero_buf = key, buf
-        assert self._zero_buf is not None
-        return self._zero_buf
-
     def _layout(self, n: int) -> _PointSet:
         return _PointSet(self, n)
+
+    def _map(self, buf: cl.Buffer, flags: int, shape: tuple[int, ...], dtype: Any) -> np.ndarray:
+        host, _ = cl.enqueue_map_buffer(self.queue, buf, flags, 0, shape, dtype, is_blocking=True)
+        return host
+
+    def _unmap(self, host: np.ndarray) -> None:
+        host.base.release(self.queue)
 
     def _upload_points(
         self, layout: _PointSet, points: np.ndarray, origin: np.ndarray, buf: cl.Buffer
     ) -> None:
-        host = np.empty((3, layout.stride), dtype=np.float32)
-        host[:, layout.n :] = 0.0
-        for i in range(3):
-            np.subtract(points[:, i], origin[i], out=host[i, : layout.n], casting="unsafe")
-        cl.enqueue_copy(self.queue, buf, host, is_blocking=True)
+        mapped = layout.stride >= _MAP_MIN
+        if mapped:
+            host = self._map(buf, cl.map_flags.WRITE_INVALIDATE_REGION, (3, layout.stride),
+                             np.float32)
+        else:
+            host = np.empty((3, layout.stride), dtype=np.float32)
+        try:
+            host[:, layout.n :] = 0.0
+            for i in range(3):
+                np.subtract(points[:, i], origin[i], out=host[i, : layout.n], casting="unsafe")
+        finally:
+            if mapped:
+                self._unmap(host)
+        if not mapped:
+            cl.enqueue_copy(self.queue, buf, host, is_blocking=True)
 
     def _upload_birth(self, layout: _PointSet, birth: np.ndarray, buf: cl.Buffer) -> None:
-        host = np.full(layout.stride, _BIRTH_PAD, dtype=np.int32)
-        host[: layout.n] = birth
-        cl.enqueue_copy(self.queue, buf, host, is_blocking=True)
+        host = self._map(buf, cl.map_flags.WRITE_INVALIDATE_REGION, (layout.stride,), np.int32)
+        try:
+            host[layout.n :] = _BIRTH_PAD
+            host[: layout.n] = birth
+        finally:
+            self._unmap(host)
 
     def _download(self, layout: _PointSet, buf: cl.Buffer, origin: np.ndarray) -> np.ndarray:
-        host = np.empty((3, layout.stride), dtype=np.float32)
-        cl.enqueue_copy(self.queue, host, buf, is_blocking=True)
-        out = np.empty((layout.n, 3), dtype=np.float64)
-        for i in range(3):
-            np.add(host[i, : layout.n], origin[i], out=out[:, i])
+        mapped = layout.stride >= _MAP_MIN
+        if mapped:
+            host = self._map(buf, cl.map_flags.READ, (3, layout.stride), np.float32)
+        else:
+            host = np.empty((3, layout.stride), dtype=np.float32)
+            cl.enqueue_copy(self.queue, host, buf, is_blocking=True)
+        try:
+            out = np.empty((layout.n, 3), dtype=np.float64)
+            for i in range(3):
+                np.add(host[i, : layout.n], origin[i], out=out[:, i])
+        finally:
+            if mapped:
+                self._unmap(host)
         return out
 
     def _upload_records(self, key: str, records: np.ndarray) -> cl.Buffer:
@@ -250,12 +286,13 @@ class OpenCLBackend:
         layout: _PointSet,
         pos_in: cl.Buffer,
         pos_out: cl.Buffer,
-        birth: cl.Buffer,
+        birth: cl.Buffer | None,
         records: cl.Buffer,
         k0: int,
         k1: int,
     ) -> cl.Event:
-        """Enqueue one launch applying records ``[k0, k1)``; ``pos_in`` may be ``pos_out``."""
+        """Enqueue one launch applying records ``[k0, k1)``; ``pos_in`` may be ``pos_out``;
+        ``birth`` ``None``: every vertex is born at step 0."""
         kernel = self._kernel
         kernel.set_args(
             pos_in, pos_out, birth, records,
@@ -280,13 +317,13 @@ class OpenCLBackend:
         if len(p) == 0:
             return p.copy()
         layout = self._layout(len(p))
-        if birth is None:  # all born at 0: one cached buffer per size, no upload
-            births = self._zero_birth(layout)
-        else:
+        births: cl.Buffer | None = None  # all born at 0: no birth buffer
+        if birth is not None:
             b = check_birth(birth, len(p), len(tools))
-            births = self._buffer("birth", layout.stride * 4)
-            self._upload_birth(layout, b, births)
-        origin = _centre(p)
+            if b.any():
+                births = self._buffer("birth", layout.stride * 4)
+                self._upload_birth(layout, b, births)
+        origin = _origin(p)
         pos = self._buffer("pos", layout.nbytes)
         self._upload_points(layout, p, origin, pos)
         records = self._upload_records("records", pack_tools(tools, origin=origin))
@@ -332,19 +369,22 @@ class OpenCLEvaluator(IncrementalEvaluator):
     ) -> None:
         self.backend = backend
         rest = check_points(rest_points)
-        self._origin = _centre(rest)
+        self._origin = _origin(rest)
         self._layout = backend._layout(len(rest))
         self._records = np.zeros((0, RECORD_SIZE), dtype=np.float32)
         self._record_buf = cl.Buffer(backend.context, cl.mem_flags.READ_ONLY, RECORD_SIZE * 4)
         self._record_cap = 1
         self._free: list[cl.Buffer] = []
-        self._birth_buf = cl.Buffer(
-            backend.context, cl.mem_flags.READ_ONLY, self._layout.stride * 4
-        )
         super().__init__(
             rest, birth, checkpoint_every=checkpoint_every, max_checkpoints=max_checkpoints
         )
-        backend._upload_birth(self._layout, self._birth, self._birth_buf)
+        # no birth buffer when every point is born at step 0 (the kernel skips birth reads)
+        self._birth_buf: cl.Buffer | None = None
+        if self._birth.any():
+            self._birth_buf = cl.Buffer(
+                backend.context, cl.mem_flags.READ_ONLY, self._layout.stride * 4
+            )
+            backend._upload_birth(self._layout, self._birth, self._birth_buf)
 
     def _new_buffer(self) -> cl.Buffer:
         if self._free:

@@ -4,21 +4,32 @@
  * and the variant options:
  *   LANES  8: SoA float8 lanes (CPU devices, PoCL does not auto-vectorise scalar code)
  *          1: one vertex per work-item (GPUs)
- *   GROUPS independent lane groups per work-item (2 on CPUs: instruction-level parallelism)
+ *   GROUPS independent lane groups per work-item (4 on CPUs: instruction-level parallelism,
+ *          and the per-record work of a work-item is shared by more vertices)
  *   USE_BUILTIN_MATH  use the OpenCL exp/sincos/cbrt builtins instead of the inlined
  *          polynomials (PoCL does not inline its builtins; GPUs have fast ones).
+ * On x86 CPUs with AVX (PoCL compiles for the host CPU, so __AVX__/__FMA__ are defined) the
+ * vector variant uses the hardware sqrt/rsqrt/rcp/min/max/round instructions through clang's
+ * target builtins (PoCL's own sqrt, fmin... are out-of-line calls).
  *
  * Positions are SoA float32 in one buffer: x at [0, stride), y at [stride, 2 stride),
  * z at [2 stride, 3 stride), relative to a host-chosen origin. Vertex i is deformed by the
- * enabled records k in [k0, k1) with birth[i] <= k (the per-lane mask keeps the others).
- * pos_in may equal pos_out (every work-item reads its own vertices before writing them).
+ * enabled records k in [k0, k1) with birth[i] <= k (the per-lane mask keeps the others);
+ * birth may be NULL: every vertex is born at 0. pos_in may equal pos_out (every work-item
+ * reads its own vertices before writing them).
+ *
+ * Every tool function reads only the records of opencl/records.py (section.cl reuses them on
+ * records with negated strengths) and takes a lane mask (all ones: every lane moves).
+ *
+ * Never build this file with -cl-fast-relaxed-math / -cl-unsafe-math-optimizations: the
+ * rounding tricks ((x + MAGIC) - MAGIC) must not be re-associated away.
  */
 
 #ifndef LANES
 #define LANES 8
 #endif
 #ifndef GROUPS
-#define GROUPS 2
+#define GROUPS 4
 #endif
 #define SPAN (LANES * GROUPS)
 
@@ -47,12 +58,17 @@ typedef int int_t;
 #error "LANES must be 8 or 1"
 #endif
 
+#if LANES == 8 && defined(__AVX__) && !defined(USE_BUILTIN_MATH)
+#define X86_AVX 1
+#endif
+
 #define SPLAT(c) ((real_t)(c))
 /* PoCL does not inline its builtins (select, min, sqrt... are calls): use the ternary
  * operator (component-wise on vectors, lowered to an IR select) and force inlining. */
 #define SEL(a, b, c) ((c) ? (b) : (a))
 #define INL inline __attribute__((always_inline))
 #define IMIN(a, b) ((a) < (b) ? (a) : (b))
+#define IMAX(a, b) ((a) > (b) ? (a) : (b))
 typedef __global const float *rec_t;
 
 /* ------------------------------------------------------------------------------------------
@@ -61,24 +77,46 @@ typedef __global const float *rec_t;
 /* 1.5 * 2^23: adding it rounds |x| < 2^22 to an integer held in the low mantissa bits. */
 #define RINT_MAGIC 12582912.0f
 #define RINT_MAGIC_BITS 0x4B400000
+/* RINT_MAGIC + 127: the low mantissa bits then hold n + 127, the float exponent of 2^n */
+#define EXP2_MAGIC 12583039.0f
 
 INL real_t m_abs(real_t x) { return AS_REAL(AS_INT(x) & 0x7fffffff); }
 
+#ifdef X86_AVX
+INL real_t m_min(real_t a, real_t b) { return __builtin_ia32_minps256(a, b); }
+INL real_t m_max(real_t a, real_t b) { return __builtin_ia32_maxps256(a, b); }
+/* round to nearest even / floor (imm 8 = nearest, 9 = toward -inf; no exceptions) */
+INL real_t m_rint(real_t x) { return __builtin_ia32_roundps256(x, 8); }
+INL real_t m_floor(real_t x) { return __builtin_ia32_roundps256(x, 9); }
+#else
+INL real_t m_min(real_t a, real_t b) { return SEL(b, a, a < b); }
+INL real_t m_max(real_t a, real_t b) { return SEL(b, a, a > b); }
+/* |x| < 2^22 */
+INL real_t m_rint(real_t x) { return (x + RINT_MAGIC) - RINT_MAGIC; }
 /* floor for |x| < 2^31 (truncate, then step down where truncation went up) */
 INL real_t m_floor(real_t x) {
     real_t t = TO_REAL(TO_INT(x));
     return SEL(t, t - 1.0f, t > x);
 }
+#endif
 
-/* distance from s to the nearest multiple of k (tools.md tri, floored modulo) */
+#if defined(X86_AVX) && defined(__FMA__)
+#define HAVE_FMA 1
+/* a * b + c with one rounding (PoCL's fma() is an out-of-line call) */
+INL real_t m_fma(real_t a, real_t b, real_t c) { return __builtin_ia32_vfmaddps256(a, b, c); }
+#endif
+
+/* distance from s to the nearest multiple of k (tools.md tri: k/2 - |mod(s, k) - k/2|) */
 INL real_t m_tri(real_t s, float k, float inv_k) {
-    real_t mod = s - k * m_floor(s * inv_k);
-    return 0.5f * k - m_abs(mod - 0.5f * k);
+    return m_abs(s - k * m_rint(s * inv_k));
 }
 
 #ifdef USE_BUILTIN_MATH
 
 INL real_t m_sqrt(real_t x) { return sqrt(x); }
+INL real_t m_rsqrt(real_t x) { return rsqrt(x); }
+INL real_t m_rcp(real_t x) { return 1.0f / x; }
+INL real_t m_exp2(real_t x) { return exp2(x); }
 INL real_t m_exp(real_t x) { return exp(x); }
 INL void m_sincos(real_t x, real_t *s, real_t *c) { *s = sincos(x, c); }
 INL real_t m_sin(real_t x) { return sin(x); }
@@ -86,112 +124,146 @@ INL real_t m_cbrt(real_t x) { return cbrt(x); }
 
 #else
 
-/* sqrt of x >= 0: bit-trick estimate of 1/sqrt(x) (error < 3.5%), three
- * Newton steps (quadratic: 1.7e-3, 4.5e-6, 3e-11), then sqrt = x * rsqrt (0 stays 0). */
-INL real_t m_sqrt(real_t x) {
+#ifdef X86_AVX
+/* vsqrtps: exact, and faster here than rsqrt + Newton (its unit runs beside the FMAs) */
+INL real_t m_sqrt(real_t x) { return __builtin_ia32_sqrtps256(x); }
+/* 1/sqrt(x), x > 0: 12-bit hardware estimate, one Newton step (relative error < 3e-7) */
+INL real_t m_rsqrt(real_t x) {
+    real_t y = __builtin_ia32_rsqrtps256(x);
+    return y * (1.5f - (0.5f * x * y) * y);
+}
+/* 1/x: 12-bit hardware estimate, one Newton step (relative error < 2e-7) */
+INL real_t m_rcp(real_t x) {
+    real_t y = __builtin_ia32_rcpps256(x);
+    return y * (2.0f - x * y);
+}
+#else
+/* 1/sqrt(x), x > 0: bit-trick estimate (error < 3.5%), three Newton steps */
+INL real_t m_rsqrt(real_t x) {
     real_t y = AS_REAL(0x5f3759df - (AS_INT(x) >> 1));
     real_t hx = 0.5f * x;
     y = y * (1.5f - hx * y * y);
     y = y * (1.5f - hx * y * y);
     y = y * (1.5f - hx * y * y);
-    return x * y;
+    return y;
+}
+/* sqrt of x >= 0 (0 stays 0) */
+INL real_t m_sqrt(real_t x) { return x * m_rsqrt(x); }
+INL real_t m_rcp(real_t x) { return 1.0f / x; }
+#endif
+
+/* 2^x: x = n + r, |r| <= 1/2, degree-5 minimax polynomial (relative error 2e-7 in float32),
+ * 2^n through the exponent bits. Clamped to [-126, 126]: 2^-126 is irrelevant here. */
+INL real_t m_exp2(real_t x) {
+    x = m_min(m_max(x, SPLAT(-126.0f)), SPLAT(126.0f));
+    real_t fn = x + EXP2_MAGIC;
+    real_t scale = AS_REAL(AS_INT(fn) << 23);
+    real_t r = x - (fn - EXP2_MAGIC);
+    real_t p = 1.3264920562505722e-3f;
+    p = p * r + 9.67151578515768e-3f;
+    p = p * r + 5.550733208656311e-2f;
+    p = p * r + 2.4022242426872253e-1f;
+    p = p * r + 6.931470036506653e-1f;
+    p = p * r + 1.0f;
+    return p * scale;
 }
 
-/* exp: x = n ln2 + r, |r| <= ln2/2, degree-6 polynomial (Cephes expf), scale by 2^n via the
- * exponent bits. Clamped to [-87.3, 88]: below that the result (< 1.2e-38) is irrelevant. */
-INL real_t m_exp(real_t x) {
-    x = SEL(x, SPLAT(-87.3f), x < -87.3f);
-    x = SEL(x, SPLAT(88.0f), x > 88.0f);
-    real_t fn = x * 1.44269504088896341f + RINT_MAGIC;
-    int_t n = AS_INT(fn) - RINT_MAGIC_BITS;
+INL real_t m_exp(real_t x) { return m_exp2(x * 1.44269504088896341f); }
+
+/* x = n pi + r, |r| <= pi/2 (sin and cos of x are those of r times (-1)^n); the sign bit is
+ * returned in *sign. Angles beyond 2e6 rad carry no float32 information (ulp >= 0.25); they
+ * are clamped. With FMA a two-part pi is exact enough; else a three-part pi (exact n * PI_A
+ * for |n| < 2^16). */
+INL real_t m_reduce_pi(real_t x, int_t *sign) {
+    x = m_min(m_max(x, SPLAT(-2.0e6f)), SPLAT(2.0e6f));
+    real_t fn = x * 0.318309886183790672f + RINT_MAGIC;
+    *sign = AS_INT(fn) << 31;
     fn -= RINT_MAGIC;
-    real_t r = (x - fn * 0.693359375f) - fn * -2.12194440e-4f;
-    real_t z = r * r;
-    real_t p = 1.9875691500e-4f;
-    p = p * r + 1.3981999507e-3f;
-    p = p * r + 8.3334519073e-3f;
-    p = p * r + 4.1665795894e-2f;
-    p = p * r + 1.6666665459e-1f;
-    p = p * r + 5.0000001201e-1f;
-    p = p * z + r + 1.0f;
-    return p * AS_REAL((n + 127) << 23);
+#ifdef HAVE_FMA
+    real_t r = m_fma(fn, SPLAT(-3.14159274101257324f), x);
+    return m_fma(fn, SPLAT(8.74227766e-8f), r);
+#else
+    return ((x - fn * 3.140625f) - fn * 9.67502593994140625e-4f)
+           - fn * 1.509957990978376432e-7f;
+#endif
 }
 
-/* sin and cos: x = n pi/2 + r with a three-part pi/2 (exact n * PIO2_1 for |n| < 2^16),
- * |r| <= pi/4, Cephes sinf/cosf polynomials, quadrant from n & 3. Angles beyond 2e6 rad
- * carry no float32 information (ulp >= 0.25); they are treated as 0. */
-INL void m_sincos_poly(real_t x, real_t *sp, real_t *cp, int_t *quadrant) {
-    x = SEL(x, SPLAT(0.0f), m_abs(x) > 2.0e6f);
-    real_t fn = x * 0.636619772367581343f + RINT_MAGIC;
-    *quadrant = (AS_INT(fn) - RINT_MAGIC_BITS) & 3;
-    fn -= RINT_MAGIC;
-    real_t r = ((x - fn * 1.5703125f) - fn * 4.837512969970703125e-4f)
-               - fn * 7.54978995489188216e-8f;
-    real_t z = r * r;
-    real_t s = -1.9515295891e-4f;
-    s = s * z + 8.3321608736e-3f;
-    s = s * z - 1.6666654611e-1f;
-    *sp = (s * z) * r + r;
-    real_t c = 2.443315711809948e-5f;
-    c = c * z - 1.388731625493765e-3f;
-    c = c * z + 4.166664568298827e-2f;
-    *cp = (c * z) * z - 0.5f * z + 1.0f;
+/* sin r for |r| <= pi/2: degree-9 minimax polynomial (relative error 6e-9) */
+INL real_t m_sin_poly(real_t r, real_t z) {
+    real_t s = 2.6057859940920025e-6f;
+    s = s * z - 1.9809605146292597e-4f;
+    s = s * z + 8.33306647837162e-3f;
+    s = s * z - 1.6666659712791443e-1f;
+    return (s * z) * r + r;
+}
+
+/* cos r for |r| <= pi/2: degree-8 minimax polynomial (absolute error 5e-8) */
+INL real_t m_cos_poly(real_t z) {
+    real_t c = 2.3194370442070067e-5f;
+    c = c * z - 1.3855926226824522e-3f;
+    c = c * z + 4.1663989424705505e-2f;
+    c = c * z - 4.999993145465851e-1f;
+    return c * z + 1.0f;
 }
 
 INL void m_sincos(real_t x, real_t *s, real_t *c) {
-    real_t sp, cp;
-    int_t q;
-    m_sincos_poly(x, &sp, &cp, &q);
-    int_t odd = (q & 1) != 0;
-    real_t ss = SEL(sp, cp, odd);
-    real_t cc = SEL(cp, sp, odd);
-    *s = SEL(ss, -ss, (q & 2) != 0);
-    *c = SEL(cc, -cc, ((q + 1) & 2) != 0);
+    int_t sign;
+    real_t r = m_reduce_pi(x, &sign);
+    real_t z = r * r;
+    *s = AS_REAL(AS_INT(m_sin_poly(r, z)) ^ sign);
+    *c = AS_REAL(AS_INT(m_cos_poly(z)) ^ sign);
 }
 
 INL real_t m_sin(real_t x) {
-    real_t sp, cp;
-    int_t q;
-    m_sincos_poly(x, &sp, &cp, &q);
-    real_t ss = SEL(sp, cp, (q & 1) != 0);
-    return SEL(ss, -ss, (q & 2) != 0);
+    int_t sign;
+    real_t r = m_reduce_pi(x, &sign);
+    return AS_REAL(AS_INT(m_sin_poly(r, r * r)) ^ sign);
 }
 
-/* cbrt of s > 0: exponent-bit estimate (error < 4%), then two Halley steps (cubic). */
+/* cbrt of s > 0: y ~ s^(-1/3) from the exponent bits (error < 4%), three division-free
+ * Newton steps (quadratic: 3e-3, 2e-5, 1e-9), then cbrt = s y^2. */
 INL real_t m_cbrt(real_t s) {
-    real_t y = AS_REAL(TO_INT(TO_REAL(AS_INT(s)) * 0.333333333f) + 709921077);
-    real_t y3 = y * y * y;
-    y = y * (y3 + 2.0f * s) / (2.0f * y3 + s);
-    y3 = y * y * y;
-    y = y * (y3 + 2.0f * s) / (2.0f * y3 + s);
-    return y;
+    real_t y = AS_REAL(0x54a2fa8c - TO_INT(TO_REAL(AS_INT(s)) * 0.333333333f));
+    real_t s3 = s * 0.333333333f;
+    y = y * (1.33333333f - s3 * ((y * y) * y));
+    y = y * (1.33333333f - s3 * ((y * y) * y));
+    y = y * (1.33333333f - s3 * ((y * y) * y));
+    return s * (y * y);
 }
 
 #endif
 
-/* D(x) of tools.md: exponential alpha exp(x log lambda) or hyperbolic alpha lambda / (x + lambda) */
-INL real_t decay(rec_t r, real_t x) {
-    if (r[R_DECAY] != 0.0f) return r[R_ALPHA_LAM] / (x + r[R_LAM]);
-    return r[R_ALPHA] * m_exp(x * r[R_LAM]);
+/* D(x) / alpha of tools.md: exponential lambda^x = 2^(x log2 lambda), or hyperbolic
+ * lambda / (x + lambda); decay_coef is the matching factor (alpha, or alpha lambda). */
+INL real_t decay_shape(rec_t r, real_t x) {
+    if (r[R_DECAY] != 0.0f) return m_rcp(x + r[R_LAM]);
+    return m_exp2(x * (r[R_LAM] * 1.44269504088896341f));
 }
 
+INL float decay_coef(rec_t r) { return r[R_DECAY] != 0.0f ? r[R_ALPHA_LAM] : r[R_ALPHA]; }
+
+INL real_t decay(rec_t r, real_t x) { return decay_coef(r) * decay_shape(r, x); }
+
 /* ------------------------------------------------------------------------------------------
- * the tools; each computes in q = P - A and writes back only where mask is set */
+ * the tools; each computes in q = P - A and moves only the lanes where mask is set */
 
 INL void t_sphere(rec_t r, real_t *px, real_t *py, real_t *pz, int_t mask) {
-    const float ax = r[R_AX], ay = r[R_AY], az = r[R_AZ], rad = r[R_RADIUS];
-    real_t qx = *px - ax, qy = *py - ay, qz = *pz - az;
-    real_t d = m_sqrt(qx * qx + qy * qy + qz * qz);
+    const float rad = r[R_RADIUS];
+    real_t qx = *px - r[R_AX], qy = *py - r[R_AY], qz = *pz - r[R_AZ];
+    real_t d2 = qx * qx + qy * qy + qz * qz;
     /* a point exactly at the centre is moved by a tiny jitter first (marble_core.tools) */
-    int_t at = d <= 1e-12f * rad;
+    int_t at = d2 <= (1e-24f * rad) * rad;
     qx = SEL(qx, SPLAT(1e-9f * rad), at);
     qy = SEL(qy, SPLAT(0.0f), at);
     qz = SEL(qz, SPLAT(0.0f), at);
-    d = SEL(d, SPLAT(1e-9f * rad), at);
-    real_t scale = m_cbrt(d * d * d + r[R_RADIUS3]) / d;
-    *px = SEL(*px, ax + qx * scale, mask);
-    *py = SEL(*py, ay + qy * scale, mask);
-    *pz = SEL(*pz, az + qz * scale, mask);
+    d2 = SEL(d2, SPLAT((1e-18f * rad) * rad), at);
+    /* cbrt(d^3 + r^3) / d - 1 = cbrt(1 + r^3 / d^3) - 1 */
+    real_t inv_d = m_rsqrt(d2);
+    real_t grow = m_cbrt(1.0f + r[R_RADIUS3] * ((inv_d * inv_d) * inv_d)) - 1.0f;
+    grow = SEL(SPLAT(0.0f), grow, mask);
+    *px += qx * grow;
+    *py += qy * grow;
+    *pz += qz * grow;
 }
 
 /* line (comb = 0) and comb (comb = 1, concentric or rake) */
@@ -210,24 +282,25 @@ INL void t_line(rec_t r, int comb, real_t *px, real_t *py, real_t *pz, int_t mas
         d = m_sqrt(ex * ex + ey * ey + ez * ez);
         if (comb) d = m_tri(d, r[R_SPACING], r[R_INV_SPACING]);
     }
-    real_t amount = decay(r, d);
-    *px = SEL(*px, *px + amount * mx, mask);
-    *py = SEL(*py, *py + amount * my, mask);
-    *pz = SEL(*pz, *pz + amount * mz, mask);
+    real_t amount = SEL(SPLAT(0.0f), decay_shape(r, d), mask);
+    const float c = decay_coef(r);
+    *px += amount * (c * mx);
+    *py += amount * (c * my);
+    *pz += amount * (c * mz);
 }
 
-/* P + R_m(theta) q - q, written as P + sin(theta) (m x q) - (1 - cos(theta)) perp(q) */
+/* P + R_m(theta) q - q, written as P + sin(theta) (m x q) - (1 - cos(theta)) e with
+ * e = q - t m (t = q.m); theta = 0 leaves P unchanged exactly */
 INL void rotate_about(float mx, float my, float mz, real_t qx, real_t qy, real_t qz,
-                         real_t t, real_t theta, real_t *px, real_t *py, real_t *pz,
-                         int_t mask) {
+                      real_t ex, real_t ey, real_t ez, real_t theta,
+                      real_t *px, real_t *py, real_t *pz) {
     real_t s, c;
     m_sincos(theta, &s, &c);
     real_t omc = 1.0f - c;
-    real_t ex = qx - t * mx, ey = qy - t * my, ez = qz - t * mz;
     real_t cx = my * qz - mz * qy, cy = mz * qx - mx * qz, cz = mx * qy - my * qx;
-    *px = SEL(*px, *px + (s * cx - omc * ex), mask);
-    *py = SEL(*py, *py + (s * cy - omc * ey), mask);
-    *pz = SEL(*pz, *pz + (s * cz - omc * ez), mask);
+    *px += s * cx - omc * ex;
+    *py += s * cy - omc * ey;
+    *pz += s * cz - omc * ez;
 }
 
 /* shell (signed_ = 0) and vortex (signed_ = 1), spherical or cylindrical */
@@ -235,20 +308,17 @@ INL void t_shell(rec_t r, int signed_, real_t *px, real_t *py, real_t *pz, int_t
     const float mx = r[R_MX], my = r[R_MY], mz = r[R_MZ];
     real_t qx = *px - r[R_AX], qy = *py - r[R_AY], qz = *pz - r[R_AZ];
     real_t t = qx * mx + qy * my + qz * mz;
-    real_t d2;
-    if (r[R_VARIANT] != 0.0f) {
-        real_t ex = qx - t * mx, ey = qy - t * my, ez = qz - t * mz;
-        d2 = ex * ex + ey * ey + ez * ez;
-    } else {
-        d2 = qx * qx + qy * qy + qz * qz;
-    }
-    real_t d = m_sqrt(d2);
-    real_t x = d - r[R_RADIUS];
+    real_t ex = qx - t * mx, ey = qy - t * my, ez = qz - t * mz;
+    real_t d2 = r[R_VARIANT] != 0.0f ? ex * ex + ey * ey + ez * ez
+                                     : qx * qx + qy * qy + qz * qz;
+    /* d = 0 (the point on A or on the axis): q or e is 0, any finite theta leaves it */
+    d2 = m_max(d2, SPLAT(1e-30f));
+    real_t inv_d = m_rsqrt(d2);
+    real_t x = d2 * inv_d - r[R_RADIUS];
     if (!signed_) x = m_abs(x);
-    int_t zero = d == 0.0f;
-    real_t theta = decay(r, x) / SEL(d, SPLAT(1.0f), zero);
-    theta = SEL(theta, SPLAT(0.0f), zero);
-    rotate_about(mx, my, mz, qx, qy, qz, t, theta, px, py, pz, mask);
+    real_t theta = decay_shape(r, x) * (inv_d * decay_coef(r));
+    theta = SEL(SPLAT(0.0f), theta, mask);
+    rotate_about(mx, my, mz, qx, qy, qz, ex, ey, ez, theta, px, py, pz);
 }
 
 INL void t_wave(rec_t r, real_t *px, real_t *py, real_t *pz, int_t mask) {
@@ -262,16 +332,19 @@ INL void t_wave(rec_t r, real_t *px, real_t *py, real_t *pz, int_t mask) {
         g = r[R_AMP0] * m_sin(r[R_FREQ0] * x + r[R_PHASE0])
             + r[R_AMP1] * m_sin(r[R_FREQ1] * y + r[R_PHASE1]);
     }
-    *px = SEL(*px, *px + g * r[R_MX], mask);
-    *py = SEL(*py, *py + g * r[R_MY], mask);
-    *pz = SEL(*pz, *pz + g * r[R_MZ], mask);
+    g = SEL(SPLAT(0.0f), g, mask);
+    *px += g * r[R_MX];
+    *py += g * r[R_MY];
+    *pz += g * r[R_MZ];
 }
 
 INL void t_weld(rec_t r, real_t *px, real_t *py, real_t *pz, int_t mask) {
     const float mx = r[R_MX], my = r[R_MY], mz = r[R_MZ];
     real_t qx = *px - r[R_AX], qy = *py - r[R_AY], qz = *pz - r[R_AZ];
     real_t t = qx * mx + qy * my + qz * mz;
-    rotate_about(mx, my, mz, qx, qy, qz, t, r[R_TWIST] * m_abs(t), px, py, pz, mask);
+    real_t ex = qx - t * mx, ey = qy - t * my, ez = qz - t * mz;
+    real_t theta = SEL(SPLAT(0.0f), r[R_TWIST] * m_abs(t), mask);
+    rotate_about(mx, my, mz, qx, qy, qz, ex, ey, ez, theta, px, py, pz);
 }
 
 /* ------------------------------------------------------------------------------------------ */
@@ -286,27 +359,37 @@ __kernel void deform_history(__global const float *pos_in, __global float *pos_o
     if (base >= n) return;
     real_t x[GROUPS], y[GROUPS], z[GROUPS];
     int_t b[GROUPS];
-    int bmin = 0x7fffffff;
+    int bmin = 0, bmax = 0;
     for (int g = 0; g < GROUPS; ++g) {
         const int i = base + g * LANES;
         x[g] = LOADF(pos_in, i);
         y[g] = LOADF(pos_in + stride, i);
         z[g] = LOADF(pos_in + 2 * stride, i);
-        b[g] = LOADI(birth, i);
-#if LANES == 8
-        int4 m4 = SEL(b[g].lo, b[g].hi, b[g].hi < b[g].lo);
-        int2 m2 = SEL(m4.lo, m4.hi, m4.hi < m4.lo);
-        bmin = IMIN(bmin, IMIN(m2.x, m2.y));
-#else
-        bmin = IMIN(bmin, b[g]);
-#endif
     }
-    for (int k = k0 > bmin ? k0 : bmin; k < k1; ++k) {
+    if (birth) {
+        bmin = 0x7fffffff;
+        for (int g = 0; g < GROUPS; ++g) {
+            b[g] = LOADI(birth, base + g * LANES);
+#if LANES == 8
+            int4 lo4 = SEL(b[g].lo, b[g].hi, b[g].hi < b[g].lo);
+            int2 lo2 = SEL(lo4.lo, lo4.hi, lo4.hi < lo4.lo);
+            bmin = IMIN(bmin, IMIN(lo2.x, lo2.y));
+            int4 hi4 = SEL(b[g].lo, b[g].hi, b[g].hi > b[g].lo);
+            int2 hi2 = SEL(hi4.lo, hi4.hi, hi4.hi > hi4.lo);
+            bmax = IMAX(bmax, IMAX(hi2.x, hi2.y));
+#else
+            bmin = IMIN(bmin, b[g]);
+            bmax = IMAX(bmax, b[g]);
+#endif
+        }
+    }
+    for (int k = IMAX(k0, bmin); k < k1; ++k) {
         rec_t r = records + k * REC_SIZE;
         if (r[R_ENABLED] == 0.0f) continue;
         const int type = (int)r[R_TYPE];
         int_t mask[GROUPS];
-        for (int g = 0; g < GROUPS; ++g) mask[g] = b[g] <= k;
+        /* every lane born (the usual case): constant mask, the selects are no-ops */
+        for (int g = 0; g < GROUPS; ++g) mask[g] = k >= bmax ? (int_t)(-1) : b[g] <= k;
         switch (type) {
         case T_SPHERE: EACH_GROUP(t_sphere(r, &x[g], &y[g], &z[g], mask[g])) break;
         case T_LINE: EACH_GROUP(t_line(r, 0, &x[g], &y[g], &z[g], mask[g])) break;
