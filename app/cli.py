@@ -85,11 +85,20 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="measure deformation throughput")
     p.add_argument("--json", action="store_true", help="print the JSON document only")
     p.add_argument("--quick", action="store_true", help="small sizes (a smoke test)")
+    p.add_argument("--gui", action="store_true",
+                   help="interactive drag frame times in an off-screen window")
     _add_backend_options(p)
 
+    p = sub.add_parser("gui", help="open the desktop application (default: the rose demo)")
+    p.add_argument("session", type=Path, nargs="?")
+
+    from .animate_cmd import add_animate_parser
     from .section_cmd import add_section_parser
+    from .vary_cmd import add_vary_parser
 
     add_section_parser(sub)
+    add_animate_parser(sub)
+    add_vary_parser(sub)
 
     sub.add_parser("devices", help="list OpenCL platforms and devices")
     return parser
@@ -228,6 +237,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     from .bench import run_bench
 
+    if args.gui:
+        from app.gui.gui_bench import run_gui_bench
+
+        run_gui_bench()
+        return EXIT_OK
     backend = _backend(args)
     backends = [NumpyBackend(), backend] if backend.name != "numpy" else [backend]
     if args.quick:
@@ -257,6 +271,24 @@ def cmd_devices(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_animate(args: argparse.Namespace) -> int:
+    from .animate_cmd import cmd_animate as run
+
+    return run(args)
+
+
+def cmd_vary(args: argparse.Namespace) -> int:
+    from .vary_cmd import cmd_vary as run
+
+    return run(args)
+
+
+def cmd_gui(args: argparse.Namespace) -> int:
+    from app.gui import run_gui
+
+    return run_gui(args.session, demo=args.session is None)
+
+
 def cmd_section(args: argparse.Namespace) -> int:
     from .section_cmd import cmd_section as run
 
@@ -271,6 +303,9 @@ COMMANDS = {
     "bench": cmd_bench,
     "devices": cmd_devices,
     "section": cmd_section,
+    "gui": cmd_gui,
+    "animate": cmd_animate,
+    "vary": cmd_vary,
 }
 
 
@@ -288,8 +323,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = parser.parse_args(argv)
         if args.command is None:
-            parser.print_help(sys.stderr)
-            return EXIT_INVALID
+            from app.gui import run_gui
+
+            return run_gui(None, demo=True)
         return COMMANDS[args.command](args)
     except CliError as exc:
         print(f"marble: {exc}", file=sys.stderr)

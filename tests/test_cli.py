@@ -48,9 +48,12 @@ def test_version(capsys):
     assert capsys.readouterr().out.startswith("marble ")
 
 
-def test_no_command_prints_usage_and_exits_2(capsys):
-    assert main([]) == 2
-    assert "usage" in capsys.readouterr().err
+def test_no_command_without_a_display_explains_what_to_do(capsys, monkeypatch):
+    for name in ("DISPLAY", "WAYLAND_DISPLAY", "QT_QPA_PLATFORM"):
+        monkeypatch.delenv(name, raising=False)
+    assert main([]) == 1
+    err = capsys.readouterr().err.strip()
+    assert "no display" in err and "xvfb-run" in err and "\n" not in err
 
 
 @pytest.mark.parametrize("argv", [["frobnicate"], ["render"], ["render", "x.json"],

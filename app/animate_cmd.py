@@ -1,0 +1,589 @@
+"""``marble animate``: a session's history as a film (MP4 or GIF), each step growing in turn.
+
+The frames are planned and evaluated by :mod:`marble_core.animation` (the incremental evaluator
+re-evaluates only the growing step of each frame) and rendered with one off-screen VTK plotter
+(:class:`OffscreenRenderer`) whose points and normals are updated in place. The camera frames
+the union of all frames' bounds, so it never jumps; an optional turntable orbit of the final
+model follows. MP4 is encoded with imageio-ffmpeg (libx264, yuv420p), GIF with imageio's pillow
+plugin. The film is written to a temporary file beside the target and renamed over it, so a
+failure never leaves a partial file.
+
+Objects are rendered at their fixed tessellation (``--max-edge``, default the session's
+``remesh.max_edge``); there is no per-frame adaptive remeshing.
+
+This module also holds pieces shared with ``marble vary``: :class:`OffscreenRenderer`,
+:class:`ProgressBar` and :func:`run_subcommand` (run one subcommand outside ``app.cli``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import math
+import os
+import secrets
+import sys
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from .cli import EXIT_FAILURE, EXIT_INVALID, EXIT_OK, CliError, _add_backend_options, _size
+
+__all__ = [
+    "ANIMATION_SUFFIXES",
+    "OffscreenRenderer",
+    "ProgressBar",
+    "add_animate_parser",
+    "atomic_output",
+    "cmd_animate",
+    "main",
+    "run_subcommand",
+    "write_frames",
+]
+
+ANIMATION_SUFFIXES = (".mp4", ".gif")
+#: Most frames per second accepted by ``--fps``.
+MAX_FPS = 240
+
+
+# ---------------------------------------------------------------------------------------------
+# rendering
+
+
+class OffscreenRenderer:
+    """One off-screen VTK plotter, reused for many images of a changing mesh.
+
+    Looks like :func:`marble_core.render.render_png` (same lights, material and background);
+    per-vertex colours may carry an alpha channel (a fading-in object). Depth peeling is off:
+    on Mesa's EGL it draws no translucent surface at all.
+
+    Parameters
+    ----------
+    size : (int, int)
+        Image width and height in pixels.
+    background : bool
+        Draw the gradient background (else black).
+
+    Examples
+    --------
+    >>> with OffscreenRenderer((64, 48)) as r:  # doctest: +SKIP
+    ...     r.set_mesh(points, faces, rgba)
+    ...     r.set_camera(camera)
+    ...     image = r.snapshot()
+    """
+
+    def __init__(self, size: tuple[int, int], *, background: bool = True) -> None:
+        from marble_core.render import BACKGROUND_BOTTOM, BACKGROUND_TOP, RenderError
+
+        if not os.environ.get("DISPLAY"):  # as render_png: EGL, no X server
+            os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+        import pyvista as pv
+
+        self.size = (int(size[0]), int(size[1]))
+        self._pv = pv
+        self._error = RenderError
+        self._poly: Any = None
+        self._actor: Any = None
+        self._faces = np.zeros((0, 3), np.int64)
+        try:
+            self._plotter = pv.Plotter(off_screen=True, window_size=list(self.size),
+                                       lighting="light_kit")
+            if background:
+                self._plotter.set_background(BACKGROUND_BOTTOM, top=BACKGROUND_TOP)
+        except Exception as exc:  # VTK/OpenGL failures surface as assorted exception types
+            raise RenderError(f"cannot start off-screen rendering: {exc}") from exc
+
+    def __enter__(self) -> OffscreenRenderer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Release the plotter (idempotent)."""
+        plotter, self._plotter = getattr(self, "_plotter", None), None
+        if plotter is not None:
+            with contextlib.suppress(Exception):
+                plotter.close()
+
+    def set_mesh(self, points: np.ndarray, faces: np.ndarray, colors: np.ndarray) -> None:
+        """Replace the mesh: ``(N, 3)`` points, ``(F, 3)`` faces, ``(N, 3|4)`` uint8 colours."""
+        from marble_core.meshutil import vertex_normals
+
+        pv = self._pv
+        points = np.asarray(points, dtype=np.float64)
+        faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+        if len(faces) and (faces.min() < 0 or faces.max() >= len(points)):
+            raise self._error("internal error: face index out of range")
+        self._faces = faces
+        if len(faces) == 0:
+            if self._actor is not None:
+                self._actor.visibility = False
+            return
+        cells = np.hstack([np.full((len(faces), 1), 3, dtype=np.int64), faces]).ravel()
+        poly = pv.PolyData(points.copy(), cells)
+        poly.point_data["color"] = self._rgba(colors, len(points))
+        poly.point_data["Normals"] = vertex_normals(points, faces)
+        poly.point_data.active_normals_name = "Normals"
+        if self._poly is None:
+            self._poly = poly
+            self._actor = self._plotter.add_mesh(
+                poly, scalars="color", rgb=True, smooth_shading=False,
+                specular=0.25, specular_power=20.0, diffuse=0.85, ambient=0.12,
+            )
+            self._actor.prop.interpolation = "phong"
+        else:
+            self._poly.copy_from(poly)
+            self._poly.point_data.active_normals_name = "Normals"
+        self._actor.visibility = True
+        self._cull_if_translucent()
+
+    def set_points(self, points: np.ndarray) -> None:
+        """Move the current mesh's vertices (same count and faces); normals are recomputed."""
+        from marble_core.meshutil import vertex_normals
+
+        if self._poly is None or len(self._faces) == 0:
+            return
+        points = np.asarray(points, dtype=np.float64)
+        if points.shape != (self._poly.n_points, 3):
+            raise ValueError(f"expected {self._poly.n_points} points, got {points.shape}")
+        self._poly.points = points.copy()
+        self._poly.point_data["Normals"] = vertex_normals(points, self._faces)
+        self._poly.point_data.active_normals_name = "Normals"
+
+    def set_colors(self, colors: np.ndarray) -> None:
+        """Recolour the current mesh's vertices (``(N, 3|4)`` uint8)."""
+        if self._poly is None or len(self._faces) == 0:
+            return
+        self._poly.point_data["color"] = self._rgba(colors, self._poly.n_points)
+        self._cull_if_translucent()
+
+    def _cull_if_translucent(self) -> None:
+        # Without depth peeling, a translucent closed surface would show its inside blended in
+        # random order; hiding back faces while anything is translucent avoids that.
+        alpha = self._poly.point_data["color"][:, 3]
+        self._actor.prop.backface_culling = bool(np.any(alpha < 255))
+
+    @staticmethod
+    def _rgba(colors: np.ndarray, n: int) -> np.ndarray:
+        c = np.asarray(colors, dtype=np.uint8)
+        if c.shape == (n, 3):
+            c = np.concatenate([c, np.full((n, 1), 255, np.uint8)], axis=1)
+        if c.shape != (n, 4):
+            raise ValueError(f"colors must have shape ({n}, 3) or ({n}, 4), got {c.shape}")
+        return np.ascontiguousarray(c)
+
+    def set_camera(self, camera: Mapping[str, Any]) -> None:
+        """Place the camera (``position``, ``focal_point``, ``up``, ``view_angle``, ...)."""
+        cam = self._plotter.camera
+        cam.position = tuple(camera["position"])
+        cam.focal_point = tuple(camera["focal_point"])
+        cam.up = tuple(camera["up"])
+        cam.view_angle = float(camera.get("view_angle", 30.0))
+        parallel = bool(camera.get("parallel", False))
+        cam.parallel_projection = parallel
+        if parallel:
+            cam.parallel_scale = float(camera["parallel_scale"])
+
+    def snapshot(self) -> np.ndarray:
+        """Render and return the image, uint8 ``(height, width, 3)``.
+
+        Raises
+        ------
+        RenderError
+            VTK or OpenGL failed.
+        """
+        try:
+            self._plotter.renderer.ResetCameraClippingRange()
+            self._plotter.render()
+            image = self._plotter.screenshot(None, return_img=True)
+        except Exception as exc:
+            raise self._error(f"rendering failed: {exc}") from exc
+        image = np.asarray(image)[..., :3]
+        return np.ascontiguousarray(image, dtype=np.uint8)
+
+
+# ---------------------------------------------------------------------------------------------
+# progress and atomic output
+
+
+class ProgressBar:
+    """A one-line progress bar, ``[#####.....]  50% frame 30/60``, redrawn with ``\\r``.
+
+    Drawn only when ``stream`` is a terminal (or ``enabled=True``), so piped or captured output
+    stays clean.
+
+    Parameters
+    ----------
+    total : int
+        Number of items.
+    stream : file, optional
+        Default ``sys.stderr``.
+    enabled : bool, optional
+        Force on or off (default: ``stream.isatty()``).
+    width : int
+        Characters inside the brackets.
+    unit : str
+        Word before the counter.
+    """
+
+    def __init__(
+        self,
+        total: int,
+        stream: IO[str] | None = None,
+        *,
+        enabled: bool | None = None,
+        width: int = 30,
+        unit: str = "frame",
+    ) -> None:
+        self.total = max(int(total), 0)
+        self.stream = stream if stream is not None else sys.stderr
+        if enabled is None:
+            isatty = getattr(self.stream, "isatty", None)
+            enabled = bool(isatty and isatty())
+        self.enabled = enabled
+        self.width = width
+        self.unit = unit
+        self._shown = False
+
+    @staticmethod
+    def format(done: int, total: int, width: int = 30, unit: str = "frame") -> str:
+        """The bar's text for ``done`` of ``total`` items."""
+        frac = done / total if total else 1.0
+        filled = min(width, int(frac * width))
+        return f"[{'#' * filled}{'.' * (width - filled)}] {frac * 100:3.0f}% {unit} {done}/{total}"
+
+    def update(self, done: int) -> None:
+        """Show that ``done`` items are finished."""
+        if self.enabled:
+            self.stream.write("\r" + self.format(done, self.total, self.width, self.unit))
+            self.stream.flush()
+            self._shown = True
+
+    def close(self) -> None:
+        """End the line (if anything was drawn)."""
+        if self.enabled and self._shown:
+            self.stream.write("\n")
+            self.stream.flush()
+            self._shown = False
+
+
+@contextlib.contextmanager
+def atomic_output(path: Path):
+    """Yield a temporary path beside ``path`` (same suffix); rename it over ``path`` on success.
+
+    On any exception the temporary file is removed and ``path`` is left as it was.
+    """
+    from marble_core.fileutil import fsync_dir
+
+    path = Path(path)
+    tmp = path.parent / f".{path.stem}.{os.getpid()}-{secrets.token_hex(4)}.tmp{path.suffix}"
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    fsync_dir(path.parent)
+
+
+# ---------------------------------------------------------------------------------------------
+# the film
+
+
+def _frame_sink(path: Path, suffix: str, fps: float):
+    """An object with ``append(image)`` and ``close()`` writing MP4 or GIF frames to ``path``."""
+    import imageio.v2 as imageio_v2
+    import imageio.v3 as iio
+
+    if suffix == ".mp4":
+        writer = imageio_v2.get_writer(
+            str(path), format="FFMPEG", mode="I", fps=fps, codec="libx264",
+            pixelformat="yuv420p", quality=8, macro_block_size=2, ffmpeg_log_level="error",
+            output_params=["-movflags", "+faststart"],
+        )
+
+        class _Mp4:
+            def append(self, image: np.ndarray) -> None:
+                writer.append_data(image)
+
+            def close(self) -> None:
+                writer.close()
+
+        return _Mp4()
+
+    duration = 1000.0 / fps
+    file = iio.imopen(str(path), "w", extension=".gif", plugin="pillow")
+
+    class _Gif:
+        def append(self, image: np.ndarray) -> None:
+            file.write(image, is_batch=False, duration=duration, loop=0)
+
+        def close(self) -> None:
+            file.close()
+
+    return _Gif()
+
+
+def write_frames(
+    frames: Any,
+    path: Path,
+    *,
+    fps: float,
+    size: tuple[int, int],
+    progress: ProgressBar | None = None,
+) -> int:
+    """Encode ``frames`` (an iterable of uint8 ``(H, W, 3)`` images of ``size`` = (W, H)) to
+    ``path`` atomically, at ``fps`` frames per second; ``progress`` is advanced per frame.
+
+    The format is chosen by the suffix (``.mp4`` or ``.gif``). Note that a GIF stores a run
+    of identical consecutive frames as one longer frame (pillow merges them).
+
+    Returns
+    -------
+    int
+        Number of frames written.
+    """
+    suffix = Path(path).suffix.lower()
+    if suffix not in ANIMATION_SUFFIXES:
+        raise ValueError(f"unsupported animation format {suffix!r}")
+    count = 0
+    with atomic_output(Path(path)) as tmp:
+        sink = _frame_sink(tmp, suffix, fps)
+        try:
+            for image in frames:
+                if image.shape != (size[1], size[0], 3):
+                    raise ValueError(f"frame {count} has shape {image.shape}, expected "
+                                     f"{(size[1], size[0], 3)}")
+                sink.append(image)
+                count += 1
+                if progress is not None:
+                    progress.update(count)
+        finally:
+            try:
+                sink.close()
+            finally:
+                close = getattr(frames, "close", None)
+                if close is not None:  # a generator: release its renderer now
+                    close()
+                if progress is not None:
+                    progress.close()
+    return count
+
+
+def render_animation(
+    scene: Any,
+    plan: Any,
+    backend: Any,
+    size: tuple[int, int],
+    *,
+    view: Any = None,
+) -> Any:
+    """Yield the rendered frames of ``plan`` (uint8 images), framing the union of all frames.
+
+    Evaluates the history three times (cheap: one tool per frame): for the bounds, for the
+    radius of the sphere about their centre that holds every frame, and to render.
+    """
+    from marble_core.animation import (
+        evaluate_frames,
+        frame_bounds,
+        frame_radius,
+        framing_camera,
+        orbit_camera,
+    )
+
+    mesh = scene.rest_mesh()
+    bounds = frame_bounds(evaluate_frames(scene, plan, backend, mesh=mesh))
+    radius = frame_radius(evaluate_frames(scene, plan, backend, mesh=mesh), bounds.mean(axis=0))
+    camera = framing_camera(bounds, view, aspect=size[0] / size[1], radius=radius)
+    offsets = np.cumsum([0] + [len(o.rest_vertices) for o in scene.objects])
+    base_rgba = np.concatenate([mesh.colors, np.full((len(mesh.colors), 1), 255, np.uint8)],
+                               axis=1)
+    with OffscreenRenderer(size) as renderer:
+        renderer.set_camera(camera)
+        alpha_dirty = False
+        for state in evaluate_frames(scene, plan, backend, mesh=mesh):
+            n = state.n_points
+            rgba = base_rgba[:n]
+            if state.appearing is not None:
+                rgba = rgba.copy()
+                lo, hi = offsets[state.appearing], offsets[state.appearing + 1]
+                rgba[lo:hi, 3] = max(1, round(255 * state.opacity))
+            if state.topology_changed:
+                renderer.set_mesh(state.points, mesh.faces[: state.n_faces], rgba)
+            else:
+                renderer.set_points(state.points)
+                if state.appearing is not None or alpha_dirty:
+                    renderer.set_colors(rgba)
+            alpha_dirty = state.appearing is not None
+            if state.frame.segment is None:
+                renderer.set_camera(orbit_camera(camera, state.frame.azimuth))
+            yield renderer.snapshot()
+
+
+# ---------------------------------------------------------------------------------------------
+# command line
+
+
+def _fps(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not (math.isfinite(value) and 0 < value <= MAX_FPS):
+        raise argparse.ArgumentTypeError(f"must be in (0, {MAX_FPS}], got {text!r}")
+    return value
+
+
+def _seconds(*, allow_zero: bool) -> Callable[[str], float]:
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+        if not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
+            bound = ">= 0" if allow_zero else "> 0"
+            raise argparse.ArgumentTypeError(f"must be a number {bound}, got {text!r}")
+        return value
+
+    return parse
+
+
+def _max_edge(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text!r}")
+    return value
+
+
+def add_animate_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the ``animate`` subcommand to ``subparsers`` (of ``marble``'s parser)."""
+    from marble_core.animation import EASINGS
+
+    p = subparsers.add_parser(
+        "animate", help="render the history growing, step by step, to an MP4 or GIF",
+        description="Render the session's history as a film: each enabled step grows from "
+                    "zero to its full strength, objects appear at their creation step, "
+                    "optionally followed by a turntable orbit of the final model.",
+    )
+    p.add_argument("session", type=Path)
+    p.add_argument("-o", "--output", type=Path, required=True, help="output .mp4 or .gif")
+    p.add_argument("--size", type=_size, default=(640, 480),
+                   help="WxH (default 640x480; MP4 needs even sizes)")
+    p.add_argument("--fps", type=_fps, default=24.0, help="frames per second (default 24)")
+    p.add_argument("--seconds-per-step", type=_seconds(allow_zero=False), default=1.0,
+                   metavar="S", help="duration of each step (default 1)")
+    p.add_argument("--turntable", type=_seconds(allow_zero=True), default=0.0,
+                   metavar="SECONDS", help="then orbit the final model for SECONDS (default 0)")
+    p.add_argument("--easing", choices=tuple(EASINGS), default="smoothstep",
+                   help="how each step's strength grows (default smoothstep)")
+    p.add_argument("--max-edge", type=_max_edge, default=None, metavar="L",
+                   help="tessellation edge length (default the session's remesh.max_edge)")
+    _add_backend_options(p)
+    p.set_defaults(handler=cmd_animate)
+    return p
+
+
+def cmd_animate(args: argparse.Namespace) -> int:
+    """Run ``marble animate`` (see :func:`add_animate_parser`)."""
+    from marble_core.animation import plan_animation
+    from marble_core.scene import Scene
+    from marble_core.session import load_session
+
+    from .cli import _backend
+
+    out: Path = args.output
+    suffix = out.suffix.lower()
+    if suffix not in ANIMATION_SUFFIXES:
+        raise CliError(f"{out}: unsupported format {out.suffix!r}; use .mp4 or .gif")
+    width, height = args.size
+    if suffix == ".mp4" and (width % 2 or height % 2):
+        raise CliError(f"--size: MP4 (H.264, yuv420p) needs an even width and height, "
+                       f"got {width}x{height}")
+    folder = out.parent if str(out.parent) else Path(".")
+    if not folder.is_dir():
+        raise CliError(f"{out}: folder {str(folder)!r} does not exist", EXIT_FAILURE)
+
+    session = load_session(args.session)
+    try:
+        scene = Scene.from_session(session, max_edge=args.max_edge)
+    except ValueError as exc:  # e.g. a max_edge that would need too many faces
+        raise CliError(f"{args.session.name}: {exc}") from None
+    if not scene.objects:
+        raise CliError(f"{args.session.name}: the session has no objects to animate")
+    try:
+        plan = plan_animation(scene, fps=args.fps, seconds_per_step=args.seconds_per_step,
+                              turntable_seconds=args.turntable, easing=args.easing)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    if plan.n_frames == 0:
+        raise CliError(f"{args.session.name}: nothing to animate (no enabled steps)")
+    backend = _backend(args)
+    frames = render_animation(scene, plan, backend, (width, height), view=session.view)
+    progress = ProgressBar(plan.n_frames)
+    count = write_frames(frames, out, fps=args.fps, size=(width, height), progress=progress)
+    print(f"wrote {out} ({count} frames, {width}x{height}, {plan.duration:.3g} s at "
+          f"{args.fps:g} fps, {len(plan.segments)} steps)")
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------------------------------
+# running a subcommand on its own (before, or besides, app.cli's wiring)
+
+
+def run_subcommand(
+    add_parser: Callable[[Any], argparse.ArgumentParser],
+    handler: Callable[[argparse.Namespace], int],
+    argv: Sequence[str] | None,
+) -> int:
+    """Parse ``argv`` for one subcommand and run it with ``marble``'s error handling.
+
+    ``argv`` starts with the subcommand's name (e.g. ``["animate", "s.marble.json", ...]``).
+    Exit codes and one-line messages are those of :func:`app.cli.main`.
+    """
+    from marble_core.mesh_io import MeshError
+    from marble_core.render import RenderError
+    from marble_core.session import SessionError
+    from marble_core.tools import ToolError
+
+    from .cli import _Parser
+
+    parser = _Parser(prog="marble")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    add_parser(sub)
+    try:
+        args = parser.parse_args(argv)
+        if args.command is None:
+            parser.print_help(sys.stderr)
+            return EXIT_INVALID
+        return handler(args)
+    except CliError as exc:
+        print(f"marble: {exc}", file=sys.stderr)
+        return exc.code
+    except (SessionError, MeshError, ToolError) as exc:
+        print(f"marble: {exc}", file=sys.stderr)
+        return EXIT_INVALID
+    except KeyboardInterrupt:
+        print("marble: interrupted", file=sys.stderr)
+        return EXIT_FAILURE
+    except (RenderError, OSError) as exc:
+        name = getattr(exc, "filename", None)
+        prefix = f"{name}: " if name else ""
+        print(f"marble: {prefix}{getattr(exc, 'strerror', None) or exc}", file=sys.stderr)
+        return EXIT_FAILURE
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``marble animate ...`` on its own: ``argv`` without the leading ``animate``."""
+    return run_subcommand(add_animate_parser, cmd_animate,
+                          ["animate", *(sys.argv[1:] if argv is None else argv)])
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

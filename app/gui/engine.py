@@ -1,0 +1,451 @@
+"""The evaluation engine behind the viewport (Qt-free).
+
+:class:`SceneEngine` turns the document's current :class:`~marble_core.session.Session` into the
+triangle mesh the viewport shows, and keeps it up to date *incrementally*:
+
+- The rest mesh (tessellated objects, or the remesher's refined mesh) is rebuilt only when the
+  objects change (an ``object`` or ``sphere`` step is added, removed, edited or toggled, or the
+  tessellation resolution changes). Editing, reordering, toggling or appending tool steps keeps
+  it, so a remeshed rest mesh survives later edits and live drags deform the *remeshed* rest
+  points.
+- Every tool step is in the evaluator's history, disabled ones with ``enabled=False``, so
+  toggling a step or dragging a new last step re-evaluates only from that step (from the cached
+  checkpoint before it).
+
+Vertex normals for smooth shading are computed vectorised in float32 (:class:`FastNormals`).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from marble_core.evaluate import NumpyBackend
+from marble_core.pattern import pattern_colors
+from marble_core.scene import Scene, SceneMesh
+from marble_core.session import ObjectStep, Session, SphereStep, Step
+from marble_core.tools import Tool
+
+__all__ = ["EngineStats", "FastNormals", "SceneEngine", "face_volume", "tool_steps_of"]
+
+
+class FastNormals:
+    """Area-weighted unit vertex normals of a fixed triangle connectivity, in float32.
+
+    The vertex-face incidence is prepared once (a sparse matrix when scipy is available), so a
+    call costs three gathers, a cross product and one sparse product: about 4 ms for 40k
+    triangles and 25 ms for 250k on two cores.
+
+    Parameters
+    ----------
+    faces : numpy.ndarray
+        ``(M, 3)`` vertex indices, all in ``[0, n_points)``.
+    n_points : int
+        Number of vertices.
+    """
+
+    def __init__(self, faces: np.ndarray, n_points: int) -> None:
+        f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+        if len(f) and (f.min() < 0 or f.max() >= n_points):
+            raise ValueError("face index out of range")
+        self.n_points = int(n_points)
+        self._f = [np.ascontiguousarray(f[:, i]) for i in range(3)]
+        self._flat = f.ravel()
+        self._matrix: Any = None
+        try:
+            import scipy.sparse as sp
+
+            m = len(f)
+            self._matrix = sp.csr_matrix(
+                (np.ones(3 * m, np.float32), (self._flat, np.repeat(np.arange(m), 3))),
+                shape=(self.n_points, m),
+            )
+        except ImportError:  # pragma: no cover - scipy is a dependency; bincount fallback
+            self._matrix = None
+
+    def face_normals(self, points: np.ndarray) -> np.ndarray:
+        """Unnormalised face normals (length = twice the area), float32 ``(M, 3)``."""
+        v = np.asarray(points, dtype=np.float32)
+        a = np.take(v, self._f[0], axis=0)
+        b = np.take(v, self._f[1], axis=0)
+        c = np.take(v, self._f[2], axis=0)
+        b -= a
+        c -= a
+        fn = np.empty_like(a)
+        np.multiply(b[:, 1], c[:, 2], out=fn[:, 0])
+        fn[:, 0] -= b[:, 2] * c[:, 1]
+        np.multiply(b[:, 2], c[:, 0], out=fn[:, 1])
+        fn[:, 1] -= b[:, 0] * c[:, 2]
+        np.multiply(b[:, 0], c[:, 1], out=fn[:, 2])
+        fn[:, 2] -= b[:, 1] * c[:, 0]
+        return fn
+
+    def __call__(self, points: np.ndarray) -> np.ndarray:
+        """Unit vertex normals (zero for isolated vertices), float32 ``(N, 3)``."""
+        fn = self.face_normals(points)
+        if self._matrix is not None:
+            n = np.asarray(self._matrix @ fn, dtype=np.float32)
+        else:  # pragma: no cover
+            w = np.repeat(fn, 3, axis=0)
+            n = np.stack(
+                [np.bincount(self._flat, weights=w[:, k], minlength=self.n_points)
+                 for k in range(3)], axis=1,
+            ).astype(np.float32)
+        length = np.sqrt(np.einsum("ij,ij->i", n, n))
+        length[length == 0] = 1.0
+        n /= length[:, None]
+        return n
+
+
+def face_volume(points: np.ndarray, faces: np.ndarray) -> float:
+    """Signed volume enclosed by ``faces`` (sum of tetrahedra against the origin)."""
+    if len(faces) == 0:
+        return 0.0
+    v = np.asarray(points, dtype=np.float64)
+    a = np.take(v, faces[:, 0], axis=0)
+    b = np.take(v, faces[:, 1], axis=0)
+    c = np.take(v, faces[:, 2], axis=0)
+    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
+
+
+def tool_steps_of(session: Session) -> list[int]:
+    """Indices of the steps that are in the engine's tool history.
+
+    Every tool step is included (disabled ones are switched off by a flag, so toggling them is
+    incremental); a ``sphere`` step only when enabled, since it also creates an object.
+    """
+    out = []
+    for i, step in enumerate(session.steps):
+        if isinstance(step, ObjectStep):
+            continue
+        if isinstance(step, SphereStep) and not step.enabled:
+            continue
+        out.append(i)
+    return out
+
+
+def _topology_key(session: Session) -> tuple[Any, ...]:
+    """What the rest mesh depends on: the enabled object-creating steps and the resolution."""
+    items: list[Any] = [session.remesh.max_edge, str(session.base_dir)]
+    for step in session.steps:
+        if isinstance(step, ObjectStep | SphereStep) and step.enabled:
+            items.append(repr(step))
+    return tuple(items)
+
+
+@dataclass(frozen=True)
+class EngineStats:
+    """Timings of the last evaluation (seconds) and what it evaluated."""
+
+    deform: float = 0.0
+    normals: float = 0.0
+    tools_evaluated: int = 0
+    start: int = 0
+
+
+class SceneEngine:
+    """The session's mesh, evaluated incrementally (see the module docstring).
+
+    Parameters
+    ----------
+    backend : DeformBackend, optional
+        Deformation backend with an ``evaluator`` method (numpy or OpenCL); default numpy.
+    on_fallback : callable, optional
+        ``on_fallback(message)`` is called once when the backend fails and the engine switches
+        to the numpy backend (the evaluation is then repeated, nothing is lost).
+
+    Attributes
+    ----------
+    topology_version : int
+        Incremented whenever ``faces`` change (the viewport rebuilds its polydata then).
+    """
+
+    def __init__(
+        self, backend: Any = None, on_fallback: Callable[[str], None] | None = None
+    ) -> None:
+        self.backend = backend or NumpyBackend()
+        self.on_fallback = on_fallback
+        self.session: Session | None = None
+        self.scene: Scene | None = None
+        self.topology_version = 0
+        self.remeshed = False
+        self.stats = EngineStats()
+        self._key: tuple[Any, ...] | None = None
+        self.rest = np.zeros((0, 3))
+        self.faces = np.zeros((0, 3), np.int64)
+        self.owner = np.zeros(0, np.int32)
+        self.face_owner = np.zeros(0, np.int32)
+        self.colors = np.zeros((0, 3), np.uint8)
+        self.birth = np.zeros(0, np.int32)
+        self.points = np.zeros((0, 3))
+        self.normals = np.zeros((0, 3), np.float32)
+        self.tools: list[Tool] = []
+        self.tool_steps: list[int] = []
+        self.enabled: list[bool] = []
+        self._evaluator: Any = None
+        self._normals: FastNormals | None = None
+        self._closed_faces = np.zeros(0, bool)
+        self._rest_volume = 0.0
+
+    # -- properties ---------------------------------------------------------------------------
+
+    @property
+    def backend_name(self) -> str:
+        """``"numpy"`` or ``"opencl"``."""
+        return str(getattr(self.backend, "name", "numpy"))
+
+    @property
+    def device_name(self) -> str:
+        """The OpenCL device in use, or ``"numpy (CPU, float64)"``."""
+        name = getattr(self.backend, "device_name", None)
+        return f"OpenCL: {name}" if name else "numpy (CPU, float64)"
+
+    @property
+    def n_vertices(self) -> int:
+        """Vertices of the mesh."""
+        return len(self.points)
+
+    @property
+    def n_faces(self) -> int:
+        """Triangles of the mesh."""
+        return len(self.faces)
+
+    # -- building -----------------------------------------------------------------------------
+
+    def set_session(self, session: Session) -> bool:
+        """Show ``session``; returns True when the rest mesh (and so ``faces``) was rebuilt."""
+        key = _topology_key(session)
+        rebuilt = key != self._key or self.scene is None
+        self.session = session
+        if rebuilt:
+            self.scene = Scene.from_session(session)
+            mesh = self.scene.rest_mesh()
+            self._key = key
+            self.remeshed = False
+            self._set_rest(mesh.rest, mesh.faces, mesh.object_id, mesh.colors)
+        self._set_history(session)
+        self.points = self._run(lambda: self._evaluator.set_tools(self.tools, self.enabled))
+        self._update_normals()
+        return rebuilt
+
+    def _set_rest(
+        self, rest: np.ndarray, faces: np.ndarray, owner: np.ndarray, colors: np.ndarray
+    ) -> None:
+        faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+        if len(faces) and (faces.min() < 0 or faces.max() >= len(rest)):
+            raise ValueError("face index out of range")  # never hand VTK invalid ids
+        self.rest = np.asarray(rest, dtype=np.float64)
+        self.faces = faces
+        self.owner = np.asarray(owner, dtype=np.int32)
+        self.colors = np.asarray(colors, dtype=np.uint8)
+        self.face_owner = (
+            self.owner[faces[:, 0]] if len(faces) else np.zeros(0, np.int32)
+        ).astype(np.int32)
+        assert self.scene is not None
+        closed = np.array([bool(o.closed) for o in self.scene.objects] or [False])
+        self._closed_faces = closed[self.face_owner] if len(faces) else np.zeros(0, bool)
+        self._rest_volume = face_volume(self.rest, self.faces[self._closed_faces])
+        self._normals = FastNormals(self.faces, len(self.rest))
+        self._evaluator = None
+        self.birth = np.zeros(0, np.int32)
+        self.topology_version += 1
+
+    def _set_history(self, session: Session) -> None:
+        assert self.scene is not None
+        self.tool_steps = tool_steps_of(session)
+        self.tools = [session.steps[i].tool() for i in self.tool_steps]  # type: ignore[union-attr]
+        self.enabled = [bool(session.steps[i].enabled) for i in self.tool_steps]
+        steps = np.asarray(self.tool_steps, dtype=np.int64)
+        obj_birth = np.array(
+            [int(np.searchsorted(steps, o.step_index)) for o in self.scene.objects] or [0],
+            dtype=np.int32,
+        )
+        birth = obj_birth[self.owner] if len(self.owner) else np.zeros(0, np.int32)
+        if self._evaluator is None or not np.array_equal(birth, self.birth):
+            self.birth = birth
+            self._evaluator = self._run(lambda: self.backend.evaluator(self.rest, birth))
+
+    def _run(self, fn: Callable[[], Any]) -> Any:
+        """Run an evaluation; on a backend failure switch to numpy once and run it again."""
+        try:
+            return fn()
+        except Exception as exc:
+            if self.backend_name == "numpy":
+                raise
+            message = " ".join(str(exc).split()) or type(exc).__name__
+            self.backend = NumpyBackend()
+            self._evaluator = NumpyBackend().evaluator(self.rest, self.birth)
+            if self.on_fallback is not None:
+                self.on_fallback(f"{self.device_name} failed ({message}); using numpy instead")
+            return fn()
+
+    def _update_normals(self) -> None:
+        t0 = time.perf_counter()
+        assert self._normals is not None
+        self.normals = self._normals(self.points)
+        self.stats = EngineStats(
+            deform=self.stats.deform, normals=time.perf_counter() - t0,
+            tools_evaluated=self.stats.tools_evaluated, start=self.stats.start,
+        )
+
+    def _evaluate(self, tools: Sequence[Tool], enabled: Sequence[bool]) -> np.ndarray:
+        t0 = time.perf_counter()
+        points = self._run(lambda: self._evaluator.set_tools(tools, enabled))
+        update = self._evaluator.last_update
+        self.stats = EngineStats(
+            deform=time.perf_counter() - t0, tools_evaluated=update.tools_evaluated,
+            start=update.start,
+        )
+        return points
+
+    # -- live evaluation ----------------------------------------------------------------------
+
+    def evaluate_committed(self) -> np.ndarray:
+        """Re-evaluate the committed history (e.g. after a preview); cheap when unchanged."""
+        self.points = self._evaluate(self.tools, self.enabled)
+        self._update_normals()
+        return self.points
+
+    def preview_tool(self, tool: Tool | None) -> np.ndarray:
+        """Points with ``tool`` appended to the committed history (a drag in progress).
+
+        Only the new step is evaluated, from the cached positions after the last step.
+        ``None`` shows the committed history.
+        """
+        if tool is None:
+            return self.evaluate_committed()
+        self.points = self._evaluate([*self.tools, tool], [*self.enabled, True])
+        self._update_normals()
+        return self.points
+
+    def view_upto(
+        self, upto: int | None, grow: float = 1.0
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """The model after ``steps[:upto]``, non-destructively (for the timeline and Play).
+
+        Parameters
+        ----------
+        upto : int or None
+            Number of steps shown (``None``: all).
+        grow : float
+            Strength in [0, 1] of step ``upto - 1`` (Play grows each step from zero): a tool
+            is scaled with ``Tool.at_strength``; a drop's object grows with it.
+
+        Returns
+        -------
+        points : numpy.ndarray
+            Deformed points (also stored as ``self.points``).
+        visible_faces : numpy.ndarray or None
+            Boolean mask of the faces of objects created so far (``None``: all visible).
+        """
+        assert self.session is not None and self.scene is not None
+        n = len(self.session.steps)
+        if upto is None or upto >= n and grow >= 1.0:
+            return self.evaluate_committed(), None
+        upto = max(0, int(upto))
+        tools = list(self.tools)
+        enabled = [e and s < upto for e, s in zip(self.enabled, self.tool_steps, strict=True)]
+        growing = upto - 1
+        if grow < 1.0 and growing in self.tool_steps:
+            k = self.tool_steps.index(growing)
+            tools[k] = tools[k].at_strength(max(0.0, grow))
+        points = self._evaluate(tools, enabled)
+        visible_objects = np.array(
+            [o.step_index < upto for o in self.scene.objects] or [False], dtype=bool
+        )
+        if grow < 1.0:
+            for o in self.scene.objects:
+                if o.step_index == growing and isinstance(self.session.steps[growing],
+                                                          SphereStep):
+                    idx = np.flatnonzero(self.owner == o.id)
+                    c = np.asarray(o.shape.center)
+                    s = max(grow, 1e-3) ** (1.0 / 3.0)
+                    points[idx] = c + (points[idx] - c) * s
+        self.points = points
+        self._update_normals()
+        mask = visible_objects[self.face_owner] if len(self.faces) else None
+        return points, mask
+
+    # -- remeshing ----------------------------------------------------------------------------
+
+    def remesh_input(self) -> dict[str, Any]:
+        """Copies of everything a remesh job needs (safe to use from a worker thread)."""
+        assert self.scene is not None and self.session is not None
+        on = [k for k, e in enumerate(self.enabled) if e]
+        steps = np.asarray([self.tool_steps[k] for k in on], dtype=np.int64)
+        obj_birth = np.array(
+            [int(np.searchsorted(steps, o.step_index)) for o in self.scene.objects] or [0],
+            dtype=np.int32,
+        )
+        return {
+            "tools": [self.tools[k] for k in on],
+            "object_birth": obj_birth,
+            "session": self.session,
+            "scene": self.scene,
+            "rest": self.rest.copy(),
+            "deformed": self.points.copy(),
+            "faces": self.faces.copy(),
+            "owner": self.owner.copy(),
+            "key": self._key,
+        }
+
+    def apply_remesh(
+        self, rest: np.ndarray, faces: np.ndarray, owner: np.ndarray, key: Any = None
+    ) -> bool:
+        """Replace the rest mesh by a remeshed one (same objects); returns False if stale.
+
+        ``key`` is the topology key of the job's input; a result for other objects is dropped.
+        """
+        if self.scene is None or self.session is None:
+            return False
+        if key is not None and key != self._key:
+            return False
+        rest = np.asarray(rest, dtype=np.float64)
+        owner = np.asarray(owner, dtype=np.int32)
+        if len(owner) != len(rest) or (len(owner) and owner.max() >= len(self.scene.objects)):
+            raise ValueError("remesh result does not match the scene's objects")
+        colors = np.zeros((len(rest), 3), np.uint8)
+        for o in self.scene.objects:
+            idx = np.flatnonzero(owner == o.id)
+            colors[idx] = pattern_colors(o.pattern, o.color, rest[idx])
+        self._set_rest(rest, faces, owner, colors)
+        self.remeshed = True
+        self._set_history(self.session)
+        self.points = self._run(lambda: self._evaluator.set_tools(self.tools, self.enabled))
+        self._update_normals()
+        return True
+
+    # -- reports ------------------------------------------------------------------------------
+
+    def volumes(self) -> tuple[float, float]:
+        """Volume of the closed objects now and at rest."""
+        if not len(self.faces):
+            return 0.0, 0.0
+        now = face_volume(self.points, self.faces[self._closed_faces])
+        return now, self._rest_volume
+
+    def scene_mesh(self) -> SceneMesh:
+        """The current mesh as a :class:`~marble_core.scene.SceneMesh` (for export)."""
+        faces = self.faces
+        return SceneMesh(
+            points=self.points.copy(),
+            rest=self.rest.copy(),
+            faces=faces.copy(),
+            object_id=self.owner.copy(),
+            face_object_id=self.face_owner.copy(),
+            colors=self.colors.copy(),
+            birth=self.birth.copy(),
+            seconds=self.stats.deform,
+        )
+
+
+def first_changed_step(a: Sequence[Step], b: Sequence[Step]) -> int:
+    """Index of the first step that differs between two histories."""
+    for i, (x, y) in enumerate(zip(a, b, strict=False)):
+        if x != y:
+            return i
+    return min(len(a), len(b))

@@ -1,0 +1,300 @@
+"""From a mouse drag to a session step (Qt-free), and the gizmo of every step.
+
+A drag gives a press point ``P`` on the model (or on the plane through the scene centre facing
+the camera), a drag vector ``d`` in the view plane (world units, length ``L``) and the viewing
+direction ``v`` (camera to focal point). :func:`build_step` maps them to a step:
+
+========== =================================================================================
+tool       mapping
+========== =================================================================================
+drop       ``center = P``, ``radius = L``, colour: the next colour of the marbling palette
+line       ``point = P``, ``direction = d``, ``alpha = L``
+comb       as line; ``layout = rake``, ``spine = v × d`` (in the view plane, across the drag)
+shell      ``point = P``, ``direction = v``, ``radius = L``
+vortex     as shell
+wave       ``point = P``, ``direction = v``, ``amplitude = L / 4`` (every entry)
+weld       ``point = P``, ``direction = d``, ``twist = π L / R²`` (R: scene radius)
+primitive  ``center = P``; sphere radius ``L``, torus ``L`` and ``L / 3`` about ``v``, box of
+           side ``1.2 L``, cylinder of radius ``L / 2`` and height ``2 L`` along ``d``
+========== =================================================================================
+
+Everything else (``lambda``, ``decay``, ``spacing``, ``shape``, ``pattern``, ``frequency``,
+``alpha`` of shell and vortex, the primitive's kind) comes from :data:`DEFAULTS`, which the
+properties panel edits while a tool is chosen.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from marble_core.pattern import MARBLING_PALETTE
+from marble_core.session import (
+    CombStep,
+    LineStep,
+    ObjectStep,
+    ShellStep,
+    SphereStep,
+    Step,
+    VortexStep,
+    WaveStep,
+    WeldStep,
+)
+from marble_core.tools import frame_from_normal
+
+__all__ = [
+    "DEFAULTS",
+    "TOOLS",
+    "Gizmo",
+    "ToolInfo",
+    "build_step",
+    "step_dict",
+    "default_settings",
+    "gizmos_of",
+    "step_title",
+]
+
+
+@dataclass(frozen=True)
+class ToolInfo:
+    """A palette entry: ``kind`` (``"navigate"`` or a step type), label, hotkey, tooltip."""
+
+    kind: str
+    label: str
+    key: str
+    tip: str
+
+
+#: The tool palette, in toolbar order.
+TOOLS: tuple[ToolInfo, ...] = (
+    ToolInfo("navigate", "Navigate", "N", "Orbit, pan and zoom the camera (no tool)"),
+    ToolInfo("sphere", "Drop", "D", "Drop a sphere of paint: press at the centre, drag the radius"),
+    ToolInfo("line", "Line", "L", "Drag space along a line: press, drag direction and strength"),
+    ToolInfo("comb", "Comb", "C", "Rake of parallel tines: press, drag direction and strength"),
+    ToolInfo("shell", "Shell", "S", "Swirl on a shell about the view axis: drag the radius"),
+    ToolInfo("vortex", "Vortex", "V", "Vortex about the view axis: drag the radius"),
+    ToolInfo("wave", "Wave", "W", "Egg-crate or ring waves along the view axis: drag amplitude"),
+    ToolInfo("weld", "Weld", "T", "Pattern-welding twist: drag the axis; length sets the twist"),
+    ToolInfo("object", "Add primitive", "P", "Add a sphere, torus, box or cylinder: drag size"),
+)
+TOOL_BY_KIND: dict[str, ToolInfo] = {t.kind: t for t in TOOLS}
+
+#: Parameters that the gesture does not set, per tool (edited in the properties panel).
+DEFAULTS: dict[str, dict[str, Any]] = {
+    "sphere": {"pattern": None},
+    "line": {"lambda": 0.1, "decay": "exponential"},
+    "comb": {"lambda": 0.1, "decay": "exponential", "spacing": 0.35, "layout": "rake"},
+    "shell": {"shape": "spherical", "alpha": 1.0, "lambda": 0.3, "decay": "exponential"},
+    "vortex": {"shape": "spherical", "alpha": 1.2, "lambda": 0.3},
+    "wave": {"pattern": "eggcrate", "frequency": 6.0, "phase": 0.0},
+    "weld": {},
+    "object": {"kind": "sphere"},
+}
+
+
+def default_settings() -> dict[str, dict[str, Any]]:
+    """A fresh, independent copy of :data:`DEFAULTS` (one per window)."""
+    return copy.deepcopy(DEFAULTS)
+
+
+def _unit(v: Any) -> np.ndarray:
+    a = np.asarray(v, dtype=np.float64)
+    n = float(np.linalg.norm(a))
+    return a / n if n > 0 else a
+
+
+def _vec(v: Any) -> list[float]:
+    return [round(float(x), 6) for x in np.asarray(v, dtype=np.float64)]
+
+
+def _round(x: float) -> float:
+    return float(f"{float(x):.6g}")
+
+
+def build_step(
+    kind: str,
+    press: Sequence[float],
+    drag: Sequence[float],
+    view_dir: Sequence[float],
+    *,
+    scene_radius: float = 1.0,
+    settings: dict[str, dict[str, Any]] | None = None,
+    drop_index: int = 0,
+) -> Step | None:
+    """The step a drag of tool ``kind`` defines (``None`` for a drag too short to mean one).
+
+    Parameters
+    ----------
+    kind : str
+        A palette kind other than ``"navigate"`` (``"sphere"`` is the drop).
+    press : (3,) floats
+        World point under the cursor at the press.
+    drag : (3,) floats
+        World drag vector in the view plane.
+    view_dir : (3,) floats
+        Viewing direction, from the camera towards the focal point.
+    scene_radius : float
+        Half the scene's bounding-box diagonal (scales the weld's twist and tiny-drag cut-off).
+    settings : dict, optional
+        Per-tool defaults (:data:`DEFAULTS` when omitted).
+    drop_index : int
+        Number of objects so far: picks the drop's colour from the marbling palette.
+    """
+    s = (settings or DEFAULTS).get(kind, {})
+    p = np.asarray(press, dtype=np.float64)
+    d = np.asarray(drag, dtype=np.float64)
+    v = _unit(view_dir)
+    length = float(np.linalg.norm(d))
+    if not length > 1e-4 * max(scene_radius, 1e-9):
+        return None
+    m = d / length
+    point = _vec(p)
+    if kind == "sphere":
+        color = MARBLING_PALETTE[drop_index % len(MARBLING_PALETTE)]
+        return SphereStep(center=point, radius=_round(length), color=color)
+    if kind == "line":
+        return LineStep(point=point, direction=_vec(m), alpha=_round(length),
+                        lam=s.get("lambda", 0.1), decay=s.get("decay", "exponential"))
+    if kind == "comb":
+        spine = np.cross(v, m)
+        if not np.linalg.norm(spine) > 1e-9:
+            spine = frame_from_normal(m)[1]
+        return CombStep(point=point, direction=_vec(m), alpha=_round(length),
+                        lam=s.get("lambda", 0.1), decay=s.get("decay", "exponential"),
+                        spacing=s.get("spacing", 0.35), layout=s.get("layout", "rake"),
+                        spine=_vec(_unit(spine)))
+    if kind in ("shell", "vortex"):
+        cls = ShellStep if kind == "shell" else VortexStep
+        extra = {"decay": s.get("decay", "exponential")} if kind == "shell" else {}
+        return cls(shape=s.get("shape", "spherical"), point=point, direction=_vec(v),
+                   radius=_round(length), alpha=s.get("alpha", 1.0),
+                   lam=s.get("lambda", 0.3), **extra)
+    if kind == "wave":
+        pattern = s.get("pattern", "eggcrate")
+        count = 2 if pattern == "eggcrate" else 1
+        amp = _round(length / 4.0)
+        freq = float(s.get("frequency", 6.0))
+        return WaveStep(pattern=pattern, point=point, direction=_vec(v), amplitude=[amp] * count,
+                        frequency=[freq] * count, phase=[float(s.get("phase", 0.0))] * count)
+    if kind == "weld":
+        r = max(scene_radius, 1e-9)
+        return WeldStep(point=point, direction=_vec(m), twist=_round(math.pi * length / r**2))
+    if kind == "object":
+        shape_kind = s.get("kind", "sphere")
+        color = MARBLING_PALETTE[drop_index % len(MARBLING_PALETTE)]
+        if shape_kind == "sphere":
+            shape: dict[str, Any] = {"kind": "sphere", "center": point, "radius": _round(length)}
+        elif shape_kind == "torus":
+            shape = {"kind": "torus", "center": point, "axis": _vec(v),
+                     "major_radius": _round(length), "minor_radius": _round(length / 3)}
+        elif shape_kind == "box":
+            side = _round(1.2 * length)
+            shape = {"kind": "box", "center": point, "size": [side, side, side]}
+        elif shape_kind == "cylinder":
+            shape = {"kind": "cylinder", "center": point, "axis": _vec(m),
+                     "radius": _round(length / 2), "height": _round(2 * length)}
+        else:
+            raise ValueError(f"unknown primitive {shape_kind!r}")
+        return ObjectStep(shape=shape, color=color)
+    raise ValueError(f"unknown tool {kind!r}")
+
+
+# ---------------------------------------------------------------------------------------------
+# gizmos
+
+
+@dataclass(frozen=True)
+class Gizmo:
+    """One piece of a tool's gizmo, in world coordinates.
+
+    ``kind`` is ``"line"`` (``a`` to ``b``), ``"circle"`` (``center``, ``normal``, ``radius``),
+    ``"sphere"`` (``center``, ``radius``) or ``"point"`` (``center``).
+    """
+
+    kind: str
+    a: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    b: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    center: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    normal: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    radius: float = 0.0
+
+
+def _t(v: Any) -> tuple[float, float, float]:
+    a = np.asarray(v, dtype=np.float64)
+    return (float(a[0]), float(a[1]), float(a[2]))
+
+
+def gizmos_of(step: Step, scale: float = 1.0) -> list[Gizmo]:
+    """The gizmo of ``step``: its line, axis, circle or sphere (``scale``: scene radius)."""
+    if isinstance(step, SphereStep):
+        return [Gizmo("sphere", center=_t(step.center), radius=float(step.radius)),
+                Gizmo("point", center=_t(step.center))]
+    if isinstance(step, ObjectStep):
+        shape = step.shape
+        c = getattr(shape, "center", None)
+        return [Gizmo("point", center=_t(c))] if c is not None else []
+    p = np.asarray(step.point, dtype=np.float64)  # type: ignore[union-attr]
+    m = _unit(step.direction)  # type: ignore[union-attr]
+    if isinstance(step, LineStep | CombStep):
+        length = max(abs(float(step.alpha)), 0.2 * scale)
+        out = [Gizmo("line", a=_t(p - m * 1.5 * scale), b=_t(p + m * 1.5 * scale)),
+               Gizmo("line", a=_t(p), b=_t(p + m * length)), Gizmo("point", center=_t(p))]
+        if isinstance(step, CombStep) and step.layout == "rake":
+            n_prime, _ = step.tool().rake_frame()  # type: ignore[attr-defined]
+            for j in (-2, -1, 1, 2):
+                q = p + j * float(step.spacing) * n_prime
+                out.append(Gizmo("line", a=_t(q - m * 1.5 * scale), b=_t(q + m * 1.5 * scale)))
+        return out
+    if isinstance(step, ShellStep):  # (and VortexStep)
+        r = float(step.radius)
+        out = [Gizmo("line", a=_t(p - m * 1.3 * scale), b=_t(p + m * 1.3 * scale)),
+               Gizmo("point", center=_t(p))]
+        if step.shape == "spherical":
+            out.append(Gizmo("sphere", center=_t(p), radius=r))
+            out.append(Gizmo("circle", center=_t(p), normal=_t(m), radius=r))
+        else:
+            for z in (-0.8 * scale, 0.0, 0.8 * scale):
+                out.append(Gizmo("circle", center=_t(p + m * z), normal=_t(m), radius=r))
+        return out
+    if isinstance(step, WaveStep):
+        amp = max(abs(float(a)) for a in step.amplitude)
+        return [Gizmo("line", a=_t(p - m * amp * 2), b=_t(p + m * amp * 2)),
+                Gizmo("circle", center=_t(p), normal=_t(m), radius=0.6 * scale),
+                Gizmo("point", center=_t(p))]
+    if isinstance(step, WeldStep):
+        return [Gizmo("line", a=_t(p - m * 1.5 * scale), b=_t(p + m * 1.5 * scale)),
+                Gizmo("circle", center=_t(p + m * 0.7 * scale), normal=_t(m), radius=0.25 * scale),
+                Gizmo("circle", center=_t(p - m * 0.7 * scale), normal=_t(m), radius=0.25 * scale),
+                Gizmo("point", center=_t(p))]
+    return []
+
+
+def step_dict(step: Any, **kw: Any) -> dict[str, Any]:
+    """``step.model_dump(by_alias=True, **kw)`` without pydantic's serializer warnings."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        return step.model_dump(by_alias=True, **kw)
+
+
+def step_title(step: Step) -> str:
+    """A short description of a step for the history list, e.g. ``"vortex (cylindrical)"``."""
+    kind = step.type
+    if isinstance(step, ObjectStep):
+        base = f"{step.shape.kind}" + (f" {step.name!r}" if step.name else "")
+        return f"object: {base}"
+    if isinstance(step, SphereStep):
+        return f"drop r={step.radius:.3g}"
+    if isinstance(step, ShellStep):
+        return f"{kind} ({step.shape})"
+    if isinstance(step, CombStep):
+        return f"comb ({step.layout})"
+    if isinstance(step, WaveStep):
+        return f"wave ({step.pattern})"
+    return kind

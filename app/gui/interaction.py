@@ -1,0 +1,213 @@
+"""Mouse interaction: a trackball style that hands left-drags to the chosen tool.
+
+:class:`MarbleStyle` is a ``vtkInteractorStyleTrackballCamera`` observing its *own* events (an
+observer on the interactor would only see the press: the style grabs the mouse). With no tool
+chosen it forwards everything to the trackball camera; with a tool, a left-drag goes to a
+:class:`DragController`, which turns it into a live preview and, on release, one step.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from vtkmodules.vtkInteractionStyle import vtkInteractorStyleTrackballCamera
+
+from marble_core.scene import Scene
+from marble_core.session import ObjectStep, Session, Step
+
+from .engine import SceneEngine
+from .gestures import build_step, gizmos_of
+from .viewport import FrameTimes, MeshView
+
+__all__ = ["DragController", "MarbleStyle"]
+
+
+class DragController:
+    """A drag with a tool: press picks, moves preview live, release commits, Esc cancels.
+
+    Parameters
+    ----------
+    view : MeshView
+    engine : SceneEngine
+    on_commit : callable
+        ``on_commit(step)`` on release with a valid step (the owner pushes the undo command).
+    settings : callable
+        Returns the per-tool defaults (properties panel).
+    on_frame : callable, optional
+        ``on_frame(times)`` after every preview frame (status bar, benchmark).
+    """
+
+    def __init__(
+        self,
+        view: MeshView,
+        engine: SceneEngine,
+        on_commit: Callable[[Step], None],
+        settings: Callable[[], dict[str, dict[str, Any]]],
+        on_frame: Callable[[FrameTimes], None] | None = None,
+    ) -> None:
+        self.view = view
+        self.engine = engine
+        self.on_commit = on_commit
+        self.settings = settings
+        self.on_frame = on_frame
+        self.on_end: Callable[[], None] | None = None
+        self.kind: str | None = None
+        self.active = False
+        self.press_point = np.zeros(3)
+        self.view_dir = np.array([0.0, 0.0, -1.0])
+        self.step: Step | None = None
+        self.hit_model = False
+        self.frames: list[FrameTimes] = []
+
+    def scene_radius(self) -> float:
+        """Half the diagonal of the mesh bounds."""
+        b = self.view.bounds()
+        return max(float(np.linalg.norm(b[1] - b[0])) / 2, 1e-6)
+
+    def press(self, x: float, y: float) -> bool:
+        """Start a drag at display ``(x, y)``; False when no tool is chosen."""
+        if self.kind is None or self.kind == "navigate":
+            return False
+        self.press_point, self.hit_model = self.view.pick(x, y)
+        self.view_dir = self.view.view_direction()
+        self.step = None
+        self.active = True
+        self.view.set_interactive(True)
+        return True
+
+    def move(self, x: float, y: float) -> None:
+        """Update the preview for the cursor at display ``(x, y)``."""
+        if not self.active or self.kind is None:
+            return
+        times = FrameTimes()
+        here = self.view.plane_point(x, y, self.press_point)
+        drag = here - self.press_point
+        n_objects = len(self.engine.scene.objects) if self.engine.scene else 0
+        step = build_step(self.kind, self.press_point, drag, self.view_dir,
+                          scene_radius=self.scene_radius(), settings=self.settings(),
+                          drop_index=n_objects)
+        self.step = step
+        surface = None
+        if step is None or isinstance(step, ObjectStep):
+            points = self.engine.preview_tool(None)
+            if isinstance(step, ObjectStep):
+                surface = _object_preview(step)
+        else:
+            points = self.engine.preview_tool(step.tool())
+        times.deform = self.engine.stats.deform * 1e3
+        times.normals = self.engine.stats.normals * 1e3
+        times.upload = self.view.update_points(points, self.engine.normals) * 1e3
+        gizmos = gizmos_of(step, self.scene_radius()) if step is not None else []
+        self.view.set_gizmos(gizmos, preview=True, scale=self.scene_radius(), surface=surface)
+        times.render = self.view.render() * 1e3
+        self.frames.append(times)
+        if self.on_frame is not None:
+            self.on_frame(times)
+
+    def release(self, x: float, y: float) -> Step | None:
+        """End the drag: commit its step (if any); returns it."""
+        if not self.active:
+            return None
+        self.move(x, y)
+        step = self.step
+        self._finish()
+        if step is not None:
+            self.on_commit(step)
+        return step
+
+    def cancel(self) -> bool:
+        """Esc: drop the drag, restore the committed model; True if a drag was active."""
+        if not self.active:
+            return False
+        self._finish()
+        points = self.engine.evaluate_committed()
+        self.view.update_points(points, self.engine.normals)
+        self.view.render()
+        return True
+
+    def _finish(self) -> None:
+        self.active = False
+        self.step = None
+        self.view.set_interactive(False)
+        self.view.set_gizmos([])
+        if self.on_end is not None:
+            self.on_end()
+
+
+def _object_preview(step: ObjectStep) -> Any:
+    """A coarse translucent preview mesh of a primitive being placed."""
+    import pyvista as pv
+
+    try:
+        scene = Scene.from_session(Session.new([step.model_copy(update={"color": "#ffffff"})]),
+                                   max_edge=_coarse_edge(step))
+        mesh = scene.rest_mesh()
+    except Exception:  # noqa: BLE001 - a preview only
+        return None
+    cells = np.hstack([np.full((len(mesh.faces), 1), 3), mesh.faces]).ravel()
+    return pv.PolyData(mesh.rest, cells)
+
+
+def _coarse_edge(step: ObjectStep) -> float:
+    shape = step.shape
+    size = max(float(getattr(shape, name, 0.0) or 0.0) for name in
+               ("radius", "major_radius", "height")) if shape.kind != "box" else max(shape.size)
+    return max(size / 6.0, 1e-3)
+
+
+class MarbleStyle(vtkInteractorStyleTrackballCamera):
+    """Trackball camera, except that a left-drag with a tool goes to ``controller``.
+
+    VTK's single-key bindings (``w``, ``s``, ``e``, ``q``, ...) are switched off: the window's
+    actions own the keyboard. Escape cancels a drag.
+    """
+
+    def __init__(self, controller: DragController,
+                 on_interaction: Callable[[bool], None] | None = None) -> None:
+        super().__init__()
+        self.controller = controller
+        self.on_interaction = on_interaction
+        self._dragging = False
+        self.AddObserver("LeftButtonPressEvent", self._press)
+        self.AddObserver("MouseMoveEvent", self._move)
+        self.AddObserver("LeftButtonReleaseEvent", self._release)
+        self.AddObserver("CharEvent", lambda *_: None)
+        self.AddObserver("KeyPressEvent", self._key)
+        self.AddObserver("StartInteractionEvent", lambda *_: self._interacting(True))
+        self.AddObserver("EndInteractionEvent", lambda *_: self._interacting(False))
+
+    def _interacting(self, on: bool) -> None:
+        self.controller.view.set_interactive(on)
+        if self.on_interaction is not None:
+            self.on_interaction(on)
+
+    def _pos(self) -> tuple[int, int]:
+        x, y = self.GetInteractor().GetEventPosition()
+        return int(x), int(y)
+
+    def _press(self, *_: Any) -> None:
+        if self.controller.press(*self._pos()):
+            self._dragging = True
+        else:
+            self.OnLeftButtonDown()
+
+    def _move(self, *_: Any) -> None:
+        if self._dragging:
+            if self.controller.active:
+                self.controller.move(*self._pos())
+        else:
+            self.OnMouseMove()
+
+    def _release(self, *_: Any) -> None:
+        if self._dragging:
+            self._dragging = False
+            self.controller.release(*self._pos())
+        else:
+            self.OnLeftButtonUp()
+
+    def _key(self, *_: Any) -> None:
+        if self.GetInteractor().GetKeySym() == "Escape":
+            self.controller.cancel()
+

@@ -1,0 +1,1087 @@
+"""Marble's main window: tool palette, viewport, history, properties, timeline, status bar.
+
+The window is a view of a Qt-free :class:`~app.gui.document.Document`: every change of the
+session is a :class:`~app.gui.commands.SessionCommand` on the window's ``QUndoStack``, and the
+window refreshes itself from the document's change notifications. Drags with a tool preview
+live through :class:`~app.gui.interaction.DragController`; committed changes are remeshed in the
+background (:class:`~app.gui.worker.RemeshService`) and autosaved for crash recovery.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from PySide6.QtCore import QSettings, Qt, QTimer, Signal
+from PySide6.QtGui import QAction, QActionGroup, QCloseEvent, QKeySequence, QUndoStack
+from PySide6.QtWidgets import (
+    QCheckBox,
+    QComboBox,
+    QDialog,
+    QDialogButtonBox,
+    QDockWidget,
+    QFileDialog,
+    QFormLayout,
+    QHBoxLayout,
+    QHeaderView,
+    QLabel,
+    QMainWindow,
+    QMessageBox,
+    QProgressBar,
+    QSlider,
+    QSpinBox,
+    QTableWidget,
+    QTableWidgetItem,
+    QToolBar,
+    QToolButton,
+    QVBoxLayout,
+    QWidget,
+)
+from pyvistaqt import QtInteractor
+
+from marble_core.scene import Scene
+from marble_core.session import (
+    MeshShape,
+    ObjectStep,
+    Session,
+    SessionError,
+    View,
+    load_session,
+)
+
+from .commands import SessionCommand
+from .document import (
+    Document,
+    append_step,
+    move_step,
+    remove_step,
+    replace_step,
+    set_enabled,
+)
+from .engine import SceneEngine
+from .gestures import TOOL_BY_KIND, TOOLS, default_settings, gizmos_of
+from .history_panel import HistoryPanel
+from .icons import tool_icon
+from .interaction import DragController, MarbleStyle
+from .properties_panel import PropertiesPanel
+from .recovery import RecoveryEntry, RecoveryStore
+from .viewport import FrameTimes, MeshView
+from .worker import RemeshOutcome, RemeshService, remesh_job
+
+__all__ = ["MainWindow", "EXPORT_FILTERS", "SCREENSHOT_PRESETS"]
+
+EXPORT_FILTERS = {
+    ".vtp": "VTK PolyData, lossless (*.vtp)",
+    ".ply": "PLY with vertex colours (*.ply)",
+    ".obj": "Wavefront OBJ (*.obj)",
+    ".stl": "STL, geometry only (*.stl)",
+    ".glb": "glTF binary (*.glb)",
+}
+SCREENSHOT_PRESETS: tuple[tuple[str, tuple[int, int] | None], ...] = (
+    ("Current view", None),
+    ("HD 1280 × 720", (1280, 720)),
+    ("Full HD 1920 × 1080", (1920, 1080)),
+    ("QHD 2560 × 1440", (2560, 1440)),
+    ("4K 3840 × 2160", (3840, 2160)),
+    ("Square 2048 × 2048", (2048, 2048)),
+    ("Custom", (1024, 768)),
+)
+MAX_RECENT = 8
+STYLE_SHEET = """
+QMainWindow { background: #f3f1ee; }
+QToolBar { background: #ebe8e3; border: none; spacing: 4px; padding: 3px; }
+QToolBar#tools QToolButton { padding: 5px; border-radius: 6px; }
+QToolBar#tools QToolButton:checked { background: #d8d2f0; border: 1px solid #9d8fd6; }
+QToolBar#tools QToolButton:hover { background: #e2ddf5; }
+QDockWidget::title { background: #e4e0da; padding: 5px 8px; font-weight: 600; }
+QListWidget#history { background: #fbfaf8; alternate-background-color: #f4f2ee;
+                      border: none; font-size: 12px; }
+QListWidget#history::item { padding: 4px 2px; }
+QListWidget#history::item:selected { background: #d8d2f0; color: #1d1b26; }
+QStatusBar { background: #e4e0da; }
+QStatusBar QLabel { padding: 0 8px; color: #3a3846; }
+QWidget#timeline { background: #ebe8e3; }
+"""
+
+
+class MainWindow(QMainWindow):
+    """The application window.
+
+    Parameters
+    ----------
+    session : Session, optional
+        Initial content (default: an empty session).
+    path : Path, optional
+        Its file.
+    backend : DeformBackend, optional
+        Deformation backend (default numpy; :func:`app.gui.app.run_gui` resolves OpenCL).
+    backend_notice : str, optional
+        Shown in the status bar (e.g. why OpenCL is not used).
+    auto_remesh : bool
+        Remesh in the background after every committed change.
+    recovery_dir : Path, optional
+        Folder of recovery files (default ``$MARBLE_RECOVERY_DIR`` or the app data folder).
+    multi_samples : int
+        Multisampling of still frames.
+    settings : QSettings, optional
+        UI state (recent files, geometry).
+    """
+
+    remesh_applied = Signal(int)
+    frame_rendered = Signal()
+    autosaved = Signal(str)
+
+    def __init__(
+        self,
+        session: Session | None = None,
+        path: Path | None = None,
+        *,
+        backend: Any = None,
+        backend_notice: str | None = None,
+        auto_remesh: bool = True,
+        recovery_dir: Path | None = None,
+        multi_samples: int = 4,
+        settings: QSettings | None = None,
+    ) -> None:
+        super().__init__()
+        self.setStyleSheet(STYLE_SHEET)
+        self.settings = settings if settings is not None else QSettings("Marble", "Marble")
+        self.document = Document(session, path)
+        self.undo_stack = QUndoStack(self)
+        self.engine = SceneEngine(backend, on_fallback=self._backend_failed)
+        self.tool_settings = default_settings()
+        self.auto_remesh = auto_remesh
+        self.errors: list[str] = []
+        self._message_box: QMessageBox | None = None
+        self.ask_save_changes = self._ask_save_changes
+        self._closing = False
+        self._selected = -1
+        self._remesh_keys: dict[int, Any] = {}
+        self._pending_remesh: RemeshOutcome | None = None
+        self._last_status = 0.0
+        self.remesh_log: list[tuple[str, int]] = []
+
+        # viewport
+        central = QWidget()
+        lay = QVBoxLayout(central)
+        lay.setContentsMargins(0, 0, 0, 0)
+        lay.setSpacing(0)
+        self.plotter = QtInteractor(central, multi_samples=multi_samples, auto_update=False)
+        self.view = MeshView(self.plotter, multi_samples=multi_samples)
+        self.controller = DragController(self.view, self.engine, self._commit_drag,
+                                         lambda: self.tool_settings, on_frame=self._on_frame)
+        self.controller.on_end = self._drag_ended
+        self.style_ = MarbleStyle(self.controller)
+        self.plotter.iren.style = self.style_
+        for key in list(getattr(self.plotter, "_key_press_event_callbacks", {})):
+            self.plotter.clear_events_for_key(key)
+        lay.addWidget(self.plotter, 1)
+        lay.addWidget(self._build_timeline())
+        self.setCentralWidget(central)
+
+        # panels
+        self.history = HistoryPanel()
+        self.history.toggled.connect(self.toggle_step)
+        self.history.moved.connect(self.move_step)
+        self.history.delete_requested.connect(self.delete_step)
+        self.history.step_selected.connect(self._step_selected)
+        self.properties = PropertiesPanel()
+        self.properties.step_edited.connect(self._step_edited)
+        self.properties.defaults_edited.connect(lambda _k: None)
+        right = Qt.DockWidgetArea.RightDockWidgetArea
+        for title, widget, area in (("History", self.history, right),
+                                    ("Properties", self.properties, right)):
+            dock = QDockWidget(title, self)
+            dock.setObjectName(f"dock_{title.lower()}")
+            dock.setWidget(widget)
+            dock.setFeatures(QDockWidget.DockWidgetFeature.DockWidgetMovable
+                             | QDockWidget.DockWidgetFeature.DockWidgetFloatable)
+            self.addDockWidget(area, dock)
+
+        self._build_status_bar()
+        self.remesher = RemeshService(self)
+        self.remesher.progress.connect(self._remesh_progress)
+        self.remesher.finished.connect(self._remesh_finished)
+        self.remesher.failed.connect(self._remesh_failed)
+        self.remesher.cancelled.connect(lambda rev: self._remesh_done_ui("cancelled", rev))
+        self.remesher.dropped.connect(lambda rev: self._remesh_done_ui("dropped", rev))
+        self._remesh_timer = QTimer(self, singleShot=True, interval=300)
+        self._remesh_timer.timeout.connect(self.start_remesh)
+
+        self.recovery = RecoveryStore(recovery_dir)
+        self._autosave_timer = QTimer(self, singleShot=True, interval=600)
+        self._autosave_timer.timeout.connect(self.autosave)
+
+        self._build_actions()
+        self.device_label.setText(self.engine.device_name)
+        if backend_notice:
+            self.statusBar().showMessage(backend_notice, 10000)
+        self.document.subscribe(self._on_document)
+        self._refresh(reset=True)
+        self.resize(1400, 900)
+
+    # -- construction ---------------------------------------------------------------------
+
+    def _build_timeline(self) -> QWidget:
+        bar = QWidget()
+        bar.setObjectName("timeline")
+        h = QHBoxLayout(bar)
+        h.setContentsMargins(8, 4, 8, 4)
+        self.play_button = QToolButton()
+        self.play_button.setText("▶ Play")
+        self.play_button.setToolTip("Animate the history: each step grows from zero (Space)")
+        self.play_button.clicked.connect(self.toggle_play)
+        h.addWidget(self.play_button)
+        self.timeline = QSlider(Qt.Orientation.Horizontal)
+        self.timeline.setObjectName("timelineSlider")
+        self.timeline.setTickPosition(QSlider.TickPosition.TicksBelow)
+        self.timeline.setPageStep(1)
+        self.timeline.valueChanged.connect(self._timeline_changed)
+        h.addWidget(self.timeline, 1)
+        self.timeline_label = QLabel("")
+        self.timeline_label.setMinimumWidth(150)
+        h.addWidget(self.timeline_label)
+        self._play_timer = QTimer(self, interval=33)
+        self._play_timer.timeout.connect(self._play_tick)
+        self._play_state: tuple[int, int] | None = None
+        return bar
+
+    def _build_status_bar(self) -> None:
+        sb = self.statusBar()
+        self.mesh_label = QLabel()
+        self.volume_label = QLabel()
+        self.volume_label.setToolTip("Volume of the closed objects now / at rest: every tool "
+                                     "preserves volume")
+        self.eval_label = QLabel()
+        self.device_label = QLabel()
+        for w in (self.mesh_label, self.volume_label, self.eval_label, self.device_label):
+            sb.addPermanentWidget(w)
+        self.remesh_bar = QProgressBar()
+        self.remesh_bar.setRange(0, 100)
+        self.remesh_bar.setMaximumWidth(160)
+        self.remesh_bar.setFormat("remesh %p%")
+        self.remesh_cancel = QToolButton()
+        self.remesh_cancel.setText("✕")
+        self.remesh_cancel.setToolTip("Cancel remeshing")
+        self.remesh_cancel.clicked.connect(self.cancel_remesh)
+        sb.addPermanentWidget(self.remesh_bar)
+        sb.addPermanentWidget(self.remesh_cancel)
+        self.remesh_bar.hide()
+        self.remesh_cancel.hide()
+
+    def _action(self, text: str, slot: Any, shortcut: Any = None, tip: str = "",
+                checkable: bool = False) -> QAction:
+        action = QAction(text, self)
+        if shortcut is not None:
+            action.setShortcut(QKeySequence(shortcut))
+        if tip:
+            action.setStatusTip(tip)
+            action.setToolTip(tip)
+        action.setCheckable(checkable)
+        action.triggered.connect(slot)
+        self.addAction(action)
+        return action
+
+    def _build_actions(self) -> None:
+        sk = QKeySequence.StandardKey
+        mb = self.menuBar()
+        a = self.actions_by_name = {}
+        a["new"] = self._action("&New", self.new_session, sk.New)
+        a["open"] = self._action("&Open…", self.open_dialog, sk.Open)
+        a["save"] = self._action("&Save", self.save, sk.Save)
+        a["save_as"] = self._action("Save &As…", self.save_as_dialog, sk.SaveAs)
+        a["import"] = self._action("&Import Mesh…", self.import_dialog, "Ctrl+I",
+                                   "Add a mesh file (OBJ, PLY, STL, VTP, VTK) as an object")
+        a["screenshot"] = self._action("Screens&hot…", self.screenshot_dialog, "Ctrl+Shift+P",
+                                       "Save a PNG of the current view")
+        a["export"] = self._action("&Export Mesh…", self.export_dialog, "Ctrl+E",
+                                   "Write the model as VTP, PLY, OBJ, STL or GLB")
+        a["quit"] = self._action("&Quit", self.close, "Ctrl+Q")
+        file_menu = mb.addMenu("&File")
+        file_menu.addActions([a["new"], a["open"]])
+        self.recent_menu = file_menu.addMenu("Open &Recent")
+        self._fill_recent()
+        file_menu.addSeparator()
+        file_menu.addActions([a["save"], a["save_as"]])
+        file_menu.addSeparator()
+        file_menu.addActions([a["import"], a["screenshot"], a["export"]])
+        file_menu.addSeparator()
+        file_menu.addAction(a["quit"])
+
+        undo = self.undo_stack.createUndoAction(self, "&Undo")
+        undo.setShortcut(QKeySequence(sk.Undo))
+        redo = self.undo_stack.createRedoAction(self, "&Redo")
+        redo.setShortcut(QKeySequence(sk.Redo))
+        self.addActions([undo, redo])
+        a["undo"], a["redo"] = undo, redo
+        a["delete"] = self._action("&Delete Step", lambda: self.delete_step(self._selected),
+                                   None, "Remove the selected step")
+        a["cancel"] = self._action("Cancel Drag", self.cancel_drag, "Esc")
+        edit = mb.addMenu("&Edit")
+        edit.addActions([undo, redo])
+        edit.addSeparator()
+        edit.addAction(a["delete"])
+
+        # tool palette
+        self.tool_group = QActionGroup(self)
+        self.tool_group.setExclusive(True)
+        self.tool_actions: dict[str, QAction] = {}
+        tools = QToolBar("Tools", self)
+        tools.setObjectName("tools")
+        tools.setMovable(False)
+        tools.setIconSize(tools.iconSize() * 1.4)
+        tools.setToolButtonStyle(Qt.ToolButtonStyle.ToolButtonIconOnly)
+        tool_menu = mb.addMenu("&Tools")
+        for info in TOOLS:
+            act = QAction(tool_icon(info.kind), info.label, self)
+            act.setShortcut(QKeySequence(info.key))
+            act.setCheckable(True)
+            act.setToolTip(f"{info.label} ({info.key}): {info.tip}")
+            act.setStatusTip(info.tip)
+            act.setData(info.kind)
+            act.triggered.connect(lambda _=False, k=info.kind: self.set_tool(k))
+            self.tool_group.addAction(act)
+            self.addAction(act)
+            tools.addAction(act)
+            tool_menu.addAction(act)
+            self.tool_actions[info.kind] = act
+        prim_menu = tool_menu.addMenu("Add &Primitive")
+        for kind in ("sphere", "torus", "box", "cylinder"):
+            prim_menu.addAction(kind.capitalize(),
+                                lambda k=kind: self.set_tool("object", primitive=k))
+        tools.addSeparator()
+        imp = QAction(tool_icon("import"), "Import mesh", self)
+        imp.setToolTip("Import mesh (Ctrl+I)")
+        imp.triggered.connect(self.import_dialog)
+        tools.addAction(imp)
+        tool_menu.addAction(a["import"])
+        self.tool_actions["navigate"].setChecked(True)
+        self.addToolBar(Qt.ToolBarArea.LeftToolBarArea, tools)
+
+        view = mb.addMenu("&View")
+        a["frame"] = self._action("&Frame All", self.view.frame_all, "F")
+        a["reset_camera"] = self._action("&Reset Camera", self.reset_camera, "Home")
+        a["wireframe"] = self._action("&Wireframe Overlay", self.view.set_wireframe, "Shift+W",
+                                      checkable=True)
+        a["gizmos"] = self._action("Show &Gizmos", self._set_gizmos_visible, "Shift+G",
+                                   checkable=True)
+        a["gizmos"].setChecked(True)
+        a["play"] = self._action("&Play History", self.toggle_play, "Space")
+        view.addActions([a["frame"], a["reset_camera"]])
+        view.addSeparator()
+        view.addActions([a["wireframe"], a["gizmos"]])
+        view.addSeparator()
+        view.addAction(a["play"])
+
+        help_menu = mb.addMenu("&Help")
+        a["shortcuts"] = self._action("&Shortcuts", self.show_shortcuts, "F1")
+        help_menu.addAction(a["shortcuts"])
+        help_menu.addAction("&About Marble", self._about)
+
+        top = QToolBar("File", self)
+        top.setObjectName("file")
+        top.setMovable(False)
+        top.addActions([a["new"], a["open"], a["save"]])
+        top.addSeparator()
+        top.addActions([undo, redo])
+        top.addSeparator()
+        top.addActions([a["frame"], a["reset_camera"], a["wireframe"], a["gizmos"]])
+        top.addSeparator()
+        top.addActions([a["screenshot"], a["export"]])
+        self.addToolBar(Qt.ToolBarArea.TopToolBarArea, top)
+
+    # -- document -> view -------------------------------------------------------------------
+
+    def _on_document(self, _doc: Document, reason: str) -> None:
+        if reason == "path":
+            self._update_title()
+            return
+        self._refresh(reset=reason == "reset")
+        if reason == "reset":
+            self.undo_stack.clear()
+        self._autosave_timer.start()
+        self._schedule_remesh()
+
+    def _refresh(self, reset: bool = False) -> None:
+        session = self.document.session
+        self._stop_play()
+        try:
+            rebuilt = self.engine.set_session(session)
+        except Exception as exc:  # noqa: BLE001 - a bad mesh must not take the app down
+            self.report_error("Cannot evaluate the model", _one_line(exc))
+            return
+        if rebuilt or reset:
+            self._show_engine_mesh()
+        else:
+            self.view.update_points(self.engine.points, self.engine.normals)
+        n = len(session.steps)
+        self.timeline.blockSignals(True)
+        self.timeline.setRange(0, n)
+        self.timeline.setValue(n)
+        self.timeline.blockSignals(False)
+        self._timeline_text(n)
+        if self._selected >= n:
+            self._selected = n - 1
+        self.history.set_session(session, select=self._selected)
+        self._show_selection()
+        if reset:
+            self.view.apply_view(session.view)
+        self._update_title()
+        self._update_status(force=True)
+        self.view.render()
+
+    def _show_engine_mesh(self, visible: np.ndarray | None = None) -> None:
+        e = self.engine
+        self.view.set_mesh(e.points, e.faces, e.colors, e.normals, visible)
+
+    def _update_title(self) -> None:
+        self.setWindowTitle(f"Marble — {self.document.title}[*]")
+        self.setWindowModified(self.document.dirty)
+
+    def _update_status(self, force: bool = False) -> None:
+        now = time.perf_counter()
+        if not force and now - self._last_status < 0.2:
+            return
+        self._last_status = now
+        e = self.engine
+        self.mesh_label.setText(f"{e.n_vertices:,} vertices · {e.n_faces:,} faces"
+                                + (" · remeshed" if e.remeshed else ""))
+        vol, rest = e.volumes()
+        if rest:
+            self.volume_label.setText(f"volume {vol:.5g} / rest {rest:.5g} "
+                                      f"({(vol / rest - 1) * 100:+.3f}%)")
+        else:
+            self.volume_label.setText("volume —")
+        self.eval_label.setText(f"eval {e.stats.deform * 1e3:.1f} ms "
+                                f"+ normals {e.stats.normals * 1e3:.1f} ms")
+        self.device_label.setText(e.device_name)
+
+    # -- commands -----------------------------------------------------------------------------
+
+    def push(self, after: Session, text: str, merge_key: Any = None) -> None:
+        """Apply ``after`` as one undoable command."""
+        if self.timeline.value() != self.timeline.maximum():
+            self.timeline.setValue(self.timeline.maximum())
+        self.undo_stack.push(SessionCommand(self.document, after, text, merge_key))
+
+    def _commit_drag(self, step: Any) -> None:
+        self._selected = len(self.document.session.steps)
+        self.push(append_step(self.document.session, step), f"add {step.type}")
+
+    def _drag_ended(self) -> None:
+        self._show_selection()
+        if self._pending_remesh is not None:
+            outcome, self._pending_remesh = self._pending_remesh, None
+            self._remesh_finished(outcome)
+
+    def toggle_step(self, index: int, enabled: bool) -> None:
+        """Enable or disable ``steps[index]`` (undoable)."""
+        session = self.document.session
+        if 0 <= index < len(session.steps) and session.steps[index].enabled != enabled:
+            self.push(set_enabled(session, index, enabled),
+                      f"{'enable' if enabled else 'disable'} step {index + 1}")
+
+    def move_step(self, src: int, dst: int) -> None:
+        """Move ``steps[src]`` to ``dst`` (undoable)."""
+        session = self.document.session
+        if src != dst and 0 <= src < len(session.steps):
+            self._selected = dst
+            self.push(move_step(session, src, dst), f"move step {src + 1}")
+
+    def delete_step(self, index: int) -> None:
+        """Remove ``steps[index]`` (undoable)."""
+        session = self.document.session
+        if 0 <= index < len(session.steps):
+            self._selected = min(index, len(session.steps) - 2)
+            self.push(remove_step(session, index), f"delete step {index + 1}")
+
+    def _step_edited(self, index: int, step: Any, token: Any) -> None:
+        session = self.document.session
+        if 0 <= index < len(session.steps):
+            self.push(replace_step(session, index, step), f"edit step {index + 1}",
+                      merge_key=("edit", token))
+
+    # -- selection, tools -----------------------------------------------------------------
+
+    def _step_selected(self, row: int) -> None:
+        self._selected = row
+        self._show_selection()
+
+    def select_step(self, index: int) -> None:
+        """Select ``steps[index]`` in the history (shows its gizmo and parameters)."""
+        self.history.setCurrentRow(index)
+        self._selected = index
+        self._show_selection()
+
+    def _show_selection(self) -> None:
+        session = self.document.session
+        kind = self.controller.kind
+        if 0 <= self._selected < len(session.steps):
+            step = session.steps[self._selected]
+            self.properties.show_step(self._selected, step)
+            self.view.set_gizmos(gizmos_of(step, self.controller.scene_radius()),
+                                 scale=self.controller.scene_radius())
+        else:
+            if kind and kind != "navigate":
+                self.properties.show_defaults(kind, self.tool_settings[kind])
+            else:
+                self.properties.clear_selection()
+            self.view.set_gizmos([])
+        self.view.render()
+
+    def set_tool(self, kind: str, primitive: str | None = None) -> None:
+        """Choose a palette tool (``"navigate"``: none, the mouse moves the camera)."""
+        if kind not in TOOL_BY_KIND:
+            raise ValueError(f"unknown tool {kind!r}")
+        if primitive is not None:
+            self.tool_settings["object"]["kind"] = primitive
+        self.controller.kind = None if kind == "navigate" else kind
+        self.tool_actions[kind].setChecked(True)
+        self.plotter.setCursor(Qt.CursorShape.ArrowCursor if kind == "navigate"
+                               else Qt.CursorShape.CrossCursor)
+        if kind != "navigate":
+            self.history.clearSelection()
+            self.history.setCurrentRow(-1)
+            self._selected = -1
+        self._show_selection()
+        info = TOOL_BY_KIND[kind]
+        self.statusBar().showMessage(f"{info.label}: {info.tip}", 6000)
+
+    def cancel_drag(self) -> None:
+        """Esc: cancel the drag in progress (the history is unchanged)."""
+        if self.controller.cancel():
+            self.style_._dragging = False
+            self.statusBar().showMessage("drag cancelled", 3000)
+
+    def _on_frame(self, times: FrameTimes) -> None:
+        self._update_status()
+        self.frame_rendered.emit()
+
+    def _set_gizmos_visible(self, on: bool) -> None:
+        self.view.show_gizmos = bool(on)
+        self._show_selection()
+
+    # -- timeline and play --------------------------------------------------------------------
+
+    def _timeline_text(self, k: int) -> None:
+        n = len(self.document.session.steps)
+        self.timeline_label.setText("all steps" if k >= n else f"after step {k} of {n}")
+
+    def _timeline_changed(self, k: int) -> None:
+        self._timeline_text(k)
+        if self.controller.active:
+            self.controller.cancel()
+        self.show_upto(k)
+
+    def show_upto(self, k: int | None, grow: float = 1.0) -> None:
+        """Show the model after ``steps[:k]`` (non-destructive; ``None``: everything)."""
+        e = self.engine
+        points, mask = e.view_upto(k, grow)
+        self.view.set_visible(mask, points, e.colors, e.normals)
+        self.view.render()
+        self._update_status()
+
+    def toggle_play(self) -> None:
+        """Play the history (each step grows from zero to full strength), or stop."""
+        if self._play_state is not None:
+            self._stop_play()
+            self.show_upto(None)
+            return
+        if not self.document.session.steps:
+            return
+        self._play_state = (0, 0)
+        self.play_button.setText("■ Stop")
+        self.view.set_interactive(True)
+        self._play_timer.start()
+
+    @property
+    def playing(self) -> bool:
+        """Play is running."""
+        return self._play_state is not None
+
+    FRAMES_PER_STEP = 14
+
+    def _play_tick(self) -> None:
+        if self._play_state is None:
+            return
+        step, frame = self._play_state
+        n = len(self.document.session.steps)
+        if step >= n:
+            self._stop_play()
+            self.show_upto(None)
+            return
+        grow = (frame + 1) / self.FRAMES_PER_STEP
+        self.timeline.blockSignals(True)
+        self.timeline.setValue(step + 1)
+        self.timeline.blockSignals(False)
+        self._timeline_text(step + 1)
+        self.show_upto(step + 1, grow=min(grow, 1.0))
+        frame += 1
+        if frame >= self.FRAMES_PER_STEP:
+            step, frame = step + 1, 0
+        self._play_state = (step, frame)
+
+    def _stop_play(self) -> None:
+        if self._play_state is None:
+            return
+        self._play_timer.stop()
+        self._play_state = None
+        self.play_button.setText("▶ Play")
+        self.view.set_interactive(False)
+        self.timeline.blockSignals(True)
+        self.timeline.setValue(self.timeline.maximum())
+        self.timeline.blockSignals(False)
+        self._timeline_text(self.timeline.maximum())
+
+    # -- remeshing ------------------------------------------------------------------------
+
+    def _schedule_remesh(self) -> None:
+        if self.auto_remesh:
+            self._remesh_timer.start()
+
+    def start_remesh(self) -> int | None:
+        """Request a background remesh of the committed model; returns its revision."""
+        session = self.document.session
+        if not session.remesh.enabled or not self.engine.n_faces:
+            return None
+        rev = self.document.revision
+        snapshot = self.engine.remesh_input()
+        self._remesh_keys = {rev: snapshot["key"]}
+        self.remesh_bar.setValue(0)
+        self.remesh_bar.show()
+        self.remesh_cancel.show()
+        self.remesher.request(rev, remesh_job(snapshot))
+        return rev
+
+    def request_remesh_job(self, revision: int, job: Any, key: Any = None) -> None:
+        """Run an arbitrary remesh ``job`` for ``revision`` (tests, custom remeshers)."""
+        self._remesh_keys[revision] = key
+        self.remesh_bar.show()
+        self.remesh_cancel.show()
+        self.remesher.request(revision, job)
+
+    def cancel_remesh(self) -> None:
+        """Cancel the background remesh (the model stays as it is)."""
+        self.remesher.cancel()
+        self._remesh_done_ui("cancelled", -1)
+
+    def _remesh_progress(self, rev: int, fraction: float, message: str) -> None:
+        if rev == self.document.revision:
+            self.remesh_bar.setValue(int(round(fraction * 100)))
+            self.remesh_bar.setToolTip(message)
+
+    def _remesh_finished(self, outcome: RemeshOutcome) -> None:
+        if self.controller.active or self.playing:
+            self._pending_remesh = outcome  # applied when the drag ends, if still current
+            return
+        if outcome.revision != self.document.revision:
+            self._remesh_done_ui("dropped", outcome.revision)
+            return
+        res = outcome.result
+        key = self._remesh_keys.get(outcome.revision)
+        try:
+            applied = self.engine.apply_remesh(res.rest, res.faces, res.owner, key)
+        except Exception as exc:  # noqa: BLE001 - keep the current mesh
+            self._remesh_failed(outcome.revision, _one_line(exc))
+            return
+        if not applied:
+            self._remesh_done_ui("dropped", outcome.revision)
+            return
+        self._show_engine_mesh()
+        self.view.render()
+        self._update_status(force=True)
+        self.statusBar().showMessage(
+            f"remeshed in {outcome.seconds:.2f} s: {getattr(res, 'splits', 0)} splits, "
+            f"{getattr(res, 'collapses', 0)} collapses", 5000)
+        self._remesh_done_ui("applied", outcome.revision)
+        self.remesh_applied.emit(outcome.revision)
+
+    def _remesh_failed(self, rev: int, message: str) -> None:
+        self._remesh_done_ui("failed", rev)
+        self.statusBar().showMessage(f"remeshing failed: {message}", 10000)
+
+    def _remesh_done_ui(self, what: str, rev: int) -> None:
+        self.remesh_log.append((what, rev))
+        if not self.remesher.busy:
+            self.remesh_bar.hide()
+            self.remesh_cancel.hide()
+
+    # -- files --------------------------------------------------------------------------------
+
+    def new_session(self) -> None:
+        """File → New (asks about unsaved changes)."""
+        if not self._maybe_save():
+            return
+        self.recovery.discard()
+        self.document.reset(Session.new(metadata={"title": "Untitled"}), None)
+
+    def open_dialog(self) -> None:
+        """File → Open…"""
+        if not self._maybe_save():
+            return
+        path, _ = QFileDialog.getOpenFileName(self, "Open session", self._last_dir(),
+                                              "Marble sessions (*.marble.json *.json)")
+        if path:
+            self.open_file(path, ask=False)
+
+    def open_file(self, path: str | Path, ask: bool = True) -> bool:
+        """Open a session file; a bad file shows a message and changes nothing."""
+        if ask and not self._maybe_save():
+            return False
+        p = Path(path)
+        try:
+            session = load_session(p)
+            Scene.from_session(session)  # reads and validates the meshes before switching
+        except Exception as exc:  # noqa: BLE001 - SessionError, MeshError, OSError...
+            self.report_error("Cannot open session", _one_line(exc))
+            return False
+        self.recovery.discard()
+        self._selected = -1
+        self.document.reset(session, p)
+        self._add_recent(p)
+        return True
+
+    def save(self) -> bool:
+        """File → Save (Save As when the document has no file)."""
+        if self.document.path is None:
+            return self.save_as_dialog()
+        return self.save_to(self.document.path)
+
+    def save_as_dialog(self) -> bool:
+        """File → Save As…"""
+        path, _ = QFileDialog.getSaveFileName(self, "Save session", self._last_dir(),
+                                              "Marble sessions (*.marble.json)")
+        if not path:
+            return False
+        if not path.endswith(".json"):
+            path += ".marble.json"
+        return self.save_to(path)
+
+    def save_to(self, path: str | Path) -> bool:
+        """Save the session (and the current camera) to ``path``."""
+        try:
+            self.document.save(path, view=self.current_view())
+        except (OSError, ValueError) as exc:
+            self.report_error("Cannot save", _one_line(exc))
+            return False
+        self.recovery.discard()
+        self._add_recent(Path(path))
+        self.statusBar().showMessage(f"saved {path}", 4000)
+        return True
+
+    def current_view(self) -> View:
+        """The camera as a session ``view``."""
+        cam = self.plotter.camera
+        return View(position=[round(x, 6) for x in cam.position],
+                    focal_point=[round(x, 6) for x in cam.focal_point],
+                    up=[round(x, 6) for x in cam.up], view_angle=round(cam.view_angle, 4),
+                    parallel=bool(cam.parallel_projection))
+
+    def reset_camera(self) -> None:
+        """The session's view, or a framing three-quarter view."""
+        self.view.apply_view(self.document.session.view)
+        self.view.render()
+
+    def _last_dir(self) -> str:
+        p = self.document.path
+        return str(p.parent) if p else str(self.settings.value("last_dir", os.getcwd()))
+
+    def recent_files(self) -> list[str]:
+        """Recently opened or saved sessions (newest first)."""
+        value = self.settings.value("recent", [])
+        if isinstance(value, str):
+            value = [value]
+        return [str(v) for v in (value or [])]
+
+    def _add_recent(self, path: Path) -> None:
+        p = str(Path(path).resolve())
+        items = [p] + [r for r in self.recent_files() if r != p]
+        self.settings.setValue("recent", items[:MAX_RECENT])
+        self.settings.setValue("last_dir", str(Path(p).parent))
+        self._fill_recent()
+
+    def _fill_recent(self) -> None:
+        self.recent_menu.clear()
+        recent = self.recent_files()
+        for r in recent:
+            self.recent_menu.addAction(Path(r).name, lambda r=r: self.open_file(r))
+        self.recent_menu.setEnabled(bool(recent))
+
+    def import_dialog(self) -> None:
+        """File → Import Mesh…"""
+        path, _ = QFileDialog.getOpenFileName(self, "Import mesh", self._last_dir(),
+                                              "Meshes (*.obj *.ply *.stl *.vtp *.vtk)")
+        if path:
+            self.import_mesh(path)
+
+    def import_mesh(self, path: str | Path) -> bool:
+        """Add a mesh file as an object step; a bad mesh shows a message and adds nothing."""
+        from marble_core.mesh_io import read_mesh
+
+        p = Path(path).resolve()
+        try:
+            read_mesh(p)
+            step = ObjectStep(shape=MeshShape(path=str(p)))
+            after = append_step(self.document.session, step)
+        except Exception as exc:  # noqa: BLE001 - MeshError, OSError, validation
+            self.report_error("Cannot import mesh", _one_line(exc))
+            return False
+        self._selected = len(after.steps) - 1
+        self.push(after, f"import {p.name}")
+        return True
+
+    # -- recovery ---------------------------------------------------------------------------
+
+    def autosave(self) -> Path | None:
+        """Write the committed session to the recovery file (or remove it when clean)."""
+        if not self.document.dirty:
+            self.recovery.discard()
+            return None
+        try:
+            path = self.recovery.write(self.document.session, self.document.path)
+        except OSError as exc:
+            self.statusBar().showMessage(f"autosave failed: {exc}", 8000)
+            return None
+        self.autosaved.emit(str(path))
+        return path
+
+    def recover(self, entry: RecoveryEntry) -> bool:
+        """Open a recovery file; it is kept (and updated) until the user saves or discards."""
+        try:
+            session = entry.load()
+        except (OSError, SessionError) as exc:
+            self.report_error("Cannot recover", _one_line(exc))
+            return False
+        self.recovery.adopt(entry)
+        self.document.reset(session, entry.original, dirty=True)
+        return True
+
+    # -- export -------------------------------------------------------------------------------
+
+    def screenshot_dialog(self) -> None:
+        """File → Screenshot… (size presets, custom size, transparent background)."""
+        dialog = ScreenshotDialog(self, self.plotter.window_size)
+        if dialog.exec() != QDialog.DialogCode.Accepted:
+            return
+        path, _ = QFileDialog.getSaveFileName(self, "Save screenshot", self._last_dir(),
+                                              "PNG images (*.png)")
+        if path:
+            if not path.lower().endswith(".png"):
+                path += ".png"
+            self.save_screenshot(path, dialog.size(), dialog.transparent.isChecked())
+
+    def save_screenshot(self, path: str | Path, size: tuple[int, int] | None = None,
+                        transparent: bool = False) -> Path | None:
+        """Render the current view to a PNG of ``size`` (default: the viewport's size)."""
+        import pyvista as pv
+
+        from marble_core.render import BACKGROUND_BOTTOM, BACKGROUND_TOP, _write_png_atomic
+
+        w, h = size or tuple(self.plotter.window_size)
+        off = pv.Plotter(off_screen=True, window_size=[int(w), int(h)], lighting="light_kit")
+        try:
+            off.render_window.SetMultiSamples(8)
+            if self.view.poly is not None and self.view.poly.n_cells:
+                actor = off.add_mesh(self.view.poly.copy(), scalars="color", rgb=True,
+                                     smooth_shading=False, specular=0.3, specular_power=24.0,
+                                     diffuse=0.85, ambient=0.12, show_scalar_bar=False)
+                actor.prop.interpolation = "phong"
+            if not transparent:
+                off.set_background(BACKGROUND_BOTTOM, top=BACKGROUND_TOP)
+            off.camera = self.plotter.camera.copy()
+            off.renderer.ResetCameraClippingRange()
+            image = off.screenshot(None, transparent_background=transparent, return_img=True)
+            out = _write_png_atomic(np.asarray(image), Path(path))
+        except Exception as exc:  # noqa: BLE001 - OpenGL or file errors
+            self.report_error("Cannot save screenshot", _one_line(exc))
+            return None
+        finally:
+            off.close()
+        self.statusBar().showMessage(f"wrote {path} ({w}×{h})", 4000)
+        return out
+
+    def export_dialog(self) -> None:
+        """File → Export Mesh…"""
+        path, chosen = QFileDialog.getSaveFileName(self, "Export mesh", self._last_dir(),
+                                                   ";;".join(EXPORT_FILTERS.values()))
+        if not path:
+            return
+        if Path(path).suffix.lower() not in EXPORT_FILTERS:
+            suffix = next((s for s, f in EXPORT_FILTERS.items() if f == chosen), ".vtp")
+            path += suffix
+        self.export_mesh(path)
+
+    def export_mesh(self, path: str | Path) -> Path | None:
+        """Write the current model (as remeshed) to ``path`` (format by suffix)."""
+        from marble_core.export import export_scene_mesh
+
+        p = Path(path)
+        if p.suffix.lower() not in EXPORT_FILTERS:
+            self.report_error("Cannot export", f"{p.name}: use one of "
+                              + ", ".join(EXPORT_FILTERS))
+            return None
+        try:
+            self.engine.evaluate_committed()
+            export_scene_mesh(self.engine.scene_mesh(), p)
+        except Exception as exc:  # noqa: BLE001
+            self.report_error("Cannot export", _one_line(exc))
+            return None
+        self.statusBar().showMessage(f"wrote {p}", 4000)
+        return p
+
+    # -- messages, help -----------------------------------------------------------------------
+
+    def report_error(self, title: str, text: str) -> None:
+        """Show a clear, non-blocking message box (also kept in ``self.errors``)."""
+        self.errors.append(f"{title}: {text}")
+        box = QMessageBox(QMessageBox.Icon.Warning, title, text, QMessageBox.StandardButton.Ok,
+                          self)
+        box.setWindowModality(Qt.WindowModality.WindowModal)
+        box.setAttribute(Qt.WidgetAttribute.WA_DeleteOnClose)
+        box.open()
+        self._message_box = box
+
+    def _backend_failed(self, message: str) -> None:
+        self.report_error("OpenCL failed", message)
+        self.device_label.setText(self.engine.device_name)
+
+    def shortcut_table(self) -> list[tuple[str, str]]:
+        """(action, shortcut) of every action with a shortcut (the Help → Shortcuts sheet)."""
+        rows = []
+        for act in self.actions():
+            seq = act.shortcut().toString(QKeySequence.SequenceFormat.NativeText)
+            if seq:
+                rows.append((act.text().replace("&", "").rstrip("…"), seq))
+        rows.append(("Delete step (history list)", "Del"))
+        rows.append(("Orbit / pan / zoom (Navigate)", "left / middle / wheel"))
+        return rows
+
+    def show_shortcuts(self) -> QDialog:
+        """Help → Shortcuts."""
+        dialog = QDialog(self)
+        dialog.setWindowTitle("Marble shortcuts")
+        rows = self.shortcut_table()
+        table = QTableWidget(len(rows), 2, dialog)
+        table.setHorizontalHeaderLabels(["Action", "Shortcut"])
+        for i, (name, seq) in enumerate(rows):
+            table.setItem(i, 0, QTableWidgetItem(name))
+            table.setItem(i, 1, QTableWidgetItem(seq))
+        table.horizontalHeader().setSectionResizeMode(0, QHeaderView.ResizeMode.Stretch)
+        table.verticalHeader().hide()
+        lay = QVBoxLayout(dialog)
+        lay.addWidget(table)
+        buttons = QDialogButtonBox(QDialogButtonBox.StandardButton.Close)
+        buttons.rejected.connect(dialog.reject)
+        lay.addWidget(buttons)
+        dialog.resize(460, 560)
+        dialog.setAttribute(Qt.WidgetAttribute.WA_DeleteOnClose)
+        dialog.open()
+        return dialog
+
+    def _about(self) -> None:
+        QMessageBox.about(self, "About Marble",
+                          "Marble: marbling-based creative modelling.\n"
+                          "Every tool is a closed-form, volume-preserving bijection.")
+
+    # -- closing ------------------------------------------------------------------------------
+
+    def _ask_save_changes(self) -> str:
+        answer = QMessageBox.question(
+            self, "Unsaved changes",
+            f"Save the changes to {self.document.title} before closing?",
+            QMessageBox.StandardButton.Save | QMessageBox.StandardButton.Discard
+            | QMessageBox.StandardButton.Cancel, QMessageBox.StandardButton.Save)
+        return {QMessageBox.StandardButton.Save: "save",
+                QMessageBox.StandardButton.Discard: "discard"}.get(answer, "cancel")
+
+    def _maybe_save(self) -> bool:
+        """Ask about unsaved changes; False when the user cancelled."""
+        if not self.document.dirty:
+            return True
+        answer = self.ask_save_changes()
+        if answer == "save":
+            return self.save()
+        if answer == "discard":
+            self.recovery.discard()
+            return True
+        return False
+
+    def closeEvent(self, event: QCloseEvent) -> None:  # noqa: N802 - Qt API
+        if self._closing:
+            event.accept()
+            return
+        if not self._maybe_save():
+            event.ignore()
+            return
+        self.shutdown()
+        event.accept()
+
+    def shutdown(self) -> None:
+        """Stop timers and the worker, close the plotter (idempotent)."""
+        if self._closing:
+            return
+        self._closing = True
+        self._stop_play()
+        for timer in (self._remesh_timer, self._autosave_timer, self._play_timer):
+            timer.stop()
+        self.remesher.shutdown()
+        if self._message_box is not None:
+            try:
+                self._message_box.close()
+            except RuntimeError:
+                pass
+        self.settings.setValue("geometry", self.saveGeometry())
+        self.plotter.close()
+
+
+class ScreenshotDialog(QDialog):
+    """Screenshot options: a size preset or a custom size, transparent background."""
+
+    def __init__(self, parent: QWidget | None, current: Any) -> None:
+        super().__init__(parent)
+        self.setWindowTitle("Screenshot")
+        form = QFormLayout(self)
+        self.preset = QComboBox()
+        self.current = (int(current[0]), int(current[1]))
+        for name, size in SCREENSHOT_PRESETS:
+            shown = size or self.current
+            self.preset.addItem(f"{name}" + ("" if name == "Custom" else
+                                             f" ({shown[0]} × {shown[1]})"), shown)
+        self.width_box = QSpinBox()
+        self.height_box = QSpinBox()
+        for box in (self.width_box, self.height_box):
+            box.setRange(16, 8192)
+        self.width_box.setValue(self.current[0])
+        self.height_box.setValue(self.current[1])
+        self.transparent = QCheckBox("Transparent background")
+        self.preset.currentIndexChanged.connect(self._preset)
+        form.addRow("Size", self.preset)
+        form.addRow("Width", self.width_box)
+        form.addRow("Height", self.height_box)
+        form.addRow("", self.transparent)
+        buttons = QDialogButtonBox(QDialogButtonBox.StandardButton.Ok
+                                   | QDialogButtonBox.StandardButton.Cancel)
+        buttons.accepted.connect(self.accept)
+        buttons.rejected.connect(self.reject)
+        form.addRow(buttons)
+        self._preset(0)
+
+    def _preset(self, i: int) -> None:
+        custom = self.preset.itemText(i).startswith("Custom")
+        w, h = self.preset.itemData(i)
+        if not custom:
+            self.width_box.setValue(w)
+            self.height_box.setValue(h)
+        self.width_box.setEnabled(custom)
+        self.height_box.setEnabled(custom)
+
+    def size(self) -> tuple[int, int]:  # type: ignore[override]
+        """The chosen size in pixels."""
+        return int(self.width_box.value()), int(self.height_box.value())
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__

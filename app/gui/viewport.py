@@ -1,0 +1,328 @@
+"""The 3D view: one pyvista mesh updated in place, gizmos, picking, the look of ``render_png``.
+
+:class:`MeshView` works with any pyvista plotter: the window's ``pyvistaqt.QtInteractor`` or an
+off-screen ``pyvista.Plotter`` (the GUI benchmark). The mesh is kept: a frame assigns the new
+points and normals into the VTK arrays (float32) and renders; only a change of the faces
+(a new object, a remeshed mesh, the timeline hiding objects) rebuilds the polydata.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import pyvista as pv
+
+from marble_core.render import BACKGROUND_BOTTOM, BACKGROUND_TOP, default_camera
+
+from .gestures import Gizmo
+
+__all__ = ["MeshView", "GIZMO_COLOR", "FrameTimes"]
+
+GIZMO_COLOR = (0.10, 0.55, 0.95)
+GIZMO_PREVIEW_COLOR = (1.0, 0.55, 0.10)
+
+
+def _cells(faces: np.ndarray) -> np.ndarray:
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    return np.hstack([np.full((len(faces), 1), 3, dtype=np.int64), faces]).ravel()
+
+
+class FrameTimes:
+    """Milliseconds of the phases of one interactive frame."""
+
+    __slots__ = ("deform", "normals", "upload", "render")
+
+    def __init__(self) -> None:
+        self.deform = self.normals = self.upload = self.render = 0.0
+
+    def as_dict(self) -> dict[str, float]:
+        """The phases as a dict."""
+        return {k: getattr(self, k) for k in self.__slots__}
+
+
+class MeshView:
+    """The scene's mesh, gizmos and camera helpers on a pyvista plotter.
+
+    Parameters
+    ----------
+    plotter : pyvista.Plotter or pyvistaqt.QtInteractor
+    multi_samples : int
+        Multisampling of still frames (turned off while interacting).
+    """
+
+    def __init__(self, plotter: Any, multi_samples: int = 4) -> None:
+        self.plotter = plotter
+        self.multi_samples = int(multi_samples)
+        self.poly: pv.PolyData | None = None
+        self.actor: Any = None
+        self.wire_actor: Any = None
+        self.show_wireframe = False
+        self.show_gizmos = True
+        self._n_points = 0
+        self._faces = np.zeros((0, 3), np.int64)
+        self._visible: np.ndarray | None = None
+        self._gizmo_lines = pv.PolyData()
+        self._gizmo_surface = pv.PolyData()
+        self._gizmo_line_actor: Any = None
+        self._gizmo_surface_actor: Any = None
+        self._interactive = False
+        plotter.set_background(BACKGROUND_BOTTOM, top=BACKGROUND_TOP)
+        plotter.enable_lightkit()
+        self._set_samples(self.multi_samples)
+
+    # -- mesh -----------------------------------------------------------------------------
+
+    def set_mesh(
+        self,
+        points: np.ndarray,
+        faces: np.ndarray,
+        colors: np.ndarray,
+        normals: np.ndarray,
+        visible: np.ndarray | None = None,
+    ) -> None:
+        """Replace the mesh (new connectivity). ``visible`` masks faces (timeline)."""
+        faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+        n = len(points)
+        if len(faces) and (faces.min() < 0 or faces.max() >= n):
+            raise ValueError("face index out of range")  # never hand VTK invalid ids
+        self._faces = faces
+        self._n_points = n
+        self._visible = None
+        shown = faces if visible is None else faces[np.asarray(visible, bool)]
+        self._visible = None if visible is None else np.asarray(visible, bool).copy()
+        if n == 0:
+            for actor in (self.actor, self.wire_actor):
+                if actor is not None:
+                    self.plotter.remove_actor(actor, render=False)
+            self.actor = self.wire_actor = self.poly = None
+            return
+        poly = pv.PolyData(np.asarray(points, dtype=np.float32), _cells(shown))
+        poly.point_data["color"] = np.asarray(colors, dtype=np.uint8)
+        poly.point_data["Normals"] = np.asarray(normals, dtype=np.float32)
+        poly.point_data.active_normals_name = "Normals"
+        camera = self.plotter.camera.copy() if self.poly is not None else None
+        if self.actor is not None:
+            self.plotter.remove_actor(self.actor, render=False)
+        if self.wire_actor is not None:
+            self.plotter.remove_actor(self.wire_actor, render=False)
+            self.wire_actor = None
+        self.poly = poly
+        self.actor = None
+        if n and len(shown):
+            self.actor = self.plotter.add_mesh(
+                poly, scalars="color", rgb=True, smooth_shading=False, specular=0.3,
+                specular_power=24.0, diffuse=0.85, ambient=0.12, show_scalar_bar=False,
+                name="marble-mesh", render=False, reset_camera=False,
+            )
+            self.actor.prop.interpolation = "phong"
+            self.actor.SetPickable(True)
+            self._update_wire()
+        if camera is not None:
+            self.plotter.camera = camera
+
+    def set_visible(self, visible: np.ndarray | None, points: np.ndarray, colors: np.ndarray,
+                    normals: np.ndarray) -> None:
+        """Show only the faces in ``visible`` (``None``: all), keeping the points."""
+        same = (visible is None and self._visible is None) or (
+            visible is not None and self._visible is not None
+            and np.array_equal(visible, self._visible)
+        )
+        if same:
+            self.update_points(points, normals)
+        else:
+            self.set_mesh(points, self._faces, colors, normals, visible)
+
+    def update_points(self, points: np.ndarray, normals: np.ndarray | None = None) -> float:
+        """Assign new point positions (and normals) into VTK; returns the seconds it took."""
+        t0 = time.perf_counter()
+        if self.poly is None or len(points) != self._n_points:
+            return 0.0
+        self.poly.points[:] = points
+        self.poly.GetPoints().Modified()
+        if normals is not None:
+            self.poly.point_data["Normals"][:] = normals
+            self.poly.GetPointData().GetNormals().Modified()
+        self.poly.Modified()
+        return time.perf_counter() - t0
+
+    def _update_wire(self) -> None:
+        if self.show_wireframe and self.poly is not None and self.poly.n_cells:
+            if self.wire_actor is None:
+                self.wire_actor = self.plotter.add_mesh(
+                    self.poly, style="wireframe", color=(0.15, 0.15, 0.18), opacity=0.35,
+                    line_width=1, name="marble-wire", render=False, reset_camera=False,
+                    show_scalar_bar=False, lighting=False,
+                )
+                self.wire_actor.SetPickable(False)
+        elif self.wire_actor is not None:
+            self.plotter.remove_actor(self.wire_actor, render=False)
+            self.wire_actor = None
+
+    def set_wireframe(self, on: bool) -> None:
+        """Wireframe overlay on or off."""
+        self.show_wireframe = bool(on)
+        self._update_wire()
+        self.render()
+
+    # -- gizmos ---------------------------------------------------------------------------
+
+    def set_gizmos(
+        self, gizmos: Sequence[Gizmo], *, preview: bool = False, scale: float = 1.0,
+        surface: pv.PolyData | None = None,
+    ) -> None:
+        """Show ``gizmos`` (lines, circles, spheres; ``surface``: an extra translucent mesh)."""
+        lines: list[pv.PolyData] = []
+        surfaces: list[pv.PolyData] = []
+        if self.show_gizmos:
+            for g in gizmos:
+                if g.kind == "line":
+                    lines.append(pv.Line(g.a, g.b))
+                elif g.kind == "circle" and g.radius > 0:
+                    circle = pv.Circle(radius=g.radius, resolution=96)
+                    lines.append(_orient(circle.extract_feature_edges(
+                        boundary_edges=True, feature_edges=False, manifold_edges=False),
+                        g.center, g.normal))
+                elif g.kind == "sphere" and g.radius > 0:
+                    surfaces.append(pv.Sphere(radius=g.radius, center=g.center,
+                                              theta_resolution=36, phi_resolution=24))
+                elif g.kind == "point":
+                    surfaces.append(pv.Sphere(radius=0.025 * scale, center=g.center,
+                                              theta_resolution=12, phi_resolution=8))
+            if surface is not None:
+                surfaces.append(surface)
+        color = GIZMO_PREVIEW_COLOR if preview else GIZMO_COLOR
+        self._gizmo_line_actor = self._replace(
+            self._gizmo_line_actor, lines, "marble-gizmo-lines", color=color, line_width=3,
+            lighting=False, render_lines_as_tubes=False)
+        self._gizmo_surface_actor = self._replace(
+            self._gizmo_surface_actor, surfaces, "marble-gizmo-surface", color=color,
+            opacity=0.22, smooth_shading=True)
+
+    def _replace(self, actor: Any, parts: list[pv.PolyData], name: str, **kw: Any) -> Any:
+        if actor is not None:
+            self.plotter.remove_actor(actor, render=False)
+        if not parts:
+            return None
+        merged = parts[0] if len(parts) == 1 else pv.merge(parts)
+        actor = self.plotter.add_mesh(merged, name=name, render=False, reset_camera=False,
+                                      show_scalar_bar=False, **kw)
+        actor.SetPickable(False)
+        return actor
+
+    def gizmo_count(self) -> int:
+        """Gizmo actors shown (for tests)."""
+        return int(self._gizmo_line_actor is not None) + int(
+            self._gizmo_surface_actor is not None)
+
+    # -- camera, picking --------------------------------------------------------------------
+
+    def bounds(self) -> np.ndarray:
+        """Axis-aligned bounds (2, 3) of the mesh (a unit box when empty)."""
+        if self.poly is None or self.poly.n_points == 0:
+            return np.array([[-1.0, -1, -1], [1, 1, 1]])
+        b = np.asarray(self.poly.bounds, dtype=np.float64)
+        return np.array([b[0::2], b[1::2]])
+
+    def apply_view(self, view: Any | None, bounds: np.ndarray | None = None) -> None:
+        """Set the camera to a session ``view``, or frame ``bounds`` in a three-quarter view."""
+        b = self.bounds() if bounds is None else bounds
+        cam = default_camera(b)
+        if view is not None:
+            cam.update(position=tuple(view.position), focal_point=tuple(view.focal_point),
+                       up=tuple(view.up))
+            if getattr(view, "view_angle", None) is not None:
+                cam["view_angle"] = view.view_angle
+            cam["parallel"] = bool(getattr(view, "parallel", False))
+        camera = self.plotter.camera
+        camera.position = cam["position"]
+        camera.focal_point = cam["focal_point"]
+        camera.up = cam["up"]
+        camera.view_angle = cam["view_angle"]
+        camera.parallel_projection = cam["parallel"]
+        if cam["parallel"]:
+            camera.parallel_scale = float(np.linalg.norm(b[1] - b[0])) / 2
+        self.plotter.renderer.ResetCameraClippingRange()
+
+    def frame_all(self) -> None:
+        """Fit the whole mesh into the view, keeping the viewing direction."""
+        self.plotter.reset_camera(bounds=self.bounds().T.ravel().tolist())
+        self.render()
+
+    def view_direction(self) -> np.ndarray:
+        """Unit vector from the camera to its focal point."""
+        cam = self.plotter.camera
+        d = np.asarray(cam.focal_point) - np.asarray(cam.position)
+        return d / max(float(np.linalg.norm(d)), 1e-12)
+
+    def display_ray(self, x: float, y: float) -> tuple[np.ndarray, np.ndarray]:
+        """World points on the near and far planes under display pixel ``(x, y)``."""
+        ren = self.plotter.renderer
+        out = []
+        for z in (0.0, 1.0):
+            ren.SetDisplayPoint(float(x), float(y), z)
+            ren.DisplayToWorld()
+            w = np.asarray(ren.GetWorldPoint(), dtype=np.float64)
+            out.append(w[:3] / (w[3] if w[3] != 0 else 1.0))
+        return out[0], out[1]
+
+    def plane_point(self, x: float, y: float, origin: np.ndarray) -> np.ndarray:
+        """Where the ray under ``(x, y)`` meets the view plane through ``origin``."""
+        near, far = self.display_ray(x, y)
+        n = self.view_direction()
+        ray = far - near
+        denom = float(ray @ n)
+        if abs(denom) < 1e-12:
+            return np.asarray(origin, dtype=np.float64)
+        t = float((np.asarray(origin) - near) @ n) / denom
+        return near + t * ray
+
+    def pick(self, x: float, y: float) -> tuple[np.ndarray, bool]:
+        """The model point under display ``(x, y)``, or the point on the plane through the
+        scene centre facing the camera; the flag says whether the model was hit."""
+        from vtkmodules.vtkRenderingCore import vtkCellPicker
+
+        if self.actor is not None:
+            picker = vtkCellPicker()
+            picker.SetTolerance(0.0005)
+            picker.PickFromListOn()
+            picker.AddPickList(self.actor)
+            if picker.Pick(float(x), float(y), 0.0, self.plotter.renderer):
+                return np.asarray(picker.GetPickPosition(), dtype=np.float64), True
+        b = self.bounds()
+        return self.plane_point(x, y, (b[0] + b[1]) / 2), False
+
+    # -- rendering ----------------------------------------------------------------------------
+
+    def _set_samples(self, n: int) -> None:
+        rw = getattr(self.plotter, "render_window", None) or getattr(self.plotter, "ren_win",
+                                                                    None)
+        if rw is not None:
+            rw.SetMultiSamples(int(n))
+
+    def set_interactive(self, on: bool) -> None:
+        """Interaction in progress: multisampling off (on again for still frames)."""
+        if on == self._interactive:
+            return
+        self._interactive = on
+        self._set_samples(0 if on else self.multi_samples)
+
+    def render(self) -> float:
+        """Render now; returns the seconds it took."""
+        t0 = time.perf_counter()
+        self.plotter.render()
+        return time.perf_counter() - t0
+
+
+def _orient(poly: pv.PolyData, center: Sequence[float], normal: Sequence[float]) -> pv.PolyData:
+    """Move a shape built around the origin in the xy plane to ``center`` facing ``normal``."""
+    from marble_core.tools import frame_from_normal
+
+    n, u, v = frame_from_normal(normal)
+    pts = np.asarray(poly.points, dtype=np.float64)
+    poly = poly.copy()
+    poly.points = np.asarray(center) + np.outer(pts[:, 0], u) + np.outer(pts[:, 1], v) + \
+        np.outer(pts[:, 2], n)
+    return poly

@@ -1,0 +1,214 @@
+"""Logic without a window: gesture mapping, document and undo, engine, worker revisions."""
+
+from __future__ import annotations
+
+import math
+import threading
+
+import numpy as np
+import pytest
+from guihelpers import small_session
+
+from app.gui.document import Document, append_step, move_step, remove_step, set_enabled
+from app.gui.engine import FastNormals, SceneEngine
+from app.gui.gestures import DEFAULTS, TOOLS, build_step, gizmos_of
+from marble_core.meshutil import vertex_normals
+from marble_core.session import (
+    CombStep,
+    LineStep,
+    ObjectStep,
+    ShellStep,
+    SphereStep,
+    VortexStep,
+    WaveStep,
+    WeldStep,
+)
+
+P = (0.1, 0.2, 0.9)
+D = (0.3, 0.4, 0.0)  # length 0.5, in the view plane
+V = (0.0, 0.0, -1.0)
+
+
+@pytest.mark.parametrize(
+    ("kind", "cls"),
+    [("sphere", SphereStep), ("line", LineStep), ("comb", CombStep), ("shell", ShellStep),
+     ("vortex", VortexStep), ("wave", WaveStep), ("weld", WeldStep), ("object", ObjectStep)],
+)
+def test_every_tool_maps_a_drag_to_its_step(kind, cls):
+    step = build_step(kind, P, D, V, scene_radius=1.0)
+    assert type(step) is cls
+    if kind == "sphere":
+        assert step.center == P and step.radius == pytest.approx(0.5)
+    elif kind in ("line", "comb"):
+        assert step.point == P
+        assert np.allclose(step.direction, (0.6, 0.8, 0.0))
+        assert step.alpha == pytest.approx(0.5)
+        if kind == "comb":
+            assert step.layout == "rake"
+            spine = np.asarray(step.spine)
+            assert abs(spine @ (0.6, 0.8, 0)) < 1e-6 and abs(spine @ V) < 1e-6
+    elif kind in ("shell", "vortex"):
+        assert np.allclose(step.direction, V) and step.radius == pytest.approx(0.5)
+    elif kind == "wave":
+        assert np.allclose(step.direction, V)
+        assert step.amplitude == [pytest.approx(0.125)] * 2
+    elif kind == "weld":
+        assert np.allclose(step.direction, (0.6, 0.8, 0.0))
+        assert step.twist == pytest.approx(math.pi * 0.5, rel=1e-5)
+    elif kind == "object":
+        assert step.shape.kind == "sphere" and step.shape.radius == pytest.approx(0.5)
+    assert gizmos_of(step, 1.0), "every step has a gizmo"
+
+
+def test_defaults_feed_the_step_and_tiny_drags_make_nothing():
+    settings = {**DEFAULTS, "vortex": {"shape": "cylindrical", "alpha": 2.0, "lambda": 0.4},
+                "wave": {"pattern": "rings", "frequency": 9.0, "phase": 0.0}}
+    vortex = build_step("vortex", P, D, V, settings=settings)
+    assert vortex.shape == "cylindrical" and vortex.alpha == 2.0 and vortex.lam == 0.4
+    wave = build_step("wave", P, D, V, settings=settings)
+    assert wave.pattern == "rings" and wave.frequency == [9.0]
+    assert build_step("line", P, (0, 0, 0), V) is None
+    assert {t.kind for t in TOOLS} >= {"sphere", "line", "comb", "shell", "vortex", "wave",
+                                       "weld", "object", "navigate"}
+    assert len({t.key for t in TOOLS}) == len(TOOLS), "one distinct key per tool"
+
+
+def test_document_edits_dirty_flag_and_listeners():
+    doc = Document(small_session())
+    seen = []
+    unsubscribe = doc.subscribe(lambda d, reason: seen.append((reason, d.revision)))
+    assert not doc.dirty
+    line = build_step("line", P, D, V)
+    edited = append_step(doc.session, line)
+    doc.set_session(edited)
+    assert doc.dirty and seen == [("session", 1)]
+    doc.set_session(set_enabled(doc.session, 1, False))
+    assert doc.session.steps[1].enabled is False
+    moved = move_step(doc.session, 1, 0)
+    assert moved.steps[0].type == "line" and moved.steps[1].type == "object"
+    assert len(remove_step(moved, 0).steps) == 1
+    doc.set_session(small_session())
+    assert not doc.dirty, "back to the saved content is clean"
+    unsubscribe()
+    doc.set_session(edited)
+    assert len(seen) == 3
+
+
+def test_undo_commands_merge_by_key(qapp):
+    from PySide6.QtGui import QUndoStack
+
+    from app.gui.commands import SessionCommand
+
+    doc = Document(small_session())
+    stack = QUndoStack()
+    base = append_step(doc.session, build_step("line", P, D, V))
+    stack.push(SessionCommand(doc, base, "add line"))
+    for alpha in (0.6, 0.7, 0.8):  # one slider drag
+        step = doc.session.steps[1].model_copy(update={"alpha": alpha})
+        stack.push(SessionCommand(doc, doc.session.with_steps([doc.session.steps[0], step]),
+                                  "edit", merge_key=("edit", (1, "alpha", 0))))
+    assert stack.count() == 2 and doc.session.steps[1].alpha == 0.8
+    stack.undo()
+    assert doc.session.steps[1].alpha == pytest.approx(0.5)
+    stack.undo()
+    assert len(doc.session.steps) == 1
+    stack.redo()
+    stack.redo()
+    assert doc.session.steps[1].alpha == 0.8
+
+
+def test_engine_previews_only_the_dragged_step_and_keeps_remeshed_rest():
+    session = small_session()
+    session = append_step(session, build_step("line", (0, 0, 1), (0.4, 0, 0), V))
+    engine = SceneEngine()
+    assert engine.set_session(session)
+    committed = engine.points.copy()
+    vortex = build_step("vortex", (0, 0, 1), (0.5, 0, 0), V)
+    preview = engine.preview_tool(vortex.tool())
+    assert engine.stats.tools_evaluated == 1, "only the dragged step is evaluated"
+    assert not np.allclose(preview, committed)
+    assert np.array_equal(engine.preview_tool(None), committed)
+    # a (fake) remeshed rest mesh: the same sphere, refined by one midpoint per face
+    rest, faces = engine.rest, engine.faces
+    mid = rest[faces].mean(axis=1)
+    mid /= np.linalg.norm(mid, axis=1, keepdims=True)
+    n = len(rest)
+    new_rest = np.vstack([rest, mid])
+    c = np.arange(n, n + len(faces))
+    new_faces = np.vstack([np.c_[faces[:, 0], faces[:, 1], c], np.c_[faces[:, 1], faces[:, 2], c],
+                           np.c_[faces[:, 2], faces[:, 0], c]])
+    assert engine.apply_remesh(new_rest, new_faces, np.zeros(len(new_rest), np.int32),
+                               key=engine.remesh_input()["key"])
+    assert engine.n_vertices == len(new_rest) and engine.remeshed
+    # editing a tool keeps the remeshed rest; the drag deforms the remeshed points
+    weld = build_step("weld", (0, 0, 0), (0, 0.5, 0), V)
+    assert not engine.set_session(append_step(session, weld)), "tool edits keep the rest mesh"
+    assert engine.n_vertices == len(new_rest)
+    moved = engine.preview_tool(vortex.tool())
+    assert moved.shape == new_rest.shape
+    assert engine.apply_remesh(new_rest, new_faces, np.zeros(len(new_rest), np.int32),
+                               key=("stale",)) is False
+
+
+def test_engine_timeline_hides_later_objects_and_grows_steps():
+    session = append_step(small_session(), build_step("sphere", (1.5, 0, 0), (0.4, 0, 0), V))
+    session = append_step(session, build_step("weld", (0, 0, 0), (0, 1, 0), V))
+    engine = SceneEngine()
+    engine.set_session(session)
+    full = engine.points.copy()
+    points, mask = engine.view_upto(1)
+    assert mask is not None and 0 < mask.sum() < len(mask)
+    first = engine.owner == 0
+    assert np.allclose(points[first], engine.rest[first]), "after step 1 nothing is deformed"
+    half, _ = engine.view_upto(3, grow=0.5)
+    assert not np.allclose(half, full) and not np.allclose(half, points)
+    again, mask = engine.view_upto(None)
+    assert mask is None and np.array_equal(again, full)
+
+
+def test_fast_normals_match_the_reference():
+    engine = SceneEngine()
+    engine.set_session(small_session(0.1))
+    normals = FastNormals(engine.faces, engine.n_vertices)(engine.points)
+    assert np.allclose(normals, vertex_normals(engine.points, engine.faces), atol=1e-5)
+
+
+def test_remesh_service_drops_stale_and_cancels_superseded(qtbot):
+    from app.gui.worker import RemeshService, RevisionGate
+
+    gate = RevisionGate()
+    gate.request(3)
+    assert gate.accept(3) and not gate.accept(2)
+    gate.cancel()
+    assert not gate.accept(3)
+
+    service = RemeshService()
+    started = threading.Event()
+
+    def slow(progress, cancel):
+        started.set()
+        while not cancel():
+            threading.Event().wait(0.005)
+        raise RuntimeError("unreachable: a cancelled job raises RemeshCancelled")
+
+    try:
+        with qtbot.waitSignal(service.cancelled, timeout=5000) as blocker:
+            service.request(1, slow)
+            assert started.wait(5)
+            with qtbot.waitSignal(service.finished, timeout=5000) as done:
+                service.request(2, lambda progress, cancel: "result-2")
+        assert blocker.args == [1], "the superseded job was cancelled"
+        assert done.args[0].revision == 2 and done.args[0].result == "result-2"
+        # a result for a revision nobody wants any more is dropped, not emitted
+        gate_rev = 5
+        release = threading.Event()
+        service.request(gate_rev, lambda p, c: release.wait(5) and "late")
+        service.gate.request(6)  # the document moved on (without a new job)
+        with qtbot.waitSignal(service.dropped, timeout=5000) as dropped:
+            release.set()
+        assert dropped.args == [gate_rev]
+        with qtbot.waitSignal(service.failed, timeout=5000) as failed:
+            service.request(7, lambda p, c: 1 / 0)
+        assert failed.args[0] == 7 and "division" in failed.args[1]
+    finally:
+        service.shutdown()

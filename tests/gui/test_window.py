@@ -1,0 +1,328 @@
+"""The main window under Xvfb: drags for every tool, undo, editing, files, recovery, export."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from guihelpers import Drag, points_of, small_session
+from PySide6.QtCore import QEvent, QPoint, QPointF, Qt
+from PySide6.QtGui import QMouseEvent
+from PySide6.QtWidgets import QApplication
+
+from app.gui.document import append_step
+from app.gui.gestures import build_step
+from app.gui.recovery import RecoveryStore
+from marble_core.session import load_session
+
+KINDS = ["sphere", "line", "comb", "shell", "vortex", "wave", "weld", "object"]
+
+
+def test_window_shows_the_session(window):
+    assert window.windowTitle().startswith("Marble — Test")
+    assert window.view.poly is not None and window.view.poly.n_cells == window.engine.n_faces
+    image = window.plotter.screenshot(None, return_img=True)
+    assert image.shape[0] > 100 and image.std() > 5, "the viewport renders the model"
+    assert "vertices" in window.mesh_label.text() and "rest" in window.volume_label.text()
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_drag_previews_live_and_commits_one_step(window, drag, kind):
+    window.set_tool(kind)
+    before = points_of(window)
+    n = len(window.document.session.steps)
+    drag.drag(70, 25, release=False)
+    assert window.controller.active and window.controller.step is not None
+    if kind == "object":
+        assert window.view.gizmo_count() > 0, "a primitive previews as a gizmo"
+    else:
+        assert not np.allclose(points_of(window), before, atol=1e-6), "the preview deforms"
+    assert len(window.document.session.steps) == n, "nothing is committed while dragging"
+    x, y = drag.center()
+    drag.release(x + 70, y + 25)
+    steps = window.document.session.steps
+    assert len(steps) == n + 1 and window.undo_stack.count() == 1
+    step = steps[-1]
+    assert step.type == kind
+    view = window.view.view_direction()
+    if kind in ("line", "comb", "weld"):
+        assert abs(np.dot(step.direction, view)) < 1e-3, "drag direction is in the view plane"
+        assert np.linalg.norm(step.point) == pytest.approx(1.0, abs=0.03), "picked on the model"
+    if kind in ("shell", "vortex", "wave"):
+        assert np.allclose(step.direction, view, atol=1e-3)
+    if kind == "sphere":
+        assert step.radius > 0.05 and step.color is not None
+    window.undo_stack.undo()
+    assert len(window.document.session.steps) == n
+    window.undo_stack.redo()
+    assert window.document.session.steps[-1] == step
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_escape_cancels_the_drag(window, drag, qtbot, kind):
+    window.set_tool(kind)
+    before = points_of(window)
+    session = window.document.session
+    drag.drag(60, -30, release=False)
+    qtbot.keyClick(window.plotter, Qt.Key.Key_Escape)
+    assert not window.controller.active
+    assert np.allclose(points_of(window), before), "the committed model is back"
+    x, y = drag.center()
+    drag.release(x + 60, y - 30)
+    assert window.document.session == session and window.undo_stack.count() == 0
+
+
+def test_qt_mouse_events_reach_the_tool(window, qtbot):
+    """The same drag through Qt events (press, moves with the button held, release)."""
+    window.set_tool("line")
+    widget = window.plotter
+    c = widget.rect().center()
+    qtbot.mousePress(widget, Qt.MouseButton.LeftButton, pos=c)
+    for i in range(1, 5):
+        p = QPointF(c.x() + 15 * i, c.y() - 5 * i)
+        QApplication.sendEvent(widget, QMouseEvent(
+            QEvent.Type.MouseMove, p, widget.mapToGlobal(p), Qt.MouseButton.NoButton,
+            Qt.MouseButton.LeftButton, Qt.KeyboardModifier.NoModifier))
+    assert window.controller.active
+    qtbot.mouseRelease(widget, Qt.MouseButton.LeftButton, pos=QPoint(c.x() + 60, c.y() - 20))
+    assert window.document.session.steps[-1].type == "line"
+
+
+def test_navigate_mode_moves_the_camera_not_the_model(window, drag):
+    window.set_tool("navigate")
+    position = np.array(window.plotter.camera.position)
+    drag.drag(80, 40)
+    assert len(window.document.session.steps) == 1
+    assert not np.allclose(window.plotter.camera.position, position)
+
+
+def test_editing_a_parameter_reevaluates_and_a_slider_drag_is_one_undo_step(make_window):
+    session = append_step(small_session(), build_step("vortex", (0, 0, 0), (0.8, 0, 0),
+                                                      (0, 0, -1)))
+    window = make_window(session)
+    window.select_step(1)
+    editor = window.properties.editors["alpha"]
+    before = points_of(window)
+    editor.slider.sliderPressed.emit()
+    for pos in (600, 700, 800, 900):
+        editor.slider.setValue(pos)
+    editor.slider.sliderReleased.emit()
+    assert window.undo_stack.count() == 1, "one slider drag, one undo step"
+    assert window.document.session.steps[1].alpha == pytest.approx(-3 + 6 * 0.9)
+    assert not np.allclose(points_of(window), before)
+    window.properties.editors["radius"].spin.setValue(0.3)
+    assert window.undo_stack.count() == 2 and window.document.session.steps[1].radius == 0.3
+    window.undo_stack.undo()
+    window.undo_stack.undo()
+    assert np.allclose(points_of(window), before), "undo restores the model exactly"
+    # an invalid value is reported, not applied
+    window.properties.editors["lambda"].spin.setValue(5.0)
+    assert "lambda" in window.properties.message.text() or window.properties.message.text()
+    assert window.document.session.steps[1].lam == pytest.approx(0.3)
+
+
+def test_reorder_disable_delete_from_the_history(make_window, qtbot):
+    session = small_session()
+    for kind, d in (("line", (0.5, 0, 0)), ("weld", (0, 0.6, 0))):
+        session = append_step(session, build_step(kind, (0, 0, 1), d, (0, 0, -1)))
+    window = make_window(session)
+    full = points_of(window)
+    item = window.history.item(1)
+    item.setCheckState(Qt.CheckState.Unchecked)
+    qtbot.waitUntil(lambda: not window.document.session.steps[1].enabled, timeout=3000)
+    disabled = points_of(window)
+    assert not np.allclose(disabled, full)
+    window.undo_stack.undo()
+    assert np.allclose(points_of(window), full)
+    model = window.history.model()
+    assert model.moveRow(model.index(-1, -1).parent(), 2, model.index(-1, -1).parent(), 1)
+    qtbot.waitUntil(lambda: window.document.session.steps[1].type == "weld", timeout=3000)
+    assert not np.allclose(points_of(window), full), "tool order matters"
+    window.history.setCurrentRow(1)
+    qtbot.keyClick(window.history, Qt.Key.Key_Delete)
+    assert [s.type for s in window.document.session.steps] == ["object", "line"]
+    assert window.undo_stack.count() == 2  # the undone toggle was replaced by the move
+
+
+def test_save_and_reopen_give_the_same_model(make_window, drag, tmp_path):
+    window = make_window()
+    Drag(window)
+    window.set_tool("vortex")
+    Drag(window).drag(60, 0)
+    path = tmp_path / "made.marble.json"
+    assert window.windowTitle().endswith("[*]") and window.isWindowModified()
+    assert window.save_to(path)
+    assert not window.isWindowModified() and "made" in window.windowTitle()
+    points = window.engine.points.copy()
+    other = make_window(load_session(path), path)
+    assert other.document.session.steps == window.document.session.steps
+    assert np.allclose(other.engine.points, points)
+    assert str(path.resolve()) in window.recent_files()
+
+
+def test_bad_session_and_bad_mesh_show_a_message_and_lose_nothing(window, tmp_path):
+    bad = tmp_path / "bad.marble.json"
+    bad.write_text('{"format": "marble-session", "version": 1, "steps": [{"type": "line"}]}')
+    session = window.document.session
+    assert not window.open_file(bad, ask=False)
+    assert window.errors and "bad.marble.json" in window.errors[-1]
+    mesh = tmp_path / "broken.obj"
+    mesh.write_text("v 0 0 0\nv 1 0 0\nf 1 2 9\n")
+    assert not window.import_mesh(mesh)
+    assert "broken.obj" in window.errors[-1]
+    assert window.document.session == session and window.isVisible()
+
+
+def test_recovery_file_after_a_simulated_crash(make_window, tmp_path, qtbot):
+    window = make_window()
+    window.set_tool("line")
+    Drag(window).drag(50, 10)
+    with qtbot.waitSignal(window.autosaved, timeout=5000) as saved:
+        pass
+    recovery = Path(saved.args[0])
+    assert recovery.is_file()
+    # simulate a crash: the process that wrote the file is gone
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True).stdout.strip()
+    meta = recovery.with_name(recovery.name.replace(".marble.json", ".meta.json"))
+    data = json.loads(meta.read_text())
+    data["pid"] = int(dead)
+    meta.write_text(json.dumps(data))
+    orphans = RecoveryStore(tmp_path / "recovery").orphans()
+    assert [e.path for e in orphans] == [recovery]
+    fresh = make_window(small_session())
+    assert fresh.recover(orphans[0])
+    assert fresh.document.session.steps == window.document.session.steps
+    assert fresh.document.dirty and recovery.is_file(), "kept until saved or discarded"
+    assert fresh.save_to(tmp_path / "saved.marble.json")
+    assert not recovery.exists()
+
+
+def test_screenshot_has_the_requested_size_and_is_not_blank(window, tmp_path):
+    from PIL import Image
+
+    out = window.save_screenshot(tmp_path / "shot.png", (320, 200))
+    image = np.asarray(Image.open(out).convert("RGB"), dtype=np.float64)
+    assert image.shape == (200, 320, 3)
+    assert image.std() > 10 and (np.abs(image - image[0, 0]).sum(axis=2) > 60).mean() > 0.05
+    clear = window.save_screenshot(tmp_path / "clear.png", (160, 120), transparent=True)
+    rgba = np.asarray(Image.open(clear))
+    assert rgba.shape == (120, 160, 4) and (rgba[..., 3] == 0).any() and (rgba[..., 3] > 0).any()
+
+
+def test_export_mesh_formats(window, tmp_path):
+    import pyvista as pv
+
+    for suffix in (".vtp", ".ply", ".stl"):
+        out = window.export_mesh(tmp_path / f"model{suffix}")
+        assert out is not None and out.stat().st_size > 0
+    mesh = pv.read(tmp_path / "model.vtp")
+    assert mesh.n_points == window.engine.n_vertices and "rest_position" in mesh.point_data
+    assert window.export_mesh(tmp_path / "model.xyz") is None and window.errors
+
+
+def test_timeline_and_play(make_window, qtbot):
+    session = append_step(small_session(), build_step("weld", (0, 0, 0), (0, 0.8, 0),
+                                                      (0, 0, -1)))
+    session = append_step(session, build_step("sphere", (1.4, 0, 0), (0.3, 0, 0), (0, 0, -1)))
+    window = make_window(session)
+    full_cells = window.view.poly.n_cells
+    full = window.engine.points.copy()
+    window.timeline.setValue(1)
+    assert window.view.poly.n_cells < full_cells, "the drop is not there yet"
+    window.timeline.setValue(3)
+    assert window.view.poly.n_cells == full_cells
+    assert window.document.session == session, "the timeline is non-destructive"
+    shown = []
+    window.frame_rendered.connect(lambda: shown.append(1))
+    window.toggle_play()
+    assert window.playing
+    window._play_tick()
+    assert not np.allclose(window.engine.points[: len(full)], full)
+    qtbot.waitUntil(lambda: not window.playing, timeout=15000)
+    assert np.allclose(window.engine.points, full)
+
+
+def test_shortcuts_sheet_lists_standard_keys_and_tools(window):
+    table = dict(window.shortcut_table())
+    assert table["Quit"] == "Ctrl+Q" and table["Undo"] == "Ctrl+Z"
+    assert {"Drop", "Line", "Comb", "Shell", "Vortex", "Wave", "Weld"} <= set(table)
+    dialog = window.show_shortcuts()
+    dialog.close()
+
+
+def test_remesh_results_are_applied_and_stale_ones_dropped(make_window, qtbot):
+    window = make_window(small_session(0.25))
+    window.set_tool("line")
+    Drag(window).drag(70, 0)
+    faces_before = window.engine.n_faces
+    with qtbot.waitSignal(window.remesh_applied, timeout=60000):
+        rev = window.start_remesh()
+    assert rev == window.document.revision
+    assert window.engine.remeshed and window.engine.n_faces != faces_before
+    assert window.view.poly.n_cells == window.engine.n_faces
+    # later drags deform the remeshed rest points
+    remeshed = window.engine.n_vertices
+    window.set_tool("line")
+    Drag(window).drag(40, 40, release=False)
+    assert window.engine.points.shape == (remeshed, 3)
+    window.cancel_drag()
+    # a result for an old revision is dropped
+    old = window.document.revision
+    window.undo_stack.undo()
+    res = type("R", (), {"rest": np.zeros((3, 3)), "faces": np.array([[0, 1, 2]]),
+                         "owner": np.zeros(3, np.int32)})()
+    window.remesher.gate.request(old)
+    with qtbot.waitSignal(window.remesher.finished, timeout=5000):
+        window.request_remesh_job(old, lambda p, c: res)
+    assert ("dropped", old) in window.remesh_log
+    assert window.engine.n_vertices > 3
+
+
+def test_ui_stays_responsive_while_the_bunny_remeshes(make_window, qtbot):
+    from PySide6.QtCore import QTimer
+
+    from marble_core.session import MeshShape, ObjectStep, Remesh, Session
+
+    bunny = Path(__file__).resolve().parents[1] / "data" / "models" / "bunny-closed.obj"
+    session = Session.new([ObjectStep(shape=MeshShape(path=str(bunny)))], remesh=Remesh())
+    window = make_window(session)
+    lo, hi = window.engine.rest.min(0), window.engine.rest.max(0)
+    c = (lo + hi) / 2
+    r = float(np.linalg.norm(hi - lo)) / 2
+    vortex = build_step("vortex", c, (0.5 * r, 0, 0), (0, 0, -1))
+    window.push(append_step(session, vortex.model_copy(update={"alpha": r})), "vortex")
+    gaps: list[float] = []
+    last = [time.perf_counter()]
+
+    def tick() -> None:
+        now = time.perf_counter()
+        gaps.append(now - last[0])
+        last[0] = now
+
+    timer = QTimer(interval=20)
+    timer.timeout.connect(tick)
+    window.start_remesh()
+    QApplication.processEvents()  # the repaint after the edit is not part of remeshing
+    last[0] = time.perf_counter()
+    timer.start()
+    qtbot.waitUntil(lambda: len(gaps) > 100 and window.remesher.busy, timeout=20000)
+    timer.stop()
+    with qtbot.waitSignal(window.remesher.cancelled, timeout=20000):
+        window.cancel_remesh()
+    assert max(gaps) < 0.1, f"event loop blocked for {max(gaps) * 1e3:.0f} ms"
+
+
+def test_no_windows_or_plotters_leak(make_window):
+    windows = [make_window() for _ in range(2)]
+    for w in windows:
+        w.close()
+        assert w.plotter._closed and not w.isVisible()
+    alive = [w for w in QApplication.topLevelWidgets()
+             if type(w).__name__ == "MainWindow" and w.isVisible()]
+    assert alive == []
