@@ -68,6 +68,7 @@ class MeshView:
         self._gizmo_surface = pv.PolyData()
         self._gizmo_line_actor: Any = None
         self._gizmo_surface_actor: Any = None
+        self._gizmo_marker_actor: Any = None
         self._interactive = False
         plotter.set_background(BACKGROUND_BOTTOM, top=BACKGROUND_TOP)
         plotter.enable_lightkit()
@@ -176,6 +177,7 @@ class MeshView:
         """Show ``gizmos`` (lines, circles, spheres; ``surface``: an extra translucent mesh)."""
         lines: list[pv.PolyData] = []
         surfaces: list[pv.PolyData] = []
+        markers: list[pv.PolyData] = []
         if self.show_gizmos:
             for g in gizmos:
                 if g.kind == "line":
@@ -186,10 +188,13 @@ class MeshView:
                         boundary_edges=True, feature_edges=False, manifold_edges=False),
                         g.center, g.normal))
                 elif g.kind == "sphere" and g.radius > 0:
-                    surfaces.append(pv.Sphere(radius=g.radius, center=g.center,
-                                              theta_resolution=36, phi_resolution=24))
+                    # Three great circles, not a translucent surface (see below).
+                    ring = pv.Circle(radius=g.radius, resolution=96).extract_feature_edges(
+                        boundary_edges=True, feature_edges=False, manifold_edges=False)
+                    for normal in ((1, 0, 0), (0, 1, 0), (0, 0, 1)):
+                        lines.append(_orient(ring, g.center, normal))
                 elif g.kind == "point":
-                    surfaces.append(pv.Sphere(radius=0.025 * scale, center=g.center,
+                    markers.append(pv.Sphere(radius=0.025 * scale, center=g.center,
                                               theta_resolution=12, phi_resolution=8))
             if surface is not None:
                 surfaces.append(surface)
@@ -197,16 +202,27 @@ class MeshView:
         self._gizmo_line_actor = self._replace(
             self._gizmo_line_actor, lines, "marble-gizmo-lines", color=color, line_width=3,
             lighting=False, render_lines_as_tubes=False)
+        # Translucency costs a depth-sorted pass (about 40 ms a frame on llvmpipe): only the
+        # large previews (drops, primitives) are translucent, point markers are opaque.
         self._gizmo_surface_actor = self._replace(
             self._gizmo_surface_actor, surfaces, "marble-gizmo-surface", color=color,
             opacity=0.22, smooth_shading=True)
+        self._gizmo_marker_actor = self._replace(
+            self._gizmo_marker_actor, markers, "marble-gizmo-markers", color=color,
+            smooth_shading=True)
 
     def _replace(self, actor: Any, parts: list[pv.PolyData], name: str, **kw: Any) -> Any:
-        if actor is not None:
-            self.plotter.remove_actor(actor, render=False)
         if not parts:
+            if actor is not None:
+                self.plotter.remove_actor(actor, render=False)
             return None
         merged = parts[0] if len(parts) == 1 else pv.merge(parts)
+        if actor is not None:
+            # Swap the data under the existing actor: re-creating actors every drag frame
+            # rebuilds VTK's shaders and buffers (about 17 ms a frame on llvmpipe).
+            actor.GetMapper().SetInputData(merged)
+            actor.GetProperty().SetColor(pv.Color(kw["color"]).float_rgb)
+            return actor
         actor = self.plotter.add_mesh(merged, name=name, render=False, reset_camera=False,
                                       show_scalar_bar=False, **kw)
         actor.SetPickable(False)
@@ -214,8 +230,8 @@ class MeshView:
 
     def gizmo_count(self) -> int:
         """Gizmo actors shown (for tests)."""
-        return int(self._gizmo_line_actor is not None) + int(
-            self._gizmo_surface_actor is not None)
+        return sum(a is not None for a in (self._gizmo_line_actor, self._gizmo_surface_actor,
+                                            self._gizmo_marker_actor))
 
     # -- camera, picking --------------------------------------------------------------------
 
@@ -303,11 +319,28 @@ class MeshView:
             rw.SetMultiSamples(int(n))
 
     def set_interactive(self, on: bool) -> None:
-        """Interaction in progress: multisampling off (on again for still frames)."""
+        """Interaction in progress: a light "interaction look" (on again for still frames).
+
+        Mesa's software rasteriser pays per fragment and per light: the five-light kit with a
+        gradient background costs about 130 ms a frame on the rose at 1024x768, one headlight on
+        a flat background about 30 ms. So while dragging: no multisampling, a headlight, and a
+        flat background; the full look returns on release.
+        """
         if on == self._interactive:
             return
         self._interactive = on
         self._set_samples(0 if on else self.multi_samples)
+        renderer = self.plotter.renderer
+        if on:
+            self._still_lights = list(renderer.lights)
+            renderer.remove_all_lights()
+            renderer.add_light(pv.Light(light_type="headlight"))
+            self.plotter.set_background(BACKGROUND_BOTTOM)
+        else:
+            renderer.remove_all_lights()
+            for light in getattr(self, "_still_lights", []):
+                renderer.add_light(light)
+            self.plotter.set_background(BACKGROUND_BOTTOM, top=BACKGROUND_TOP)
 
     def render(self) -> float:
         """Render now; returns the seconds it took."""
