@@ -11,7 +11,7 @@ import numpy as np
 from marble_core.evaluate import DeformBackend, NumpyBackend
 from marble_core.tools import Comb, Line, Shell, SphereInsertion, Tool, Vortex, Wave, Weld
 
-__all__ = ["mixed_tools", "bench_deform", "run_bench"]
+__all__ = ["mixed_tools", "bench_deform", "bench_resident", "run_bench"]
 
 
 def mixed_tools(k: int, seed: int = 0) -> list[Tool]:
@@ -58,6 +58,30 @@ def bench_deform(
     return float(best)
 
 
+def bench_resident(backend: Any, tools: Sequence[Tool], points: np.ndarray, *,
+                   repeat: int = 3) -> float | None:
+    """Best wall time of one launch on device-resident points (the interactive path: the
+    backend's evaluator re-evaluates the whole history from its rest checkpoint), or ``None``
+    where the backend has no ``evaluator``."""
+    make = getattr(backend, "evaluator", None)
+    if make is None:
+        return None
+    ev = make(points, checkpoint_every=max(1, len(tools)), max_checkpoints=1)
+    ev.set_tools(tools)
+    advance, finish = getattr(ev, "_advance", None), getattr(backend, "queue", None)
+    if advance is None or finish is None:
+        return None
+    best = np.inf
+    rest = ev._checkpoints[0]
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = advance(rest, 0, len(tools))
+        finish.finish()
+        best = min(best, time.perf_counter() - t0)
+        ev._release(out)
+    return float(best)
+
+
 def run_bench(
     backends: Sequence[DeformBackend] | None = None,
     *,
@@ -84,6 +108,10 @@ def run_bench(
                     "seconds": round(seconds, 6),
                     "evals_per_s": round(v * k / seconds, 1),
                 }
+                if backend.name != "numpy":
+                    res = bench_resident(backend, tools, pts, repeat=reps)
+                    if res is not None:
+                        row["resident_evals_per_s"] = round(v * k / res, 1)
                 device = getattr(backend, "device_name", None)
                 if device:
                     row["device"] = device

@@ -3,7 +3,7 @@
 Rows (one JSON object per line)::
 
     {"backend": "numpy"|"opencl", "mode": ..., "device": ..., "vertices": V, "tools": K,
-     "seconds": s, "evals_per_s": V*K/s}
+     "seconds": s, "evals_per_s": V*K/s, "cpu_s": c, "evals_per_cpu_s": V*K/c}
 
 ``mode`` is ``"deform"`` (the full ``backend.deform(tools, points)`` call: float64 in and out,
 conversion and transfers included) or ``"resident"`` (OpenCL only: one launch on points
@@ -37,18 +37,22 @@ from marble_core.evaluate import NumpyBackend  # noqa: E402
 from opencl import OpenCLBackend  # noqa: E402
 
 
-def _best(fn, repeat: int) -> float:
-    best = np.inf
+def _best(fn, repeat: int) -> tuple[float, float]:
+    """Best wall time and best process CPU time (PoCL's threads included) of ``repeat`` runs."""
+    best, cpu = np.inf, np.inf
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
         best = min(best, time.perf_counter() - t0)
-    return float(best)
+        cpu = min(cpu, time.process_time() - c0)
+    return float(best), float(cpu)
 
 
-def _row(backend: str, mode: str, device: str, v: int, k: int, seconds: float) -> dict:
+def _row(backend: str, mode: str, device: str, v: int, k: int, t: tuple[float, float]) -> dict:
+    seconds, cpu = t
     return {"backend": backend, "mode": mode, "device": device, "vertices": v, "tools": k,
-            "seconds": round(seconds, 6), "evals_per_s": round(v * k / seconds, 1)}
+            "seconds": round(seconds, 6), "evals_per_s": round(v * k / seconds, 1),
+            "cpu_s": round(cpu, 6), "evals_per_cpu_s": round(v * k / max(cpu, 1e-9), 1)}
 
 
 def cold_build_seconds(device: str | None) -> float:

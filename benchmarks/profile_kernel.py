@@ -7,6 +7,10 @@ with the best wall time and the best process CPU time (PoCL's worker threads bel
 process, so ``time.process_time`` counts the kernel's work even when other processes compete
 for the cores). Variants are interleaved round by round so that load changes hit all alike.
 
+A source ``X.cl`` with a sibling ``X.records.py`` (a copy of an older ``opencl/records.py``)
+is built and fed with that module's layout and ``pack_tools``, so an older kernel can be timed
+beside the current one after a record layout change.
+
 Usage::
 
     python benchmarks/profile_kernel.py [--src A.cl --src B.cl] [--opts "-DGROUPS=2"]
@@ -16,6 +20,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import os
 import sys
@@ -63,7 +68,14 @@ def main(argv: list[str] | None = None) -> int:
 
     variants = []
     for src in srcs:
-        text = layout_defines() + Path(src).read_text()
+        layout, pack = layout_defines, pack_tools
+        sibling = Path(src).with_suffix(".records.py")
+        if sibling.exists():
+            spec = importlib.util.spec_from_file_location(f"_rec_{sibling.stem}", sibling)
+            mod = importlib.util.module_from_spec(spec)
+            spec.loader.exec_module(mod)
+            layout, pack = mod.layout_defines, mod.pack_tools
+        text = layout() + Path(src).read_text()
         for extra in optsets:
             opts = list(VARIANT_OPTIONS["vector"]) + extra.split()
             span = args.span
@@ -75,6 +87,7 @@ def main(argv: list[str] | None = None) -> int:
             kern = cl.Kernel(prog, "deform_history")
             for loc in locals_:
                 variants.append({"src": Path(src).name, "opts": extra, "local": loc,
+                                 "pack": pack,
                                  "span": span, "kernel": kern,
                                  "build_s": time.perf_counter() - t0})
 
@@ -86,10 +99,10 @@ def main(argv: list[str] | None = None) -> int:
         for k, j in cases:
             tools = mixed_tools(k) if j is None else [mixed_tools(12)[j]] * k
             origin = np.zeros(3)
-            rec = pack_tools(tools, origin=origin)
-            rbuf = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=rec)
             setups = []
             for var in variants:
+                rec = var["pack"](tools, origin=origin)
+                rbuf = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=rec)
                 chunk = var["span"] * var["local"]
                 stride = -(-v // chunk) * chunk
                 host = np.zeros((3, stride), np.float32)

@@ -14,6 +14,12 @@ that are prepended to the kernel source, so Python and OpenCL C share one defini
 
 Record layout (indices into a row)
 ----------------------------------
+Each projection the kernel needs is ``s = p . F + F_O`` (three FMAs on the shifted point ``p``;
+the tool point's ``- A . F`` is folded into ``F_O``), and strengths, the comb spacing, ``1/pi``
+and ``log2`` are folded on the host, so each tool costs as few vector operations as possible.
+Slots 28-31 are a union: the frame ``F_M`` (shell, weld), the wave's amplitudes and phase, or
+the sphere's ``radius**3``.
+
 ====================  =====  ==================================================================
 name                  index  meaning
 ====================  =====  ==================================================================
@@ -22,21 +28,21 @@ name                  index  meaning
 ``DECAY``             2      0 exponential, 1 hyperbolic
 ``ENABLED``           3      1 enabled, 0 disabled (the kernel skips the record)
 ``AX, AY, AZ``        4-6    tool point A (sphere centre C, wave origin O) minus ``origin``
-``ALPHA``             7      strength alpha
+``COEF``              7      folded strength: line/comb ``alpha`` (exponential) or
+                             ``alpha lambda / k`` (hyperbolic; k = comb spacing, else 1);
+                             shell/vortex the same over ``2 pi`` (k = 1); weld ``twist / 2 pi``
 ``MX, MY, MZ``        8-10   unit direction m (wave normal n)
 ``LAM``               11     log(lambda) (exponential) or lambda (hyperbolic)
-``UX, UY, UZ``        12-14  rake n' / wave u
+``UX, UY, UZ``        12-14  unit u perpendicular to m (rake n', wave u)
 ``RADIUS``            15     sphere/shell/vortex radius
-``VX, VY, VZ``        16-18  rake b = m x n' / wave v = n x u
-``TWIST``             19     weld twist (radians per world unit)
-``AMP0, AMP1``        20-21  wave amplitudes a, b
-``FREQ0, FREQ1``      22-23  wave frequencies
-``PHASE0, PHASE1``    24-25  wave phases
-``SPACING``           26     comb spacing k
-``INV_SPACING``       27     1 / k
+``VX, VY, VZ``        16-18  v = m x u (rake b = m x n', wave v = n x u)
+``DL``                19     exponential ``k log2(lambda)``, hyperbolic ``lambda / k``
+``FUX..FUZ, FUO``     20-23  projection on u: line/comb ``u / k``; shell/vortex/weld ``u``;
+                             wave ``u f0 / pi`` (planar: offset plus ``phase0 / pi``)
+``FVX..FVZ, FVO``     24-27  the same on v (planar wave: ``f1``, ``phase1``)
+``FMX..FMZ, FMO``     28-31  projection on m (shell, weld: t = (p - A) . m)
+``AMP0, AMP1, PHI``   28-30  wave amplitudes a, b and the rings' ``phase0 / pi``
 ``RADIUS3``           28     sphere radius**3
-``ALPHA_LAM``         29     alpha * lambda (hyperbolic decay numerator)
-(reserved)            30-31  zero
 ====================  =====  ==================================================================
 """
 
@@ -47,7 +53,17 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from marble_core.tools import Comb, Line, Shell, SphereInsertion, Tool, Vortex, Wave, Weld
+from marble_core.tools import (
+    Comb,
+    Line,
+    Shell,
+    SphereInsertion,
+    Tool,
+    Vortex,
+    Wave,
+    Weld,
+    frame_from_normal,
+)
 
 __all__ = [
     "FIELDS",
@@ -64,13 +80,15 @@ RECORD_SIZE = 32
 #: Field name -> index in a record (see the module docstring).
 FIELDS: dict[str, int] = {
     "TYPE": 0, "VARIANT": 1, "DECAY": 2, "ENABLED": 3,
-    "AX": 4, "AY": 5, "AZ": 6, "ALPHA": 7,
+    "AX": 4, "AY": 5, "AZ": 6, "COEF": 7,
     "MX": 8, "MY": 9, "MZ": 10, "LAM": 11,
     "UX": 12, "UY": 13, "UZ": 14, "RADIUS": 15,
-    "VX": 16, "VY": 17, "VZ": 18, "TWIST": 19,
-    "AMP0": 20, "AMP1": 21, "FREQ0": 22, "FREQ1": 23,
-    "PHASE0": 24, "PHASE1": 25, "SPACING": 26, "INV_SPACING": 27,
-    "RADIUS3": 28, "ALPHA_LAM": 29,
+    "VX": 16, "VY": 17, "VZ": 18, "DL": 19,
+    "FUX": 20, "FUY": 21, "FUZ": 22, "FUO": 23,
+    "FVX": 24, "FVY": 25, "FVZ": 26, "FVO": 27,
+    "FMX": 28, "FMY": 29, "FMZ": 30, "FMO": 31,
+    "AMP0": 28, "AMP1": 29, "PHI": 30,
+    "RADIUS3": 28,
 }
 
 #: Tool type -> type code stored in ``TYPE``.
@@ -92,15 +110,32 @@ def _set(row: np.ndarray, name: str, values: Sequence[float] | np.ndarray) -> No
     row[start:start + len(values)] = values
 
 
-def _decay(row: np.ndarray, tool: Line | Shell) -> None:
-    row[FIELDS["ALPHA"]] = tool.alpha
+def _proj(row: np.ndarray, name: str, f: np.ndarray, a: np.ndarray, extra: float = 0.0) -> None:
+    """``F`` and ``F_O = extra - a . F``: the kernel's ``p . F + F_O`` is ``(p - a) . F + extra``."""
+    _set(row, name + "X", f)
+    row[FIELDS[name + "O"]] = extra - float(a @ f)
+
+
+def _decay(row: np.ndarray, tool: Line | Shell, scale: float) -> float:
+    """``DECAY``, ``LAM`` and ``DL`` (distances in units of ``scale``); returns the decay
+    coefficient (alpha, or alpha lambda / scale)."""
     if tool.decay == "exponential":
-        row[FIELDS["DECAY"]] = 0.0
         row[FIELDS["LAM"]] = math.log(tool.lam)
-    else:
-        row[FIELDS["DECAY"]] = 1.0
-        row[FIELDS["LAM"]] = tool.lam
-        row[FIELDS["ALPHA_LAM"]] = tool.alpha * tool.lam
+        row[FIELDS["DL"]] = scale * math.log2(tool.lam)
+        return float(tool.alpha)
+    row[FIELDS["DECAY"]] = 1.0
+    row[FIELDS["LAM"]] = tool.lam
+    row[FIELDS["DL"]] = tool.lam / scale
+    return tool.alpha * tool.lam / scale
+
+
+def _frame(row: np.ndarray, a: np.ndarray, m: np.ndarray, u: np.ndarray, v: np.ndarray,
+           scale: float = 1.0) -> None:
+    _set(row, "MX", m)
+    _set(row, "UX", u)
+    _set(row, "VX", v)
+    _proj(row, "FU", u / scale, a)
+    _proj(row, "FV", v / scale, a)
 
 
 def pack_tool(
@@ -139,36 +174,49 @@ def pack_tool(
         row[FIELDS["RADIUS"]] = tool.radius
         row[FIELDS["RADIUS3"]] = tool.radius**3
         return row
-    _set(row, "AX", np.asarray(tool.point) - o)
-    _set(row, "MX", tool.direction)
+    a = np.asarray(tool.point, dtype=np.float64) - o
+    _set(row, "AX", a)
+    m = np.asarray(tool.direction, dtype=np.float64)
     if isinstance(tool, Line):  # Line and Comb
-        _decay(row, tool)
+        k = 1.0
+        _, u, v = frame_from_normal(m)
         if isinstance(tool, Comb):
-            row[FIELDS["SPACING"]] = tool.spacing
-            row[FIELDS["INV_SPACING"]] = 1.0 / tool.spacing
+            k = float(tool.spacing)
             if tool.layout == "rake":
                 row[FIELDS["VARIANT"]] = 1.0
-                n_prime, b = tool.rake_frame()
-                _set(row, "UX", n_prime)
-                _set(row, "VX", b)
-    elif isinstance(tool, Shell):  # Shell and Vortex
-        _decay(row, tool)
-        row[FIELDS["RADIUS"]] = tool.radius
-        row[FIELDS["VARIANT"]] = 1.0 if tool.shape == "cylindrical" else 0.0
-        if isinstance(tool, Vortex) and tool.decay != "exponential":  # pragma: no cover
-            raise ValueError("vortex supports only exponential decay")
+                u, v = tool.rake_frame()
+        _frame(row, a, m, u, v, k)
+        row[FIELDS["COEF"]] = _decay(row, tool, k)
+    elif isinstance(tool, (Shell, Weld)):  # Shell, Vortex and Weld: rotations about (A, m)
+        _, u, v = frame_from_normal(m)
+        _frame(row, a, m, u, v)
+        _proj(row, "FM", m, a)
+        if isinstance(tool, Weld):
+            row[FIELDS["COEF"]] = tool.twist / (2.0 * math.pi)
+        else:
+            if isinstance(tool, Vortex) and tool.decay != "exponential":  # pragma: no cover
+                raise ValueError("vortex supports only exponential decay")
+            row[FIELDS["RADIUS"]] = tool.radius
+            row[FIELDS["VARIANT"]] = 1.0 if tool.shape == "cylindrical" else 0.0
+            row[FIELDS["COEF"]] = _decay(row, tool, 1.0) / (2.0 * math.pi)
     elif isinstance(tool, Wave):
         n, u, v = tool.frame()
         _set(row, "MX", n)
         _set(row, "UX", u)
         _set(row, "VX", v)
         assert tool.phase is not None
-        _set(row, "AMP0", tool.amplitude)
-        _set(row, "FREQ0", tool.frequency)
-        _set(row, "PHASE0", tool.phase)
-        row[FIELDS["VARIANT"]] = 1.0 if tool.pattern == "rings" else 0.0
-    elif isinstance(tool, Weld):
-        row[FIELDS["TWIST"]] = tool.twist
+        amp = list(tool.amplitude) + [0.0, 0.0]
+        f = list(tool.frequency) + [0.0, 0.0]
+        ph = list(tool.phase) + [0.0, 0.0]
+        row[FIELDS["AMP0"]], row[FIELDS["AMP1"]] = amp[0], amp[1]
+        if tool.pattern == "rings":
+            row[FIELDS["VARIANT"]] = 1.0
+            _proj(row, "FU", u * (f[0] / math.pi), a)
+            _proj(row, "FV", v * (f[0] / math.pi), a)
+            row[FIELDS["PHI"]] = ph[0] / math.pi
+        else:
+            _proj(row, "FU", u * (f[0] / math.pi), a, ph[0] / math.pi)
+            _proj(row, "FV", v * (f[1] / math.pi), a, ph[1] / math.pi)
     else:  # pragma: no cover - TYPE_CODES covers every tool class
         raise TypeError(f"cannot pack {tool!r}")
     return row

@@ -7,7 +7,8 @@ winding numbers) stays on the host (:func:`marble_core.section.resolve_owner`).
 
 The kernel (``kernels/section.cl``) is appended to the forward kernel's source and reuses its
 tool functions, its math and its parameter records: :func:`inverse_records` is
-:func:`opencl.records.pack_tools` with every non-sphere strength negated, which turns each
+:func:`opencl.records.pack_tools` with every non-sphere strength (``COEF``, wave amplitudes)
+negated, which turns each
 forward map into its closed-form inverse (tools.md); sphere records are unchanged and undone
 by the kernel's ``t_sphere_inv``. Programs are built once per (device, variant) and cached
 for the process, on the context and queue the deformation backend shares for that device.
@@ -48,8 +49,9 @@ __all__ = ["OpenCLSectionWalker", "inverse_records", "section_source"]
 
 #: Largest output buffer of one launch (positions at every stop), bytes.
 MAX_OUT_BYTES = 256 * 2**20
-#: Record fields whose sign flips a non-sphere tool into its inverse.
-INVERSE_FIELDS = ("ALPHA", "ALPHA_LAM", "AMP0", "AMP1", "TWIST")
+#: Record fields whose sign flips a tool into its inverse (``COEF``: every tool but the sphere
+#: and the wave; the amplitudes: the wave, whose slots other tools use for their frame).
+INVERSE_FIELDS = ("COEF", "AMP0", "AMP1")
 
 _KERNELS: dict[tuple[int, str], cl.Kernel] = {}
 
@@ -78,9 +80,11 @@ def inverse_records(
         float32 ``(K, RECORD_SIZE)``.
     """
     records = pack_tools(tools, origin=origin)
-    flip = records[:, FIELDS["TYPE"]] != TYPE_CODES["sphere"]
-    for name in INVERSE_FIELDS:
-        records[flip, FIELDS[name]] *= -1.0
+    kind = records[:, FIELDS["TYPE"]]
+    wave = kind == TYPE_CODES["wave"]
+    records[(kind != TYPE_CODES["sphere"]) & ~wave, FIELDS["COEF"]] *= -1.0
+    for name in ("AMP0", "AMP1"):
+        records[wave, FIELDS[name]] *= -1.0
     return records
 
 

@@ -18,6 +18,9 @@
  * birth may be NULL: every vertex is born at 0. pos_in may equal pos_out (every work-item
  * reads its own vertices before writing them).
  *
+ * Each tool works on host-folded frames (records.py: projections p . F + F_O with the tool
+ * point, comb spacing, frequencies and phases folded in; rotations by the half angle in
+ * turns, so sin/cos need no range reduction sign and no clamp on AVX).
  * Every tool function reads only the records of opencl/records.py (section.cl reuses them on
  * records with negated strengths) and takes a lane mask (all ones: every lane moves).
  *
@@ -106,21 +109,18 @@ INL real_t m_floor(real_t x) {
 INL real_t m_fma(real_t a, real_t b, real_t c) { return __builtin_ia32_vfmaddps256(a, b, c); }
 #endif
 
-/* distance from s to the nearest multiple of k (tools.md tri: k/2 - |mod(s, k) - k/2|) */
-INL real_t m_tri(real_t s, float k, float inv_k) {
-    return m_abs(s - k * m_rint(s * inv_k));
-}
-
 #ifdef USE_BUILTIN_MATH
 
 INL real_t m_sqrt(real_t x) { return sqrt(x); }
 INL real_t m_rsqrt(real_t x) { return rsqrt(x); }
 INL real_t m_rcp(real_t x) { return 1.0f / x; }
-INL real_t m_exp2(real_t x) { return exp2(x); }
-INL real_t m_exp(real_t x) { return exp(x); }
-INL void m_sincos(real_t x, real_t *s, real_t *c) { *s = sincos(x, c); }
-INL real_t m_sin(real_t x) { return sin(x); }
 INL real_t m_cbrt(real_t x) { return cbrt(x); }
+INL real_t m_exp2_neg(real_t x) { return exp2(x); }
+INL real_t m_sinpi(real_t y) { return sinpi(y); }
+INL void m_sincospi_r2(real_t y, real_t *s, real_t *c) {
+    *s = M_SQRT2_F * sinpi(y);
+    *c = M_SQRT2_F * cospi(y);
+}
 
 #else
 
@@ -152,10 +152,11 @@ INL real_t m_sqrt(real_t x) { return x * m_rsqrt(x); }
 INL real_t m_rcp(real_t x) { return 1.0f / x; }
 #endif
 
-/* 2^x: x = n + r, |r| <= 1/2, degree-5 minimax polynomial (relative error 2e-7 in float32),
- * 2^n through the exponent bits. Clamped to [-126, 126]: 2^-126 is irrelevant here. */
-INL real_t m_exp2(real_t x) {
-    x = m_min(m_max(x, SPLAT(-126.0f)), SPLAT(126.0f));
+/* 2^x for x <= 126 (the decays' exponents are <= 0; the vortex clamps above): x = n + r,
+ * |r| <= 1/2, degree-5 minimax polynomial (relative error 2e-7 in float32), 2^n through the
+ * exponent bits, clamped below at 2^-126 (irrelevant here) */
+INL real_t m_exp2_neg(real_t x) {
+    x = m_max(x, SPLAT(-126.0f));
     real_t fn = x + EXP2_MAGIC;
     real_t scale = AS_REAL(AS_INT(fn) << 23);
     real_t r = x - (fn - EXP2_MAGIC);
@@ -168,56 +169,59 @@ INL real_t m_exp2(real_t x) {
     return p * scale;
 }
 
-INL real_t m_exp(real_t x) { return m_exp2(x * 1.44269504088896341f); }
-
-/* x = n pi + r, |r| <= pi/2 (sin and cos of x are those of r times (-1)^n); the sign bit is
- * returned in *sign. Angles beyond 2e6 rad carry no float32 information (ulp >= 0.25); they
- * are clamped. With FMA a two-part pi is exact enough; else a three-part pi (exact n * PI_A
- * for |n| < 2^16). */
-INL real_t m_reduce_pi(real_t x, int_t *sign) {
-    x = m_min(m_max(x, SPLAT(-2.0e6f)), SPLAT(2.0e6f));
-    real_t fn = x * 0.318309886183790672f + RINT_MAGIC;
-    *sign = AS_INT(fn) << 31;
-    fn -= RINT_MAGIC;
-#ifdef HAVE_FMA
-    real_t r = m_fma(fn, SPLAT(-3.14159274101257324f), x);
-    return m_fma(fn, SPLAT(8.74227766e-8f), r);
+/* nearest integer of any finite y (roundps; else clamped to |y| <= 2^21 first) */
+INL real_t m_rint_any(real_t y) {
+#ifdef X86_AVX
+    return m_rint(y);
 #else
-    return ((x - fn * 3.140625f) - fn * 9.67502593994140625e-4f)
-           - fn * 1.509957990978376432e-7f;
+    return m_rint(m_min(m_max(y, SPLAT(-2097152.0f)), SPLAT(2097152.0f)));
 #endif
 }
 
-/* sin r for |r| <= pi/2: degree-9 minimax polynomial (relative error 6e-9) */
-INL real_t m_sin_poly(real_t r, real_t z) {
-    real_t s = 2.6057859940920025e-6f;
-    s = s * z - 1.9809605146292597e-4f;
-    s = s * z + 8.33306647837162e-3f;
-    s = s * z - 1.6666659712791443e-1f;
-    return (s * z) * r + r;
+/* sin(pi r), cos(pi r) for |r| <= 1/2: the degree-9/8 minimax polynomials of sin/cos on
+ * [-pi/2, pi/2] with the powers of pi folded in (absolute error < 2e-7) */
+INL real_t m_sinpi_poly(real_t r, real_t z) {
+    real_t s = 0.07767613232135773f;
+    s = s * z - 0.5983081459999084f;
+    s = s * z + 2.5500824451446533f;
+    s = s * z - 5.167710781097412f;
+    s = s * z + 3.1415927410125732f;
+    return s * r;
 }
 
-/* cos r for |r| <= pi/2: degree-8 minimax polynomial (absolute error 5e-8) */
-INL real_t m_cos_poly(real_t z) {
-    real_t c = 2.3194370442070067e-5f;
-    c = c * z - 1.3855926226824522e-3f;
-    c = c * z + 4.1663989424705505e-2f;
-    c = c * z - 4.999993145465851e-1f;
+INL real_t m_cospi_poly(real_t z) {
+    real_t c = 0.22008050978183746f;
+    c = c * z - 1.3320937156677246f;
+    c = c * z + 4.058451175689697f;
+    c = c * z - 4.934795379638672f;
     return c * z + 1.0f;
 }
 
-INL void m_sincos(real_t x, real_t *s, real_t *c) {
-    int_t sign;
-    real_t r = m_reduce_pi(x, &sign);
-    real_t z = r * r;
-    *s = AS_REAL(AS_INT(m_sin_poly(r, z)) ^ sign);
-    *c = AS_REAL(AS_INT(m_cos_poly(z)) ^ sign);
+/* sin(pi y): y = n + r, sin(pi y) = (-1)^n sin(pi r) */
+INL real_t m_sinpi(real_t y) {
+    real_t n = m_rint_any(y);
+    real_t r = y - n;
+    int_t sign = TO_INT(n) << 31;
+    return AS_REAL(AS_INT(m_sinpi_poly(r, r * r)) ^ sign);
 }
 
-INL real_t m_sin(real_t x) {
-    int_t sign;
-    real_t r = m_reduce_pi(x, &sign);
-    return AS_REAL(AS_INT(m_sin_poly(r, r * r)) ^ sign);
+/* sqrt(2) sin(pi y), sqrt(2) cos(pi y) up to a common sign (-1)^n, for callers that use only
+ * the products s*s, s*c (the half-angle rotation): no sign; the sqrt(2) factors are folded
+ * into the polynomials (absolute error < 3e-7) */
+INL void m_sincospi_r2(real_t y, real_t *s, real_t *c) {
+    real_t r = y - m_rint_any(y);
+    real_t z = r * r;
+    real_t a = 0.10985064506530762f;
+    a = a * z - 0.8461354970932007f;
+    a = a * z + 3.606361150741577f;
+    a = a * z - 7.308246612548828f;
+    a = a * z + 4.442883014678955f;
+    *s = a * r;
+    real_t b = 0.3112408220767975f;
+    b = b * z - 1.8838651180267334f;
+    b = b * z + 5.739516735076904f;
+    b = b * z - 6.978854656219482f;
+    *c = b * z + 1.4142135381698608f;
 }
 
 /* cbrt of s > 0: y ~ s^(-1/3) from the exponent bits (error < 4%), three division-free
@@ -233,19 +237,27 @@ INL real_t m_cbrt(real_t s) {
 
 #endif
 
-/* D(x) / alpha of tools.md: exponential lambda^x = 2^(x log2 lambda), or hyperbolic
- * lambda / (x + lambda); decay_coef is the matching factor (alpha, or alpha lambda). */
-INL real_t decay_shape(rec_t r, real_t x) {
-    if (r[R_DECAY] != 0.0f) return m_rcp(x + r[R_LAM]);
-    return m_exp2(x * (r[R_LAM] * 1.44269504088896341f));
+/* s = p . F + F_O (records.py: the tool point's offset is folded into F_O) */
+#ifdef HAVE_FMA
+#define MAD(a, b, c) m_fma((a), SPLAT(b), (c))
+#else
+#define MAD(a, b, c) ((a) * (b) + (c))
+#endif
+INL real_t proj(rec_t r, int f, real_t px, real_t py, real_t pz) {
+    return MAD(px, r[f], MAD(py, r[f + 1], MAD(pz, r[f + 2], SPLAT(r[f + 3]))));
 }
 
-INL float decay_coef(rec_t r) { return r[R_DECAY] != 0.0f ? r[R_ALPHA_LAM] : r[R_ALPHA]; }
-
-INL real_t decay(rec_t r, real_t x) { return decay_coef(r) * decay_shape(r, x); }
+/* D(x) / coef: exponential 2^(x DL) (DL = k log2 lambda), hyperbolic 1 / (x + DL);
+ * signed_: x may be negative (vortex), so the exponent may be positive */
+INL real_t decay_shape(rec_t r, real_t x, int signed_) {
+    if (r[R_DECAY] != 0.0f) return m_rcp(x + r[R_DL]);
+    real_t e = x * r[R_DL];
+    if (signed_) e = m_min(e, SPLAT(126.0f));
+    return m_exp2_neg(e);
+}
 
 /* ------------------------------------------------------------------------------------------
- * the tools; each computes in q = P - A and moves only the lanes where mask is set */
+ * the tools; each moves only the lanes where mask is set */
 
 INL void t_sphere(rec_t r, real_t *px, real_t *py, real_t *pz, int_t mask) {
     const float rad = r[R_RADIUS];
@@ -266,85 +278,82 @@ INL void t_sphere(rec_t r, real_t *px, real_t *py, real_t *pz, int_t mask) {
     *pz += qz * grow;
 }
 
-/* line (comb = 0) and comb (comb = 1, concentric or rake) */
+/* line (comb = 0) and comb (comb = 1, concentric or rake); distances in units of the
+ * spacing k (F_U, F_V are u / k, v / k; DL and COEF absorb k) */
 INL void t_line(rec_t r, int comb, real_t *px, real_t *py, real_t *pz, int_t mask) {
-    const float mx = r[R_MX], my = r[R_MY], mz = r[R_MZ];
-    real_t qx = *px - r[R_AX], qy = *py - r[R_AY], qz = *pz - r[R_AZ];
+    real_t s1 = proj(r, R_FUX, *px, *py, *pz);
+    real_t s2 = proj(r, R_FVX, *px, *py, *pz);
     real_t d;
     if (comb && r[R_VARIANT] != 0.0f) {
-        real_t s1 = qx * r[R_UX] + qy * r[R_UY] + qz * r[R_UZ];
-        real_t s2 = qx * r[R_VX] + qy * r[R_VY] + qz * r[R_VZ];
-        real_t t1 = m_tri(s1, r[R_SPACING], r[R_INV_SPACING]);
+        real_t t1 = s1 - m_rint(s1); /* tri / k, squared: no abs */
         d = m_sqrt(t1 * t1 + s2 * s2);
     } else {
-        real_t t = qx * mx + qy * my + qz * mz;
-        real_t ex = qx - t * mx, ey = qy - t * my, ez = qz - t * mz;
-        d = m_sqrt(ex * ex + ey * ey + ez * ez);
-        if (comb) d = m_tri(d, r[R_SPACING], r[R_INV_SPACING]);
+        d = m_sqrt(s1 * s1 + s2 * s2);
+        if (comb) d = m_abs(d - m_rint(d));
     }
-    real_t amount = SEL(SPLAT(0.0f), decay_shape(r, d), mask);
-    const float c = decay_coef(r);
-    *px += amount * (c * mx);
-    *py += amount * (c * my);
-    *pz += amount * (c * mz);
+    real_t amount = SEL(SPLAT(0.0f), decay_shape(r, d, 0), mask);
+    const float c = r[R_COEF];
+    *px = MAD(amount, c * r[R_MX], *px);
+    *py = MAD(amount, c * r[R_MY], *py);
+    *pz = MAD(amount, c * r[R_MZ], *pz);
 }
 
-/* P + R_m(theta) q - q, written as P + sin(theta) (m x q) - (1 - cos(theta)) e with
- * e = q - t m (t = q.m); theta = 0 leaves P unchanged exactly */
-INL void rotate_about(float mx, float my, float mz, real_t qx, real_t qy, real_t qz,
-                      real_t ex, real_t ey, real_t ez, real_t theta,
+/* rotation by theta about the axis (A, m) of the point with frame coordinates (s1, s2)
+ * (e = s1 u + s2 v): y = theta / (2 pi), sh, ch = sqrt(2) sin, cos(theta / 2) (a common
+ * sign drops out), R e - e = -sh (sh s1 + ch s2) u + sh (ch s1 - sh s2) v; y = 0 moves
+ * nothing */
+INL void rotate_frame(rec_t r, real_t s1, real_t s2, real_t y,
                       real_t *px, real_t *py, real_t *pz) {
-    real_t s, c;
-    m_sincos(theta, &s, &c);
-    real_t omc = 1.0f - c;
-    real_t cx = my * qz - mz * qy, cy = mz * qx - mx * qz, cz = mx * qy - my * qx;
-    *px += s * cx - omc * ex;
-    *py += s * cy - omc * ey;
-    *pz += s * cz - omc * ez;
+    real_t sh, ch;
+    m_sincospi_r2(y, &sh, &ch);
+    real_t a = sh * (sh * s1 + ch * s2);
+    real_t b = sh * (ch * s1 - sh * s2);
+    *px = MAD(b, r[R_VX], MAD(a, -r[R_UX], *px));
+    *py = MAD(b, r[R_VY], MAD(a, -r[R_UY], *py));
+    *pz = MAD(b, r[R_VZ], MAD(a, -r[R_UZ], *pz));
 }
 
 /* shell (signed_ = 0) and vortex (signed_ = 1), spherical or cylindrical */
 INL void t_shell(rec_t r, int signed_, real_t *px, real_t *py, real_t *pz, int_t mask) {
-    const float mx = r[R_MX], my = r[R_MY], mz = r[R_MZ];
-    real_t qx = *px - r[R_AX], qy = *py - r[R_AY], qz = *pz - r[R_AZ];
-    real_t t = qx * mx + qy * my + qz * mz;
-    real_t ex = qx - t * mx, ey = qy - t * my, ez = qz - t * mz;
-    real_t d2 = r[R_VARIANT] != 0.0f ? ex * ex + ey * ey + ez * ez
-                                     : qx * qx + qy * qy + qz * qz;
-    /* d = 0 (the point on A or on the axis): q or e is 0, any finite theta leaves it */
+    real_t s1 = proj(r, R_FUX, *px, *py, *pz);
+    real_t s2 = proj(r, R_FVX, *px, *py, *pz);
+    real_t d2 = s1 * s1 + s2 * s2;
+    if (r[R_VARIANT] == 0.0f) {
+        real_t t = proj(r, R_FMX, *px, *py, *pz);
+        d2 = t * t + d2;
+    }
+    /* d = 0 (the point on A or on the axis): s1 = s2 = 0, any finite angle leaves it */
     d2 = m_max(d2, SPLAT(1e-30f));
     real_t inv_d = m_rsqrt(d2);
     real_t x = d2 * inv_d - r[R_RADIUS];
     if (!signed_) x = m_abs(x);
-    real_t theta = decay_shape(r, x) * (inv_d * decay_coef(r));
-    theta = SEL(SPLAT(0.0f), theta, mask);
-    rotate_about(mx, my, mz, qx, qy, qz, ex, ey, ez, theta, px, py, pz);
+    real_t y = decay_shape(r, x, signed_) * (inv_d * r[R_COEF]);
+    y = SEL(SPLAT(0.0f), y, mask);
+    rotate_frame(r, s1, s2, y, px, py, pz);
 }
 
 INL void t_wave(rec_t r, real_t *px, real_t *py, real_t *pz, int_t mask) {
-    real_t qx = *px - r[R_AX], qy = *py - r[R_AY], qz = *pz - r[R_AZ];
-    real_t x = qx * r[R_UX] + qy * r[R_UY] + qz * r[R_UZ];
-    real_t y = qx * r[R_VX] + qy * r[R_VY] + qz * r[R_VZ];
+    /* arguments / pi: F_U = u f0 / pi, F_V = v f1 / pi, phases folded into the offsets */
+    real_t x = proj(r, R_FUX, *px, *py, *pz);
+    real_t y = proj(r, R_FVX, *px, *py, *pz);
     real_t g;
     if (r[R_VARIANT] != 0.0f) {
-        g = r[R_AMP0] * m_sin(r[R_FREQ0] * m_sqrt(x * x + y * y) + r[R_PHASE0]);
+        g = r[R_AMP0] * m_sinpi(m_sqrt(x * x + y * y) + r[R_PHI]);
     } else {
-        g = r[R_AMP0] * m_sin(r[R_FREQ0] * x + r[R_PHASE0])
-            + r[R_AMP1] * m_sin(r[R_FREQ1] * y + r[R_PHASE1]);
+        g = r[R_AMP0] * m_sinpi(x) + r[R_AMP1] * m_sinpi(y);
     }
     g = SEL(SPLAT(0.0f), g, mask);
-    *px += g * r[R_MX];
-    *py += g * r[R_MY];
-    *pz += g * r[R_MZ];
+    *px = MAD(g, r[R_MX], *px);
+    *py = MAD(g, r[R_MY], *py);
+    *pz = MAD(g, r[R_MZ], *pz);
 }
 
 INL void t_weld(rec_t r, real_t *px, real_t *py, real_t *pz, int_t mask) {
-    const float mx = r[R_MX], my = r[R_MY], mz = r[R_MZ];
-    real_t qx = *px - r[R_AX], qy = *py - r[R_AY], qz = *pz - r[R_AZ];
-    real_t t = qx * mx + qy * my + qz * mz;
-    real_t ex = qx - t * mx, ey = qy - t * my, ez = qz - t * mz;
-    real_t theta = SEL(SPLAT(0.0f), r[R_TWIST] * m_abs(t), mask);
-    rotate_about(mx, my, mz, qx, qy, qz, ex, ey, ez, theta, px, py, pz);
+    real_t t = proj(r, R_FMX, *px, *py, *pz);
+    real_t s1 = proj(r, R_FUX, *px, *py, *pz);
+    real_t s2 = proj(r, R_FVX, *px, *py, *pz);
+    real_t y = SEL(SPLAT(0.0f), r[R_COEF] * m_abs(t), mask);
+    rotate_frame(r, s1, s2, y, px, py, pz);
 }
 
 /* ------------------------------------------------------------------------------------------ */

@@ -5,7 +5,7 @@
  * (LANES, GROUPS, USE_BUILTIN_MATH).
  *
  * The records are those of the forward kernel (pack_tools) with the strength of every
- * non-sphere tool negated by the host (ALPHA, ALPHA_LAM, AMP0/1, TWIST): line, comb and wave
+ * non-sphere tool negated by the host (COEF, AMP0/1): line, comb and wave
  * then compute Q - d(Q), shell and vortex rotate by -theta, weld by -twist, which are the
  * closed-form inverses of tools.md. Sphere records are unchanged and undone by t_sphere_inv.
  *
