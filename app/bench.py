@@ -88,6 +88,7 @@ def run_bench(
     sizes: Sequence[int] = (100_000, 1_000_000, 4_000_000),
     tool_counts: Sequence[int] = (1, 10, 50),
     repeat: int = 3,
+    cold_build: bool = True,
 ) -> dict[str, Any]:
     """Measure every backend on every (V, K) in one run; returns the ``--json`` document."""
     backends = list(backends or [NumpyBackend()])
@@ -120,4 +121,27 @@ def run_bench(
     builds = {b.name: b.build_seconds for b in backends if getattr(b, "build_seconds", None)}
     if builds:
         doc["build_s"] = builds
+        if "opencl" in builds and cold_build:
+            doc["cold_build_s"] = {"opencl": measure_cold_build()}
     return doc
+
+
+def measure_cold_build() -> float | None:
+    """Build + first launch in a fresh process with an empty PoCL kernel cache (seconds).
+
+    In-process numbers are warm: PoCL caches compiled kernels on disk (``POCL_CACHE_DIR``).
+    """
+    import os
+    import subprocess
+    import sys
+    import tempfile
+
+    code = "from opencl import OpenCLBackend; print(OpenCLBackend().build_seconds)"
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "POCL_CACHE_DIR": cache}
+        result = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                                text=True, timeout=300)
+    try:
+        return round(float(result.stdout.strip().splitlines()[-1]), 4)
+    except (ValueError, IndexError):
+        return None

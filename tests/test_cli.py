@@ -191,6 +191,7 @@ def test_bench_json_shape(capsys):
         (b, 10_000, k) for b in ("numpy", "opencl") for k in (1, 10)}
     assert all(r["device"] for r in rows if r["backend"] == "opencl")
     assert doc["build_s"]["opencl"] > 0
+    assert doc["cold_build_s"]["opencl"] >= doc["build_s"]["opencl"]
     assert all(r["evals_per_s"] > 0 for r in rows)
 
 
