@@ -20,6 +20,9 @@ from marble_core import __version__
 
 EXIT_OK, EXIT_FAILURE, EXIT_INVALID = 0, 1, 2
 EXPORT_SUFFIXES = (".vtp", ".ply", ".obj", ".stl", ".glb")
+#: render, export and info remesh adaptively unless --no-remesh (or the session's
+#: remesh.enabled is false).
+REMESH_BY_DEFAULT = False
 
 
 class CliError(Exception):
@@ -45,6 +48,19 @@ def _size(text: str) -> tuple[int, int]:
     return w, h
 
 
+def _add_remesh_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--no-remesh", action="store_true",
+                   help="use the tessellation as deformed (no adaptive remeshing)")
+
+
+def _scene_mesh(args: argparse.Namespace, scene: Any, backend: Any) -> tuple[Any, Any]:
+    """The deformed scene mesh, remeshed unless asked not to; and the remesh result or None."""
+    remesh = REMESH_BY_DEFAULT and not args.no_remesh and scene.session.remesh.enabled
+    if not remesh:
+        return scene.evaluate(backend), None
+    return scene.remeshed(backend)
+
+
 def _add_backend_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--backend", choices=("auto", "opencl", "numpy"), default="auto",
                    help="deformation backend (default auto: OpenCL when a device works)")
@@ -64,19 +80,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", type=Path, required=True, help="output .png")
     p.add_argument("--size", type=_size, default=(1024, 768), help="WxH (default 1024x768)")
     p.add_argument("--transparent", action="store_true", help="transparent background")
+    _add_remesh_option(p)
     _add_backend_options(p)
 
     p = sub.add_parser("export", help="export all objects of a session into one mesh file")
     p.add_argument("session", type=Path)
     p.add_argument("-o", "--output", type=Path, required=True,
                    help="output file: " + ", ".join(EXPORT_SUFFIXES))
-    p.add_argument("--no-remesh", action="store_true",
-                   help="export the tessellation as deformed (no adaptive remeshing)")
+    _add_remesh_option(p)
     _add_backend_options(p)
 
     p = sub.add_parser("info", help="per-object statistics of a session")
     p.add_argument("session", type=Path)
     p.add_argument("--json", action="store_true", help="machine-readable output")
+    _add_remesh_option(p)
     _add_backend_options(p)
 
     p = sub.add_parser("validate", help="load a session and report its errors")
@@ -131,7 +148,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     if args.output.suffix.lower() != ".png":
         raise CliError(f"{args.output}: output must be a .png file")
     session, scene = _load_scene(args.session)
-    mesh = scene.evaluate(_backend(args))
+    mesh, _ = _scene_mesh(args, scene, _backend(args))
     render_png(mesh, args.output, size=args.size, view=session.view,
                transparent=args.transparent)
     print(f"wrote {args.output} ({args.size[0]}x{args.size[1]}, {len(mesh.faces)} triangles)")
@@ -147,7 +164,7 @@ def cmd_export(args: argparse.Namespace) -> int:
             f"use one of {', '.join(EXPORT_SUFFIXES)}"
         )
     _, scene = _load_scene(args.session)
-    mesh = scene.evaluate(_backend(args))
+    mesh, _ = _scene_mesh(args, scene, _backend(args))
     from marble_core.mesh_io import MeshError
 
     try:
@@ -193,13 +210,51 @@ def scene_info(scene: Any, mesh: Any) -> dict[str, Any]:
     }
 
 
+def remesh_info(scene: Any, mesh: Any, result: Any) -> dict[str, Any]:
+    """Statistics of an adaptive remesh for ``info``."""
+    from marble_core.meshutil import signed_volume
+
+    p, f = mesh.points, mesh.faces
+    a, b, c = p[f[:, 0]], p[f[:, 1]], p[f[:, 2]]
+    edges = np.stack([np.linalg.norm(b - a, axis=1), np.linalg.norm(c - b, axis=1),
+                      np.linalg.norm(a - c, axis=1)], axis=1)
+
+    def corner(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        cos = np.einsum("ij,ij->i", u, v) / np.maximum(
+            np.linalg.norm(u, axis=1) * np.linalg.norm(v, axis=1), 1e-300)
+        return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+    min_angle = np.minimum.reduce([corner(b - a, c - a), corner(a - b, c - b),
+                                   corner(a - c, b - c)])
+    errors = []
+    for obj in scene.objects:
+        exact = obj.exact_rest_volume() or obj.rest_volume
+        if not obj.closed or not exact:
+            continue
+        pts, faces = mesh.object_slice(obj.id)
+        errors.append({"id": obj.id, "volume": float(signed_volume(pts, faces)),
+                       "exact": float(exact),
+                       "relative_error": float(signed_volume(pts, faces) / exact - 1.0)})
+    q = np.quantile(min_angle, [0.0, 0.01, 0.05, 0.5]) if len(min_angle) else np.zeros(4)
+    return {
+        "splits": result.splits, "collapses": result.collapses, "flips": result.flips,
+        "passes": result.passes, "seconds": result.seconds, "converged": result.converged,
+        "stopped_by_max_vertices": result.stopped_by_max_vertices,
+        "max_edge": float(edges.max()) if len(edges) else 0.0,
+        "max_edge_limit": scene.max_edge,
+        "min_angle_quantiles": {"min": q[0], "q01": q[1], "q05": q[2], "median": q[3]},
+        "volume_error": errors,
+    }
+
+
 def cmd_info(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     _, scene = _load_scene(args.session)
     build_s = time.perf_counter() - t0
     backend = _backend(args)
-    mesh = scene.evaluate(backend)
+    mesh, result = _scene_mesh(args, scene, backend)
     info = scene_info(scene, mesh)
+    info["remesh"] = remesh_info(scene, mesh, result) if result is not None else None
     info["build_seconds"] = build_s
     info["backend"] = backend.name
     info["device"] = getattr(backend, "device_name", None)
@@ -213,6 +268,18 @@ def cmd_info(args: argparse.Namespace) -> int:
     device = f" on {info['device']}" if info["device"] else ""
     print(f"tessellation max_edge {info['max_edge']:.4g}, build {build_s * 1e3:.1f} ms, "
           f"evaluation {mesh.seconds * 1e3:.1f} ms ({info['backend']}{device})")
+    rm = info["remesh"]
+    if rm is not None:
+        stop = "converged" if rm["converged"] else (
+            "stopped at max_vertices" if rm["stopped_by_max_vertices"] else "not converged")
+        angles = rm["min_angle_quantiles"]
+        print(f"remesh: {rm['splits']} splits, {rm['collapses']} collapses, {rm['flips']} "
+              f"flips, {rm['passes']} passes, {rm['seconds']:.2f} s, {stop}; max edge "
+              f"{rm['max_edge']:.4g} (limit {rm['max_edge_limit']:.4g}); min angle "
+              f"q01 {angles['q01']:.1f}°, median {angles['median']:.1f}°")
+        for e in rm["volume_error"]:
+            print(f"  volume of [{e['id']}] {e['volume']:.6g} vs exact {e['exact']:.6g} "
+                  f"({e['relative_error'] * 100:+.3f}%)")
     for o in info["objects"]:
         if o["closed"]:
             vol = f"volume {o['volume']:.6g} (rest {o['rest_volume']:.6g})"

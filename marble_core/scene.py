@@ -320,6 +320,45 @@ class Scene:
         )
         return SceneMesh(rest.copy(), rest, faces, object_id, face_object_id, colors, birth)
 
+    def mesh_from_arrays(
+        self, rest: np.ndarray, points: np.ndarray, faces: np.ndarray, owner: np.ndarray
+    ) -> SceneMesh:
+        """A :class:`SceneMesh` for new connectivity (e.g. remeshed), colours from rest points."""
+        owner = np.asarray(owner, dtype=np.int32)
+        faces = np.asarray(faces, dtype=np.int64)
+        colors = np.zeros((len(rest), 3), dtype=np.uint8)
+        birth = np.zeros(len(rest), dtype=np.int32)
+        for obj in self.objects:
+            idx = np.flatnonzero(owner == obj.id)
+            colors[idx] = pattern_colors(obj.pattern, obj.color, rest[idx])
+            birth[idx] = obj.birth
+        face_owner = owner[faces[:, 0]] if len(faces) else np.zeros(0, np.int32)
+        return SceneMesh(np.asarray(points, np.float64), np.asarray(rest, np.float64), faces,
+                         owner, face_owner.astype(np.int32), colors, birth)
+
+    def remeshed(
+        self, backend: DeformBackend | None = None, **kw: Any
+    ) -> tuple[SceneMesh, Any]:
+        """Evaluate, then adaptively remesh (``marble_core.remesh``); ``kw`` go to the remesher.
+
+        Returns the remeshed :class:`SceneMesh` (objects in creation order) and the
+        :class:`~marble_core.remesh.RemeshResult` with its statistics.
+        """
+        from .remesh import remesh_scene
+
+        backend = backend or NumpyBackend()
+        mesh = self.evaluate(backend)
+        result = remesh_scene(self, backend, mesh=mesh, **kw)
+        order = np.argsort(result.owner, kind="stable")  # keep objects contiguous
+        inverse = np.empty_like(order)
+        inverse[order] = np.arange(len(order))
+        faces = inverse[result.faces]
+        faces = faces[np.argsort(result.owner[result.faces[:, 0]], kind="stable")]
+        out = self.mesh_from_arrays(result.rest[order], result.deformed[order], faces,
+                                    result.owner[order])
+        out.seconds = mesh.seconds
+        return out, result
+
     def evaluate(self, backend: DeformBackend | None = None) -> SceneMesh:
         """Deform every object by the tools after its creation, in one backend call."""
         backend = backend or NumpyBackend()
