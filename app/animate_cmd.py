@@ -11,6 +11,12 @@ failure never leaves a partial file.
 Objects are rendered at their fixed tessellation (``--max-edge``, default the session's
 ``remesh.max_edge``); there is no per-frame adaptive remeshing.
 
+With ``--progress-json`` the command reports on stdout one JSON object per line, for a
+program driving it (the desktop application's Export Animation dialog): ``{"event": "start",
+"frames": N, ...}``, ``{"event": "progress", "frame": k, "frames": N}`` after every frame and
+``{"event": "done", "path": ..., "frames": N, ...}`` (see :class:`JsonProgress`); SIGTERM then
+stops it cleanly (the temporary file is removed, exit status 1).
+
 This module also holds pieces shared with ``marble vary``: :class:`OffscreenRenderer`,
 :class:`ProgressBar` and :func:`run_subcommand` (run one subcommand outside ``app.cli``).
 """
@@ -19,9 +25,11 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import math
 import os
 import secrets
+import signal
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -33,6 +41,7 @@ from .cli import EXIT_FAILURE, EXIT_INVALID, EXIT_OK, CliError, _add_backend_opt
 
 __all__ = [
     "ANIMATION_SUFFIXES",
+    "JsonProgress",
     "OffscreenRenderer",
     "ProgressBar",
     "add_animate_parser",
@@ -40,6 +49,7 @@ __all__ = [
     "cmd_animate",
     "main",
     "run_subcommand",
+    "temporary_output_glob",
     "write_frames",
 ]
 
@@ -270,6 +280,64 @@ class ProgressBar:
             self._shown = False
 
 
+class JsonProgress:
+    """Machine-readable progress: one JSON object per line (``--progress-json``).
+
+    Has :class:`ProgressBar`'s interface (``update``, ``close``) plus :meth:`event`. Every line
+    is flushed at once, so a reading process sees it immediately.
+
+    Parameters
+    ----------
+    total : int
+        Number of frames.
+    stream : file, optional
+        Default ``sys.stdout``.
+    """
+
+    def __init__(self, total: int, stream: IO[str] | None = None) -> None:
+        self.total = max(int(total), 0)
+        self.stream = stream if stream is not None else sys.stdout
+
+    def event(self, name: str, **fields: Any) -> None:
+        """Write ``{"event": name, **fields}`` as one line."""
+        self.stream.write(json.dumps({"event": name, **fields}) + "\n")
+        self.stream.flush()
+
+    def update(self, done: int) -> None:
+        """``done`` frames are finished."""
+        self.event("progress", frame=int(done), frames=self.total)
+
+    def close(self) -> None:
+        """Nothing to end (each line is complete)."""
+
+
+def temporary_output_glob(path: Path, pid: int | str = "*") -> str:
+    """The glob pattern of :func:`atomic_output`'s temporary files for ``path`` (by ``pid``)."""
+    path = Path(path)
+    return f".{path.stem}.{pid}-*.tmp{path.suffix}"
+
+
+@contextlib.contextmanager
+def _sigterm_interrupts(enabled: bool):
+    """While active (and ``enabled``), SIGTERM raises :class:`KeyboardInterrupt` (clean stop)."""
+    if not enabled:
+        yield
+        return
+
+    def interrupt(_signum: int, _frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    try:
+        previous = signal.signal(signal.SIGTERM, interrupt)
+    except ValueError:  # not the main thread: leave the default
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 @contextlib.contextmanager
 def atomic_output(path: Path):
     """Yield a temporary path beside ``path`` (same suffix); rename it over ``path`` on success.
@@ -334,7 +402,7 @@ def write_frames(
     *,
     fps: float,
     size: tuple[int, int],
-    progress: ProgressBar | None = None,
+    progress: ProgressBar | JsonProgress | None = None,
 ) -> int:
     """Encode ``frames`` (an iterable of uint8 ``(H, W, 3)`` images of ``size`` = (W, H)) to
     ``path`` atomically, at ``fps`` frames per second; ``progress`` is advanced per frame.
@@ -485,6 +553,9 @@ def add_animate_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="how each step's strength grows (default smoothstep)")
     p.add_argument("--max-edge", type=_max_edge, default=None, metavar="L",
                    help="tessellation edge length (default the session's remesh.max_edge)")
+    p.add_argument("--progress-json", action="store_true",
+                   help="report progress on stdout as JSON lines (for programs); SIGTERM "
+                        "then stops cleanly")
     _add_backend_options(p)
     p.set_defaults(handler=cmd_animate)
     return p
@@ -525,11 +596,23 @@ def cmd_animate(args: argparse.Namespace) -> int:
     if plan.n_frames == 0:
         raise CliError(f"{args.session.name}: nothing to animate (no enabled steps)")
     backend = _backend(args)
-    frames = render_animation(scene, plan, backend, (width, height), view=session.view)
-    progress = ProgressBar(plan.n_frames)
-    count = write_frames(frames, out, fps=args.fps, size=(width, height), progress=progress)
-    print(f"wrote {out} ({count} frames, {width}x{height}, {plan.duration:.3g} s at "
-          f"{args.fps:g} fps, {len(plan.segments)} steps)")
+    as_json = bool(getattr(args, "progress_json", False))
+    progress: ProgressBar | JsonProgress
+    if as_json:
+        progress = JsonProgress(plan.n_frames)
+        progress.event("start", frames=plan.n_frames, size=[width, height], fps=args.fps,
+                       steps=len(plan.segments), pid=os.getpid())
+    else:
+        progress = ProgressBar(plan.n_frames)
+    with _sigterm_interrupts(as_json):
+        frames = render_animation(scene, plan, backend, (width, height), view=session.view)
+        count = write_frames(frames, out, fps=args.fps, size=(width, height), progress=progress)
+    if isinstance(progress, JsonProgress):
+        progress.event("done", path=str(out), frames=count, size=[width, height],
+                       seconds=plan.duration)
+    else:
+        print(f"wrote {out} ({count} frames, {width}x{height}, {plan.duration:.3g} s at "
+              f"{args.fps:g} fps, {len(plan.segments)} steps)")
     return EXIT_OK
 
 

@@ -27,11 +27,15 @@ from .cli import EXIT_FAILURE, EXIT_OK, CliError, _add_backend_options, _size
 __all__ = [
     "CONTACT_SHEET",
     "LABEL_HEIGHT",
+    "NotFinite",
     "add_vary_parser",
     "cmd_vary",
     "contact_sheet",
     "main",
+    "rebase_mesh_paths",
+    "render_thumbnail",
     "sheet_layout",
+    "thumbnail_process_main",
     "variant_names",
 ]
 
@@ -91,7 +95,80 @@ def contact_sheet(
     return sheet
 
 
-def _rebase_mesh_paths(session: Any, out_dir: Path) -> Any:
+class NotFinite(ValueError):  # noqa: N818 - says what is wrong
+    """A session does not replay to finite points."""
+
+
+def render_thumbnail(
+    renderer: OffscreenRenderer, session: Any, backend: Any = None, *,
+    max_edge: float | None = None,
+) -> np.ndarray:
+    """Render ``session`` with ``renderer`` (its size), framed like ``marble vary``'s sheet.
+
+    The camera looks along the session's ``view`` (or the three-quarter default) and frames the
+    sphere about the model's bounding-box centre that holds every vertex.
+
+    Returns
+    -------
+    numpy.ndarray
+        uint8 ``(height, width, 3)``.
+
+    Raises
+    ------
+    NotFinite
+        The session does not replay to finite points.
+    ValueError
+        The session cannot be tessellated at ``max_edge``.
+    """
+    from marble_core.animation import framing_camera
+    from marble_core.evaluate import NumpyBackend
+    from marble_core.scene import Scene
+
+    scene = Scene.from_session(session, max_edge=max_edge)
+    mesh = scene.evaluate(backend or NumpyBackend())
+    if not np.all(np.isfinite(mesh.points)):
+        raise NotFinite("the session does not replay to finite points")
+    renderer.set_mesh(mesh.points, mesh.faces, mesh.colors)
+    pts = mesh.points if len(mesh.points) else np.zeros((1, 3))
+    bounds = np.array([pts.min(axis=0), pts.max(axis=0)])
+    radius = float(np.linalg.norm(pts - bounds.mean(axis=0), axis=1).max())
+    w, h = renderer.size
+    renderer.set_camera(framing_camera(bounds, session.view, radius=radius,
+                                       aspect=w / h))
+    return renderer.snapshot()
+
+
+def thumbnail_process_main(
+    texts: Sequence[str], base_dir: str | None, size: tuple[int, int],
+    max_edge: float | None, conn: Any,
+) -> None:
+    """Child-process entry: render session JSON ``texts`` and send them through ``conn``.
+
+    Sends ``("thumb", i, image)`` per session (``("error", i, message)`` for one that fails,
+    the others are still rendered), then ``("done", n)``; ``("fatal", message)`` when the
+    renderer cannot start. Used by the desktop application's Variations panel, so that VTK's
+    off-screen rendering never runs in the GUI process.
+    """
+    from marble_core.session import loads_session
+
+    try:
+        with OffscreenRenderer(tuple(size)) as renderer:
+            for i, text in enumerate(texts):
+                try:
+                    session = loads_session(text, source=f"variant {i + 1}",
+                                            base_dir=Path(base_dir) if base_dir else None)
+                    conn.send(("thumb", i, render_thumbnail(renderer, session,
+                                                            max_edge=max_edge)))
+                except Exception as exc:  # noqa: BLE001 - reported per variant
+                    conn.send(("error", i, " ".join(str(exc).split()) or type(exc).__name__))
+        conn.send(("done", len(texts)))
+    except Exception as exc:  # noqa: BLE001 - reported to the parent
+        conn.send(("fatal", f"{type(exc).__name__}: {exc}"))
+    finally:
+        conn.close()
+
+
+def rebase_mesh_paths(session: Any, out_dir: Path) -> Any:
     """Rewrite relative mesh paths of ``session`` so they resolve from ``out_dir``."""
     from marble_core.session import MeshShape, ObjectStep
 
@@ -172,7 +249,6 @@ def add_vary_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def cmd_vary(args: argparse.Namespace) -> int:
     """Run ``marble vary`` (see :func:`add_vary_parser`)."""
-    from marble_core.animation import framing_camera
     from marble_core.fileutil import atomic_write_bytes
     from marble_core.scene import Scene
     from marble_core.session import dumps_session, load_session
@@ -201,7 +277,7 @@ def cmd_vary(args: argparse.Namespace) -> int:
     names = variant_names(args.session, args.count)
     paths = [out_dir / name for name in names]
     for variant, path in zip(variants, paths, strict=True):
-        variant = _rebase_mesh_paths(variant, out_dir)
+        variant = rebase_mesh_paths(variant, out_dir)
         atomic_write_bytes(path, dumps_session(variant).encode("utf-8"))
 
     thumb = args.thumb_size
@@ -211,20 +287,13 @@ def cmd_vary(args: argparse.Namespace) -> int:
         for i, path in enumerate(paths):
             loaded = load_session(path)  # every variant must load and replay
             try:
-                scene = Scene.from_session(loaded, max_edge=args.max_edge)
+                images.append(render_thumbnail(renderer, loaded, backend,
+                                               max_edge=args.max_edge))
+            except NotFinite:
+                raise CliError(f"{path.name}: the variant does not replay to finite points",
+                               EXIT_FAILURE) from None
             except ValueError as exc:  # e.g. a max_edge that would need too many faces
                 raise CliError(f"{path.name}: {exc}") from None
-            mesh = scene.evaluate(backend)
-            if not np.all(np.isfinite(mesh.points)):
-                raise CliError(f"{path.name}: the variant does not replay to finite points",
-                               EXIT_FAILURE)
-            renderer.set_mesh(mesh.points, mesh.faces, mesh.colors)
-            pts = mesh.points if len(mesh.points) else np.zeros((1, 3))
-            bounds = np.array([pts.min(axis=0), pts.max(axis=0)])
-            radius = float(np.linalg.norm(pts - bounds.mean(axis=0), axis=1).max())
-            renderer.set_camera(framing_camera(bounds, loaded.view, radius=radius,
-                                               aspect=thumb[0] / thumb[1]))
-            images.append(renderer.snapshot())
             progress.update(i + 1)
     progress.close()
     sheet = contact_sheet(images, names, thumb)

@@ -68,6 +68,7 @@ from .icons import tool_icon
 from .interaction import DragController, MarbleStyle
 from .properties_panel import PropertiesPanel
 from .recovery import RecoveryEntry, RecoveryStore
+from .section_view import SectionPlane
 from .viewport import FrameTimes, MeshView
 from .worker import RemeshOutcome, RemeshService, remesh_job
 
@@ -216,10 +217,14 @@ class MainWindow(QMainWindow):
         self._autosave_timer.timeout.connect(self.autosave)
 
         self._build_actions()
+        self._build_animation_and_variations()
         self.device_label.setText(self.engine.device_name)
         if backend_notice:
             self.statusBar().showMessage(backend_notice, 10000)
         self.document.subscribe(self._on_document)
+        self.section = SectionPlane(self.view, self.engine, lambda: self.document.revision, self)
+        self.section.failed.connect(lambda m: self.statusBar().showMessage(f"section: {m}", 8000))
+        self.document.subscribe(lambda _doc, reason: reason != "path" and self.section.refresh())
         self._refresh(reset=True)
         self.resize(1400, 900)
 
@@ -308,6 +313,9 @@ class MainWindow(QMainWindow):
         file_menu.addActions([a["save"], a["save_as"]])
         file_menu.addSeparator()
         file_menu.addActions([a["import"], a["screenshot"], a["export"]])
+        a["animation"] = self._action("Export &Animation…", self.animation_dialog,
+                                      "Ctrl+Shift+A", "Render the history as an MP4 or GIF")
+        file_menu.addAction(a["animation"])
         file_menu.addSeparator()
         file_menu.addAction(a["quit"])
 
@@ -361,7 +369,7 @@ class MainWindow(QMainWindow):
         self.tool_actions["navigate"].setChecked(True)
         self.addToolBar(Qt.ToolBarArea.LeftToolBarArea, tools)
 
-        view = mb.addMenu("&View")
+        view = self.view_menu = mb.addMenu("&View")
         a["frame"] = self._action("&Frame All", self.view.frame_all, "F")
         a["reset_camera"] = self._action("&Reset Camera", self.reset_camera, "Home")
         a["wireframe"] = self._action("&Wireframe Overlay", self.view.set_wireframe, "Shift+W",
@@ -373,6 +381,10 @@ class MainWindow(QMainWindow):
         view.addActions([a["frame"], a["reset_camera"]])
         view.addSeparator()
         view.addActions([a["wireframe"], a["gizmos"]])
+        a["section"] = self._action("&Section Plane", self.set_section_plane, "Shift+S",
+                                    "Cut the model with a plane and show its exact section",
+                                    checkable=True)
+        view.addAction(a["section"])
         view.addSeparator()
         view.addAction(a["play"])
 
@@ -884,11 +896,8 @@ class MainWindow(QMainWindow):
         off = pv.Plotter(off_screen=True, window_size=[int(w), int(h)], lighting="light_kit")
         try:
             off.render_window.SetMultiSamples(8)
-            if self.view.poly is not None and self.view.poly.n_cells:
-                actor = off.add_mesh(self.view.poly.copy(), scalars="color", rgb=True,
-                                     smooth_shading=False, specular=0.3, specular_power=24.0,
-                                     diffuse=0.85, ambient=0.12, show_scalar_bar=False)
-                actor.prop.interpolation = "phong"
+            self.view.add_copy_to(off)
+            self.section.add_copy_to(off)
             if not transparent:
                 off.set_background(BACKGROUND_BOTTOM, top=BACKGROUND_TOP)
             off.camera = self.plotter.camera.copy()
@@ -931,6 +940,63 @@ class MainWindow(QMainWindow):
             return None
         self.statusBar().showMessage(f"wrote {p}", 4000)
         return p
+
+    # -- animation, variations ----------------------------------------------------------------
+
+    def _build_animation_and_variations(self) -> None:
+        """The Variations dock (View → Variations) and the Export Animation dialog's slot."""
+        from .variations_panel import VariationsPanel
+
+        self._animation_dialog: Any = None
+        self.variations = VariationsPanel()
+        self.variations.variant_chosen.connect(self.apply_variation)
+        dock = self.variations_dock = QDockWidget("Variations", self)
+        dock.setObjectName("dock_variations")
+        dock.setWidget(self.variations)
+        self.addDockWidget(Qt.DockWidgetArea.BottomDockWidgetArea, dock)
+        dock.hide()
+        dock.visibilityChanged.connect(self.variations.set_active)
+        act = self.actions_by_name["variations"] = dock.toggleViewAction()
+        act.setText("&Variations")
+        act.setShortcut(QKeySequence("Ctrl+Shift+V"))
+        act.setStatusTip("Thumbnails of variants of the session; click one to use it")
+        self.addAction(act)
+        self.view_menu.addSeparator()
+        self.view_menu.addAction(act)
+        self.document.subscribe(self._variations_follow)
+        self._variations_follow(self.document, "session")
+
+    def _variations_follow(self, doc: Document, reason: str) -> None:
+        if reason != "path":
+            self.variations.set_session(doc.session, doc.revision)
+
+    def apply_variation(self, session: Session, index: int) -> None:
+        """Make a variant the current session (one undoable step)."""
+        self._selected = -1
+        self.push(session, f"apply variation {index + 1}")
+
+    def animation_dialog(self) -> Any:
+        """File → Export Animation… (non-modal; renders the committed session)."""
+        from .animation_dialog import AnimationDialog
+
+        if self._animation_dialog is None:
+            stem = self.document.title.replace("/", "_") or "animation"
+            self._animation_dialog = AnimationDialog(
+                self, session_provider=lambda: self.document.session,
+                view_provider=self.current_view,
+                default_path=Path(self._last_dir()) / f"{stem}.mp4")
+        dialog = self._animation_dialog
+        dialog.show()
+        dialog.raise_()
+        dialog.activateWindow()
+        return dialog
+
+    # -- section plane ----------------------------------------------------------------------
+
+    def set_section_plane(self, on: bool) -> None:
+        """View → Section Plane: clip the model at a draggable plane, show its exact section."""
+        self.actions_by_name["section"].setChecked(bool(on))
+        self.section.set_enabled(bool(on))
 
     # -- messages, help -----------------------------------------------------------------------
 
@@ -1028,12 +1094,16 @@ class MainWindow(QMainWindow):
         for timer in (self._remesh_timer, self._autosave_timer, self._play_timer):
             timer.stop()
         self.remesher.shutdown()
+        self.variations.shutdown()
+        if self._animation_dialog is not None:
+            self._animation_dialog.shutdown()
         if self._message_box is not None:
             try:
                 self._message_box.close()
             except RuntimeError:
                 pass
         self.settings.setValue("geometry", self.saveGeometry())
+        self.section.shutdown()
         self.plotter.close()
 
 

@@ -29,9 +29,10 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from marble_core.session import Step, WaveStep
+from marble_core.session import ObjectStep, Pattern, SphereStep, Step, WaveStep
 
 from .gestures import TOOL_BY_KIND, step_dict
+from .pattern_editor import PatternEditor, default_pattern
 
 __all__ = ["PropertiesPanel", "FLOAT_SPECS"]
 
@@ -140,9 +141,12 @@ class PropertiesPanel(QWidget):
         self.index, self.step, self.defaults = index, step, None
         self.title.setText(f"Step {index + 1}: {step.type}")
         values = self._values_of(step)
+        patterned = _has_pattern_editor(step)
         for name in _ORDER:
-            if name in values:
+            if name in values and not (patterned and name == "pattern"):
                 self._add_editor(name, values[name], self._step_field_changed)
+        if patterned:  # last: it is the largest editor
+            self._add_editor("pattern", values.get("pattern"), self._step_field_changed)
         self._set_values(values)
 
     def show_defaults(self, kind: str, defaults: dict[str, Any]) -> None:
@@ -163,14 +167,24 @@ class PropertiesPanel(QWidget):
         if "shape" in data and isinstance(data["shape"], dict):
             shape = data.pop("shape")
             data.update({k: v for k, v in shape.items() if k not in ("path", "kind")})
-        data.pop("pattern", None) if not isinstance(step, WaveStep) else None
+        if not isinstance(step, WaveStep) and not _has_pattern_editor(step):
+            data.pop("pattern", None)
         if data.get("label") is None:
             data["label"] = ""
-        return {k: v for k, v in data.items() if v is not None or k in ("spine", "axis")}
+        return {k: v for k, v in data.items()
+                if v is not None or k in ("spine", "axis", "pattern")}
 
     def _add_editor(self, name: str, value: Any, changed: Callable[[str], None]) -> None:
+        if name == "pattern" and self.step is not None and _has_pattern_editor(self.step):
+            editor: Any = PatternEditor()
+            editor.changed.connect(lambda: changed(name))
+            editor.started.connect(self.new_token)
+            editor.setObjectName("edit_pattern")
+            self.editors[name] = editor
+            self.form.addRow(editor)
+            return
         if name == "enabled":
-            editor: Any = QCheckBox("applied")
+            editor = QCheckBox("applied")
             editor.toggled.connect(lambda _=None: changed(name))
         elif name in ("label", "name"):
             editor = QLineEdit()
@@ -222,6 +236,10 @@ class PropertiesPanel(QWidget):
                                          f"{'#000' if QColor(color).lightness() > 128 else '#fff'}")
                 elif isinstance(editor, QComboBox):
                     editor.setCurrentText(str(value))
+                elif isinstance(editor, PatternEditor):
+                    editor.set_fallback(default_pattern(
+                        values.get("color"), values.get("center")))
+                    editor.set_value(value)
                 else:
                     editor.set_value(value)
         finally:
@@ -276,6 +294,11 @@ class PropertiesPanel(QWidget):
         self.defaults_edited.emit(self.defaults_kind)
 
 
+def _has_pattern_editor(step: Step) -> bool:
+    """``object`` and ``sphere`` steps edit their colour pattern."""
+    return isinstance(step, ObjectStep | SphereStep)
+
+
 def _shape_kind(step: Step) -> str | None:
     shape = getattr(step, "shape", None)
     return getattr(shape, "kind", None) if not isinstance(shape, str) else shape
@@ -297,6 +320,9 @@ def _updated(step: Step, name: str, value: Any) -> Step:
     """``step`` with field ``name`` (a JSON key, or a key of its shape) set to ``value``."""
     if name == "label":
         return step.model_copy(update={"label": value})
+    if name == "pattern" and _has_pattern_editor(step):
+        pattern = None if value is None else Pattern.model_validate(value)
+        return step.model_copy(update={"pattern": pattern})
     shape = getattr(step, "shape", None)
     if shape is not None and not isinstance(shape, str) and name in type(shape).model_fields:
         return step.model_copy(update={"shape": shape.model_copy(update={name: value})})

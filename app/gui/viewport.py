@@ -15,7 +15,14 @@ from typing import Any
 import numpy as np
 import pyvista as pv
 
-from marble_core.render import BACKGROUND_BOTTOM, BACKGROUND_TOP, default_camera
+from marble_core.render import (
+    BACKGROUND_BOTTOM,
+    BACKGROUND_TOP,
+    add_colored_mesh,
+    colored_polydata,
+    default_camera,
+    sharp_colors,
+)
 
 from .gestures import Gizmo
 
@@ -51,11 +58,23 @@ class MeshView:
     plotter : pyvista.Plotter or pyvistaqt.QtInteractor
     multi_samples : int
         Multisampling of still frames (turned off while interacting).
+    sharp : bool
+        Sharp colour boundaries (colour indices through a nearest-neighbour texture, see
+        :class:`marble_core.render.SharpColors`) instead of interpolated vertex colours.
+
+    Attributes
+    ----------
+    clip_plane : vtkPlane or None
+        The plane every mesh actor is clipped at (the section plane), see
+        :meth:`set_clip_plane`.
     """
 
-    def __init__(self, plotter: Any, multi_samples: int = 4) -> None:
+    def __init__(self, plotter: Any, multi_samples: int = 4, sharp: bool = True) -> None:
         self.plotter = plotter
         self.multi_samples = int(multi_samples)
+        self.sharp = bool(sharp)
+        self.clip_plane: Any = None
+        self._copies: np.ndarray | None = None
         self.poly: pv.PolyData | None = None
         self.actor: Any = None
         self.wire_actor: Any = None
@@ -100,10 +119,11 @@ class MeshView:
                     self.plotter.remove_actor(actor, render=False)
             self.actor = self.wire_actor = self.poly = None
             return
-        poly = pv.PolyData(np.asarray(points, dtype=np.float32), _cells(shown))
-        poly.point_data["color"] = np.asarray(colors, dtype=np.uint8)
-        poly.point_data["Normals"] = np.asarray(normals, dtype=np.float32)
-        poly.point_data.active_normals_name = "Normals"
+        sc = sharp_colors(shown, colors) if self.sharp else None
+        # Copies of the vertices of triangles with non-consecutive colour indices follow the
+        # input vertices; update_points moves them with their originals.
+        self._copies = sc.source[n:] if sc is not None and sc.n_copies else None
+        poly = colored_polydata(points, shown, colors, normals, sharp=sc, dtype=np.float32)
         camera = self.plotter.camera.copy() if self.poly is not None else None
         if self.actor is not None:
             self.plotter.remove_actor(self.actor, render=False)
@@ -113,13 +133,12 @@ class MeshView:
         self.poly = poly
         self.actor = None
         if n and len(shown):
-            self.actor = self.plotter.add_mesh(
-                poly, scalars="color", rgb=True, smooth_shading=False, specular=0.3,
-                specular_power=24.0, diffuse=0.85, ambient=0.12, show_scalar_bar=False,
-                name="marble-mesh", render=False, reset_camera=False,
+            self.actor = add_colored_mesh(
+                self.plotter, poly, specular=0.3, specular_power=24.0, diffuse=0.85,
+                ambient=0.12, name="marble-mesh", render=False, reset_camera=False,
             )
-            self.actor.prop.interpolation = "phong"
             self.actor.SetPickable(True)
+            self._apply_clip(self.actor)
             self._update_wire()
         if camera is not None:
             self.plotter.camera = camera
@@ -141,10 +160,15 @@ class MeshView:
         t0 = time.perf_counter()
         if self.poly is None or len(points) != self._n_points:
             return 0.0
-        self.poly.points[:] = points
+        n, copies = self._n_points, self._copies
+        self.poly.points[:n] = points
+        if copies is not None:
+            self.poly.points[n:] = np.take(points, copies, axis=0)
         self.poly.GetPoints().Modified()
         if normals is not None:
-            self.poly.point_data["Normals"][:] = normals
+            self.poly.point_data["Normals"][:n] = normals
+            if copies is not None:
+                self.poly.point_data["Normals"][n:] = np.take(normals, copies, axis=0)
             self.poly.GetPointData().GetNormals().Modified()
         self.poly.Modified()
         return time.perf_counter() - t0
@@ -158,9 +182,57 @@ class MeshView:
                     show_scalar_bar=False, lighting=False,
                 )
                 self.wire_actor.SetPickable(False)
+                self._apply_clip(self.wire_actor)
         elif self.wire_actor is not None:
             self.plotter.remove_actor(self.wire_actor, render=False)
             self.wire_actor = None
+
+    # -- clipping (the section plane) -------------------------------------------------------
+
+    def set_clip_plane(self, origin: Sequence[float] | None,
+                       normal: Sequence[float] | None = None) -> None:
+        """Clip the mesh at the plane through ``origin``: the half ``normal`` points to is cut
+        away (``None``: no clipping). The wireframe overlay is clipped with it."""
+        from vtkmodules.vtkCommonDataModel import vtkPlane
+
+        if origin is None:
+            for actor in (self.actor, self.wire_actor):
+                if actor is not None:
+                    actor.GetMapper().RemoveAllClippingPlanes()
+            self.clip_plane = None
+            return
+        n = np.asarray(normal, dtype=np.float64)
+        n = n / max(float(np.linalg.norm(n)), 1e-300)
+        if self.clip_plane is None:
+            self.clip_plane = vtkPlane()
+        # VTK keeps the side the plane's normal points to: keep -normal, cut +normal.
+        self.clip_plane.SetOrigin(*map(float, origin))
+        self.clip_plane.SetNormal(*map(float, -n))
+        for actor in (self.actor, self.wire_actor):
+            if actor is not None:
+                self._apply_clip(actor)
+
+    def add_copy_to(self, plotter: Any) -> Any:
+        """Add a copy of the mesh, in the viewport's look and clipping, to another plotter
+        (screenshots); returns the actor or ``None`` when there is no mesh."""
+        if self.poly is None or not self.poly.n_cells:
+            return None
+        actor = add_colored_mesh(plotter, self.poly.copy(), specular=0.3, specular_power=24.0,
+                                 diffuse=0.85, ambient=0.12)
+        if self.clip_plane is not None:
+            actor.GetMapper().AddClippingPlane(self.clip_plane)
+        return actor
+
+    def _apply_clip(self, actor: Any) -> None:
+        mapper = actor.GetMapper()
+        if self.clip_plane is None:
+            mapper.RemoveAllClippingPlanes()
+            return
+        planes = mapper.GetClippingPlanes()
+        if planes is None or planes.GetNumberOfItems() != 1 or \
+                planes.GetItemAsObject(0) is not self.clip_plane:
+            mapper.RemoveAllClippingPlanes()
+            mapper.AddClippingPlane(self.clip_plane)
 
     def set_wireframe(self, on: bool) -> None:
         """Wireframe overlay on or off."""
