@@ -128,13 +128,26 @@ def tool_steps_of(session: Session) -> list[int]:
     return out
 
 
+#: Step keys that change how an object looks, not its geometry (edited without re-tessellating).
+_LOOK_KEYS = {"color", "pattern", "name", "label"}
+
+
 def _topology_key(session: Session) -> tuple[Any, ...]:
     """What the rest mesh depends on: the enabled object-creating steps and the resolution."""
     items: list[Any] = [session.remesh.max_edge, str(session.base_dir)]
     for step in session.steps:
         if isinstance(step, ObjectStep | SphereStep) and step.enabled:
-            items.append(repr(step))
+            items.append(repr(step.model_dump(exclude=_LOOK_KEYS)))
     return tuple(items)
+
+
+def _look_key(session: Session) -> tuple[Any, ...]:
+    """The colours and patterns of the enabled object-creating steps."""
+    return tuple(
+        (step.color, repr(step.pattern))
+        for step in session.steps
+        if isinstance(step, ObjectStep | SphereStep) and step.enabled
+    )
 
 
 @dataclass(frozen=True)
@@ -220,6 +233,7 @@ class SceneEngine:
         """Show ``session``; returns True when the rest mesh (and so ``faces``) was rebuilt."""
         key = _topology_key(session)
         rebuilt = key != self._key or self.scene is None
+        recolored = not rebuilt and _look_key(session) != _look_key(self.session)
         self.session = session
         if rebuilt:
             self.scene = Scene.from_session(session)
@@ -227,10 +241,17 @@ class SceneEngine:
             self._key = key
             self.remeshed = False
             self._set_rest(mesh.rest, mesh.faces, mesh.object_id, mesh.colors)
+        elif recolored:
+            # A colour or pattern edit: re-colour the current (possibly remeshed) rest points;
+            # colours live on rest positions, so neither geometry nor deformation changes.
+            self.scene = Scene.from_session(session)
+            recoloured = self.scene.mesh_from_arrays(self.rest, self.rest, self.faces,
+                                                     self.owner)
+            self.colors = recoloured.colors
         self._set_history(session)
         self.points = self._run(lambda: self._evaluator.set_tools(self.tools, self.enabled))
         self._update_normals()
-        return rebuilt
+        return rebuilt or recolored
 
     def _set_rest(
         self, rest: np.ndarray, faces: np.ndarray, owner: np.ndarray, colors: np.ndarray

@@ -212,3 +212,29 @@ def test_remesh_service_drops_stale_and_cancels_superseded(qtbot):
         assert failed.args[0] == 7 and "division" in failed.args[1]
     finally:
         service.shutdown()
+
+
+def test_pattern_edit_recolours_without_retessellating():
+    """A colour/pattern edit keeps the (possibly remeshed) rest mesh and only re-colours it."""
+    import json
+
+    import numpy as np
+
+    from app.gui.engine import SceneEngine
+    from marble_core.session import loads_session
+
+    doc = {"format": "marble-session", "version": 1, "remesh": {"max_edge": 0.2}, "steps": [
+        {"type": "object", "color": "#ff0000",
+         "shape": {"kind": "sphere", "center": [0, 0, 0], "radius": 1.0}},
+        {"type": "weld", "point": [0, 0, 0], "direction": [0, 0, 1], "twist": 1.0}]}
+    engine = SceneEngine()
+    engine.set_session(loads_session(json.dumps(doc)))
+    faces, points = engine.faces, engine.points.copy()
+    doc["steps"][0]["pattern"] = {"kind": "stripes", "axis": [0, 0, 1], "period": 0.5,
+                                  "colors": ["#00ff00", "#0000ff"]}
+    assert engine.set_session(loads_session(json.dumps(doc))) is True  # the view must redraw
+    assert engine.faces is faces  # same connectivity object: nothing re-tessellated
+    np.testing.assert_array_equal(engine.points, points)
+    stripes = np.floor(engine.rest[:, 2] / 0.5) % 2
+    expected = np.where(stripes[:, None] == 0, [0, 255, 0], [0, 0, 255])
+    np.testing.assert_array_equal(engine.colors, expected)
