@@ -37,7 +37,15 @@ from typing import IO, Any
 
 import numpy as np
 
-from .cli import EXIT_FAILURE, EXIT_INVALID, EXIT_OK, CliError, _add_backend_options, _size
+from .cli import (
+    EXIT_FAILURE,
+    EXIT_INVALID,
+    EXIT_OK,
+    CliError,
+    _add_backend_options,
+    parse_size,
+    positive_float,
+)
 
 __all__ = [
     "ANIMATION_SUFFIXES",
@@ -520,16 +528,6 @@ def _seconds(*, allow_zero: bool) -> Callable[[str], float]:
     return parse
 
 
-def _max_edge(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text!r}")
-    return value
-
-
 def add_animate_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Add the ``animate`` subcommand to ``subparsers`` (of ``marble``'s parser)."""
     from marble_core.animation import EASINGS
@@ -542,7 +540,7 @@ def add_animate_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     p.add_argument("session", type=Path)
     p.add_argument("-o", "--output", type=Path, required=True, help="output .mp4 or .gif")
-    p.add_argument("--size", type=_size, default=(640, 480),
+    p.add_argument("--size", type=parse_size, default=(640, 480),
                    help="WxH (default 640x480; MP4 needs even sizes)")
     p.add_argument("--fps", type=_fps, default=24.0, help="frames per second (default 24)")
     p.add_argument("--seconds-per-step", type=_seconds(allow_zero=False), default=1.0,
@@ -551,7 +549,7 @@ def add_animate_parser(subparsers: Any) -> argparse.ArgumentParser:
                    metavar="SECONDS", help="then orbit the final model for SECONDS (default 0)")
     p.add_argument("--easing", choices=tuple(EASINGS), default="smoothstep",
                    help="how each step's strength grows (default smoothstep)")
-    p.add_argument("--max-edge", type=_max_edge, default=None, metavar="L",
+    p.add_argument("--max-edge", type=positive_float, default=None, metavar="L",
                    help="tessellation edge length (default the session's remesh.max_edge)")
     p.add_argument("--progress-json", action="store_true",
                    help="report progress on stdout as JSON lines (for programs); SIGTERM "

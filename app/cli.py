@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from collections.abc import Sequence
@@ -38,7 +39,8 @@ class _Parser(argparse.ArgumentParser):
         raise CliError(f"{self.prog}: {message}", EXIT_INVALID)
 
 
-def _size(text: str) -> tuple[int, int]:
+def parse_size(text: str) -> tuple[int, int]:
+    """``"WxH"`` with both sides in [16, 8192] (the ``--size`` of every image command)."""
     try:
         w, h = (int(x) for x in text.lower().split("x"))
     except ValueError:
@@ -46,6 +48,20 @@ def _size(text: str) -> tuple[int, int]:
     if not (16 <= w <= 8192 and 16 <= h <= 8192):
         raise argparse.ArgumentTypeError(f"width and height must be in [16, 8192], got {text!r}")
     return w, h
+
+
+def positive_float(text: str) -> float:
+    """A finite number > 0 (``--extent``, ``--max-edge``)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
+    return value
+
+
+_size = parse_size  # the private name other subcommand modules used
 
 
 def _add_remesh_option(p: argparse.ArgumentParser) -> None:
@@ -78,7 +94,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("render", help="render a session to a PNG image (headless)")
     p.add_argument("session", type=Path)
     p.add_argument("-o", "--output", type=Path, required=True, help="output .png")
-    p.add_argument("--size", type=_size, default=(1024, 768), help="WxH (default 1024x768)")
+    p.add_argument("--size", type=parse_size, default=(1024, 768), help="WxH (default 1024x768)")
     p.add_argument("--transparent", action="store_true", help="transparent background")
     _add_remesh_option(p)
     _add_backend_options(p)

@@ -29,13 +29,14 @@ from typing import Any
 
 import numpy as np
 
+from .cli import parse_size, positive_float
+
 __all__ = [
     "add_section_parser",
     "cmd_section",
     "fig5_figure",
     "parse_background",
     "parse_plane",
-    "parse_size",
     "section_walker",
 ]
 
@@ -59,28 +60,6 @@ def parse_plane(text: str) -> tuple[tuple[float, float, float], tuple[float, flo
     if not math.hypot(*normal) > 1e-12:
         raise argparse.ArgumentTypeError(f"the normal must be nonzero, got {text!r}")
     return point, normal  # type: ignore[return-value]
-
-
-def parse_size(text: str) -> tuple[int, int]:
-    """``"WxH"`` with both sides in [16, 8192] (as ``marble render``)."""
-    try:
-        w, h = (int(x) for x in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must look like WIDTHxHEIGHT, got {text!r}") from None
-    if not (16 <= w <= 8192 and 16 <= h <= 8192):
-        raise argparse.ArgumentTypeError(f"width and height must be in [16, 8192], got {text!r}")
-    return w, h
-
-
-def parse_extent(text: str) -> float:
-    """A positive finite half-span."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text!r}")
-    return value
 
 
 def parse_background(text: str) -> tuple[int, int, int]:
@@ -109,7 +88,7 @@ def add_section_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", type=Path, required=True, help="output .png")
     p.add_argument("--size", type=parse_size, default=(1024, 768),
                    help="WxH (default 1024x768)")
-    p.add_argument("--extent", type=parse_extent, default=None, metavar="L",
+    p.add_argument("--extent", type=positive_float, default=None, metavar="L",
                    help="the shorter side spans 2L (default: half the scene's bounding-box "
                         "diagonal)")
     p.add_argument("--background", type=parse_background, default=(255, 255, 255),

@@ -21,8 +21,15 @@ from typing import Any
 
 import numpy as np
 
-from .animate_cmd import OffscreenRenderer, ProgressBar, _max_edge, run_subcommand
-from .cli import EXIT_FAILURE, EXIT_OK, CliError, _add_backend_options, _size
+from .animate_cmd import OffscreenRenderer, ProgressBar, run_subcommand
+from .cli import (
+    EXIT_FAILURE,
+    EXIT_OK,
+    CliError,
+    _add_backend_options,
+    parse_size,
+    positive_float,
+)
 
 __all__ = [
     "CONTACT_SHEET",
@@ -238,9 +245,9 @@ def add_vary_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="perturb the last K enabled tool steps (default 3)")
     p.add_argument("--no-append", action="store_true",
                    help="do not append a random tool to each variant")
-    p.add_argument("--thumb-size", type=_size, default=(256, 192), metavar="WxH",
+    p.add_argument("--thumb-size", type=parse_size, default=(256, 192), metavar="WxH",
                    help="thumbnail size (default 256x192)")
-    p.add_argument("--max-edge", type=_max_edge, default=None, metavar="L",
+    p.add_argument("--max-edge", type=positive_float, default=None, metavar="L",
                    help="tessellation edge length of the renders (default the session's)")
     _add_backend_options(p)
     p.set_defaults(handler=cmd_vary)
