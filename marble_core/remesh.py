@@ -1,0 +1,1077 @@
+"""Adaptive remeshing of deformed meshes (the seed paper's Sect. 4), vectorised in batches.
+
+Two meshes share one connectivity: ``M``, the rest mesh, and ``M' = f(M)``, its image under
+the object's later tools. Edges of ``M'`` that are too long, or across which the vertex normals
+turn too much, are split at the midpoint of the *rest* edge (projected onto the exact primitive
+surface where there is one), and the new vertex's deformed position is ``f`` of that point, so
+refinement converges to ``f(S)`` rather than to the chords of the tessellation. Short or flat
+edges are collapsed, and edges are flipped where that improves the minimum angle of ``M'``,
+only where no face of ``M`` or ``M'`` flips or degenerates.
+
+Everything is done on whole arrays: all marked edges split at once with crack-free templates,
+collapses and flips on independent sets chosen by priority, one ``evaluate`` call per round.
+The module depends on numpy only and is a pure function over arrays, so a GUI can run it in a
+worker thread (``cancel`` and ``progress`` callbacks).
+
+Examples
+--------
+>>> import numpy as np
+>>> from marble_core.primitives import icosphere, project_sphere
+>>> rest, faces = icosphere((0, 0, 0), 1.0, 0.5)
+>>> stretch = np.array([1.0, 1.0, 3.0])                    # f: a (non volume-preserving) stretch
+>>> res = remesh(rest, rest * stretch, faces, np.zeros(len(rest), np.int32),
+...              evaluate=lambda p, o: p * stretch,
+...              settings=RemeshSettings(max_edge=0.5, min_edge=0.1),
+...              project=lambda p, o: project_sphere(p, (0, 0, 0), 1.0))
+>>> bool(res.converged), bool(np.allclose(res.deformed, res.rest * stretch))
+(True, True)
+>>> bool(np.allclose(np.linalg.norm(res.rest, axis=1), 1.0))
+True
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = [
+    "Evaluate",
+    "Progress",
+    "Project",
+    "RemeshCancelled",
+    "RemeshResult",
+    "RemeshSettings",
+    "remesh",
+    "remesh_scene",
+    "scene_callbacks",
+]
+
+ArrayF = NDArray[np.float64]
+ArrayI = NDArray[np.int64]
+
+#: ``evaluate(rest_points (K, 3), owner (K,)) -> deformed (K, 3)``.
+Evaluate = Callable[[ArrayF, NDArray[np.int32]], ArrayF]
+#: ``project(rest_points (K, 3), owner (K,)) -> rest points on the exact surfaces``.
+Project = Callable[[ArrayF, NDArray[np.int32]], ArrayF]
+#: ``progress(fraction in [0, 1], message)``.
+Progress = Callable[[float, str], None]
+
+# A collapse or flip may turn a face normal of the rest mesh M by at most this much: keeps the
+# rest surface (and so its volume) where it is.
+_REST_NORMAL_TOL = math.radians(20.0)
+# ... and a face normal of M' by at most this much (no fold-overs in the deformed mesh).
+_DEFORMED_NORMAL_TOL = math.radians(30.0)
+# A collapse may not make any triangle of M' worse than this, unless its star already was.
+_COLLAPSE_MIN_QUALITY = math.radians(15.0)
+# A flip must raise the smaller minimum angle of the pair of triangles by this much.
+_FLIP_GAIN = math.radians(0.5)
+# Rest edges across which the rest face normals turn by more than this are features (box
+# creases, sharp edges of imported meshes); boundary edges are features too. Feature edges are
+# never flipped, a vertex on a feature line only slides along it, corners never move.
+_FEATURE_ANGLE = math.radians(30.0)
+# A vertex with two feature edges is a corner when the feature line turns by more than this.
+_CORNER_TURN = math.radians(30.0)
+# Rounds of the greedy independent-set selection per collapse / flip round.
+_MIS_ITERATIONS = 6
+# Round caps per pass (what is left goes to the next pass).
+_SPLIT_ROUNDS = 64
+_COLLAPSE_ROUNDS = 16
+_FLIP_ROUNDS = 16
+# An edge of a face of M' whose normal turns from one of its corners' vertex normals by more
+# than this is split like a bent edge (folds of M' where f has a kink, e.g. a weld's plane).
+_FOLD_ANGLE = math.radians(90.0)
+# Normal-driven (angle and fold) splits stop at this generation of midpoints: where f crumples
+# the surface (near a vortex axis) the normals never settle. Length-driven splits never stop.
+_MAX_ANGLE_GENERATION = 8
+# Safety net for length-driven splits (2**-24 of an input edge); edges left longer than
+# max_edge are counted in RemeshResult.long_edges and the result is not converged.
+_MAX_LENGTH_GENERATION = 24
+# Relative area below which a triangle counts as degenerate (times the squared edge length).
+_DEGENERATE = 1e-10
+# Safety net only: rest edges shorter than this times the rest scene's size are never split.
+# (Near a vortex axis f is singular, but a rotation keeps the distance to the axis, so
+# length-driven refinement terminates long before this.)
+_REST_FLOOR = 1e-6
+# Clamp of the normalised curvature weights of the curvature-weighted edge length.
+_CURVATURE_CLAMP = (0.25, 4.0)
+
+
+class RemeshCancelled(Exception):  # noqa: N818 - the name says what happened
+    """Raised by :func:`remesh` when its ``cancel`` callable returned True."""
+
+
+@dataclass(frozen=True)
+class RemeshSettings:
+    """Thresholds of the remesher (session-v1.md ``remesh`` table).
+
+    Parameters
+    ----------
+    max_edge : float
+        d_max: split a deformed edge longer than this.
+    min_edge : float, optional
+        d_min: collapse a deformed edge shorter than this (default ``max_edge / 4``). Must be
+        less than ``max_edge / 2``, so splits and collapses cannot oscillate.
+    max_angle : float
+        θ_max in degrees: split an edge whose vertex normals differ by more, while it is longer
+        than ``2 * min_edge``.
+    min_angle : float
+        θ_min in degrees: an edge whose vertex normals differ by less may be collapsed when no
+        resulting edge would exceed ``max_edge``.
+    max_vertices : int
+        Refinement stops once the mesh would exceed this many vertices (reported).
+    curvature_weighted : bool
+        Measure lengths as ``|e| * (w_a + w_b) / 2`` with ``w`` the vertices' estimated
+        curvatures normalised by their mean over the mesh (clamped to [0.25, 4]); splitting
+        still guarantees plain lengths of at most ``max_edge``.
+    """
+
+    max_edge: float
+    min_edge: float | None = None
+    max_angle: float = 15.0
+    min_angle: float = 2.0
+    max_vertices: int = 2_000_000
+    curvature_weighted: bool = False
+
+    def __post_init__(self) -> None:
+        max_edge = float(self.max_edge)
+        if not (math.isfinite(max_edge) and max_edge > 0):
+            raise ValueError(f"max_edge must be a positive finite number, got {self.max_edge!r}")
+        min_edge = max_edge / 4 if self.min_edge is None else float(self.min_edge)
+        if not (math.isfinite(min_edge) and 0 < min_edge < max_edge / 2):
+            raise ValueError(
+                f"min_edge must be in (0, max_edge / 2) = (0, {max_edge / 2:g}), got {min_edge!r}"
+            )
+        for name in ("max_angle", "min_angle"):
+            value = float(getattr(self, name))
+            if not (math.isfinite(value) and 0 <= value <= 180):
+                raise ValueError(f"{name} must be in [0, 180] degrees, got {value!r}")
+        if not float(self.min_angle) < float(self.max_angle):
+            raise ValueError("min_angle must be less than max_angle")
+        if isinstance(self.max_vertices, bool) or int(self.max_vertices) < 3:
+            raise ValueError(f"max_vertices must be an integer >= 3, got {self.max_vertices!r}")
+        object.__setattr__(self, "max_edge", max_edge)
+        object.__setattr__(self, "min_edge", min_edge)
+        object.__setattr__(self, "max_angle", float(self.max_angle))
+        object.__setattr__(self, "min_angle", float(self.min_angle))
+        object.__setattr__(self, "max_vertices", int(self.max_vertices))
+        object.__setattr__(self, "curvature_weighted", bool(self.curvature_weighted))
+
+    @classmethod
+    def from_session(cls, remesh: Any, max_edge: float, min_edge: float | None = None):
+        """Settings from a session's ``remesh`` model with the scene's resolved edge bounds.
+
+        Parameters
+        ----------
+        remesh : object
+            Has ``max_angle``, ``min_angle``, ``max_vertices`` and ``curvature_weighted``
+            attributes (missing ones take the defaults).
+        max_edge, min_edge : float
+            Resolved bounds (``Scene.max_edge`` / ``Scene.min_edge``).
+        """
+        kw = {
+            name: getattr(remesh, name)
+            for name in ("max_angle", "min_angle", "max_vertices", "curvature_weighted")
+            if getattr(remesh, name, None) is not None
+        }
+        return cls(max_edge=max_edge, min_edge=min_edge, **kw)
+
+
+@dataclass
+class RemeshResult:
+    """Output of :func:`remesh`.
+
+    Attributes
+    ----------
+    rest, deformed : (N, 3) float64
+        Rest mesh M and deformed mesh M' = f(M) (same connectivity).
+    faces : (M, 3) int64
+    owner : (N,) int32
+        Object id of each vertex, carried through.
+    splits, collapses, flips, passes : int
+        Operation counts and the number of passes run.
+    seconds : float
+        Wall time of the call.
+    stopped_by_max_vertices : bool
+        Refinement stopped at ``settings.max_vertices``.
+    converged : bool
+        The last pass changed nothing (False when stopped by ``max_vertices`` or ``max_passes``).
+    long_edges : int
+        Edges of M' still longer than ``max_edge`` (0 at convergence, unless rest edges reached
+        the safety floor; nonzero when refinement was stopped).
+    """
+
+    rest: ArrayF
+    deformed: ArrayF
+    faces: ArrayI
+    owner: NDArray[np.int32]
+    splits: int = 0
+    collapses: int = 0
+    flips: int = 0
+    passes: int = 0
+    seconds: float = 0.0
+    stopped_by_max_vertices: bool = False
+    converged: bool = False
+    long_edges: int = 0
+
+
+# --------------------------------------------------------------------------- small helpers
+
+
+def _norm(v: ArrayF) -> ArrayF:
+    return np.sqrt(np.einsum("...i,...i->...", v, v))
+
+
+def _unit(v: ArrayF) -> ArrayF:
+    n = _norm(v)[..., None]
+    return np.divide(v, n, out=np.zeros_like(v), where=n > 0)
+
+
+def _ragged(ptr: ArrayI, idx: ArrayI) -> tuple[ArrayI, ArrayI]:
+    """Concatenated CSR rows ``ptr[idx[i]]:ptr[idx[i]+1]``: (row of each item, flat position)."""
+    starts = ptr[idx]
+    counts = ptr[idx + 1] - starts
+    total = int(counts.sum())
+    row = np.repeat(np.arange(idx.size, dtype=np.int64), counts)
+    offs = np.cumsum(counts) - counts
+    pos = np.arange(total, dtype=np.int64) - offs[row] + starts[row]
+    return row, pos
+
+
+def _min_angles(p0: ArrayF, p1: ArrayF, p2: ArrayF) -> ArrayF:
+    """Smallest interior angle (radians) of each triangle; 0 for degenerate ones."""
+    e0, e1, e2 = p1 - p0, p2 - p1, p0 - p2
+    l0, l1, l2 = _norm(e0), _norm(e1), _norm(e2)
+    twice_area = _norm(np.cross(e0, -e2))
+    # The smallest angle is opposite the shortest side: sin = 2A / (product of the other two).
+    ls = np.stack([l0, l1, l2])
+    k = np.argmin(ls, axis=0)
+    prod = np.prod(ls, axis=0) / np.take_along_axis(ls, k[None], 0)[0]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s = np.where(prod > 0, twice_area / prod, 0.0)
+    return np.arcsin(np.clip(s, 0.0, 1.0))
+
+
+def _face_normals(v: ArrayF, faces: ArrayI) -> ArrayF:
+    a = v[faces[:, 0]]
+    return np.cross(v[faces[:, 1]] - a, v[faces[:, 2]] - a)
+
+
+def _vertex_normals(v: ArrayF, faces: ArrayI, fn: ArrayF | None = None) -> ArrayF:
+    fn = _face_normals(v, faces) if fn is None else fn
+    idx = faces.ravel()
+    n = np.stack(
+        [np.bincount(idx, weights=np.repeat(fn[:, k], 3), minlength=len(v)) for k in range(3)],
+        axis=1,
+    )
+    return _unit(n)
+
+
+@dataclass
+class _Topology:
+    """Edges and incidences of a triangle mesh, built with one sort of the half-edge keys."""
+
+    edges: ArrayI  # (E, 2), row-sorted
+    keys: ArrayI  # (E,) sorted edge keys lo * n + hi
+    face_edge: ArrayI  # (F, 3) edge of half-edge (f, k): corners k -> k+1
+    count: ArrayI  # (E,) faces per edge
+    he1: ArrayI  # (E,) first half-edge id (3 f + k)
+    he2: ArrayI  # (E,) second half-edge id, -1 on boundary edges
+    n: int
+
+    @classmethod
+    def build(cls, faces: ArrayI, n: int) -> _Topology:
+        nh = faces.size
+        a = faces.ravel()
+        b = faces[:, [1, 2, 0]].ravel()
+        key = np.minimum(a, b) * np.int64(n) + np.maximum(a, b)
+        order = np.argsort(key)
+        sk = key[order]
+        first = np.empty(nh, dtype=bool)
+        first[:1] = True
+        np.not_equal(sk[1:], sk[:-1], out=first[1:])
+        starts = np.flatnonzero(first)
+        eid = np.cumsum(first) - 1
+        face_edge = np.empty(nh, dtype=np.int64)
+        face_edge[order] = eid
+        keys = sk[starts]
+        count = np.diff(np.append(starts, nh))
+        he1 = order[starts]
+        second = np.minimum(starts + 1, nh - 1)
+        he2 = np.where(count >= 2, order[second], -1)
+        edges = np.stack([keys // n, keys % n], axis=1)
+        return cls(edges, keys, face_edge.reshape(-1, 3), count, he1, he2, n)
+
+    def vertex_neighbours(self) -> tuple[ArrayI, ArrayI]:
+        """CSR ``(ptr, nbr)`` of vertex neighbours."""
+        src = np.concatenate([self.edges[:, 0], self.edges[:, 1]])
+        dst = np.concatenate([self.edges[:, 1], self.edges[:, 0]])
+        order = np.argsort(src, kind="stable")
+        ptr = np.zeros(self.n + 1, dtype=np.int64)
+        np.cumsum(np.bincount(src, minlength=self.n), out=ptr[1:])
+        return ptr, dst[order]
+
+    def has_edge(self, a: ArrayI, b: ArrayI) -> NDArray[np.bool_]:
+        q = np.minimum(a, b) * np.int64(self.n) + np.maximum(a, b)
+        pos = np.minimum(np.searchsorted(self.keys, q), max(self.keys.size - 1, 0))
+        return self.keys[pos] == q if self.keys.size else np.zeros(q.shape, bool)
+
+
+def _vertex_faces(faces: ArrayI, n: int) -> tuple[ArrayI, ArrayI]:
+    """CSR ``(ptr, face)`` of the faces incident to each vertex."""
+    flat = faces.ravel()
+    order = np.argsort(flat, kind="stable")
+    ptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(flat, minlength=n), out=ptr[1:])
+    return ptr, order // 3
+
+
+def _opposite(faces: ArrayI, he: ArrayI) -> ArrayI:
+    """Vertex opposite half-edge ``he`` in its face (``he >= 0``)."""
+    return faces.ravel()[3 * (he // 3) + (he % 3 + 2) % 3]
+
+
+def _greedy_independent(
+    rank: ArrayI, claim_row: ArrayI, claim_item: ArrayI, n_items: int, n_rows: int
+) -> NDArray[np.bool_]:
+    """Greedy independent set: rows whose claimed items no better-ranked chosen row claims.
+
+    Parameters
+    ----------
+    rank : (R,) int
+        Distinct priorities (lower is better).
+    claim_row, claim_item : (K,) int
+        Row ``claim_row[k]`` claims item ``claim_item[k]``.
+    """
+    chosen = np.zeros(n_rows, dtype=bool)
+    alive = np.ones(n_rows, dtype=bool)
+    taken = np.zeros(n_items, dtype=bool)
+    big = np.iinfo(np.int64).max
+    for _ in range(_MIS_ITERATIONS):
+        live = alive[claim_row]
+        if not live.any():
+            break
+        r, it = claim_row[live], claim_item[live]
+        best = np.full(n_items, big, dtype=np.int64)
+        np.minimum.at(best, it, rank[r])
+        lost = np.zeros(n_rows, dtype=bool)
+        lost[r[best[it] != rank[r]]] = True
+        win = alive & ~lost
+        if not win.any():
+            break
+        chosen |= win
+        taken[claim_item[win[claim_row]]] = True
+        alive &= ~win
+        blocked = np.zeros(n_rows, dtype=bool)
+        blocked[claim_row[taken[claim_item]]] = True
+        alive &= ~blocked
+    return chosen
+
+
+# --------------------------------------------------------------------------- the remesher
+
+
+class _Remesher:
+    """State of one :func:`remesh` call (arrays grow by splits, shrink by compaction)."""
+
+    def __init__(
+        self,
+        rest: ArrayF,
+        deformed: ArrayF,
+        faces: ArrayI,
+        owner: NDArray[np.integer],
+        evaluate: Evaluate,
+        settings: RemeshSettings,
+        project: Project | None,
+        progress: Progress | None,
+        cancel: Callable[[], bool] | None,
+        max_passes: int,
+    ) -> None:
+        self.rest = np.array(rest, dtype=np.float64, copy=True)
+        self.deformed = np.array(deformed, dtype=np.float64, copy=True)
+        self.faces = np.array(faces, dtype=np.int64, copy=True).reshape(-1, 3)
+        self.owner = np.array(owner, dtype=np.int32, copy=True)
+        n = len(self.rest)
+        if self.rest.shape != (n, 3) or self.deformed.shape != (n, 3):
+            raise ValueError("rest and deformed must both have shape (N, 3)")
+        if self.owner.shape != (n,):
+            raise ValueError(f"owner must have shape ({n},), got {self.owner.shape}")
+        if self.faces.size and (self.faces.min() < 0 or self.faces.max() >= n):
+            raise ValueError("faces refer to vertices out of range")
+        self.evaluate = evaluate
+        self.project = project
+        self.s = settings
+        self.progress_cb = progress
+        self.cancel_cb = cancel
+        self.max_passes = int(max_passes)
+        size = float(np.linalg.norm(np.ptp(self.rest, axis=0))) if n else 0.0
+        self.rest_floor = _REST_FLOOR * (size if size > 0 else settings.max_edge)
+        # Generation of each vertex (0: input, midpoints one more than their edge's ends):
+        # normal-driven splits stop after _MAX_ANGLE_GENERATION generations.
+        self.gen = np.zeros(n, dtype=np.int32)
+        self.splits = self.collapses = self.flips = 0
+        self.stopped = False
+        self._fraction = 0.0
+        self.cos_max = math.cos(math.radians(settings.max_angle))
+        self.cos_min = math.cos(math.radians(settings.min_angle))
+
+    # ---------------------------------------------------------------- callbacks
+
+    def check(self) -> None:
+        """Raise :class:`RemeshCancelled` when the ``cancel`` callback says so."""
+        if self.cancel_cb is not None and self.cancel_cb():
+            raise RemeshCancelled("remeshing cancelled")
+
+    def report(self, fraction: float, message: str) -> None:
+        """Report nondecreasing progress, then poll ``cancel``."""
+        self._fraction = max(self._fraction, min(1.0, fraction))
+        if self.progress_cb is not None:
+            self.progress_cb(self._fraction, message)
+        self.check()
+
+    def new_points(self, rest_pts: ArrayF, owner: NDArray[np.int32]) -> tuple[ArrayF, ArrayF]:
+        """Project new rest points and map them through f (one callback call)."""
+        if len(rest_pts) == 0:
+            return rest_pts.reshape(0, 3), rest_pts.reshape(0, 3)
+        if self.project is not None:
+            rest_pts = np.asarray(self.project(rest_pts, owner), dtype=np.float64)
+        self.check()
+        out = np.asarray(self.evaluate(rest_pts, owner), dtype=np.float64)
+        if out.shape != rest_pts.shape:
+            raise ValueError(f"evaluate returned shape {out.shape}, expected {rest_pts.shape}")
+        self.check()
+        return rest_pts, out
+
+    # ---------------------------------------------------------------- measures
+
+    def edge_measures(
+        self, topo: _Topology, vn: ArrayF
+    ) -> tuple[ArrayF, ArrayF, ArrayF]:
+        """Plain deformed lengths, measured lengths, cosines between end vertex normals."""
+        d = self.deformed
+        e = topo.edges
+        length = _norm(d[e[:, 1]] - d[e[:, 0]])
+        cos = np.einsum("ij,ij->i", vn[e[:, 0]], vn[e[:, 1]])
+        measured = length
+        if self.s.curvature_weighted and len(e):
+            # Discrete curvature at a vertex: mean over its edges of (normal turn) / length.
+            with np.errstate(invalid="ignore", divide="ignore"):
+                k_edge = np.where(length > 0, np.arccos(np.clip(cos, -1, 1)) / length, 0.0)
+            idx = e.ravel()
+            deg = np.bincount(idx, minlength=len(d))
+            k = np.bincount(idx, weights=np.repeat(k_edge, 2), minlength=len(d))
+            k = np.divide(k, deg, out=np.zeros_like(k), where=deg > 0)
+            used = deg > 0
+            mean = float(k[used].mean()) if used.any() else 0.0
+            w = np.clip(k / mean, *_CURVATURE_CLAMP) if mean > 0 else np.ones_like(k)
+            measured = length * 0.5 * (w[e[:, 0]] + w[e[:, 1]])
+        return length, measured, cos
+
+    def features(self, topo: _Topology) -> tuple[NDArray[np.bool_], NDArray[np.int8]]:
+        """Feature edges of the rest mesh and vertex classes (0 smooth, 1 on a line, 2 corner).
+
+        Boundary and non-manifold edges, and edges across which the rest face normals turn by
+        more than ``_FEATURE_ANGLE``, are features. A vertex with two feature edges that
+        continue each other (turn below ``_CORNER_TURN``) lies on a feature line; one with
+        one, three or more, or a sharp turn, is a corner.
+        """
+        n = len(self.rest)
+        fn = _unit(_face_normals(self.rest, self.faces))
+        f1 = topo.he1 // 3
+        f2 = np.maximum(topo.he2, 0) // 3
+        cos = np.einsum("ij,ij->i", fn[f1], fn[f2])
+        feat = (topo.count != 2) | (cos < math.cos(_FEATURE_ANGLE))
+        e = topo.edges[feat]
+        deg = np.bincount(e.ravel(), minlength=n)
+        cls = np.zeros(n, dtype=np.int8)
+        if e.size:
+            u = _unit(self.rest[e[:, 1]] - self.rest[e[:, 0]])
+            s = np.stack(
+                [np.bincount(e[:, 0], weights=u[:, k], minlength=n)
+                 - np.bincount(e[:, 1], weights=u[:, k], minlength=n) for k in range(3)],
+                axis=1,
+            )
+            turn = _norm(s) > 2.0 * math.sin(0.5 * _CORNER_TURN)
+            cls[deg > 0] = 2
+            cls[(deg == 2) & ~turn] = 1
+        return feat, cls
+
+    # ---------------------------------------------------------------- split
+
+    def split_round(self) -> int:
+        """Split every qualifying edge at once (crack-free templates); the number split."""
+        n = len(self.rest)
+        if not len(self.faces):
+            return 0
+        topo = _Topology.build(self.faces, n)
+        vn = _vertex_normals(self.deformed, self.faces)
+        length, measured, cos = self.edge_measures(topo, vn)
+        s = self.s
+        long = (length > s.max_edge) | (measured > s.max_edge)
+        bent = (cos < self.cos_max) & (length > 2.0 * s.min_edge)
+        # Faces of M' folded over (against their corners' normals) are split like bent edges.
+        fn = _unit(_face_normals(self.deformed, self.faces))
+        fold = np.einsum("fkj,fj->fk", vn[self.faces], fn).min(axis=1) < math.cos(_FOLD_ANGLE)
+        folded = np.zeros(len(length), dtype=bool)
+        folded[topo.face_edge[fold].ravel()] = True
+        bent |= folded & (length > 2.0 * s.min_edge)
+        e = topo.edges
+        rest_len = _norm(self.rest[e[:, 1]] - self.rest[e[:, 0]])
+        gen = np.maximum(self.gen[e[:, 0]], self.gen[e[:, 1]])
+        bent &= gen < _MAX_ANGLE_GENERATION
+        long &= gen < _MAX_LENGTH_GENERATION
+        marked = np.flatnonzero((long | bent) & (rest_len > self.rest_floor))
+        if marked.size == 0:
+            return 0
+        room = s.max_vertices - n
+        if marked.size > room:
+            self.stopped = True
+            if room <= 0:
+                return 0
+            # Keep the most needed ones: length-driven first, longest first.
+            prio = np.where(long[marked], -measured[marked], np.inf)
+            marked = np.sort(marked[np.argsort(prio, kind="stable")[:room]])
+        self.check()
+        a, b = e[marked, 0], e[marked, 1]
+        mid_rest, mid_def = self.new_points(0.5 * (self.rest[a] + self.rest[b]), self.owner[a])
+        new_id = np.full(len(e), -1, dtype=np.int64)
+        new_id[marked] = n + np.arange(marked.size)
+        self.rest = np.concatenate([self.rest, mid_rest])
+        self.deformed = np.concatenate([self.deformed, mid_def])
+        self.owner = np.concatenate([self.owner, self.owner[a]])
+        self.gen = np.concatenate([self.gen, gen[marked] + 1])
+        self.faces = self._split_faces(self.faces, new_id[topo.face_edge], self.deformed)
+        self.splits += int(marked.size)
+        return int(marked.size)
+
+    @staticmethod
+    def _split_faces(faces: ArrayI, fm: ArrayI, d: ArrayF) -> ArrayI:
+        """Crack-free 1-to-2, 1-to-3 and 1-to-4 templates; ``fm[f, k]`` splits edge k or is -1.
+
+        A face with two split edges leaves a quad; it is cut along the diagonal that gives
+        the larger minimum angle in M'.
+        """
+        split = fm >= 0
+        ns = split.sum(axis=1)
+        out = [faces[ns == 0]]
+        rows = np.arange(3)
+        # One split: rotate it to edge 0 = (v0, v1); triangles (v0, m, v2), (m, v1, v2).
+        f1 = np.flatnonzero(ns == 1)
+        if f1.size:
+            r = np.argmax(split[f1], axis=1)
+            idx = (r[:, None] + rows) % 3
+            v = np.take_along_axis(faces[f1], idx, 1)
+            m = fm[f1, r]
+            out += [np.stack([v[:, 0], m, v[:, 2]], 1), np.stack([m, v[:, 1], v[:, 2]], 1)]
+        # Two splits: rotate the unsplit edge to edge 2 = (v2, v0).
+        f2 = np.flatnonzero(ns == 2)
+        if f2.size:
+            u = np.argmin(split[f2], axis=1)
+            idx = (u[:, None] + 1 + rows) % 3
+            v = np.take_along_axis(faces[f2], idx, 1)
+            mm = np.take_along_axis(fm[f2], idx, 1)
+            m0, m1 = mm[:, 0], mm[:, 1]
+            v0, v2 = v[:, 0], v[:, 2]
+            # Quad (v0, m0, m1, v2): diagonal v0-m1 or m0-v2, whichever gives better triangles.
+            qa = np.minimum(_min_angles(d[v0], d[m0], d[m1]), _min_angles(d[v0], d[m1], d[v2]))
+            qb = np.minimum(_min_angles(d[v0], d[m0], d[v2]), _min_angles(d[m0], d[m1], d[v2]))
+            first = (qa >= qb)[:, None]
+            t1 = np.where(first, np.stack([v0, m0, m1], 1), np.stack([v0, m0, v2], 1))
+            t2 = np.where(first, np.stack([v0, m1, v2], 1), np.stack([m0, m1, v2], 1))
+            out += [np.stack([m0, v[:, 1], m1], 1), t1, t2]
+        f3 = np.flatnonzero(ns == 3)
+        if f3.size:
+            v, m = faces[f3], fm[f3]
+            out += [
+                np.stack([v[:, 0], m[:, 0], m[:, 2]], 1),
+                np.stack([v[:, 1], m[:, 1], m[:, 0]], 1),
+                np.stack([v[:, 2], m[:, 2], m[:, 1]], 1),
+                m.copy(),
+            ]
+        return np.concatenate(out).astype(np.int64, copy=False)
+
+    # ---------------------------------------------------------------- collapse
+
+    def collapse_round(self, rejected_keys: ArrayI) -> tuple[int, ArrayI]:
+        """One round of independent collapses; returns the count and the rejected edge keys.
+
+        ``rejected_keys`` are edge keys (``lo * N + hi`` with the current N) not to retry.
+        """
+        n = len(self.rest)
+        faces = self.faces
+        none = np.empty(0, np.int64)
+        if not len(faces):
+            return 0, none
+        topo = _Topology.build(faces, n)
+        vn = _vertex_normals(self.deformed, faces)
+        length, measured, cos = self.edge_measures(topo, vn)
+        s = self.s
+        short = measured < s.min_edge
+        flat = (cos > self.cos_min) & (length < 0.5 * s.max_edge)
+        cand = np.flatnonzero((short | flat) & (topo.count <= 2))
+        if rejected_keys.size and cand.size:
+            cand = cand[~np.isin(topo.keys[cand], rejected_keys, assume_unique=False)]
+        if cand.size == 0:
+            return 0, none
+        self.check()
+        feat, cls = self.features(topo)
+        ptr, nbr = topo.vertex_neighbours()
+        valence = np.diff(ptr)
+        bnd_v = np.zeros(n, dtype=bool)
+        bnd_v[topo.edges[topo.count == 1].ravel()] = True
+        a, b = topo.edges[cand, 0], topo.edges[cand, 1]
+        fe = feat[cand]
+        # Which targets keep the rest surface's features: a corner never moves, a vertex on a
+        # feature line only slides along it (so two lines are never pinched together).
+        ca, cb = cls[a], cls[b]
+        allow_mid = ((ca == 0) & (cb == 0)) | ((ca == 1) & (cb == 1) & fe)
+        allow_a = (cb == 0) | ((cb == 1) & fe)  # b moves onto a
+        allow_b = (ca == 0) | ((ca == 1) & fe)  # a moves onto b
+        ok = allow_mid | allow_a | allow_b
+        # Topology: the link condition, no valence-2 (or boundary valence-1) vertex left behind.
+        ra, pa = _ragged(ptr, a)
+        rb, pb = _ragged(ptr, b)
+        both = np.concatenate([ra * np.int64(n) + nbr[pa], rb * np.int64(n) + nbr[pb]])
+        both.sort()
+        dup = both[1:][both[1:] == both[:-1]] // n
+        common = np.bincount(dup, minlength=cand.size)
+        ok &= common == topo.count[cand]
+        o1 = _opposite(faces, topo.he1[cand])
+        ok &= valence[o1] >= np.where(bnd_v[o1], 3, 4)
+        h2 = topo.he2[cand]
+        o2 = _opposite(faces, np.maximum(h2, 0))
+        ok &= (h2 < 0) | (valence[o2] >= np.where(bnd_v[o2], 3, 4))
+        # Two boundary vertices joined by an interior edge would pinch the surface.
+        ok &= ~(bnd_v[a] & bnd_v[b] & (topo.count[cand] == 2))
+        bad_topo = topo.keys[cand[~ok]]
+        keep = np.flatnonzero(ok)
+        cand, a, b = cand[keep], a[keep], b[keep]
+        allow = np.stack([allow_mid[keep], allow_a[keep], allow_b[keep]])
+        if cand.size == 0:
+            return 0, bad_topo
+        # Independent set by priority (shortest first): claim the closed 1-rings of a and b.
+        order = np.argsort(measured[cand], kind="stable")
+        rank = np.empty(cand.size, dtype=np.int64)
+        rank[order] = np.arange(cand.size)
+        ra, pa = _ragged(ptr, a)
+        rb, pb = _ragged(ptr, b)
+        rows = np.arange(cand.size, dtype=np.int64)
+        claim_row = np.concatenate([rows, rows, ra, rb])
+        claim_item = np.concatenate([a, b, nbr[pa], nbr[pb]])
+        win = _greedy_independent(rank, claim_row, claim_item, n, cand.size)
+        sel = np.flatnonzero(win)
+        cand, a, b, allow = cand[sel], a[sel], b[sel], allow[:, sel]
+        self.check()
+        # Candidate targets: the (projected) midpoint, or either end point.
+        mids = np.flatnonzero(allow[0])
+        mr, md = self.new_points(0.5 * (self.rest[a[mids]] + self.rest[b[mids]]),
+                                 self.owner[a[mids]])
+        k = cand.size
+        tr = np.stack([np.zeros((k, 3)), self.rest[a], self.rest[b]])  # (3, k, 3)
+        td = np.stack([np.zeros((k, 3)), self.deformed[a], self.deformed[b]])
+        tr[0, mids], td[0, mids] = mr, md
+        valid = allow & self._collapse_geometry(a, b, tr, td, allow, vn)
+        choice = np.argmax(valid, axis=0)
+        good = valid[choice, np.arange(k)]
+        rej = topo.keys[cand[~good]]
+        g = np.flatnonzero(good)
+        if g.size == 0:
+            return 0, np.concatenate([bad_topo, rej])
+        a, b, c = a[g], b[g], choice[g]
+        self.gen[a] = np.maximum(self.gen[a], self.gen[b])
+        self.rest[a] = tr[c, g]
+        self.deformed[a] = td[c, g]
+        remap = np.arange(n, dtype=np.int64)
+        remap[b] = a
+        nf = remap[faces]
+        alive = (nf[:, 0] != nf[:, 1]) & (nf[:, 1] != nf[:, 2]) & (nf[:, 2] != nf[:, 0])
+        self.faces = nf[alive]
+        self.collapses += int(g.size)
+        # Rejected keys refer to the current numbering; collapses keep it (compaction is later).
+        return int(g.size), np.concatenate([bad_topo, rej])
+
+    def _collapse_geometry(
+        self, a: ArrayI, b: ArrayI, tr: ArrayF, td: ArrayF, allow: NDArray[np.bool_],
+        vn: ArrayF,
+    ) -> NDArray[np.bool_]:
+        """(3, k) validity of collapsing ``a``-``b`` to each of the targets ``tr``/``td``.
+
+        A target is valid when no surviving star face of M or M' degenerates or turns too far,
+        no triangle of M' drops below the quality floor, and no edge from the new vertex would
+        be split again (longer than ``max_edge``, or bent beyond ``max_angle`` while longer
+        than ``2 * min_edge``).
+        """
+        faces = self.faces
+        n = len(self.rest)
+        k = a.size
+        vptr, vface = _vertex_faces(faces, n)
+        row_a, pos_a = _ragged(vptr, a)
+        row_b, pos_b = _ragged(vptr, b)
+        row = np.concatenate([row_a, row_b])
+        f = np.concatenate([vface[pos_a], vface[pos_b]])
+        fv = faces[f]
+        hit = (fv == a[row][:, None]) | (fv == b[row][:, None])
+        # Faces holding both end points disappear; every other star face appears exactly once.
+        keep = hit.sum(axis=1) == 1
+        row, fv, hit = row[keep], fv[keep], hit[keep]
+        s = self.s
+        valid = np.zeros((3, k), dtype=bool)
+        p_r = self.rest[fv]
+        p_d = self.deformed[fv]
+        old_r = np.cross(p_r[:, 1] - p_r[:, 0], p_r[:, 2] - p_r[:, 0])
+        old_d = np.cross(p_d[:, 1] - p_d[:, 0], p_d[:, 2] - p_d[:, 0])
+        old_q = _min_angles(p_d[:, 0], p_d[:, 1], p_d[:, 2])
+        star_q = np.full(k, np.inf)
+        np.minimum.at(star_q, row, old_q)
+        floor_q = np.minimum(star_q, _COLLAPSE_MIN_QUALITY)[row]
+        cos_r, cos_d = math.cos(_REST_NORMAL_TOL), math.cos(_DEFORMED_NORMAL_TOL)
+        hit3 = hit[..., None]
+        other_n = vn[fv]  # (m, 3, 3) current vertex normals of the star faces' corners
+        for opt in range(3):
+            live = allow[opt, row]
+            if not live.any():
+                continue
+            rr, hh, h3 = row[live], hit[live], hit3[live]
+            qr = np.where(h3, tr[opt, rr][:, None, :], p_r[live])
+            qd = np.where(h3, td[opt, rr][:, None, :], p_d[live])
+            fails = np.zeros(rr.size, dtype=bool)
+            nn_d = None
+            for q, old, cmin in ((qr, old_r[live], cos_r), (qd, old_d[live], cos_d)):
+                nn = np.cross(q[:, 1] - q[:, 0], q[:, 2] - q[:, 0])
+                ed = q - q[:, [1, 2, 0]]
+                l2 = np.einsum("fij,fij->f", ed, ed)
+                area2 = _norm(nn)
+                lo = _norm(old)
+                fails |= area2 <= _DEGENERATE * l2
+                dot = np.einsum("ij,ij->i", nn, old)
+                fails |= (lo > 0) & (dot < cmin * area2 * lo)
+                nn_d = nn
+            fails |= _min_angles(qd[:, 0], qd[:, 1], qd[:, 2]) < floor_q[live]
+            # The new vertex's normal in M', from its new star.
+            nt = _unit(np.stack(
+                [np.bincount(rr, weights=nn_d[:, j], minlength=k) for j in range(3)], axis=1))
+            t = td[opt, rr]
+            dist = _norm(qd - t[:, None, :])  # 0 at the new vertex itself
+            cosn = np.einsum("fj,fij->fi", nt[rr], other_n[live])
+            resplit = (dist > s.max_edge) | ((dist > 2.0 * s.min_edge) & (cosn < self.cos_max))
+            fails |= (resplit & ~hh).any(axis=1)
+            bad = np.bincount(rr[fails], minlength=k) > 0
+            valid[opt] = allow[opt] & ~bad
+        return valid
+
+    # ---------------------------------------------------------------- flip
+
+    def flip_round(self) -> int:
+        """One round of independent edge flips that raise the minimum angle of M'."""
+        faces = self.faces
+        n = len(self.rest)
+        if not len(faces):
+            return 0
+        topo = _Topology.build(faces, n)
+        inner = np.flatnonzero(topo.count == 2)
+        if inner.size == 0:
+            return 0
+        h1, h2 = topo.he1[inner], topo.he2[inner]
+        f1 = h1 // 3
+        # Face f1 runs a -> b -> c, face f2 runs b -> a -> d.
+        flat = faces.ravel()
+        va, vb = flat[h1], flat[3 * f1 + (h1 % 3 + 1) % 3]
+        vc, vd = _opposite(faces, h1), _opposite(faces, h2)
+        d = self.deformed
+        pa, pb, pc, pd = d[va], d[vb], d[vc], d[vd]
+        vn = _vertex_normals(d, faces)
+        avg = _unit(vn[va] + vn[vb] + vn[vc] + vn[vd])
+
+        def quality(p0: ArrayF, p1: ArrayF, p2: ArrayF) -> ArrayF:
+            # Minimum angle, negative for a face folded against the local surface normal.
+            q = _min_angles(p0, p1, p2)
+            up = np.einsum("ij,ij->i", np.cross(p1 - p0, p2 - p0), avg) > 0
+            return np.where(up, q, -q)
+
+        old_q = np.minimum(quality(pa, pb, pc), quality(pb, pa, pd))
+        new_q = np.minimum(quality(pa, pd, pc), quality(pd, pb, pc))
+        gain = new_q - old_q
+        cand = np.flatnonzero((gain > _FLIP_GAIN) & (vc != vd))
+        if cand.size == 0:
+            return 0
+        self.check()
+        feat, _ = self.features(topo)
+        valence = np.bincount(topo.edges.ravel(), minlength=n)
+        i = inner[cand]
+        va, vb, vc, vd = va[cand], vb[cand], vc[cand], vd[cand]
+        ok = (valence[va] > 3) & (valence[vb] > 3) & ~feat[i] & ~topo.has_edge(vc, vd)
+        # The new edge must not be split again.
+        s = self.s
+        new_len = _norm(d[vc] - d[vd])
+        avg = avg[cand]
+        cos_cd = np.einsum("ij,ij->i", vn[vc], vn[vd])
+        ok &= (new_len <= s.max_edge) & ((new_len <= 2.0 * s.min_edge) | (cos_cd >= self.cos_max))
+        # M: the new faces keep the rest surface (the old normals). M': the new faces agree with
+        # each other and with the vertex normals around (so a fold of M' may be flipped away).
+        pa, pb, pc, pd = (self.rest[x] for x in (va, vb, vc, vd))
+        o1, o2 = _unit(np.cross(pb - pa, pc - pa)), _unit(np.cross(pa - pb, pd - pb))
+        n1, n2 = _unit(np.cross(pd - pa, pc - pa)), _unit(np.cross(pb - pd, pc - pd))
+        dots = [np.einsum("ij,ij->i", x, y) for x, y in
+                ((o1, o2), (n1, n2), (n1, o1), (n1, o2), (n2, o1), (n2, o2))]
+        ok &= np.min(np.stack(dots), axis=0) >= math.cos(_REST_NORMAL_TOL)
+        pa, pb, pc, pd = d[va], d[vb], d[vc], d[vd]
+        n1, n2 = _unit(np.cross(pd - pa, pc - pa)), _unit(np.cross(pb - pd, pc - pd))
+        dots = [np.einsum("ij,ij->i", x, y) for x, y in ((n1, n2), (n1, avg), (n2, avg))]
+        ok &= np.min(np.stack(dots), axis=0) >= math.cos(_DEFORMED_NORMAL_TOL)
+        cand, i = cand[ok], i[ok]
+        va, vb, vc, vd = va[ok], vb[ok], vc[ok], vd[ok]
+        if cand.size == 0:
+            return 0
+        order = np.argsort(-gain[cand], kind="stable")
+        rank = np.empty(cand.size, dtype=np.int64)
+        rank[order] = np.arange(cand.size)
+        rows = np.arange(cand.size, dtype=np.int64)
+        fa, fb = topo.he1[i] // 3, topo.he2[i] // 3
+        win = _greedy_independent(rank, np.concatenate([rows, rows]),
+                                  np.concatenate([fa, fb]), len(faces), cand.size)
+        # Two flips creating the same new edge: drop both.
+        key = np.minimum(vc, vd) * np.int64(n) + np.maximum(vc, vd)
+        wk = key[win]
+        uniq, cnt = np.unique(wk, return_counts=True)
+        win[win] &= np.isin(wk, uniq[cnt == 1])
+        w = np.flatnonzero(win)
+        if w.size == 0:
+            return 0
+        new = faces.copy()
+        new[fa[w]] = np.stack([va[w], vd[w], vc[w]], 1)
+        new[fb[w]] = np.stack([vd[w], vb[w], vc[w]], 1)
+        self.faces = new
+        self.flips += int(w.size)
+        return int(w.size)
+
+    # ---------------------------------------------------------------- driver
+
+    def compact(self) -> None:
+        """Drop vertices no face uses (left behind by collapses)."""
+        n = len(self.rest)
+        used = np.zeros(n, dtype=bool)
+        used[self.faces.ravel()] = True
+        if used.all():
+            return
+        new_index = np.cumsum(used) - 1
+        self.faces = new_index[self.faces]
+        self.rest = self.rest[used]
+        self.deformed = self.deformed[used]
+        self.owner = self.owner[used]
+        self.gen = self.gen[used]
+
+    def long_edges(self) -> int:
+        """Number of edges of M' longer than ``max_edge``."""
+        if not len(self.faces):
+            return 0
+        topo = _Topology.build(self.faces, len(self.rest))
+        e = topo.edges
+        return int(np.count_nonzero(
+            _norm(self.deformed[e[:, 1]] - self.deformed[e[:, 0]]) > self.s.max_edge))
+
+    def run(self) -> tuple[int, bool]:
+        """Passes of split, collapse and flip rounds until a pass changes nothing."""
+        converged = False
+        passes = 0
+        self.report(0.0, "remeshing")
+        self.compact()
+        for p in range(self.max_passes):
+            passes = p + 1
+            base = 1.0 - 0.5**p
+            span = 0.5 ** (p + 1)
+            changed = 0
+            for r in range(_SPLIT_ROUNDS):
+                if self.stopped:
+                    break
+                done = self.split_round()
+                changed += done
+                self.report(base + span * (1 - 0.5 ** (r + 1)) / 3,
+                            f"pass {passes}: split {done} edges")
+                if done == 0:
+                    break
+            rejected = np.empty(0, np.int64)
+            for r in range(_COLLAPSE_ROUNDS):
+                done, rej = self.collapse_round(rejected)
+                if rej.size:
+                    rejected = np.concatenate([rejected, rej])
+                changed += done
+                self.report(base + span * (1 + (1 - 0.5 ** (r + 1))) / 3,
+                            f"pass {passes}: collapsed {done} edges")
+                if done == 0:
+                    break
+            self.compact()
+            for r in range(_FLIP_ROUNDS):
+                done = self.flip_round()
+                changed += done
+                self.report(base + span * (2 + (1 - 0.5 ** (r + 1))) / 3,
+                            f"pass {passes}: flipped {done} edges")
+                if done == 0:
+                    break
+            if self.stopped:
+                break
+            if changed == 0:
+                converged = True
+                break
+        return passes, converged
+
+
+def remesh(
+    rest: ArrayF,
+    deformed: ArrayF,
+    faces: ArrayI,
+    owner: NDArray[np.integer],
+    evaluate: Evaluate,
+    settings: RemeshSettings,
+    *,
+    project: Project | None = None,
+    progress: Progress | None = None,
+    cancel: Callable[[], bool] | None = None,
+    max_passes: int = 50,
+) -> RemeshResult:
+    """Adaptively remesh a deformed mesh and its rest mesh together.
+
+    Parameters
+    ----------
+    rest, deformed : (N, 3) float arrays
+        Rest mesh M and deformed mesh M' = f(M), same connectivity.
+    faces : (F, 3) int array
+        Consistently oriented, edge-manifold triangles (several disjoint objects allowed).
+    owner : (N,) int array
+        Object id of each vertex; edges never join two objects.
+    evaluate : callable
+        ``evaluate(rest_points (K, 3), owner (K,)) -> (K, 3)``: maps new rest points through
+        their objects' later tools. Called once per round.
+    settings : RemeshSettings
+    project : callable, optional
+        ``project(rest_points, owner) -> rest_points`` on the exact primitive surfaces; identity
+        when omitted (imported meshes).
+    progress : callable, optional
+        ``progress(fraction, message)``; fractions are nondecreasing and end at 1.0.
+    cancel : callable, optional
+        Polled between and within rounds; when it returns True, :class:`RemeshCancelled` is
+        raised.
+    max_passes : int
+        Passes of split / collapse / flip before giving up (``converged`` is then False).
+
+    Returns
+    -------
+    RemeshResult
+        Compact arrays (no unused vertices) and statistics.
+
+    Raises
+    ------
+    RemeshCancelled
+        When ``cancel()`` returned True.
+    ValueError
+        On inconsistent array shapes.
+    """
+    start = time.perf_counter()
+    state = _Remesher(rest, deformed, faces, owner, evaluate, settings, project, progress,
+                      cancel, max_passes)
+    passes, converged = state.run()
+    state.compact()
+    long_edges = state.long_edges()
+    result = RemeshResult(
+        rest=state.rest,
+        deformed=state.deformed,
+        faces=state.faces,
+        owner=state.owner,
+        splits=state.splits,
+        collapses=state.collapses,
+        flips=state.flips,
+        passes=passes,
+        seconds=time.perf_counter() - start,
+        stopped_by_max_vertices=state.stopped,
+        converged=converged and not state.stopped and long_edges == 0,
+        long_edges=long_edges,
+    )
+    state.report(1.0, "remeshing done")
+    return result
+
+
+# --------------------------------------------------------------------------- scenes
+
+
+def scene_callbacks(scene: Any, backend: Any = None) -> tuple[Evaluate, Project]:
+    """``evaluate`` and ``project`` callbacks of a :class:`~marble_core.scene.Scene`.
+
+    ``evaluate`` maps points of object ``o`` through ``scene.tools[birth_o:]`` with the
+    backend (default :class:`~marble_core.evaluate.NumpyBackend`). ``project`` puts points of
+    spheres (and drops) and tori on their exact surfaces, points of a cylinder strictly
+    between its caps on its side, and leaves boxes and imported meshes alone.
+    """
+    from . import primitives
+    from .evaluate import NumpyBackend
+
+    backend = backend or NumpyBackend()
+    tools = list(scene.tools)
+    births = np.array([o.birth for o in scene.objects], dtype=np.int32)
+    shapes = [o.shape for o in scene.objects]
+
+    def evaluate(points: ArrayF, owner: NDArray[np.int32]) -> ArrayF:
+        return np.asarray(backend.deform(tools, points, births[owner]), dtype=np.float64)
+
+    def project(points: ArrayF, owner: NDArray[np.int32]) -> ArrayF:
+        out = np.array(points, dtype=np.float64, copy=True)
+        if len(out) == 0:
+            return out
+        order = np.argsort(owner, kind="stable")
+        ids, starts = np.unique(owner[order], return_index=True)
+        for oid, idx in zip(ids, np.split(order, starts[1:]), strict=True):
+            shape = shapes[int(oid)]
+            kind = shape.kind
+            p = out[idx]
+            if kind == "sphere":
+                out[idx] = primitives.project_sphere(p, shape.center, shape.radius)
+            elif kind == "torus":
+                out[idx] = primitives.project_torus(
+                    p, shape.center, shape.axis, shape.major_radius, shape.minor_radius
+                )
+            elif kind == "cylinder":
+                _, _, w = primitives.axis_frame(shape.axis)
+                z = (p - np.asarray(shape.center)) @ w
+                side = np.abs(z) < 0.5 * shape.height * (1.0 - 1e-9)
+                proj = primitives.project_cylinder_side(p, shape.center, shape.axis,
+                                                        shape.radius)
+                out[idx] = np.where(side[:, None], proj, p)
+        return out
+
+    return evaluate, project
+
+
+def remesh_scene(
+    scene: Any,
+    backend: Any = None,
+    settings: RemeshSettings | None = None,
+    *,
+    mesh: Any = None,
+    **kw: Any,
+) -> RemeshResult:
+    """Remesh a whole :class:`~marble_core.scene.Scene` after deformation.
+
+    Parameters
+    ----------
+    scene : Scene
+    backend : DeformBackend, optional
+        Default :class:`~marble_core.evaluate.NumpyBackend`.
+    settings : RemeshSettings, optional
+        Default: the session's ``remesh`` table with the scene's resolved edge bounds.
+    mesh : SceneMesh, optional
+        An already evaluated ``scene.evaluate(backend)`` (saves one deformation).
+    **kw
+        ``progress``, ``cancel``, ``max_passes`` of :func:`remesh`.
+    """
+    if settings is None:
+        settings = RemeshSettings.from_session(
+            getattr(scene.session, "remesh", None), scene.max_edge, scene.min_edge
+        )
+    evaluate, project = scene_callbacks(scene, backend)
+    if mesh is None:
+        mesh = scene.evaluate(backend)
+    return remesh(mesh.rest, mesh.points, mesh.faces, mesh.object_id, evaluate, settings,
+                  project=project, **kw)

@@ -1,0 +1,248 @@
+"""Adaptive remeshing (marble_core.remesh): topology, f-consistency, bounds, volume, quality."""
+
+from __future__ import annotations
+
+import glob
+import math
+import os
+
+import numpy as np
+import pytest
+from intersect import self_intersections, triangle_pairs_intersect
+
+from marble_core import meshutil as mu
+from marble_core.evaluate import NumpyBackend
+from marble_core.primitives import icosphere, project_sphere
+from marble_core.remesh import RemeshCancelled, RemeshSettings, remesh
+from marble_core.tools import Weld
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SESSIONS = sorted(glob.glob(os.path.join(ROOT, "assets", "sessions", "*.marble.json")))
+MODELS = os.path.join(ROOT, "tests", "data", "models")
+BUNNY = os.path.join(MODELS, "bunny-closed.obj")
+OPEN_BUNNY = os.path.join(MODELS, "stanford-bunny.obj")
+
+
+def _edges_len(v, f):
+    e, _ = mu.unique_edges(f)
+    return np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1)
+
+
+def _min_angles_deg(v, f):
+    p = v[f]
+    ang = []
+    for k in range(3):
+        a, b, c = p[:, k], p[:, (k + 1) % 3], p[:, (k + 2) % 3]
+        u, w = b - a, c - a
+        cos = np.einsum("ij,ij->i", u, w) / (np.linalg.norm(u, axis=1) * np.linalg.norm(w, axis=1))
+        ang.append(np.degrees(np.arccos(np.clip(cos, -1, 1))))
+    return np.min(ang, axis=0)
+
+
+def _twisted_sphere(max_edge=0.2):
+    rest, faces = icosphere((0, 0, 0), 1.0, max_edge)
+    tools = [Weld((0, 0, 0), (0, 0, 1), 2.5)]
+    be = NumpyBackend()
+
+    def evaluate(p, o):
+        return be.deform(tools, p)
+
+    def project(p, o):
+        return project_sphere(p, (0, 0, 0), 1.0)
+
+    return rest, evaluate(rest, None), faces, evaluate, project, tools
+
+
+def _winding_number(v, f, p):
+    """Generalised winding number of the closed mesh ``(v, f)`` at point ``p``."""
+    t = v[f] - np.asarray(p, float)
+    a, b, c = t[:, 0], t[:, 1], t[:, 2]
+    la, lb, lc = (np.linalg.norm(x, axis=1) for x in (a, b, c))
+    det = np.einsum("ij,ij->i", a, np.cross(b, c))
+    den = (la * lb * lc + np.einsum("ij,ij->i", a, b) * lc + np.einsum("ij,ij->i", b, c) * la
+           + np.einsum("ij,ij->i", c, a) * lb)
+    return float(np.sum(2 * np.arctan2(det, den)) / (4 * np.pi))
+
+
+def _expected_volumes(objects, deformed, faces, owner):
+    """Exact volume enclosed by each object's deformed surface: its own plus nested objects'.
+
+    A drop inserted inside an earlier drop is enclosed by that drop's surface, so the earlier
+    surface's volume is the sum of both exact volumes. Enclosure is decided by the winding
+    number of one vertex of the inner object with respect to the outer surface.
+    """
+    exact = {o.id: o.exact_rest_volume() or o.rest_volume for o in objects}
+    face_owner = owner[faces[:, 0]]
+    out = {}
+    for o in objects:
+        fo = faces[face_owner == o.id]
+        total = exact[o.id]
+        for q in objects:
+            if q.id == o.id:
+                continue
+            idx = np.flatnonzero(owner == q.id)
+            if len(idx) and abs(_winding_number(deformed, fo, deformed[idx[0]])) > 0.5:
+                total += exact[q.id]
+        out[o.id] = (mu.signed_volume(deformed, fo), total)
+    return out
+
+
+# --------------------------------------------------------------------------- the tester
+
+
+def test_intersection_tester_on_crafted_pairs():
+    a = np.array([[[0, 0, 0], [1, 0, 0], [0, 1, 0]]], float)
+    piercing = np.array([[[0.2, 0.2, -1], [0.3, 0.2, 1], [0.2, 0.4, 1]]], float)
+    above = piercing + [0, 0, 1.5]
+    assert triangle_pairs_intersect(a, piercing)[0]
+    assert not triangle_pairs_intersect(a, above)[0]
+    # As a mesh: the piercing pair is found, the separated pair is not.
+    v = np.concatenate([a[0], piercing[0]])
+    assert len(self_intersections(v, np.array([[0, 1, 2], [3, 4, 5]]))) == 1
+    v = np.concatenate([a[0], above[0]])
+    assert len(self_intersections(v, np.array([[0, 1, 2], [3, 4, 5]]))) == 0
+
+
+def test_intersection_tester_clean_sphere_and_folded_one():
+    v, f = icosphere((0, 0, 0), 1.0, 0.3)
+    assert len(self_intersections(v, f)) == 0
+    w = v.copy()
+    top = np.argmax(v[:, 2])
+    w[top] = [0, 0, -1.5]  # pull one vertex through the far side of the sphere
+    assert len(self_intersections(w, f)) > 0
+
+
+# --------------------------------------------------------------------------- settings
+
+
+def test_settings_validation():
+    s = RemeshSettings(max_edge=0.1)
+    assert s.min_edge == pytest.approx(0.025)
+    with pytest.raises(ValueError):
+        RemeshSettings(max_edge=0.1, min_edge=0.05)
+    with pytest.raises(ValueError):
+        RemeshSettings(max_edge=-1)
+    with pytest.raises(ValueError):
+        RemeshSettings(max_edge=0.1, min_angle=20, max_angle=15)
+
+
+# --------------------------------------------------------------------------- synthetic
+
+
+@pytest.fixture(scope="module")
+def twisted():
+    rest, deformed, faces, evaluate, project, tools = _twisted_sphere()
+    settings = RemeshSettings(max_edge=0.12, min_edge=0.03)
+    res = remesh(rest, deformed, faces, np.zeros(len(rest), np.int32), evaluate, settings,
+                 project=project)
+    return rest, faces, res, settings, tools
+
+
+def test_twisted_sphere_topology(twisted):
+    rest, faces, res, _, _ = twisted
+    assert mu.is_closed(res.faces)
+    assert mu.is_manifold_oriented(res.faces)
+    assert mu.euler_characteristic(len(res.rest), res.faces) == 2
+    assert res.splits > 0 and res.collapses >= 0 and res.passes >= 1
+
+
+def test_twisted_sphere_consistency(twisted):
+    _, _, res, _, tools = twisted
+    np.testing.assert_allclose(res.deformed, NumpyBackend().deform(tools, res.rest), atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(res.rest, axis=1), 1.0, atol=1e-9)
+
+
+def test_twisted_sphere_edges_volume_quality(twisted):
+    _, _, res, settings, _ = twisted
+    assert res.converged
+    assert _edges_len(res.deformed, res.faces).max() <= settings.max_edge * (1 + 1e-12)
+    vol = mu.signed_volume(res.deformed, res.faces)
+    assert abs(vol / (4 / 3 * math.pi) - 1) < 5e-3
+    q = _min_angles_deg(res.deformed, res.faces)
+    assert q.min() > 0
+    assert np.mean(q >= 15) >= 0.95
+    assert len(self_intersections(res.deformed, res.faces)) == 0
+
+
+def test_identity_map_coarsens_fine_mesh():
+    rest, faces = icosphere((0, 0, 0), 1.0, 0.05)
+    res = remesh(rest, rest, faces, np.zeros(len(rest), np.int32), lambda p, o: p,
+                 RemeshSettings(max_edge=0.3, min_edge=0.1),
+                 project=lambda p, o: project_sphere(p, (0, 0, 0), 1.0))
+    assert res.collapses > 0 and len(res.faces) < len(faces) / 2
+    assert mu.is_closed(res.faces) and mu.is_manifold_oriented(res.faces)
+    assert mu.euler_characteristic(len(res.rest), res.faces) == 2
+    np.testing.assert_allclose(res.deformed, res.rest)
+
+
+def test_open_mesh_keeps_boundary():
+    # A grid of the unit square, bent by a twist; the boundary must survive.
+    n = 21
+    x, y = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n), indexing="ij")
+    rest = np.stack([x.ravel(), y.ravel(), np.zeros(n * n)], 1)
+    idx = np.arange(n * n).reshape(n, n)
+    a, b = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel()
+    c, d = idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    faces = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    tools = [Weld((0.5, 0.5, 0), (1, 0, 0), 3.0)]
+    be = NumpyBackend()
+
+    def ev(p, o):
+        return be.deform(tools, p)
+
+    res = remesh(rest, ev(rest, None), faces, np.zeros(len(rest), np.int32), ev,
+                 RemeshSettings(max_edge=0.06, min_edge=0.02))
+    assert len(mu.boundary_loops(res.faces)) == 1
+    assert mu.is_manifold_oriented(res.faces)
+    # Boundary vertices stay on the square's border in rest space.
+    loop = mu.boundary_loops(res.faces)[0]
+    r = res.rest[loop]
+    on = np.isclose(r[:, 0], 0) | np.isclose(r[:, 0], 1) | np.isclose(r[:, 1], 0) | np.isclose(
+        r[:, 1], 1)
+    assert on.all()
+    np.testing.assert_allclose(res.rest[:, 2], 0, atol=1e-12)
+    np.testing.assert_allclose(res.deformed, ev(res.rest, None), atol=1e-9)
+
+
+def test_open_bunny_keeps_boundary_loops():
+    from marble_core.mesh_io import read_mesh
+
+    m = read_mesh(OPEN_BUNNY)
+    v, f = m.vertices, m.faces
+    diag = float(np.linalg.norm(v.max(0) - v.min(0)))
+    loops_in = len(mu.boundary_loops(f))
+    res = remesh(v, v, f, np.zeros(len(v), np.int32), lambda p, o: p,
+                 RemeshSettings(max_edge=0.03 * diag), max_passes=4)
+    assert len(mu.boundary_loops(res.faces)) == loops_in
+    assert mu.is_manifold_oriented(res.faces, check_vertices=False)
+
+
+# --------------------------------------------------------------------------- callbacks
+
+
+def test_progress_and_cancel():
+    rest, deformed, faces, evaluate, project, _ = _twisted_sphere()
+    seen = []
+    remesh(rest, deformed, faces, np.zeros(len(rest), np.int32), evaluate,
+           RemeshSettings(max_edge=0.15), project=project,
+           progress=lambda fr, msg: seen.append(fr))
+    assert seen[-1] == 1.0
+    assert all(b >= a for a, b in zip(seen, seen[1:], strict=False))
+    calls = []
+    with pytest.raises(RemeshCancelled):
+        remesh(rest, deformed, faces, np.zeros(len(rest), np.int32), evaluate,
+               RemeshSettings(max_edge=0.15), project=project,
+               progress=lambda fr, msg: calls.append(fr), cancel=lambda: len(calls) > 0)
+    assert len(calls) == 1
+
+
+def test_max_vertices_stops_refinement():
+    rest, deformed, faces, evaluate, project, _ = _twisted_sphere()
+    res = remesh(rest, deformed, faces, np.zeros(len(rest), np.int32), evaluate,
+                 RemeshSettings(max_edge=0.03, max_vertices=len(rest) + 500), project=project)
+    assert res.stopped_by_max_vertices and not res.converged
+    assert len(res.rest) <= len(rest) + 500
+    assert mu.is_closed(res.faces) and mu.is_manifold_oriented(res.faces)
+
+
+# --------------------------------------------------------------------------- demo sessions
