@@ -111,7 +111,10 @@ def _set(row: np.ndarray, name: str, values: Sequence[float] | np.ndarray) -> No
 
 
 def _proj(row: np.ndarray, name: str, f: np.ndarray, a: np.ndarray, extra: float = 0.0) -> None:
-    """``F`` and ``F_O = extra - a . F``: the kernel's ``p . F + F_O`` is ``(p - a) . F + extra``."""
+    """Set ``F`` and ``F_O = extra - a . F``.
+
+    The kernel's ``p . F + F_O`` is then ``(p - a) . F + extra``.
+    """
     _set(row, name + "X", f)
     row[FIELDS[name + "O"]] = extra - float(a @ f)
 
