@@ -26,3 +26,10 @@ def test_core_import_is_light():
     result = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
                             text=True, timeout=120)
     assert result.returncode == 0, result.stdout + result.stderr
+
+
+def test_ruff_is_clean():
+    exe = Path(sys.executable).with_name("ruff")
+    result = subprocess.run([str(exe), "check", "."], cwd=ROOT, capture_output=True, text=True,
+                            timeout=300)
+    assert result.returncode == 0, result.stdout + result.stderr
