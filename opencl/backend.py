@@ -158,6 +158,18 @@ class _PointSet:
         self.nbytes = 3 * self.stride * 4
 
 
+def resolve_device_variant(
+    device: str | cl.Device | None, variant: str
+) -> tuple[cl.Device, str]:
+    """The device for a selector and the kernel variant (``auto``: vector on CPUs)."""
+    dev = device if isinstance(device, cl.Device) else select_device(device)
+    if variant == "auto":
+        variant = "vector" if dev.type & cl.device_type.CPU else "scalar"
+    if variant not in SPAN:
+        raise ValueError(f"variant must be 'auto', 'vector' or 'scalar', got {variant!r}")
+    return dev, variant
+
+
 class OpenCLBackend:
     """OpenCL deformation backend (PoCL on CPUs, any OpenCL GPU).
 
@@ -190,11 +202,7 @@ class OpenCLBackend:
 
     def __init__(self, device: str | cl.Device | None = None, *, variant: Variant = "auto") -> None:
         t0 = time.perf_counter()
-        dev = device if isinstance(device, cl.Device) else select_device(device)
-        if variant == "auto":
-            variant = "vector" if dev.type & cl.device_type.CPU else "scalar"
-        if variant not in SPAN:
-            raise ValueError(f"variant must be 'auto', 'vector' or 'scalar', got {variant!r}")
+        dev, variant = resolve_device_variant(device, variant)
         self.variant: str = variant
         self.span = SPAN[variant]
         self.device = dev

@@ -41,8 +41,8 @@ from .backend import (
     _state,
     build_program,
     kernel_source,
+    resolve_device_variant,
 )
-from .device import select_device
 from .records import FIELDS, RECORD_SIZE, TYPE_CODES, pack_tools
 
 __all__ = ["OpenCLSectionWalker", "inverse_records", "section_source"]
@@ -118,11 +118,7 @@ class OpenCLSectionWalker:
 
     def __init__(self, device: str | cl.Device | None = None, *, variant: Variant = "auto") -> None:
         t0 = time.perf_counter()
-        dev = device if isinstance(device, cl.Device) else select_device(device)
-        if variant == "auto":
-            variant = "vector" if dev.type & cl.device_type.CPU else "scalar"
-        if variant not in SPAN:
-            raise ValueError(f"variant must be 'auto', 'vector' or 'scalar', got {variant!r}")
+        dev, variant = resolve_device_variant(device, variant)
         self.variant: str = variant
         self.span = SPAN[variant]
         self.device = dev
