@@ -48,7 +48,7 @@ from PySide6.QtWidgets import (
 
 from marble_core.session import ObjectStep, Session
 
-from .worker import JobCancelled, RemeshOutcome, RemeshService
+from .worker import JobCancelled, RemeshOutcome, RemeshService, run_child_process
 
 __all__ = ["THUMB_SIZE", "VariationRequest", "VariationsPanel", "array_to_qimage"]
 
@@ -404,48 +404,30 @@ class VariationsPanel(QWidget):
                          size: tuple[int, int], max_edge: float | None,
                          progress: Callable[[float, str], None],
                          cancel: Callable[[], bool]) -> None:
-        import multiprocessing as mp
-
         from app.vary_cmd import thumbnail_process_main
         from marble_core.session import dumps_session
 
         texts = [dumps_session(v) for v in variants]
         base = str(session.base_dir) if session.base_dir else None
-        ctx = mp.get_context("spawn")
-        parent, child = ctx.Pipe(duplex=False)
-        proc = ctx.Process(target=thumbnail_process_main,
-                           args=(texts, base, size, max_edge, child), daemon=True)
-        proc.start()
-        child.close()
         done = 0
-        try:
-            while True:
-                if cancel():
-                    raise JobCancelled()
-                if parent.poll(0.05):
-                    try:
-                        kind, *rest = parent.recv()
-                    except EOFError:
-                        raise RuntimeError("the thumbnail process ended unexpectedly") from None
-                    if kind == "thumb":
-                        done += 1
-                        self._thumb_arrived.emit(number, int(rest[0]), rest[1])
-                        progress(done / max(len(texts), 1), f"variant {done}")
-                    elif kind == "error":
-                        done += 1
-                        self._thumb_failed.emit(number, int(rest[0]), str(rest[1]))
-                    elif kind == "done":
-                        return
-                    else:
-                        raise RuntimeError(str(rest[0]))
-                elif not proc.is_alive() and not parent.poll(0):
-                    raise RuntimeError(f"the thumbnail process exited with code "
-                                       f"{proc.exitcode}")
-        finally:
-            if proc.is_alive():
-                proc.terminate()
-            proc.join(timeout=5)
-            parent.close()
+
+        def on_message(kind: str, rest: list[Any]) -> bool:
+            nonlocal done
+            if kind == "thumb":
+                done += 1
+                self._thumb_arrived.emit(number, int(rest[0]), rest[1])
+                progress(done / max(len(texts), 1), f"variant {done}")
+            elif kind == "error":
+                done += 1
+                self._thumb_failed.emit(number, int(rest[0]), str(rest[1]))
+            elif kind == "done":
+                return True
+            else:
+                raise RuntimeError(str(rest[0]))
+            return False
+
+        run_child_process(thumbnail_process_main, (texts, base, size, max_edge), cancel,
+                          on_message, what="thumbnail")
 
     def _render_here(self, number: int, variants: list[Session], size: tuple[int, int],
                      max_edge: float | None, progress: Callable[[float, str], None],

@@ -23,7 +23,14 @@ from typing import Any
 
 from PySide6.QtCore import QObject, Signal
 
-__all__ = ["JobCancelled", "RemeshOutcome", "RemeshService", "RevisionGate", "remesh_job"]
+__all__ = [
+    "JobCancelled",
+    "RemeshOutcome",
+    "RemeshService",
+    "RevisionGate",
+    "remesh_job",
+    "run_child_process",
+]
 
 Job = Callable[[Callable[[float, str], None], Callable[[], bool]], Any]
 
@@ -227,6 +234,47 @@ def _remesh_process_main(payload: dict[str, Any], conn: Any) -> None:
         conn.close()
 
 
+def run_child_process(
+    target: Callable[..., None],
+    args: tuple[Any, ...],
+    cancel: Callable[[], bool],
+    on_message: Callable[[str, list[Any]], bool],
+    *,
+    what: str,
+) -> None:
+    """Run ``target(*args, conn)`` in a ``spawn`` child and hand its messages to the caller.
+
+    The child sends ``(kind, *rest)`` tuples through ``conn``; ``on_message(kind, rest)``
+    returns True when the job is complete. ``cancel()`` is polled every 50 ms and terminates the
+    child (raising :class:`JobCancelled`); a child that dies without finishing is an error.
+    """
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    parent, child = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=target, args=(*args, child), daemon=True)
+    proc.start()
+    child.close()
+    try:
+        while True:
+            if cancel():
+                raise JobCancelled()
+            if parent.poll(0.05):
+                try:
+                    kind, *rest = parent.recv()
+                except EOFError:
+                    raise RuntimeError(f"the {what} process ended unexpectedly") from None
+                if on_message(kind, rest):
+                    return
+            elif not proc.is_alive() and not parent.poll(0):
+                raise RuntimeError(f"the {what} process exited with code {proc.exitcode}")
+    finally:
+        if proc.is_alive():
+            proc.terminate()
+        proc.join(timeout=5)
+        parent.close()
+
+
 def remesh_job(snapshot: dict[str, Any], *, in_process: bool = True) -> Job:
     """A job remeshing an engine snapshot (:meth:`SceneEngine.remesh_input`).
 
@@ -242,34 +290,18 @@ def remesh_job(snapshot: dict[str, Any], *, in_process: bool = True) -> Job:
     def job(progress: Callable[[float, str], None], cancel: Callable[[], bool]) -> Any:
         if not in_process:
             return _run_remesh(payload, progress, cancel)
-        import multiprocessing as mp
+        outcome: list[Any] = []
 
-        ctx = mp.get_context("spawn")
-        parent, child = ctx.Pipe(duplex=False)
-        proc = ctx.Process(target=_remesh_process_main, args=(payload, child), daemon=True)
-        proc.start()
-        child.close()
-        try:
-            while True:
-                if cancel():
-                    raise JobCancelled()
-                if parent.poll(0.05):
-                    try:
-                        kind, *rest = parent.recv()
-                    except EOFError:
-                        raise RuntimeError("the remesh process ended unexpectedly") from None
-                    if kind == "progress":
-                        progress(float(rest[0]), str(rest[1]))
-                    elif kind == "result":
-                        return rest[0]
-                    else:
-                        raise RuntimeError(str(rest[0]))
-                elif not proc.is_alive() and not parent.poll(0):
-                    raise RuntimeError(f"the remesh process exited with code {proc.exitcode}")
-        finally:
-            if proc.is_alive():
-                proc.terminate()
-            proc.join(timeout=5)
-            parent.close()
+        def on_message(kind: str, rest: list[Any]) -> bool:
+            if kind == "progress":
+                progress(float(rest[0]), str(rest[1]))
+                return False
+            if kind == "result":
+                outcome.append(rest[0])
+                return True
+            raise RuntimeError(str(rest[0]))
+
+        run_child_process(_remesh_process_main, (payload,), cancel, on_message, what="remesh")
+        return outcome[0]
 
     return job
