@@ -28,7 +28,6 @@ import contextlib
 import json
 import math
 import os
-import secrets
 import signal
 import sys
 from collections.abc import Callable, Mapping, Sequence
@@ -36,6 +35,9 @@ from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
+
+from marble_core.fileutil import atomic_path as atomic_output
+from marble_core.fileutil import temporary_glob as temporary_output_glob
 
 from .cli import (
     EXIT_FAILURE,
@@ -319,12 +321,6 @@ class JsonProgress:
         """Nothing to end (each line is complete)."""
 
 
-def temporary_output_glob(path: Path, pid: int | str = "*") -> str:
-    """The glob pattern of :func:`atomic_output`'s temporary files for ``path`` (by ``pid``)."""
-    path = Path(path)
-    return f".{path.stem}.{pid}-*.tmp{path.suffix}"
-
-
 @contextlib.contextmanager
 def _sigterm_interrupts(enabled: bool):
     """While active (and ``enabled``), SIGTERM raises :class:`KeyboardInterrupt` (clean stop)."""
@@ -344,26 +340,6 @@ def _sigterm_interrupts(enabled: bool):
         yield
     finally:
         signal.signal(signal.SIGTERM, previous)
-
-
-@contextlib.contextmanager
-def atomic_output(path: Path):
-    """Yield a temporary path beside ``path`` (same suffix); rename it over ``path`` on success.
-
-    On any exception the temporary file is removed and ``path`` is left as it was.
-    """
-    from marble_core.fileutil import fsync_dir
-
-    path = Path(path)
-    tmp = path.parent / f".{path.stem}.{os.getpid()}-{secrets.token_hex(4)}.tmp{path.suffix}"
-    try:
-        yield tmp
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    fsync_dir(path.parent)
 
 
 # ---------------------------------------------------------------------------------------------

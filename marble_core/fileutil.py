@@ -5,9 +5,35 @@ from __future__ import annotations
 import contextlib
 import os
 import secrets
+from collections.abc import Iterator
 from pathlib import Path
 
-__all__ = ["atomic_write_bytes"]
+__all__ = ["atomic_path", "atomic_write_bytes", "fsync_dir", "temporary_glob"]
+
+
+def temporary_glob(path: str | Path, pid: int | str = "*") -> str:
+    """The glob pattern of :func:`atomic_path`'s temporary files for ``path`` (by process)."""
+    path = Path(path)
+    return f".{path.stem}.{pid}-*.tmp{path.suffix}"
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | Path) -> Iterator[Path]:
+    """Yield a temporary path beside ``path`` (same suffix, for writers that go by it).
+
+    On success the temporary file replaces ``path`` and the folder is fsynced; on any
+    exception it is removed and ``path`` is left as it was.
+    """
+    path = Path(path)
+    tmp = path.parent / f".{path.stem}.{os.getpid()}-{secrets.token_hex(4)}.tmp{path.suffix}"
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    fsync_dir(path.parent)
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
@@ -18,21 +44,13 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     OSError
         The folder is missing or not writable; the target is left untouched.
     """
-    path = Path(path)
-    tmp = path.parent / f".{path.name}.{secrets.token_hex(6)}.tmp"
-    # 0o666 minus the umask, like open(); mkstemp would make the file private (0o600).
-    fd = os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666)
-    try:
+    with atomic_path(path) as tmp:
+        # 0o666 minus the umask, like open(); mkstemp would make the file private (0o600).
+        fd = os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666)
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    fsync_dir(path.parent)
 
 
 def fsync_dir(folder: str | Path) -> None:
