@@ -80,8 +80,8 @@ _CORNER_TURN = math.radians(30.0)
 # Rounds of the greedy independent-set selection per collapse / flip round.
 _MIS_ITERATIONS = 6
 # Round caps per pass (what is left goes to the next pass).
-_SPLIT_ROUNDS = 64
-_COLLAPSE_ROUNDS = 16
+_SPLIT_ROUNDS = 400
+_COLLAPSE_ROUNDS = 24
 _FLIP_ROUNDS = 16
 # An edge of a face of M' whose normal turns from one of its corners' vertex normals by more
 # than this is split like a bent edge (folds of M' where f has a kink, e.g. a weld's plane).
@@ -91,7 +91,12 @@ _FOLD_ANGLE = math.radians(90.0)
 _MAX_ANGLE_GENERATION = 8
 # Safety net for length-driven splits (2**-24 of an input edge); edges left longer than
 # max_edge are counted in RemeshResult.long_edges and the result is not converged.
-_MAX_LENGTH_GENERATION = 24
+_MAX_LENGTH_GENERATION = 1000
+# See split_phase: how much older than an edge its opposite corner may be for the edge to be
+# bisected as the longest of the face in M'.
+_FAN_GENERATIONS = 2
+# ... and how many faces a corner may have before its opposite edges are split last.
+_CROWDED_VALENCE = 9
 # Relative area below which a triangle counts as degenerate (times the squared edge length).
 _DEGENERATE = 1e-10
 # Safety net only: rest edges shorter than this times the rest scene's size are never split.
@@ -415,10 +420,21 @@ class _Remesher:
         # normal-driven splits stop after _MAX_ANGLE_GENERATION generations.
         self.gen = np.zeros(n, dtype=np.int32)
         self.splits = self.collapses = self.flips = 0
+        self.interleave_flips = False
+        # Vertices around which collapses / flips must be judged again (None: all).
+        self.dirty_c: NDArray[np.bool_] | None = None
+        self.dirty_f: NDArray[np.bool_] | None = None
         self.stopped = False
         self._fraction = 0.0
         self.cos_max = math.cos(math.radians(settings.max_angle))
         self.cos_min = math.cos(math.radians(settings.min_angle))
+
+    def mark_dirty(self, vertices: ArrayI) -> None:
+        """Collapses and flips around ``vertices`` must be judged again."""
+        for name in ("dirty_c", "dirty_f"):
+            mask = getattr(self, name)
+            if mask is not None:
+                mask[vertices] = True
 
     # ---------------------------------------------------------------- callbacks
 
@@ -549,6 +565,166 @@ class _Remesher:
         self.splits += int(marked.size)
         return int(marked.size)
 
+    def split_phase(self, base: float, span: float) -> int:
+        """Split rounds until no edge qualifies; the number of edges split.
+
+        Splits never move a vertex, so an edge that passed the length test once passes it
+        for good: each round examines only the faces created by the previous one (vertex
+        normal sums are updated in place), and one round over the whole mesh confirms the end
+        (vertex normals, so the angle test, change around every split).
+        """
+        s = self.s
+        faces = self.faces
+        if not len(faces):
+            return 0
+        n = len(self.rest)
+        fn = _face_normals(self.deformed, faces)
+        vns = np.stack([np.bincount(faces.ravel(), weights=np.repeat(fn[:, k], 3),
+                                    minlength=n) for k in range(3)], axis=1)
+        weight = self._curvature_weights(faces) if s.curvature_weighted else None
+        dirty = np.arange(len(faces))
+        confirming = True
+        total = 0
+        cos_fold = math.cos(_FOLD_ANGLE)
+        for r in range(_SPLIT_ROUNDS):
+            if self.stopped:
+                break
+            if dirty.size == 0:
+                if confirming:
+                    break
+                dirty, confirming = np.arange(len(faces)), True
+            n = len(self.rest)
+            fd = faces[dirty]
+            a = fd.ravel()
+            b = fd[:, [1, 2, 0]].ravel()
+            d = self.deformed
+            length = _norm(d[b] - d[a])
+            measured = length if weight is None else length * 0.5 * (weight[a] + weight[b])
+            vn = _unit(vns)
+            cos = np.einsum("ij,ij->i", vn[a], vn[b])
+            gen = np.maximum(self.gen[a], self.gen[b])
+            # Faces of M' folded over (against their corners' normals) split like bent edges.
+            fu = _unit(_face_normals(d, fd))
+            fold = np.einsum("fkj,fj->fk", vn[fd], fu).min(axis=1) < cos_fold
+            bent = (cos < self.cos_max) | np.repeat(fold, 3)
+            bent &= (length > 2.0 * s.min_edge) & (gen < _MAX_ANGLE_GENERATION)
+            # Only the longest edge of a face (in M') is bisected: where f shears, the rest
+            # triangles then grow thin across the shear instead of being refined evenly in
+            # every direction (which costs the square of the shear in vertices). The other
+            # long edges become the longest of the children and are split in later rounds.
+            # The longest edge in M: where f scrambles triangles (close to a vortex axis) the
+            # rest triangles must still shrink, or a vertex would gather an endless fan.
+            m3 = measured.reshape(-1, 3)
+            r3 = _norm(self.rest[b] - self.rest[a]).reshape(-1, 3)
+            longest = np.zeros(m3.shape, dtype=bool)
+            rows = np.arange(len(m3))
+            lm = np.argmax(m3, axis=1)
+            # ... unless the corner opposite the M'-longest edge is much older than that
+            # edge: then bisecting it again and again only builds a fan at that corner.
+            g3 = self.gen[fd]
+            edge_gen = np.maximum(g3[rows, lm], g3[rows, (lm + 1) % 3])
+            young = g3[rows, (lm + 2) % 3] >= edge_gen - _FAN_GENERATIONS
+            # Bisecting an edge joins its midpoint to the opposite corner: prefer edges whose
+            # opposite corner is not crowded already (fans of slivers where f scrambles).
+            valence = np.bincount(faces.ravel(), minlength=n)
+            crowded = valence[fd[:, [2, 0, 1]]] > _CROWDED_VALENCE
+            lr = np.argmax(np.where(crowded, 0.25, 1.0) * r3, axis=1)
+            # Where f scrambles the face (folded in M') or the M'-longest edge is short in M,
+            # bisecting it would not shrink the rest triangles: only the rest-longest is split.
+            young &= ~fold & (r3[rows, lm] >= 0.5 * r3.max(axis=1))
+            young |= m3[rows, lr] <= s.max_edge  # ... unless nothing else would be split
+            longest[rows[young], lm[young]] = True
+            longest[rows, lr] = True
+            long = (measured > s.max_edge) & longest.ravel() & (gen < _MAX_LENGTH_GENERATION)
+            mark = long | bent
+            if mark.any():
+                rest_len = _norm(self.rest[b[mark]] - self.rest[a[mark]])
+                mark[np.flatnonzero(mark)[rest_len <= self.rest_floor]] = False
+            if not mark.any():
+                dirty = dirty[:0]
+                continue
+            confirming = False
+            ma, mb = a[mark], b[mark]
+            keys, first = np.unique(np.minimum(ma, mb) * np.int64(n) + np.maximum(ma, mb),
+                                    return_index=True)
+            prio = np.where(long[mark][first], -measured[mark][first], np.inf)
+            room = s.max_vertices - n
+            if keys.size > room:
+                self.stopped = True
+                if room <= 0:
+                    break
+                keep = np.sort(np.argsort(prio, kind="stable")[:room])
+                keys, first = keys[keep], first[keep]
+            ea, eb = keys // n, keys % n
+            self.check()
+            mid_rest, mid_def = self.new_points(0.5 * (self.rest[ea] + self.rest[eb]),
+                                                self.owner[ea])
+            # Every half-edge of the mesh on a split edge (both sides: no cracks).
+            on = np.zeros(n, dtype=bool)
+            on[ea] = True
+            on[eb] = True
+            fa = faces.ravel()
+            fb = faces[:, [1, 2, 0]].ravel()
+            h = np.flatnonzero(on[fa] & on[fb])
+            hk = np.minimum(fa[h], fb[h]) * np.int64(n) + np.maximum(fa[h], fb[h])
+            pos = np.minimum(np.searchsorted(keys, hk), keys.size - 1)
+            hit = keys[pos] == hk
+            h, pos = h[hit], pos[hit]
+            aff = np.unique(h // 3)
+            fm = np.full((aff.size, 3), -1, dtype=np.int64)
+            fm[np.searchsorted(aff, h // 3), h % 3] = n + pos
+            self.rest = np.concatenate([self.rest, mid_rest])
+            self.deformed = np.concatenate([self.deformed, mid_def])
+            self.owner = np.concatenate([self.owner, self.owner[ea]])
+            self.gen = np.concatenate(
+                [self.gen, np.maximum(self.gen[ea], self.gen[eb]) + 1])
+            if weight is not None:
+                weight = np.concatenate([weight, 0.5 * (weight[ea] + weight[eb])])
+            parents = faces[aff]
+            children = self._split_faces(parents, fm, self.deformed)
+            vns = np.concatenate([vns, np.zeros((keys.size, 3))])
+            n2 = len(self.rest)
+            pn = _face_normals(self.deformed, parents)
+            cn = _face_normals(self.deformed, children)
+            for k in range(3):
+                vns[:, k] += np.bincount(children.ravel(), weights=np.repeat(cn[:, k], 3),
+                                         minlength=n2)
+                vns[:, k] -= np.bincount(parents.ravel(), weights=np.repeat(pn[:, k], 3),
+                                         minlength=n2)
+            alive = np.ones(len(faces), dtype=bool)
+            alive[aff] = False
+            faces = np.concatenate([faces[alive], children])
+            self.faces = faces
+            dirty = np.arange(len(faces) - len(children), len(faces))
+            if self.interleave_flips and self.flip_round():
+                faces = self.faces
+                fn = _face_normals(self.deformed, faces)
+                vns = np.stack([np.bincount(faces.ravel(), weights=np.repeat(fn[:, k], 3),
+                                            minlength=n2) for k in range(3)], axis=1)
+                dirty = np.arange(len(faces))
+            total += int(keys.size)
+            self.splits += int(keys.size)
+            self.report(base + span * (1 - 0.5 ** (r + 1)), f"split {keys.size} edges")
+        return total
+
+    def _curvature_weights(self, faces: ArrayI) -> ArrayF:
+        """Per-vertex curvature weights of the curvature-weighted edge length."""
+        topo = _Topology.build(faces, len(self.rest))
+        vn = _vertex_normals(self.deformed, faces)
+        e = topo.edges
+        d = self.deformed
+        length = _norm(d[e[:, 1]] - d[e[:, 0]])
+        cos = np.einsum("ij,ij->i", vn[e[:, 0]], vn[e[:, 1]])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            k_edge = np.where(length > 0, np.arccos(np.clip(cos, -1, 1)) / length, 0.0)
+        idx = e.ravel()
+        deg = np.bincount(idx, minlength=len(d))
+        k = np.bincount(idx, weights=np.repeat(k_edge, 2), minlength=len(d))
+        k = np.divide(k, deg, out=np.zeros_like(k), where=deg > 0)
+        used = deg > 0
+        mean = float(k[used].mean()) if used.any() else 0.0
+        return np.clip(k / mean, *_CURVATURE_CLAMP) if mean > 0 else np.ones_like(k)
+
     @staticmethod
     def _split_faces(faces: ArrayI, fm: ArrayI, d: ArrayF) -> ArrayI:
         """Crack-free 1-to-2, 1-to-3 and 1-to-4 templates; ``fm[f, k]`` splits edge k or is -1.
@@ -614,6 +790,11 @@ class _Remesher:
         short = measured < s.min_edge
         flat = (cos > self.cos_min) & (length < 0.5 * s.max_edge)
         cand = np.flatnonzero((short | flat) & (topo.count <= 2))
+        dirty = self.dirty_c
+        self.dirty_c = np.zeros(n, dtype=bool)
+        if dirty is not None and cand.size:
+            # Nothing around a clean edge changed since it was last judged.
+            cand = cand[dirty[topo.edges[cand, 0]] | dirty[topo.edges[cand, 1]]]
         if rejected_keys.size and cand.size:
             cand = cand[~np.isin(topo.keys[cand], rejected_keys, assume_unique=False)]
         if cand.size == 0:
@@ -664,6 +845,8 @@ class _Remesher:
         claim_row = np.concatenate([rows, rows, ra, rb])
         claim_item = np.concatenate([a, b, nbr[pa], nbr[pb]])
         win = _greedy_independent(rank, claim_row, claim_item, n, cand.size)
+        self.dirty_c[a[~win]] = True  # not judged yet: retry next round
+        self.dirty_c[b[~win]] = True
         sel = np.flatnonzero(win)
         cand, a, b, allow = cand[sel], a[sel], b[sel], allow[:, sel]
         self.check()
@@ -691,6 +874,10 @@ class _Remesher:
         nf = remap[faces]
         alive = (nf[:, 0] != nf[:, 1]) & (nf[:, 1] != nf[:, 2]) & (nf[:, 2] != nf[:, 0])
         self.faces = nf[alive]
+        moved = np.zeros(n, dtype=bool)
+        moved[a] = True
+        touched = self.faces[moved[self.faces].any(axis=1)].ravel()
+        self.mark_dirty(touched)
         self.collapses += int(g.size)
         # Rejected keys refer to the current numbering; collapses keep it (compaction is later).
         return int(g.size), np.concatenate([bad_topo, rej])
@@ -782,6 +969,15 @@ class _Remesher:
         flat = faces.ravel()
         va, vb = flat[h1], flat[3 * f1 + (h1 % 3 + 1) % 3]
         vc, vd = _opposite(faces, h1), _opposite(faces, h2)
+        dirty = self.dirty_f
+        self.dirty_f = np.zeros(n, dtype=bool)
+        if dirty is not None:
+            # The gain of a flip depends on its two faces only: judge edges near changes.
+            live = dirty[va] | dirty[vb] | dirty[vc] | dirty[vd]
+            inner, h1, h2, f1 = inner[live], h1[live], h2[live], f1[live]
+            va, vb, vc, vd = va[live], vb[live], vc[live], vd[live]
+            if inner.size == 0:
+                return 0
         d = self.deformed
         pa, pb, pc, pd = d[va], d[vb], d[vc], d[vd]
         vn = _vertex_normals(d, faces)
@@ -839,6 +1035,8 @@ class _Remesher:
         wk = key[win]
         uniq, cnt = np.unique(wk, return_counts=True)
         win[win] &= np.isin(wk, uniq[cnt == 1])
+        self.dirty_f[va[~win]] = True  # not flipped this round: retry next round
+        self.dirty_f[vb[~win]] = True
         w = np.flatnonzero(win)
         if w.size == 0:
             return 0
@@ -846,6 +1044,7 @@ class _Remesher:
         new[fa[w]] = np.stack([va[w], vd[w], vc[w]], 1)
         new[fb[w]] = np.stack([vd[w], vb[w], vc[w]], 1)
         self.faces = new
+        self.mark_dirty(np.concatenate([va[w], vb[w], vc[w], vd[w]]))
         self.flips += int(w.size)
         return int(w.size)
 
@@ -875,46 +1074,34 @@ class _Remesher:
             _norm(self.deformed[e[:, 1]] - self.deformed[e[:, 0]]) > self.s.max_edge))
 
     def run(self) -> tuple[int, bool]:
-        """Passes of split, collapse and flip rounds until a pass changes nothing."""
+        """Split, then collapse and flip rounds, until a pass changes nothing."""
         converged = False
         passes = 0
         self.report(0.0, "remeshing")
         self.compact()
+        self.split_phase(0.0, 0.25)
         for p in range(self.max_passes):
             passes = p + 1
-            base = 1.0 - 0.5**p
-            span = 0.5 ** (p + 1)
-            changed = 0
-            for r in range(_SPLIT_ROUNDS):
-                if self.stopped:
-                    break
-                done = self.split_round()
-                changed += done
-                self.report(base + span * (1 - 0.5 ** (r + 1)) / 3,
-                            f"pass {passes}: split {done} edges")
-                if done == 0:
-                    break
+            base = 1.0 - 0.5 ** (p + 1)
+            span = 0.5 ** (p + 2)
+            if self.stopped:
+                break
+            self.dirty_c = self.dirty_f = None
             rejected = np.empty(0, np.int64)
+            settled = False
             for r in range(_COLLAPSE_ROUNDS):
                 done, rej = self.collapse_round(rejected)
                 if rej.size:
                     rejected = np.concatenate([rejected, rej])
-                changed += done
-                self.report(base + span * (1 + (1 - 0.5 ** (r + 1))) / 3,
-                            f"pass {passes}: collapsed {done} edges")
-                if done == 0:
+                flipped = self.flip_round()
+                self.report(base + span * (1 - 0.5 ** (r + 1)) / 2,
+                            f"pass {passes}: collapsed {done}, flipped {flipped} edges")
+                if done == 0 and flipped == 0:
+                    settled = True
                     break
             self.compact()
-            for r in range(_FLIP_ROUNDS):
-                done = self.flip_round()
-                changed += done
-                self.report(base + span * (2 + (1 - 0.5 ** (r + 1))) / 3,
-                            f"pass {passes}: flipped {done} edges")
-                if done == 0:
-                    break
-            if self.stopped:
-                break
-            if changed == 0:
+            split = self.split_phase(base + span / 2, span / 2)
+            if split == 0 and settled:
                 converged = True
                 break
         return passes, converged
