@@ -78,18 +78,18 @@ _FEATURE_ANGLE = math.radians(30.0)
 # A vertex with two feature edges is a corner when the feature line turns by more than this.
 _CORNER_TURN = math.radians(30.0)
 # Rounds of the greedy independent-set selection per collapse / flip round.
-_MIS_ITERATIONS = 6
-# Round caps per pass (what is left goes to the next pass).
+_MIS_ITERATIONS = 16
+# Round caps: split rounds per split phase, collapse-and-flip rounds per pass (what is left
+# goes to the next pass).
 _SPLIT_ROUNDS = 400
 _COLLAPSE_ROUNDS = 24
-_FLIP_ROUNDS = 16
 # An edge of a face of M' whose normal turns from one of its corners' vertex normals by more
 # than this is split like a bent edge (folds of M' where f has a kink, e.g. a weld's plane).
 _FOLD_ANGLE = math.radians(90.0)
 # Normal-driven (angle and fold) splits stop at this generation of midpoints: where f crumples
 # the surface (near a vortex axis) the normals never settle. Length-driven splits never stop.
 _MAX_ANGLE_GENERATION = 8
-# Safety net for length-driven splits (2**-24 of an input edge); edges left longer than
+# Safety net for length-driven splits (generations of midpoints); edges left longer than
 # max_edge are counted in RemeshResult.long_edges and the result is not converged.
 _MAX_LENGTH_GENERATION = 1000
 # See split_phase: how much older than an edge its opposite corner may be for the edge to be
@@ -419,6 +419,10 @@ class _Remesher:
         # Generation of each vertex (0: input, midpoints one more than their edge's ends):
         # normal-driven splits stop after _MAX_ANGLE_GENERATION generations.
         self.gen = np.zeros(n, dtype=np.int32)
+        # Vertices made by the split phases after the second are never collapsed: what a
+        # collapse undid and a split redid could otherwise alternate for ever.
+        self.keep = np.zeros(n, dtype=bool)
+        self.keep_new = False
         self.splits = self.collapses = self.flips = 0
         self.interleave_flips = False
         # Vertices around which collapses / flips must be judged again (None: all).
@@ -518,52 +522,6 @@ class _Remesher:
         return feat, cls
 
     # ---------------------------------------------------------------- split
-
-    def split_round(self) -> int:
-        """Split every qualifying edge at once (crack-free templates); the number split."""
-        n = len(self.rest)
-        if not len(self.faces):
-            return 0
-        topo = _Topology.build(self.faces, n)
-        vn = _vertex_normals(self.deformed, self.faces)
-        length, measured, cos = self.edge_measures(topo, vn)
-        s = self.s
-        long = (length > s.max_edge) | (measured > s.max_edge)
-        bent = (cos < self.cos_max) & (length > 2.0 * s.min_edge)
-        # Faces of M' folded over (against their corners' normals) are split like bent edges.
-        fn = _unit(_face_normals(self.deformed, self.faces))
-        fold = np.einsum("fkj,fj->fk", vn[self.faces], fn).min(axis=1) < math.cos(_FOLD_ANGLE)
-        folded = np.zeros(len(length), dtype=bool)
-        folded[topo.face_edge[fold].ravel()] = True
-        bent |= folded & (length > 2.0 * s.min_edge)
-        e = topo.edges
-        rest_len = _norm(self.rest[e[:, 1]] - self.rest[e[:, 0]])
-        gen = np.maximum(self.gen[e[:, 0]], self.gen[e[:, 1]])
-        bent &= gen < _MAX_ANGLE_GENERATION
-        long &= gen < _MAX_LENGTH_GENERATION
-        marked = np.flatnonzero((long | bent) & (rest_len > self.rest_floor))
-        if marked.size == 0:
-            return 0
-        room = s.max_vertices - n
-        if marked.size > room:
-            self.stopped = True
-            if room <= 0:
-                return 0
-            # Keep the most needed ones: length-driven first, longest first.
-            prio = np.where(long[marked], -measured[marked], np.inf)
-            marked = np.sort(marked[np.argsort(prio, kind="stable")[:room]])
-        self.check()
-        a, b = e[marked, 0], e[marked, 1]
-        mid_rest, mid_def = self.new_points(0.5 * (self.rest[a] + self.rest[b]), self.owner[a])
-        new_id = np.full(len(e), -1, dtype=np.int64)
-        new_id[marked] = n + np.arange(marked.size)
-        self.rest = np.concatenate([self.rest, mid_rest])
-        self.deformed = np.concatenate([self.deformed, mid_def])
-        self.owner = np.concatenate([self.owner, self.owner[a]])
-        self.gen = np.concatenate([self.gen, gen[marked] + 1])
-        self.faces = self._split_faces(self.faces, new_id[topo.face_edge], self.deformed)
-        self.splits += int(marked.size)
-        return int(marked.size)
 
     def split_phase(self, base: float, span: float) -> int:
         """Split rounds until no edge qualifies; the number of edges split.
@@ -676,6 +634,7 @@ class _Remesher:
             self.rest = np.concatenate([self.rest, mid_rest])
             self.deformed = np.concatenate([self.deformed, mid_def])
             self.owner = np.concatenate([self.owner, self.owner[ea]])
+            self.keep = np.concatenate([self.keep, np.full(keys.size, self.keep_new)])
             self.gen = np.concatenate(
                 [self.gen, np.maximum(self.gen[ea], self.gen[eb]) + 1])
             if weight is not None:
@@ -695,7 +654,10 @@ class _Remesher:
             alive[aff] = False
             faces = np.concatenate([faces[alive], children])
             self.faces = faces
-            dirty = np.arange(len(faces) - len(children), len(faces))
+            # The new faces, and every face whose corners' normals the split changed.
+            touched = np.zeros(n2, dtype=bool)
+            touched[parents.ravel()] = True
+            dirty = np.flatnonzero(touched[faces].any(axis=1))
             if self.interleave_flips and self.flip_round():
                 faces = self.faces
                 fn = _face_normals(self.deformed, faces)
@@ -789,7 +751,9 @@ class _Remesher:
         s = self.s
         short = measured < s.min_edge
         flat = (cos > self.cos_min) & (length < 0.5 * s.max_edge)
-        cand = np.flatnonzero((short | flat) & (topo.count <= 2))
+        e = topo.edges
+        free = ~self.keep[e[:, 0]] & ~self.keep[e[:, 1]]
+        cand = np.flatnonzero((short | flat) & (topo.count <= 2) & free)
         dirty = self.dirty_c
         self.dirty_c = np.zeros(n, dtype=bool)
         if dirty is not None and cand.size:
@@ -1063,6 +1027,7 @@ class _Remesher:
         self.deformed = self.deformed[used]
         self.owner = self.owner[used]
         self.gen = self.gen[used]
+        self.keep = self.keep[used]
 
     def long_edges(self) -> int:
         """Number of edges of M' longer than ``max_edge``."""
@@ -1100,6 +1065,7 @@ class _Remesher:
                     settled = True
                     break
             self.compact()
+            self.keep_new = p >= 1  # from the third split phase on
             split = self.split_phase(base + span / 2, span / 2)
             if split == 0 and settled:
                 converged = True
