@@ -23,7 +23,7 @@ EXIT_OK, EXIT_FAILURE, EXIT_INVALID = 0, 1, 2
 EXPORT_SUFFIXES = (".vtp", ".ply", ".obj", ".stl", ".glb")
 #: render, export and info remesh adaptively unless --no-remesh (or the session's
 #: remesh.enabled is false).
-REMESH_BY_DEFAULT = False
+REMESH_BY_DEFAULT = True
 
 
 class CliError(Exception):

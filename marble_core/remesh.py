@@ -42,6 +42,7 @@ from numpy.typing import NDArray
 
 __all__ = [
     "Evaluate",
+    "Label",
     "Progress",
     "Project",
     "RemeshCancelled",
@@ -49,6 +50,7 @@ __all__ = [
     "RemeshSettings",
     "remesh",
     "remesh_scene",
+    "pattern_label",
     "scene_callbacks",
 ]
 
@@ -59,6 +61,8 @@ ArrayI = NDArray[np.int64]
 Evaluate = Callable[[ArrayF, NDArray[np.int32]], ArrayF]
 #: ``project(rest_points (K, 3), owner (K,)) -> rest points on the exact surfaces``.
 Project = Callable[[ArrayF, NDArray[np.int32]], ArrayF]
+#: ``label(rest_points (K, 3), owner (K,)) -> (K,) int``: colour index of solid patterns.
+Label = Callable[[ArrayF, NDArray[np.int32]], NDArray[np.integer]]
 #: ``progress(fraction in [0, 1], message)``.
 Progress = Callable[[float, str], None]
 
@@ -396,6 +400,7 @@ class _Remesher:
         progress: Progress | None,
         cancel: Callable[[], bool] | None,
         max_passes: int,
+        label: Label | None = None,
     ) -> None:
         self.rest = np.array(rest, dtype=np.float64, copy=True)
         self.deformed = np.array(deformed, dtype=np.float64, copy=True)
@@ -410,6 +415,10 @@ class _Remesher:
             raise ValueError("faces refer to vertices out of range")
         self.evaluate = evaluate
         self.project = project
+        # Colour index of every vertex (solid patterns), or None: edges across a colour
+        # boundary are split like bent ones, so boundaries are crisp.
+        self.label_cb = label
+        self.labels = None if label is None else self.labels_of(self.rest, self.owner)
         self.s = settings
         self.progress_cb = progress
         self.cancel_cb = cancel
@@ -432,6 +441,13 @@ class _Remesher:
         self._fraction = 0.0
         self.cos_max = math.cos(math.radians(settings.max_angle))
         self.cos_min = math.cos(math.radians(settings.min_angle))
+
+    def labels_of(self, rest_pts: ArrayF, owner: NDArray[np.int32]) -> ArrayI:
+        """Colour indices of rest points (the ``label`` callback)."""
+        out = np.asarray(self.label_cb(rest_pts, owner), dtype=np.int64)
+        if out.shape != (len(rest_pts),):
+            raise ValueError(f"label returned shape {out.shape}, expected ({len(rest_pts)},)")
+        return out
 
     def mark_dirty(self, vertices: ArrayI) -> None:
         """Collapses and flips around ``vertices`` must be judged again."""
@@ -565,6 +581,8 @@ class _Remesher:
             fu = _unit(_face_normals(d, fd))
             fold = np.einsum("fkj,fj->fk", vn[fd], fu).min(axis=1) < cos_fold
             bent = (cos < self.cos_max) | np.repeat(fold, 3)
+            if self.labels is not None:
+                bent |= self.labels[a] != self.labels[b]
             bent &= (length > 2.0 * s.min_edge) & (gen < _MAX_ANGLE_GENERATION)
             # Only the longest edge of a face (in M') is bisected: where f shears, the rest
             # triangles then grow thin across the shear instead of being refined evenly in
@@ -633,6 +651,9 @@ class _Remesher:
             fm[np.searchsorted(aff, h // 3), h % 3] = n + pos
             self.rest = np.concatenate([self.rest, mid_rest])
             self.deformed = np.concatenate([self.deformed, mid_def])
+            if self.labels is not None:
+                self.labels = np.concatenate(
+                    [self.labels, self.labels_of(mid_rest, self.owner[ea])])
             self.owner = np.concatenate([self.owner, self.owner[ea]])
             self.keep = np.concatenate([self.keep, np.full(keys.size, self.keep_new)])
             self.gen = np.concatenate(
@@ -822,7 +843,11 @@ class _Remesher:
         tr = np.stack([np.zeros((k, 3)), self.rest[a], self.rest[b]])  # (3, k, 3)
         td = np.stack([np.zeros((k, 3)), self.deformed[a], self.deformed[b]])
         tr[0, mids], td[0, mids] = mr, md
-        valid = allow & self._collapse_geometry(a, b, tr, td, allow, vn)
+        tl = None
+        if self.labels is not None:
+            tl = np.stack([self.labels[a], self.labels[a], self.labels[b]])
+            tl[0, mids] = self.labels_of(mr, self.owner[a[mids]])
+        valid = allow & self._collapse_geometry(a, b, tr, td, allow, vn, tl)
         choice = np.argmax(valid, axis=0)
         good = valid[choice, np.arange(k)]
         rej = topo.keys[cand[~good]]
@@ -832,6 +857,8 @@ class _Remesher:
         a, b, c = a[g], b[g], choice[g]
         self.gen[a] = np.maximum(self.gen[a], self.gen[b])
         self.rest[a] = tr[c, g]
+        if tl is not None:
+            self.labels[a] = tl[c, g]
         self.deformed[a] = td[c, g]
         remap = np.arange(n, dtype=np.int64)
         remap[b] = a
@@ -848,7 +875,7 @@ class _Remesher:
 
     def _collapse_geometry(
         self, a: ArrayI, b: ArrayI, tr: ArrayF, td: ArrayF, allow: NDArray[np.bool_],
-        vn: ArrayF,
+        vn: ArrayF, tl: ArrayI | None = None,
     ) -> NDArray[np.bool_]:
         """(3, k) validity of collapsing ``a``-``b`` to each of the targets ``tr``/``td``.
 
@@ -909,7 +936,10 @@ class _Remesher:
             t = td[opt, rr]
             dist = _norm(qd - t[:, None, :])  # 0 at the new vertex itself
             cosn = np.einsum("fj,fij->fi", nt[rr], other_n[live])
-            resplit = (dist > s.max_edge) | ((dist > 2.0 * s.min_edge) & (cosn < self.cos_max))
+            bent = cosn < self.cos_max
+            if tl is not None:  # an edge across a colour boundary would be split again
+                bent |= self.labels[fv[live]] != tl[opt, rr][:, None]
+            resplit = (dist > s.max_edge) | ((dist > 2.0 * s.min_edge) & bent)
             fails |= (resplit & ~hh).any(axis=1)
             bad = np.bincount(rr[fails], minlength=k) > 0
             valid[opt] = allow[opt] & ~bad
@@ -970,7 +1000,10 @@ class _Remesher:
         new_len = _norm(d[vc] - d[vd])
         avg = avg[cand]
         cos_cd = np.einsum("ij,ij->i", vn[vc], vn[vd])
-        ok &= (new_len <= s.max_edge) & ((new_len <= 2.0 * s.min_edge) | (cos_cd >= self.cos_max))
+        same = cos_cd >= self.cos_max
+        if self.labels is not None:
+            same &= self.labels[vc] == self.labels[vd]
+        ok &= (new_len <= s.max_edge) & ((new_len <= 2.0 * s.min_edge) | same)
         # M: the new faces keep the rest surface (the old normals). M': the new faces agree with
         # each other and with the vertex normals around (so a fold of M' may be flipped away).
         pa, pb, pc, pd = (self.rest[x] for x in (va, vb, vc, vd))
@@ -1026,6 +1059,8 @@ class _Remesher:
         self.rest = self.rest[used]
         self.deformed = self.deformed[used]
         self.owner = self.owner[used]
+        if self.labels is not None:
+            self.labels = self.labels[used]
         self.gen = self.gen[used]
         self.keep = self.keep[used]
 
@@ -1082,6 +1117,7 @@ def remesh(
     settings: RemeshSettings,
     *,
     project: Project | None = None,
+    label: Label | None = None,
     progress: Progress | None = None,
     cancel: Callable[[], bool] | None = None,
     max_passes: int = 50,
@@ -1103,6 +1139,10 @@ def remesh(
     project : callable, optional
         ``project(rest_points, owner) -> rest_points`` on the exact primitive surfaces; identity
         when omitted (imported meshes).
+    label : callable, optional
+        ``label(rest_points, owner) -> int`` colour index of each point (solid patterns): edges
+        whose ends differ are split while longer than ``2 * min_edge``, and no collapse or
+        flip makes such an edge longer, so colour boundaries are resolved down to ``min_edge``.
     progress : callable, optional
         ``progress(fraction, message)``; fractions are nondecreasing and end at 1.0.
     cancel : callable, optional
@@ -1125,7 +1165,7 @@ def remesh(
     """
     start = time.perf_counter()
     state = _Remesher(rest, deformed, faces, owner, evaluate, settings, project, progress,
-                      cancel, max_passes)
+                      cancel, max_passes, label)
     passes, converged = state.run()
     state.compact()
     long_edges = state.long_edges()
@@ -1197,6 +1237,29 @@ def scene_callbacks(scene: Any, backend: Any = None) -> tuple[Evaluate, Project]
     return evaluate, project
 
 
+def pattern_label(patterns: list[Any]) -> Label | None:
+    """The ``label`` callback of objects' solid patterns (``None`` entries: plain colour).
+
+    Returns None when no object has a pattern (nothing to resolve).
+    """
+    from .pattern import pattern_index
+
+    if all(p is None for p in patterns):
+        return None
+    # Distinct ranges per object are not needed (edges never join objects).
+
+    def label(points: ArrayF, owner: NDArray[np.int32]) -> ArrayI:
+        out = np.zeros(len(points), dtype=np.int64)
+        for oid in np.unique(owner):
+            pattern = patterns[int(oid)]
+            if pattern is not None:
+                sel = owner == oid
+                out[sel] = pattern_index(pattern, points[sel])
+        return out
+
+    return label
+
+
 def remesh_scene(
     scene: Any,
     backend: Any = None,
@@ -1226,5 +1289,6 @@ def remesh_scene(
     evaluate, project = scene_callbacks(scene, backend)
     if mesh is None:
         mesh = scene.evaluate(backend)
+    label = pattern_label([o.pattern for o in scene.objects])
     return remesh(mesh.rest, mesh.points, mesh.faces, mesh.object_id, evaluate, settings,
-                  project=project, **kw)
+                  project=project, label=label, **kw)

@@ -14,6 +14,7 @@ from PIL import Image
 
 from app.cli import main
 from marble_core.mesh_io import read_mesh, read_vtp_arrays
+from marble_core.evaluate import NumpyBackend
 from marble_core.meshutil import signed_volume
 from marble_core.scene import Scene
 from marble_core.session import load_session
@@ -91,11 +92,17 @@ def test_render_rejects_non_png(small_session, tmp_path, capsys):
     assert ".png" in capsys.readouterr().err
 
 
-def test_export_vtp_is_lossless(small_session, tmp_path):
+@pytest.mark.parametrize("remesh", [True, False], ids=["remeshed", "no-remesh"])
+def test_export_vtp_is_lossless(small_session, tmp_path, remesh):
     out = tmp_path / "small.vtp"
-    assert main(["export", str(small_session), "-o", str(out), "--backend", "numpy"]) == 0
+    argv = ["export", str(small_session), "-o", str(out), "--backend", "numpy"]
+    assert main(argv + ([] if remesh else ["--no-remesh"])) == 0
     mesh, point_arrays, cell_arrays = read_vtp_arrays(out)
-    ref = Scene.from_session(load_session(small_session)).evaluate()
+    scene = Scene.from_session(load_session(small_session))
+    # Remeshing is the default: the reference is the same remesh with the float64 backend.
+    ref = scene.remeshed(NumpyBackend())[0] if remesh else scene.evaluate()
+    if remesh:
+        assert len(ref.faces) > len(scene.evaluate().faces)  # the remesher did refine
     np.testing.assert_array_equal(mesh.faces, ref.faces)
     np.testing.assert_allclose(mesh.vertices, ref.points, rtol=0, atol=1e-12)
     assert point_arrays["rest_position"].dtype == np.float64
@@ -111,7 +118,7 @@ def test_export_vtp_is_lossless(small_session, tmp_path):
 @pytest.mark.parametrize("suffix", [".ply", ".obj", ".glb"])
 def test_export_coloured_formats(small_session, tmp_path, suffix):
     out = tmp_path / f"small{suffix}"
-    assert main(["export", str(small_session), "-o", str(out)]) == 0
+    assert main(["export", str(small_session), "-o", str(out), "--no-remesh"]) == 0
     ref = Scene.from_session(load_session(small_session)).evaluate()
     loaded = trimesh.load(out, force="mesh", process=False)
     assert len(loaded.faces) == len(ref.faces)
@@ -121,7 +128,7 @@ def test_export_coloured_formats(small_session, tmp_path, suffix):
 
 def test_export_stl_geometry(small_session, tmp_path):
     out = tmp_path / "small.stl"
-    assert main(["export", str(small_session), "-o", str(out)]) == 0
+    assert main(["export", str(small_session), "-o", str(out), "--no-remesh"]) == 0
     mesh = read_mesh(out)
     ref = Scene.from_session(load_session(small_session)).evaluate()
     assert len(mesh.faces) == len(ref.faces)
@@ -217,10 +224,14 @@ def test_export_with_opencl_matches_the_reference(small_session, tmp_path, capsy
     out = tmp_path / "cl.vtp"
     assert main(["export", str(small_session), "-o", str(out), "--backend", "opencl"]) == 0
     mesh, point_arrays, _ = read_vtp_arrays(out)
-    ref = Scene.from_session(load_session(small_session)).evaluate()
-    diag = np.linalg.norm(ref.points.max(0) - ref.points.min(0))
-    assert np.abs(mesh.vertices - ref.points).max() < 1e-5 * diag
-    np.testing.assert_array_equal(point_arrays["rest_position"], ref.rest)
+    scene = Scene.from_session(load_session(small_session))
+    # Remeshed on the device: every vertex is still f(rest) by the float64 reference.
+    rest = point_arrays["rest_position"]
+    births = np.array([o.birth for o in scene.objects])[point_arrays["object_id"]]
+    ref = NumpyBackend().deform(scene.tools, rest, births)
+    diag = np.linalg.norm(ref.max(0) - ref.min(0))
+    assert len(mesh.faces) > len(scene.evaluate().faces)
+    assert np.abs(mesh.vertices - ref).max() < 1e-5 * diag
 
 
 def test_bad_device_selector_is_a_one_line_error(small_session, capsys):

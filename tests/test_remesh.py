@@ -246,3 +246,35 @@ def test_max_vertices_stops_refinement():
 
 
 # --------------------------------------------------------------------------- demo sessions
+
+
+def test_colour_boundaries_are_refined_down_to_min_edge():
+    # Stripes across a twisted sphere: edges joining two colours end at most 2 * min_edge
+    # long (within the edge bound elsewhere), and the colour of every vertex is its rest one.
+    from types import SimpleNamespace
+
+    from marble_core.pattern import pattern_index
+    from marble_core.remesh import pattern_label
+
+    rest, d, faces, evaluate, project, _ = _twisted_sphere()
+    stripes = SimpleNamespace(kind="stripes", axis=(1.0, 0.3, 0.0), center=(0, 0, 0),
+                              period=0.25, colors=["#000000", "#ffffff"])
+    settings = RemeshSettings(max_edge=0.2, min_edge=0.02)
+    owner = np.zeros(len(rest), np.int32)
+    plain = remesh(rest, d, faces, owner, evaluate, settings, project=project)
+    res = remesh(rest, d, faces, owner, evaluate, settings, project=project,
+                 label=pattern_label([stripes]))
+    assert res.converged
+    e, _ = mu.unique_edges(res.faces)
+    k = pattern_index(stripes, res.rest)
+    cross = k[e[:, 0]] != k[e[:, 1]]
+    length = np.linalg.norm(res.deformed[e[:, 0]] - res.deformed[e[:, 1]], axis=1)
+    assert cross.sum() > 100
+    assert length[cross].max() <= 2 * settings.min_edge * (1 + 1e-9)
+    e0, _ = mu.unique_edges(plain.faces)
+    k0 = pattern_index(stripes, plain.rest)
+    cross0 = k0[e0[:, 0]] != k0[e0[:, 1]]
+    length0 = np.linalg.norm(plain.deformed[e0[:, 0]] - plain.deformed[e0[:, 1]], axis=1)
+    assert length0[cross0].max() > 4 * settings.min_edge  # without labels: not resolved
+    assert mu.is_closed(res.faces) and mu.is_manifold_oriented(res.faces)
+    np.testing.assert_allclose(res.deformed, evaluate(res.rest, None), atol=1e-12)

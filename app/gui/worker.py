@@ -193,6 +193,7 @@ def _remesh_payload(snapshot: dict[str, Any]) -> dict[str, Any]:
         "rest": snapshot["rest"], "deformed": snapshot["deformed"], "faces": snapshot["faces"],
         "owner": snapshot["owner"], "tools": list(snapshot["tools"]),
         "object_birth": snapshot["object_birth"], "shapes": [o.shape for o in scene.objects],
+        "patterns": [o.pattern for o in scene.objects],
         "settings": {"max_edge": scene.max_edge, "min_edge": scene.min_edge,
                      "max_angle": r.max_angle, "min_angle": r.min_angle,
                      "max_vertices": r.max_vertices, "curvature_weighted": r.curvature_weighted},
@@ -220,7 +221,9 @@ def _run_remesh(payload: dict[str, Any], progress: Any = None, cancel: Any = Non
         return np.asarray(backend.deform(tools, points, births[owner]), dtype=np.float64)
 
     return rm.remesh(payload["rest"], payload["deformed"], payload["faces"], payload["owner"],
-                     evaluate, settings, project=project, progress=progress, cancel=cancel)
+                     evaluate, settings, project=project,
+                     label=rm.pattern_label(payload.get("patterns", [])),
+                     progress=progress, cancel=cancel)
 
 
 def _remesh_process_main(payload: dict[str, Any], conn: Any) -> None:
