@@ -101,6 +101,8 @@ _MAX_LENGTH_GENERATION = 1000
 _FAN_GENERATIONS = 2
 # ... and how many faces a corner may have before its opposite edges are split last.
 _CROWDED_VALENCE = 9
+# Rounds of the longest-edge closure of one split round.
+_CLOSURE_ROUNDS = 64
 # Relative area below which a triangle counts as degenerate (times the squared edge length).
 _DEGENERATE = 1e-10
 # Safety net only: rest edges shorter than this times the rest scene's size are never split.
@@ -623,30 +625,41 @@ class _Remesher:
             ma, mb = a[mark], b[mark]
             keys, first = np.unique(np.minimum(ma, mb) * np.int64(n) + np.maximum(ma, mb),
                                     return_index=True)
-            prio = np.where(long[mark][first], -measured[mark][first], np.inf)
-            room = s.max_vertices - n
-            if keys.size > room:
-                self.stopped = True
-                if room <= 0:
+            fa = faces.ravel()
+            fb = faces[:, [1, 2, 0]].ravel()
+            rest = self.rest
+            for _ in range(_CLOSURE_ROUNDS):
+                # Every half-edge of the mesh on a split edge (both sides: no cracks) ...
+                ea, eb = keys // n, keys % n
+                on = np.zeros(n, dtype=bool)
+                on[ea] = True
+                on[eb] = True
+                h = np.flatnonzero(on[fa] & on[fb])
+                hk = np.minimum(fa[h], fb[h]) * np.int64(n) + np.maximum(fa[h], fb[h])
+                pos = np.minimum(np.searchsorted(keys, hk), keys.size - 1)
+                hit = keys[pos] == hk
+                h, pos = h[hit], pos[hit]
+                aff = np.unique(h // 3)
+                # ... and every face cut also bisects its longest edge in M (Rivara's
+                # closure): forced cuts of short sides would otherwise build fans of
+                # medians that never shrink, where f scrambles the faces.
+                fa3 = faces[aff]
+                r3 = _norm(rest[fa3[:, [1, 2, 0]]] - rest[fa3])
+                k = np.argmax(r3, axis=1)
+                rows = np.arange(aff.size)
+                u, w = fa3[rows, k], fa3[rows, (k + 1) % 3]
+                need = np.minimum(u, w) * np.int64(n) + np.maximum(u, w)
+                extra = np.setdiff1d(need, keys, assume_unique=False)
+                if extra.size == 0:
                     break
-                keep = np.sort(np.argsort(prio, kind="stable")[:room])
-                keys, first = keys[keep], first[keep]
+                keys = np.union1d(keys, extra)
+            if keys.size > s.max_vertices - n:
+                self.stopped = True
+                break
             ea, eb = keys // n, keys % n
             self.check()
             mid_rest, mid_def = self.new_points(0.5 * (self.rest[ea] + self.rest[eb]),
                                                 self.owner[ea])
-            # Every half-edge of the mesh on a split edge (both sides: no cracks).
-            on = np.zeros(n, dtype=bool)
-            on[ea] = True
-            on[eb] = True
-            fa = faces.ravel()
-            fb = faces[:, [1, 2, 0]].ravel()
-            h = np.flatnonzero(on[fa] & on[fb])
-            hk = np.minimum(fa[h], fb[h]) * np.int64(n) + np.maximum(fa[h], fb[h])
-            pos = np.minimum(np.searchsorted(keys, hk), keys.size - 1)
-            hit = keys[pos] == hk
-            h, pos = h[hit], pos[hit]
-            aff = np.unique(h // 3)
             fm = np.full((aff.size, 3), -1, dtype=np.int64)
             fm[np.searchsorted(aff, h // 3), h % 3] = n + pos
             self.rest = np.concatenate([self.rest, mid_rest])

@@ -1,9 +1,10 @@
 """Issue 4 acceptance on every demo session: the remeshed scene keeps every guarantee.
 
-Each demo is remeshed at its own ``max_edge`` where that takes a few seconds, else at 0.05
-(the same scene, coarser; ``OWN`` lists the others); every guarantee is then checked against independent references: topology
-per object, ``deformed == f(rest)`` with the float64 reference, sphere rest vertices on their
-spheres, the edge bound, the exact volume, triangle quality and a real self-intersection test.
+Each demo is remeshed at its own ``max_edge`` where that takes a few seconds (``OWN``), else at
+a coarser one (the same scene); every guarantee is then checked against independent
+references: topology per object, ``deformed == f(rest)`` with the float64 reference, sphere
+rest vertices on their spheres, the edge bound, the exact volume, triangle quality and a real
+self-intersection test.
 """
 
 from __future__ import annotations
@@ -21,16 +22,19 @@ from marble_core.remesh import remesh_scene
 from marble_core.scene import Scene
 from marble_core.session import load_session
 
-# Demos checked at their own max_edge; the others (finer, slower) at COARSE.
+# Demos checked at their own max_edge; the others (finer, slower) at COARSE, or as listed
+# (the weld's thin bars need 0.04 for the volume bound).
 OWN = {"fig2-drops", "fig3-lines", "fig8-rose"}
 COARSE = 0.05
+RESOLUTION = {"fig5-weld": 0.04}
 
 
 @pytest.fixture(scope="module", params=SESSIONS, ids=[os.path.basename(p) for p in SESSIONS])
 def remeshed(request):
     session = load_session(request.param)
     name = os.path.basename(request.param).split(".")[0]
-    scene = Scene.from_session(session, **({} if name in OWN else {"max_edge": COARSE}))
+    kw = {} if name in OWN else {"max_edge": RESOLUTION.get(name, COARSE)}
+    scene = Scene.from_session(session, **kw)
     return scene, remesh_scene(scene, max_passes=12)
 
 
