@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -11,7 +12,7 @@ import numpy as np
 from marble_core.evaluate import DeformBackend, NumpyBackend
 from marble_core.tools import Comb, Line, Shell, SphereInsertion, Tool, Vortex, Wave, Weld
 
-__all__ = ["mixed_tools", "bench_deform", "bench_resident", "run_bench"]
+__all__ = ["mixed_tools", "bench_deform", "bench_resident", "run_bench", "run_remesh_bench"]
 
 
 def mixed_tools(k: int, seed: int = 0) -> list[Tool]:
@@ -145,3 +146,84 @@ def measure_cold_build() -> float | None:
         return round(float(result.stdout.strip().splitlines()[-1]), 4)
     except (ValueError, IndexError):
         return None
+
+
+ROOT = Path(__file__).resolve().parents[1]
+ROSE_SESSION = ROOT / "assets" / "sessions" / "fig8-rose.marble.json"
+BUNNY_MESH = ROOT / "tests" / "data" / "models" / "bunny-closed.obj"
+
+
+def pymeshlab_seconds(vertices: np.ndarray, faces: np.ndarray, target: float) -> float | None:
+    """One iteration of pymeshlab's isotropic explicit remeshing (None without pymeshlab)."""
+    try:
+        import pymeshlab
+    except ImportError:
+        return None
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int32)))
+    value = getattr(pymeshlab, "PureValue", None) or pymeshlab.AbsoluteValue
+    start = time.perf_counter()
+    ms.meshing_isotropic_explicit_remeshing(iterations=1, targetlen=value(target))
+    return time.perf_counter() - start
+
+
+def bunny_vortex_case() -> tuple[Any, list[Tool], float]:
+    """The bunny and a cylindrical vortex through its body (axis vertical through its centroid).
+
+    Returns the mesh (vertices and faces), the tools and the ``max_edge`` (1% of the
+    bounding-box diagonal, about twice the scan's mean edge, so the detail is kept).
+    """
+    from marble_core.mesh_io import read_mesh
+
+    mesh = read_mesh(BUNNY_MESH)
+    v = mesh.vertices
+    diag = float(np.linalg.norm(v.max(0) - v.min(0)))
+    tools: list[Tool] = [Vortex(point=tuple(v.mean(0)), direction=(0, 1, 0), radius=0.3 * diag,
+                                alpha=0.06 * diag, lam=0.9, shape="cylindrical")]
+    return mesh, tools, 0.01 * diag
+
+
+def run_remesh_bench(backend: DeformBackend | None = None, *, quick: bool = False,
+                     reference: bool = True) -> list[dict[str, Any]]:
+    """Adaptive remeshing to convergence vs one pymeshlab iteration, side by side.
+
+    Cases: the rose demo at its own ``max_edge`` and the bunny with a cylindrical vortex
+    (``quick``: the rose at 0.1 only). Each row: ``case``, ``faces_in``, ``faces_out``,
+    ``passes``, ``seconds``, ``reference_seconds`` (None without pymeshlab), ``converged``.
+    """
+    from marble_core.remesh import RemeshSettings, remesh, remesh_scene
+    from marble_core.scene import Scene
+    from marble_core.session import load_session
+
+    backend = backend or NumpyBackend()
+    rows = []
+    scene = Scene.from_session(load_session(ROSE_SESSION), **({"max_edge": 0.1} if quick else {}))
+    mesh = scene.evaluate(backend)
+    res = remesh_scene(scene, backend, mesh=mesh)
+    ref = pymeshlab_seconds(mesh.points, mesh.faces, scene.max_edge) if reference else None
+    rows.append(_remesh_row("fig8-rose", mesh.faces, res, ref))
+    if not quick:
+        bunny, tools, max_edge = bunny_vortex_case()
+        deformed = np.asarray(backend.deform(tools, bunny.vertices), dtype=np.float64)
+
+        def evaluate(p: np.ndarray, owner: np.ndarray) -> np.ndarray:
+            return np.asarray(backend.deform(tools, p), dtype=np.float64)
+
+        res = remesh(bunny.vertices, deformed, bunny.faces,
+                     np.zeros(len(bunny.vertices), np.int32), evaluate,
+                     RemeshSettings(max_edge=max_edge))
+        ref = pymeshlab_seconds(deformed, bunny.faces, max_edge) if reference else None
+        rows.append(_remesh_row("bunny-closed + cylindrical vortex", bunny.faces, res, ref))
+    return rows
+
+
+def _remesh_row(case: str, faces_in: np.ndarray, res: Any, ref: float | None) -> dict[str, Any]:
+    return {
+        "case": case,
+        "faces_in": int(len(faces_in)),
+        "faces_out": int(len(res.faces)),
+        "passes": int(res.passes),
+        "seconds": round(float(res.seconds), 4),
+        "reference_seconds": None if ref is None else round(ref, 4),
+        "converged": bool(res.converged),
+    }

@@ -120,6 +120,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="small sizes (a smoke test)")
     p.add_argument("--gui", action="store_true",
                    help="interactive drag frame times in an off-screen window")
+    p.add_argument("--no-remesh", action="store_true",
+                   help="skip the remeshing rows (adaptive remesh vs one pymeshlab iteration)")
     _add_backend_options(p)
 
     p = sub.add_parser("gui", help="open the desktop application (default: the rose demo)")
@@ -331,12 +333,22 @@ def cmd_bench(args: argparse.Namespace) -> int:
         doc = run_bench(backends, sizes=(10_000,), tool_counts=(1, 10), repeat=1)
     else:
         doc = run_bench(backends)
+    if not args.no_remesh:
+        from .bench import run_remesh_bench
+
+        doc["remesh"] = run_remesh_bench(backend, quick=args.quick)
     if args.json:
         print(json.dumps(doc, indent=2))
     else:
         for row in doc["deform"]:
             print(f"{row['backend']:>8}  V={row['vertices']:>9,}  K={row['tools']:>3}  "
                   f"{row['evals_per_s'] / 1e6:9.1f} M evals/s  ({row['seconds'] * 1e3:.1f} ms)")
+        for row in doc.get("remesh", []):
+            ref = row["reference_seconds"]
+            print(f"  remesh {row['case']}: {row['faces_in']:,} -> {row['faces_out']:,} faces, "
+                  f"{row['passes']} passes, {row['seconds']:.2f} s"
+                  + ("" if row["converged"] else " (not converged)")
+                  + ("" if ref is None else f"; pymeshlab one iteration {ref:.2f} s"))
     return EXIT_OK
 
 

@@ -200,6 +200,11 @@ def test_bench_json_shape(capsys):
     assert doc["build_s"]["opencl"] > 0
     assert doc["cold_build_s"]["opencl"] >= doc["build_s"]["opencl"]
     assert all(r["evals_per_s"] > 0 for r in rows)
+    (remesh,) = doc["remesh"]  # quick: the rose only
+    assert remesh["case"] == "fig8-rose" and remesh["converged"]
+    assert remesh["faces_out"] > remesh["faces_in"] and remesh["passes"] >= 1
+    assert remesh["seconds"] > 0
+    assert remesh["reference_seconds"] is None or remesh["reference_seconds"] > 0
 
 
 def test_console_script_gives_no_traceback(tmp_path):
