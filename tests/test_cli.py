@@ -13,8 +13,8 @@ import trimesh
 from PIL import Image
 
 from app.cli import main
-from marble_core.mesh_io import read_mesh, read_vtp_arrays
 from marble_core.evaluate import NumpyBackend
+from marble_core.mesh_io import read_mesh, read_vtp_arrays
 from marble_core.meshutil import signed_volume
 from marble_core.scene import Scene
 from marble_core.session import load_session
