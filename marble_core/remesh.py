@@ -777,8 +777,8 @@ class _Remesher:
         n = len(self.rest)
         faces = self.faces
         none = np.empty(0, np.int64)
-        if not len(faces):
-            return 0, none
+        if not len(faces) or (self.dirty_c is not None and not self.dirty_c.any()):
+            return 0, none  # nothing changed since every edge was judged
         topo = _Topology.build(faces, n)
         vn = _vertex_normals(self.deformed, faces)
         length, measured, cos = self.edge_measures(topo, vn)
@@ -964,8 +964,8 @@ class _Remesher:
         """One round of independent edge flips that raise the minimum angle of M'."""
         faces = self.faces
         n = len(self.rest)
-        if not len(faces):
-            return 0
+        if not len(faces) or (self.dirty_f is not None and not self.dirty_f.any()):
+            return 0  # nothing changed since every edge was judged
         topo = _Topology.build(faces, n)
         inner = np.flatnonzero(topo.count == 2)
         if inner.size == 0:
@@ -1003,11 +1003,14 @@ class _Remesher:
         if cand.size == 0:
             return 0
         self.check()
-        feat, _ = self.features(topo)
         valence = np.bincount(topo.edges.ravel(), minlength=n)
         i = inner[cand]
         va, vb, vc, vd = va[cand], vb[cand], vc[cand], vd[cand]
-        ok = (valence[va] > 3) & (valence[vb] > 3) & ~feat[i] & ~topo.has_edge(vc, vd)
+        # Feature edges of the rest mesh (creases) are never flipped.
+        r1 = _unit(_face_normals(self.rest, faces[topo.he1[i] // 3]))
+        r2 = _unit(_face_normals(self.rest, faces[topo.he2[i] // 3]))
+        feat = np.einsum("ij,ij->i", r1, r2) < math.cos(_FEATURE_ANGLE)
+        ok = (valence[va] > 3) & (valence[vb] > 3) & ~feat & ~topo.has_edge(vc, vd)
         # The new edge must not be split again.
         s = self.s
         new_len = _norm(d[vc] - d[vd])
