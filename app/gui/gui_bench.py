@@ -1,11 +1,12 @@
 """``marble bench --gui``: a scripted drag, frame by frame, in an off-screen window.
 
-For the rose demo (about 40k triangles) and a 300k-triangle scene (the rose at a finer
-tessellation), a new vortex (rose) or line (300k) is dragged over 40 frames exactly as the window
-does it: pick on press, then per frame the incremental evaluation of the dragged step only,
-vectorised normals, the upload into VTK and a render without multisampling. Reported per frame
-(median milliseconds): ``deform``, ``normals``, ``upload``, ``render``, their total and the
-resulting frames per second, with and without the render.
+For the rose demo as opened (its tessellation), the rose after the background remesh (what the
+user drags on once it has landed) and a 300k-triangle scene (the rose at a finer tessellation), a
+new vortex (rose) or line (300k) is dragged over 40 frames exactly as the window does it: pick
+on press, then per frame the incremental evaluation of the dragged step only, vectorised
+normals, the upload into VTK and a render without multisampling. Reported per frame (median
+milliseconds): ``deform``, ``normals``, ``upload``, ``render``, their total and the resulting
+frames per second, with and without the render.
 """
 
 from __future__ import annotations
@@ -26,11 +27,12 @@ def _scene_sessions() -> list[tuple[str, Any, str]]:
 
     rose = load_session(ROSE)
     big = rose.model_copy(update={"remesh": Remesh(max_edge=0.0108)})
-    return [("rose", rose, "vortex"), ("rose-300k", big, "line")]
+    return [("rose", rose, "vortex", False), ("rose-remeshed", rose, "vortex", True),
+            ("rose-300k", big, "line", False)]
 
 
 def _bench_one(session: Any, tool: str, backend: Any, frames: int, size: tuple[int, int],
-               ) -> dict[str, Any]:
+               remeshed: bool = False) -> dict[str, Any]:
     import pyvista as pv
 
     from .engine import SceneEngine
@@ -40,6 +42,12 @@ def _bench_one(session: Any, tool: str, backend: Any, frames: int, size: tuple[i
 
     engine = SceneEngine(backend)
     engine.set_session(session)
+    if remeshed:  # as the window applies a background remesh result
+        from .worker import _remesh_payload, _run_remesh
+
+        snapshot = engine.remesh_input()
+        res = _run_remesh(_remesh_payload(snapshot))
+        engine.apply_remesh(res.rest, res.faces, res.owner, snapshot["key"])
     plotter = pv.Plotter(off_screen=True, window_size=list(size))
     try:
         view = MeshView(plotter, multi_samples=4)
@@ -95,9 +103,9 @@ def run_gui_bench(frames: int = 40, size: tuple[int, int] = (1024, 768),
             continue
         resolved.append(backend)
     results = []
-    for label, session, tool in _scene_sessions():
+    for label, session, tool, remeshed in _scene_sessions():
         for backend in resolved:
-            row = _bench_one(session, tool, backend, frames, size)
+            row = _bench_one(session, tool, backend, frames, size, remeshed)
             row["scene"] = label
             results.append(row)
     doc = {"gui": results, "window": list(size), "multisampling_during_drag": 0,

@@ -238,3 +238,21 @@ def test_pattern_edit_recolours_without_retessellating():
     stripes = np.floor(engine.rest[:, 2] / 0.5) % 2
     expected = np.where(stripes[:, None] == 0, [0, 255, 0], [0, 0, 255])
     np.testing.assert_array_equal(engine.colors, expected)
+
+
+def test_gui_bench_reports_every_scene_and_stage(monkeypatch):
+    # A shortened run of `marble bench --gui`: the remeshed rose must be the remesher's mesh.
+    from app.gui import gui_bench
+    from marble_core.session import Remesh
+
+    rose = gui_bench._scene_sessions()[0][1]
+    small = rose.model_copy(update={"remesh": Remesh(max_edge=0.1)})
+    monkeypatch.setattr(gui_bench, "_scene_sessions", lambda: [
+        ("rose", small, "vortex", False), ("rose-remeshed", small, "vortex", True)])
+    doc = gui_bench.run_gui_bench(frames=3, size=(320, 240), backends=("numpy",), quiet=True)
+    rows = {r["scene"]: r for r in doc["gui"]}
+    assert set(rows) == {"rose", "rose-remeshed"}
+    assert rows["rose-remeshed"]["triangles"] > rows["rose"]["triangles"]
+    for r in rows.values():
+        assert r["frames"] == 3 and set(r["ms"]) == {"deform", "normals", "upload", "render"}
+        assert r["fps"] > 0 and r["total_ms"] == pytest.approx(sum(r["ms"].values()), abs=0.05)
