@@ -171,9 +171,15 @@ def build_step(
     if kind in ("shell", "vortex"):
         cls = ShellStep if kind == "shell" else VortexStep
         extra = {"decay": s.get("decay", "exponential")} if kind == "shell" else {}
-        return cls(shape=s.get("shape", "spherical"), point=point, direction=_vec(v),
-                   radius=_round(length), alpha=s.get("alpha", 1.0),
-                   lam=s.get("lambda", 0.3), **extra)
+        shape = s.get("shape", "spherical")
+        radius = _round(length)
+        if shape == "spherical":
+            # The centre one radius behind the picked point: the strongest swirl (the sphere
+            # of that radius) passes through the point, and the centre, where the swirl is
+            # unbounded, lies inside the model rather than on its surface.
+            point = _vec(p + radius * v)
+        return cls(shape=shape, point=point, direction=_vec(v), radius=radius,
+                   alpha=s.get("alpha", 1.0), lam=s.get("lambda", 0.3), **extra)
     if kind == "wave":
         pattern = s.get("pattern", "eggcrate")
         count = 2 if pattern == "eggcrate" else 1

@@ -49,6 +49,8 @@ def test_every_tool_maps_a_drag_to_its_step(kind, cls):
             assert abs(spine @ (0.6, 0.8, 0)) < 1e-6 and abs(spine @ V) < 1e-6
     elif kind in ("shell", "vortex"):
         assert np.allclose(step.direction, V) and step.radius == pytest.approx(0.5)
+        # spherical (the default): the centre one radius behind the picked point
+        assert np.allclose(step.point, np.asarray(P) + 0.5 * np.asarray(V) / np.linalg.norm(V))
     elif kind == "wave":
         assert np.allclose(step.direction, V)
         assert step.amplitude == [pytest.approx(0.125)] * 2
@@ -65,6 +67,7 @@ def test_defaults_feed_the_step_and_tiny_drags_make_nothing():
                 "wave": {"pattern": "rings", "frequency": 9.0, "phase": 0.0}}
     vortex = build_step("vortex", P, D, V, settings=settings)
     assert vortex.shape == "cylindrical" and vortex.alpha == 2.0 and vortex.lam == 0.4
+    assert vortex.point == P  # the axis runs through the picked point
     wave = build_step("wave", P, D, V, settings=settings)
     assert wave.pattern == "rings" and wave.frequency == [9.0]
     assert build_step("line", P, (0, 0, 0), V) is None
