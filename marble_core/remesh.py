@@ -262,8 +262,8 @@ def _min_angles(p0: ArrayF, p1: ArrayF, p2: ArrayF) -> ArrayF:
     # The smallest angle is opposite the shortest side: sin = 2A / (product of the other two).
     ls = np.stack([l0, l1, l2])
     k = np.argmin(ls, axis=0)
-    prod = np.prod(ls, axis=0) / np.take_along_axis(ls, k[None], 0)[0]
-    with np.errstate(invalid="ignore", divide="ignore"):
+    with np.errstate(invalid="ignore", divide="ignore"):  # degenerate: angle 0
+        prod = np.prod(ls, axis=0) / np.take_along_axis(ls, k[None], 0)[0]
         s = np.where(prod > 0, twice_area / prod, 0.0)
     return np.arcsin(np.clip(s, 0.0, 1.0))
 

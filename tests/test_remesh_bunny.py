@@ -1,0 +1,66 @@
+"""Issue 4 acceptance on a real scan: the closed bunny after a cylindrical vortex through its body.
+
+The case is the one ``marble bench`` times (:func:`app.bench.bunny_vortex_case`): the vortex
+axis pierces the surface twice, where the swirl is unbounded, which is what makes it hard.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from intersect import self_intersections
+from test_remesh import _edges_len, _min_angles_deg
+
+from app.bench import bunny_vortex_case
+from marble_core import meshutil as mu
+from marble_core.evaluate import NumpyBackend
+from marble_core.remesh import RemeshSettings, remesh
+
+
+@pytest.fixture(scope="module")
+def bunny():
+    mesh, tools, max_edge = bunny_vortex_case()
+    be = NumpyBackend()
+    v, f = mesh.vertices, mesh.faces
+    settings = RemeshSettings(max_edge=max_edge)
+    res = remesh(v, be.deform(tools, v), f, np.zeros(len(v), np.int32),
+                 lambda p, o: be.deform(tools, p), settings)
+    return mesh, tools, settings, res
+
+
+def test_converges_closed_and_within_the_edge_bound(bunny):
+    mesh, _, settings, res = bunny
+    assert res.converged and res.long_edges == 0
+    assert res.splits > 0 and res.collapses > 0 and res.flips > 0
+    assert mu.is_closed(res.faces) and mu.is_manifold_oriented(res.faces)
+    assert mu.euler_characteristic(len(res.rest), res.faces) == mu.euler_characteristic(
+        len(mesh.vertices), mesh.faces)
+    assert _edges_len(res.deformed, res.faces).max() <= settings.max_edge * (1 + 1e-12)
+
+
+def test_deformed_is_f_of_rest(bunny):
+    _, tools, _, res = bunny
+    np.testing.assert_allclose(res.deformed, NumpyBackend().deform(tools, res.rest), atol=1e-9)
+
+
+def test_volume_and_quality(bunny):
+    mesh, _, _, res = bunny
+    # The vortex preserves volume: the remeshed surface keeps the rest mesh's volume.
+    rest_volume = mu.signed_volume(mesh.vertices, mesh.faces)
+    assert abs(mu.signed_volume(res.deformed, res.faces) / rest_volume - 1) < 5e-3
+    q = _min_angles_deg(res.deformed, res.faces)
+    assert q.min() > 0 and np.mean(q >= 15) >= 0.95
+
+
+def test_self_intersections_only_where_the_vortex_axis_pierces_the_surface(bunny):
+    """Known limit (issue 4 stays open on it): within about one edge of the axis the swirl
+    turns faster than any finite mesh resolves, and triangles there cross. Everywhere else the
+    surface is free of self-intersections."""
+    _, tools, settings, res = bunny
+    pairs = self_intersections(res.deformed, res.faces)
+    corners = res.deformed[res.faces[pairs.ravel()]].reshape(-1, 3)
+    q = corners - np.asarray(tools[0].point)
+    axis = np.asarray(tools[0].direction, dtype=float)
+    axis /= np.linalg.norm(axis)
+    distance = np.linalg.norm(q - np.outer(q @ axis, axis), axis=1)
+    assert distance.max(initial=0.0) < 2.0 * settings.max_edge
