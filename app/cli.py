@@ -67,14 +67,30 @@ _size = parse_size  # the private name other subcommand modules used
 def _add_remesh_option(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-remesh", action="store_true",
                    help="use the tessellation as deformed (no adaptive remeshing)")
+    p.add_argument("--remesh-timeout", type=positive_float, default=300.0, metavar="SECONDS",
+                   help="give up remeshing after this long and use the tessellation "
+                        "(default 300)")
 
 
 def _scene_mesh(args: argparse.Namespace, scene: Any, backend: Any) -> tuple[Any, Any]:
-    """The deformed scene mesh, remeshed unless asked not to; and the remesh result or None."""
+    """The deformed scene mesh, remeshed unless asked not to; and the remesh result or None.
+
+    A remesh that runs past ``--remesh-timeout`` is cancelled: the tessellation is used, with a
+    one-line notice (a tool whose singular set lies on the surface can refine for very long).
+    """
+    from marble_core.remesh import RemeshCancelled
+
     remesh = REMESH_BY_DEFAULT and not args.no_remesh and scene.session.remesh.enabled
     if not remesh:
         return scene.evaluate(backend), None
-    return scene.remeshed(backend)
+    deadline = time.monotonic() + args.remesh_timeout
+    try:
+        return scene.remeshed(backend, cancel=lambda: time.monotonic() > deadline)
+    except RemeshCancelled:
+        print(f"marble: remeshing {args.session.name} stopped after "
+              f"{args.remesh_timeout:g} s (--remesh-timeout); using the tessellation",
+              file=sys.stderr)
+        return scene.evaluate(backend), None
 
 
 def _add_backend_options(p: argparse.ArgumentParser) -> None:

@@ -273,3 +273,14 @@ def test_outputs_respect_the_umask(small_session, tmp_path):
     for path in (png, vtp):
         assert path.stat().st_mode & 0o777 == 0o644
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def test_remesh_timeout_falls_back_to_the_tessellation(small_session, tmp_path, capsys):
+    out = tmp_path / "t.vtp"
+    argv = ["export", str(small_session), "-o", str(out), "--backend", "numpy"]
+    assert main(argv + ["--remesh-timeout", "1e-9"]) == 0
+    err = capsys.readouterr().err
+    assert "remeshing" in err and "--remesh-timeout" in err and err.strip().count("\n") == 0
+    mesh, _, _ = read_vtp_arrays(out)
+    ref = Scene.from_session(load_session(small_session)).evaluate()
+    np.testing.assert_array_equal(mesh.faces, ref.faces)  # the unremeshed tessellation
