@@ -226,6 +226,7 @@ class MainWindow(QMainWindow):
         self.section.failed.connect(lambda m: self.statusBar().showMessage(f"section: {m}", 8000))
         self.document.subscribe(lambda _doc, reason: reason != "path" and self.section.refresh())
         self._refresh(reset=True)
+        self._schedule_remesh()  # the opened model is remeshed too, not only later edits
         self.resize(1400, 900)
 
     # -- construction ---------------------------------------------------------------------

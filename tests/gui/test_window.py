@@ -326,3 +326,14 @@ def test_no_windows_or_plotters_leak(make_window):
     alive = [w for w in QApplication.topLevelWidgets()
              if type(w).__name__ == "MainWindow" and w.isVisible()]
     assert alive == []
+
+
+def test_an_opened_session_is_remeshed_in_the_background(make_window, qtbot):
+    session = append_step(small_session(0.25), build_step("line", (0, 0, 0.5), (0.6, 0, 0),
+                                                          (0, 0, -1)))
+    window = make_window(session, auto_remesh=True)
+    faces = window.engine.n_faces
+    with qtbot.waitSignal(window.remesh_applied, timeout=60000):
+        pass  # no edit: opening is enough
+    assert window.engine.remeshed and window.engine.n_faces != faces
+    assert window.view.poly.n_cells == window.engine.n_faces
