@@ -268,6 +268,19 @@ def _min_angles(p0: ArrayF, p1: ArrayF, p2: ArrayF) -> ArrayF:
     return np.arcsin(np.clip(s, 0.0, 1.0))
 
 
+def _curvature_weights(edges: ArrayI, length: ArrayF, cos: ArrayF, n: int) -> ArrayF:
+    """Vertex curvature (mean normal turn per length over its edges) over its mean, clamped."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        k_edge = np.where(length > 0, np.arccos(np.clip(cos, -1, 1)) / length, 0.0)
+    idx = edges.ravel()
+    deg = np.bincount(idx, minlength=n)
+    k = np.bincount(idx, weights=np.repeat(k_edge, 2), minlength=n)
+    k = np.divide(k, deg, out=np.zeros_like(k), where=deg > 0)
+    used = deg > 0
+    mean = float(k[used].mean()) if used.any() else 0.0
+    return np.clip(k / mean, *_CURVATURE_CLAMP) if mean > 0 else np.ones_like(k)
+
+
 def _face_normals(v: ArrayF, faces: ArrayI) -> ArrayF:
     a = v[faces[:, 0]]
     return np.cross(v[faces[:, 1]] - a, v[faces[:, 2]] - a)
@@ -497,16 +510,7 @@ class _Remesher:
         cos = np.einsum("ij,ij->i", vn[e[:, 0]], vn[e[:, 1]])
         measured = length
         if self.s.curvature_weighted and len(e):
-            # Discrete curvature at a vertex: mean over its edges of (normal turn) / length.
-            with np.errstate(invalid="ignore", divide="ignore"):
-                k_edge = np.where(length > 0, np.arccos(np.clip(cos, -1, 1)) / length, 0.0)
-            idx = e.ravel()
-            deg = np.bincount(idx, minlength=len(d))
-            k = np.bincount(idx, weights=np.repeat(k_edge, 2), minlength=len(d))
-            k = np.divide(k, deg, out=np.zeros_like(k), where=deg > 0)
-            used = deg > 0
-            mean = float(k[used].mean()) if used.any() else 0.0
-            w = np.clip(k / mean, *_CURVATURE_CLAMP) if mean > 0 else np.ones_like(k)
+            w = _curvature_weights(e, length, cos, len(d))
             measured = length * 0.5 * (w[e[:, 0]] + w[e[:, 1]])
         return length, measured, cos
 
@@ -592,7 +596,8 @@ class _Remesher:
             # long edges become the longest of the children and are split in later rounds.
             # The longest edge in M: where f scrambles triangles (close to a vortex axis) the
             # rest triangles must still shrink, or a vertex would gather an endless fan.
-            m3 = measured.reshape(-1, 3)
+            # Split decisions: the measured length, and never more than max_edge plain.
+            m3 = np.maximum(measured, length).reshape(-1, 3)
             r3 = _norm(self.rest[b] - self.rest[a]).reshape(-1, 3)
             longest = np.zeros(m3.shape, dtype=bool)
             rows = np.arange(len(m3))
@@ -613,7 +618,8 @@ class _Remesher:
             young |= m3[rows, lr] <= s.max_edge  # ... unless nothing else would be split
             longest[rows[young], lm[young]] = True
             longest[rows, lr] = True
-            long = (measured > s.max_edge) & longest.ravel() & (gen < _MAX_LENGTH_GENERATION)
+            long = m3.ravel() > s.max_edge
+            long &= longest.ravel() & (gen < _MAX_LENGTH_GENERATION)
             mark = long | bent
             if mark.any():
                 rest_len = _norm(self.rest[b[mark]] - self.rest[a[mark]])
@@ -707,19 +713,8 @@ class _Remesher:
         """Per-vertex curvature weights of the curvature-weighted edge length."""
         topo = _Topology.build(faces, len(self.rest))
         vn = _vertex_normals(self.deformed, faces)
-        e = topo.edges
-        d = self.deformed
-        length = _norm(d[e[:, 1]] - d[e[:, 0]])
-        cos = np.einsum("ij,ij->i", vn[e[:, 0]], vn[e[:, 1]])
-        with np.errstate(invalid="ignore", divide="ignore"):
-            k_edge = np.where(length > 0, np.arccos(np.clip(cos, -1, 1)) / length, 0.0)
-        idx = e.ravel()
-        deg = np.bincount(idx, minlength=len(d))
-        k = np.bincount(idx, weights=np.repeat(k_edge, 2), minlength=len(d))
-        k = np.divide(k, deg, out=np.zeros_like(k), where=deg > 0)
-        used = deg > 0
-        mean = float(k[used].mean()) if used.any() else 0.0
-        return np.clip(k / mean, *_CURVATURE_CLAMP) if mean > 0 else np.ones_like(k)
+        length, _, cos = self.edge_measures(topo, vn)
+        return _curvature_weights(topo.edges, length, cos, len(self.rest))
 
     @staticmethod
     def _split_faces(faces: ArrayI, fm: ArrayI, d: ArrayF) -> ArrayI:

@@ -278,3 +278,24 @@ def test_colour_boundaries_are_refined_down_to_min_edge():
     assert length0[cross0].max() > 4 * settings.min_edge  # without labels: not resolved
     assert mu.is_closed(res.faces) and mu.is_manifold_oriented(res.faces)
     np.testing.assert_allclose(res.deformed, evaluate(res.rest, None), atol=1e-12)
+
+
+def test_curvature_weighted_lengths_refine_where_the_surface_bends():
+    # A sphere stretched into a cigar: its tips bend much more than its waist.
+    rest, faces = icosphere((0, 0, 0), 1.0, 0.3)
+    stretch = np.array([1.0, 1.0, 3.0])
+
+    def run(weighted):
+        return remesh(rest, rest * stretch, faces, np.zeros(len(rest), np.int32),
+                      lambda p, o: p * stretch,
+                      RemeshSettings(max_edge=0.3, max_angle=60, curvature_weighted=weighted),
+                      project=lambda p, o: project_sphere(p, (0, 0, 0), 1.0))
+
+    def tip_share(res):
+        return np.mean(np.abs(res.deformed[:, 2]) > 2.5)  # vertices near the tips
+
+    plain, weighted = run(False), run(True)
+    assert plain.converged and weighted.converged
+    assert tip_share(weighted) > 1.5 * tip_share(plain)
+    assert _edges_len(weighted.deformed, weighted.faces).max() <= 0.3 * (1 + 1e-12)
+    np.testing.assert_allclose(weighted.deformed, weighted.rest * stretch)
