@@ -452,6 +452,7 @@ class _Remesher:
         # Vertices around which collapses / flips must be judged again (None: all).
         self.dirty_c: NDArray[np.bool_] | None = None
         self.dirty_f: NDArray[np.bool_] | None = None
+        self.split_touched = np.zeros(n, dtype=bool)
         self.stopped = False
         self._fraction = 0.0
         self.cos_max = math.cos(math.radians(settings.max_angle))
@@ -564,6 +565,8 @@ class _Remesher:
         weight = self._curvature_weights(faces) if s.curvature_weighted else None
         dirty = np.arange(len(faces))
         confirming = True
+        # Vertices whose star this phase changed (see run: later passes judge only there).
+        self.split_touched = np.zeros(n, dtype=bool)
         total = 0
         cos_fold = math.cos(_FOLD_ANGLE)
         for r in range(_SPLIT_ROUNDS):
@@ -698,6 +701,9 @@ class _Remesher:
             touched = np.zeros(n2, dtype=bool)
             touched[parents.ravel()] = True
             dirty = np.flatnonzero(touched[faces].any(axis=1))
+            self.split_touched = np.concatenate(
+                [self.split_touched, np.ones(keys.size, dtype=bool)])
+            self.split_touched[parents.ravel()] = True
             if self.interleave_flips and self.flip_round():
                 faces = self.faces
                 fn = _face_normals(self.deformed, faces)
@@ -1088,6 +1094,7 @@ class _Remesher:
         """Split, then collapse and flip rounds, until a pass changes nothing."""
         converged = False
         passes = 0
+        settled = False
         self.report(0.0, "remeshing")
         self.compact()
         self.split_phase(0.0, 0.25)
@@ -1097,7 +1104,11 @@ class _Remesher:
             span = 0.5 ** (p + 2)
             if self.stopped:
                 break
-            self.dirty_c = self.dirty_f = None
+            # The first pass judges every edge; later ones only around the last split phase's
+            # work (everything else was judged before and has not changed since).
+            around = None if p == 0 or not settled else self.split_touched
+            self.dirty_c = None if around is None else around.copy()
+            self.dirty_f = None if around is None else around.copy()
             rejected = np.empty(0, np.int64)
             settled = False
             for r in range(_COLLAPSE_ROUNDS):
