@@ -96,11 +96,6 @@ _MAX_ANGLE_GENERATION = 8
 # Safety net for length-driven splits (generations of midpoints); edges left longer than
 # max_edge are counted in RemeshResult.long_edges and the result is not converged.
 _MAX_LENGTH_GENERATION = 1000
-# See split_phase: how much older than an edge its opposite corner may be for the edge to be
-# bisected as the longest of the face in M'.
-_FAN_GENERATIONS = 2
-# ... and how many faces a corner may have before its opposite edges are split last.
-_CROWDED_VALENCE = 9
 # Rounds of the longest-edge closure of one split round.
 _CLOSURE_ROUNDS = 64
 # Relative area below which a triangle counts as degenerate (times the squared edge length).
@@ -448,7 +443,6 @@ class _Remesher:
         self.keep = np.zeros(n, dtype=bool)
         self.keep_new = False
         self.splits = self.collapses = self.flips = 0
-        self.interleave_flips = False
         # Vertices around which collapses / flips must be judged again (None: all).
         self.dirty_c: NDArray[np.bool_] | None = None
         self.dirty_f: NDArray[np.bool_] | None = None
@@ -593,33 +587,23 @@ class _Remesher:
             if self.labels is not None:
                 bent |= self.labels[a] != self.labels[b]
             bent &= (length > 2.0 * s.min_edge) & (gen < _MAX_ANGLE_GENERATION)
-            # Only the longest edge of a face (in M') is bisected: where f shears, the rest
-            # triangles then grow thin across the shear instead of being refined evenly in
-            # every direction (which costs the square of the shear in vertices). The other
-            # long edges become the longest of the children and are split in later rounds.
-            # The longest edge in M: where f scrambles triangles (close to a vortex axis) the
-            # rest triangles must still shrink, or a vertex would gather an endless fan.
-            # Split decisions: the measured length, and never more than max_edge plain.
+            # A face bisects its longest edge in M' (where f shears, the rest triangles then
+            # grow thin across the shear instead of being refined evenly in every direction,
+            # which costs the square of the shear in vertices; the other long edges become the
+            # longest of the children later) and its longest edge in M (where f scrambles
+            # triangles, close to a vortex axis, the rest triangles must still shrink; see the
+            # closure below). Split decisions use the measured length, and never let a plain
+            # length exceed max_edge.
             m3 = np.maximum(measured, length).reshape(-1, 3)
             r3 = _norm(self.rest[b] - self.rest[a]).reshape(-1, 3)
-            longest = np.zeros(m3.shape, dtype=bool)
             rows = np.arange(len(m3))
-            lm = np.argmax(m3, axis=1)
-            # ... unless the corner opposite the M'-longest edge is much older than that
-            # edge: then bisecting it again and again only builds a fan at that corner.
-            g3 = self.gen[fd]
-            edge_gen = np.maximum(g3[rows, lm], g3[rows, (lm + 1) % 3])
-            young = g3[rows, (lm + 2) % 3] >= edge_gen - _FAN_GENERATIONS
-            # Bisecting an edge joins its midpoint to the opposite corner: prefer edges whose
-            # opposite corner is not crowded already (fans of slivers where f scrambles).
-            valence = np.bincount(faces.ravel(), minlength=n)
-            crowded = valence[fd[:, [2, 0, 1]]] > _CROWDED_VALENCE
-            lr = np.argmax(np.where(crowded, 0.25, 1.0) * r3, axis=1)
-            # Where f scrambles the face (folded in M') or the M'-longest edge is short in M,
-            # bisecting it would not shrink the rest triangles: only the rest-longest is split.
-            young &= ~fold & (r3[rows, lm] >= 0.5 * r3.max(axis=1))
-            young |= m3[rows, lr] <= s.max_edge  # ... unless nothing else would be split
-            longest[rows[young], lm[young]] = True
+            lm, lr = np.argmax(m3, axis=1), np.argmax(r3, axis=1)
+            # Where the face is folded in M', or its M'-longest edge is short in M, bisecting
+            # that edge would not shrink the rest triangle: the M-longest is split alone.
+            use_m = ~fold & (r3[rows, lm] >= 0.5 * r3[rows, lr])
+            use_m |= m3[rows, lr] <= s.max_edge  # ... unless nothing else would be split
+            longest = np.zeros(m3.shape, dtype=bool)
+            longest[rows[use_m], lm[use_m]] = True
             longest[rows, lr] = True
             long = m3.ravel() > s.max_edge
             long &= longest.ravel() & (gen < _MAX_LENGTH_GENERATION)
@@ -704,12 +688,6 @@ class _Remesher:
             self.split_touched = np.concatenate(
                 [self.split_touched, np.ones(keys.size, dtype=bool)])
             self.split_touched[parents.ravel()] = True
-            if self.interleave_flips and self.flip_round():
-                faces = self.faces
-                fn = _face_normals(self.deformed, faces)
-                vns = np.stack([np.bincount(faces.ravel(), weights=np.repeat(fn[:, k], 3),
-                                            minlength=n2) for k in range(3)], axis=1)
-                dirty = np.arange(len(faces))
             total += int(keys.size)
             self.splits += int(keys.size)
             self.report(base + span * (1 - 0.5 ** (r + 1)), f"split {keys.size} edges")
