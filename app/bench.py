@@ -149,7 +149,6 @@ def measure_cold_build() -> float | None:
 
 
 ROOT = Path(__file__).resolve().parents[1]
-ROSE_SESSION = ROOT / "assets" / "sessions" / "fig8-rose.marble.json"
 BUNNY_MESH = ROOT / "tests" / "data" / "models" / "bunny-closed.obj"
 
 
@@ -183,6 +182,23 @@ def bunny_vortex_case() -> tuple[Any, list[Tool], float]:
     return mesh, tools, 0.01 * diag
 
 
+def remesh_bunny_case(backend: DeformBackend | None = None) -> tuple[Any, list[Tool], Any, Any]:
+    """Remesh :func:`bunny_vortex_case`; returns the mesh, tools, settings and the result."""
+    from marble_core.remesh import RemeshSettings, remesh
+
+    backend = backend or NumpyBackend()
+    mesh, tools, max_edge = bunny_vortex_case()
+    deformed = np.asarray(backend.deform(tools, mesh.vertices), dtype=np.float64)
+
+    def evaluate(p: np.ndarray, owner: np.ndarray) -> np.ndarray:
+        return np.asarray(backend.deform(tools, p), dtype=np.float64)
+
+    settings = RemeshSettings(max_edge=max_edge)
+    res = remesh(mesh.vertices, deformed, mesh.faces, np.zeros(len(mesh.vertices), np.int32),
+                 evaluate, settings)
+    return mesh, tools, settings, res
+
+
 def run_remesh_bench(backend: DeformBackend | None = None, *, quick: bool = False,
                      reference: bool = True) -> list[dict[str, Any]]:
     """Adaptive remeshing to convergence vs one pymeshlab iteration, side by side.
@@ -191,28 +207,23 @@ def run_remesh_bench(backend: DeformBackend | None = None, *, quick: bool = Fals
     (``quick``: the rose at 0.1 only). Each row: ``case``, ``faces_in``, ``faces_out``,
     ``passes``, ``seconds``, ``reference_seconds`` (None without pymeshlab), ``converged``.
     """
-    from marble_core.remesh import RemeshSettings, remesh, remesh_scene
+    from marble_core.remesh import remesh_scene
     from marble_core.scene import Scene
     from marble_core.session import load_session
 
     backend = backend or NumpyBackend()
     rows = []
-    scene = Scene.from_session(load_session(ROSE_SESSION), **({"max_edge": 0.1} if quick else {}))
+    from app.gui.app import DEMO_SESSION
+
+    scene = Scene.from_session(load_session(DEMO_SESSION), **({"max_edge": 0.1} if quick else {}))
     mesh = scene.evaluate(backend)
     res = remesh_scene(scene, backend, mesh=mesh)
     ref = pymeshlab_seconds(mesh.points, mesh.faces, scene.max_edge) if reference else None
     rows.append(_remesh_row("fig8-rose", mesh.faces, res, ref))
     if not quick:
-        bunny, tools, max_edge = bunny_vortex_case()
+        bunny, tools, settings, res = remesh_bunny_case(backend)
         deformed = np.asarray(backend.deform(tools, bunny.vertices), dtype=np.float64)
-
-        def evaluate(p: np.ndarray, owner: np.ndarray) -> np.ndarray:
-            return np.asarray(backend.deform(tools, p), dtype=np.float64)
-
-        res = remesh(bunny.vertices, deformed, bunny.faces,
-                     np.zeros(len(bunny.vertices), np.int32), evaluate,
-                     RemeshSettings(max_edge=max_edge))
-        ref = pymeshlab_seconds(deformed, bunny.faces, max_edge) if reference else None
+        ref = pymeshlab_seconds(deformed, bunny.faces, settings.max_edge) if reference else None
         rows.append(_remesh_row("bunny-closed + cylindrical vortex", bunny.faces, res, ref))
     return rows
 

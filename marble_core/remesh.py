@@ -518,11 +518,7 @@ class _Remesher:
         one, three or more, or a sharp turn, is a corner.
         """
         n = len(self.rest)
-        fn = _unit(_face_normals(self.rest, self.faces))
-        f1 = topo.he1 // 3
-        f2 = np.maximum(topo.he2, 0) // 3
-        cos = np.einsum("ij,ij->i", fn[f1], fn[f2])
-        feat = (topo.count != 2) | (cos < math.cos(_FEATURE_ANGLE))
+        feat = (topo.count != 2) | self.creases(topo, np.arange(len(topo.keys)))
         e = topo.edges[feat]
         deg = np.bincount(e.ravel(), minlength=n)
         cls = np.zeros(n, dtype=np.int8)
@@ -537,6 +533,15 @@ class _Remesher:
             cls[deg > 0] = 2
             cls[(deg == 2) & ~turn] = 1
         return feat, cls
+
+    def creases(self, topo: _Topology, edges: ArrayI) -> NDArray[np.bool_]:
+        """Whether the rest face normals turn by more than ``_FEATURE_ANGLE`` across ``edges``
+        (a boundary edge compares its face with itself: no crease)."""
+        f1 = self.faces[topo.he1[edges] // 3]
+        f2 = self.faces[np.maximum(topo.he2[edges], topo.he1[edges]) // 3]
+        n1 = _unit(_face_normals(self.rest, f1))
+        n2 = _unit(_face_normals(self.rest, f2))
+        return np.einsum("ij,ij->i", n1, n2) < math.cos(_FEATURE_ANGLE)
 
     # ---------------------------------------------------------------- split
 
@@ -556,7 +561,7 @@ class _Remesher:
         fn = _face_normals(self.deformed, faces)
         vns = np.stack([np.bincount(faces.ravel(), weights=np.repeat(fn[:, k], 3),
                                     minlength=n) for k in range(3)], axis=1)
-        weight = self._curvature_weights(faces) if s.curvature_weighted else None
+        weight = self.curvature_weights(faces) if s.curvature_weighted else None
         dirty = np.arange(len(faces))
         confirming = True
         # Vertices whose star this phase changed (see run: later passes judge only there).
@@ -577,12 +582,12 @@ class _Remesher:
             d = self.deformed
             length = _norm(d[b] - d[a])
             measured = length if weight is None else length * 0.5 * (weight[a] + weight[b])
-            vn = _unit(vns)
-            cos = np.einsum("ij,ij->i", vn[a], vn[b])
+            vf = _unit(vns[fd])  # corner normals of the faces examined, (k, 3, 3)
+            cos = np.einsum("ij,ij->i", vf.reshape(-1, 3), vf[:, [1, 2, 0]].reshape(-1, 3))
             gen = np.maximum(self.gen[a], self.gen[b])
             # Faces of M' folded over (against their corners' normals) split like bent edges.
             fu = _unit(_face_normals(d, fd))
-            fold = np.einsum("fkj,fj->fk", vn[fd], fu).min(axis=1) < cos_fold
+            fold = np.einsum("fkj,fj->fk", vf, fu).min(axis=1) < cos_fold
             bent = (cos < self.cos_max) | np.repeat(fold, 3)
             if self.labels is not None:
                 bent |= self.labels[a] != self.labels[b]
@@ -608,9 +613,7 @@ class _Remesher:
             long = m3.ravel() > s.max_edge
             long &= longest.ravel() & (gen < _MAX_LENGTH_GENERATION)
             mark = long | bent
-            if mark.any():
-                rest_len = _norm(self.rest[b[mark]] - self.rest[a[mark]])
-                mark[np.flatnonzero(mark)[rest_len <= self.rest_floor]] = False
+            mark &= r3.ravel() > self.rest_floor
             if not mark.any():
                 dirty = dirty[:0]
                 continue
@@ -693,7 +696,7 @@ class _Remesher:
             self.report(base + span * (1 - 0.5 ** (r + 1)), f"split {keys.size} edges")
         return total
 
-    def _curvature_weights(self, faces: ArrayI) -> ArrayF:
+    def curvature_weights(self, faces: ArrayI) -> ArrayF:
         """Per-vertex curvature weights of the curvature-weighted edge length."""
         topo = _Topology.build(faces, len(self.rest))
         vn = _vertex_normals(self.deformed, faces)
@@ -986,10 +989,8 @@ class _Remesher:
         i = inner[cand]
         va, vb, vc, vd = va[cand], vb[cand], vc[cand], vd[cand]
         # Feature edges of the rest mesh (creases) are never flipped.
-        r1 = _unit(_face_normals(self.rest, faces[topo.he1[i] // 3]))
-        r2 = _unit(_face_normals(self.rest, faces[topo.he2[i] // 3]))
-        feat = np.einsum("ij,ij->i", r1, r2) < math.cos(_FEATURE_ANGLE)
-        ok = (valence[va] > 3) & (valence[vb] > 3) & ~feat & ~topo.has_edge(vc, vd)
+        ok = (valence[va] > 3) & (valence[vb] > 3) & ~self.creases(topo, i)
+        ok &= ~topo.has_edge(vc, vd)
         # The new edge must not be split again.
         s = self.s
         new_len = _norm(d[vc] - d[vd])

@@ -1,6 +1,6 @@
 """Issue 4 acceptance on a real scan: the closed bunny after a cylindrical vortex through its body.
 
-The case is the one ``marble bench`` times (:func:`app.bench.bunny_vortex_case`): the vortex
+The case is the one ``marble bench`` times (:func:`app.bench.remesh_bunny_case`): the vortex
 axis pierces the surface twice, where the swirl is unbounded, which is what makes it hard.
 """
 
@@ -11,21 +11,14 @@ import pytest
 from intersect import self_intersections
 from test_remesh import _edges_len, _min_angles_deg
 
-from app.bench import bunny_vortex_case
+from app.bench import remesh_bunny_case
 from marble_core import meshutil as mu
 from marble_core.evaluate import NumpyBackend
-from marble_core.remesh import RemeshSettings, remesh
 
 
 @pytest.fixture(scope="module")
 def bunny():
-    mesh, tools, max_edge = bunny_vortex_case()
-    be = NumpyBackend()
-    v, f = mesh.vertices, mesh.faces
-    settings = RemeshSettings(max_edge=max_edge)
-    res = remesh(v, be.deform(tools, v), f, np.zeros(len(v), np.int32),
-                 lambda p, o: be.deform(tools, p), settings)
-    return mesh, tools, settings, res
+    return remesh_bunny_case(NumpyBackend())
 
 
 def test_converges_closed_and_within_the_edge_bound(bunny):

@@ -14,18 +14,18 @@ from __future__ import annotations
 import json
 import statistics
 import sys
-from pathlib import Path
 from typing import Any
 
 __all__ = ["run_gui_bench", "main"]
 
-ROSE = Path(__file__).resolve().parents[2] / "assets" / "sessions" / "fig8-rose.marble.json"
 
 
 def _scene_sessions() -> list[tuple[str, Any, str]]:
     from marble_core.session import Remesh, load_session
 
-    rose = load_session(ROSE)
+    from .app import DEMO_SESSION
+
+    rose = load_session(DEMO_SESSION)
     big = rose.model_copy(update={"remesh": Remesh(max_edge=0.0108)})
     return [("rose", rose, "vortex", False), ("rose-remeshed", rose, "vortex", True),
             ("rose-300k", big, "line", False)]

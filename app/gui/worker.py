@@ -222,7 +222,7 @@ def _run_remesh(payload: dict[str, Any], progress: Any = None, cancel: Any = Non
 
     return rm.remesh(payload["rest"], payload["deformed"], payload["faces"], payload["owner"],
                      evaluate, settings, project=project,
-                     label=rm.pattern_label(payload.get("patterns", [])),
+                     label=rm.pattern_label(payload["patterns"]),
                      progress=progress, cancel=cancel)
 
 
