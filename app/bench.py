@@ -74,7 +74,9 @@ def bench_resident(backend: Any, tools: Sequence[Tool], points: np.ndarray, *,
         return None
     best = np.inf
     rest = ev._checkpoints[0]
-    for _ in range(repeat):
+    ev._release(advance(rest, 0, len(tools)))  # untimed: allocates the output buffer
+    finish.finish()
+    for _ in range(max(repeat, 5)):  # a launch takes milliseconds: more tries, less noise
         t0 = time.perf_counter()
         out = advance(rest, 0, len(tools))
         finish.finish()

@@ -160,6 +160,56 @@ def test_every_tool_and_variant(backend: OpenCLBackend, tool: Tool) -> None:
     assert err.max() < 1e-5
 
 
+@pytest.fixture
+def launches(backend: OpenCLBackend, monkeypatch: pytest.MonkeyPatch) -> list[tuple[int, int]]:
+    """The ``(k0, k1)`` of every kernel launch of ``backend`` during the test."""
+    seen: list[tuple[int, int]] = []
+    real = backend.launch
+
+    def spy(layout, pos_in, pos_out, birth, records, k0, k1):  # type: ignore[no-untyped-def]
+        seen.append((k0, k1))
+        return real(layout, pos_in, pos_out, birth, records, k0, k1)
+
+    monkeypatch.setattr(backend, "launch", spy)
+    return seen
+
+
+@pytest.mark.parametrize("tool", VARIANTS, ids=_ids(VARIANTS))
+def test_every_tool_with_late_births(
+    backend: OpenCLBackend, launches: list[tuple[int, int]], tool: Tool
+) -> None:
+    """Every tool alone and before a no-op step, with a third of the points born after the
+    tool: those must not move (the per-group birth mask), the rest match the reference."""
+    rest = points(20_000, seed=2)
+    birth = (np.arange(len(rest)) % 3 == 0).astype(np.int32)
+    noop = Weld(A, M, twist=0.0)
+    ref = REF.deform([tool], rest, birth)
+    one = backend.deform([tool], rest, birth)
+    two = backend.deform([tool, noop], rest, birth)
+    assert launches == [(0, 1), (0, 2)]
+    for got in (one, two):
+        err = rel_errors(ref, got, rest)
+        assert np.quantile(err, 0.999) < 1e-6 and err.max() < 1e-5
+        np.testing.assert_allclose(got[birth == 1], rest[birth == 1], rtol=0, atol=1e-6)
+    moved = np.linalg.norm(ref - rest, axis=1) > 1e-3
+    assert moved[birth == 0].any()
+
+
+def test_single_disabled_record_copies(
+    backend: OpenCLBackend, launches: list[tuple[int, int]]
+) -> None:
+    """Disabling the last step re-evaluates that one record from the checkpoint before it
+    into a new buffer: with nothing applied, the kernel copies its input."""
+    rest = points(10_000, seed=9)
+    tools = random_tools(3, seed=4)
+    ev = backend.evaluator(rest)
+    ev.set_tools(tools)
+    launches.clear()
+    got = ev.set_tools(tools, [True, True, False])
+    assert launches == [(2, 3)]
+    np.testing.assert_array_equal(got, backend.deform(tools[:2], rest))
+
+
 def test_sphere_at_its_centre(backend: OpenCLBackend) -> None:
     tool = SphereInsertion(center=(0.25, 0.5, -0.125), radius=0.5)
     rest = np.array([[0.25, 0.5, -0.125], [1.0, 1.0, 1.0]])

@@ -4,8 +4,8 @@
  * and the variant options:
  *   LANES  8: SoA float8 lanes (CPU devices, PoCL does not auto-vectorise scalar code)
  *          1: one vertex per work-item (GPUs)
- *   GROUPS independent lane groups per work-item (4 on CPUs: instruction-level parallelism,
- *          and the per-record work of a work-item is shared by more vertices)
+ *   GROUPS lane groups per work-item (4 on CPUs: the per-record work of a work-item, the
+ *          record loads and the type switch, is shared by more vertices)
  *   USE_BUILTIN_MATH  use the OpenCL exp/sincos/cbrt builtins instead of the inlined
  *          polynomials (PoCL does not inline its builtins; GPUs have fast ones).
  * On x86 CPUs with AVX (PoCL compiles for the host CPU, so __AVX__/__FMA__ are defined) the
@@ -358,62 +358,74 @@ INL void t_weld(rec_t r, real_t *px, real_t *py, real_t *pz, int_t mask) {
 
 /* ------------------------------------------------------------------------------------------ */
 
-#define EACH_GROUP(call) \
-    for (int g = 0; g < GROUPS; ++g) { call; }
+/* Each applied step streams every lane group of the work-item from src (pos_in for the first
+ * applied step, pos_out after it) through the tool and back to pos_out, one group at a time,
+ * with the group in registers. Keeping all groups in private arrays across the step loop
+ * (the previous layout) left them in memory anyway (the compiler does not promote arrays
+ * indexed in a loop over groups inside the type switch), and it serialised the memory traffic
+ * of a one-step history with its arithmetic. Measured side by side on PoCL (2 cores):
+ * 1.35x at K = 1 (the drag of the last step), 1.04-1.06x at K = 10 and 50, bit-identical.
+ * The group's birth mask is reloaded per step only when some lane is born after it. */
+#define STEP_GROUPS(call)                                                                 \
+    for (int g = 0; g < GROUPS; ++g) {                                                    \
+        const int i = base + g * LANES;                                                   \
+        real_t x = LOADF(src, i);                                                         \
+        real_t y = LOADF(src + stride, i);                                                \
+        real_t z = LOADF(src + 2 * stride, i);                                            \
+        const int_t mask = k >= bmax ? (int_t)(-1) : (int_t)(LOADI(birth, i) <= k);       \
+        call;                                                                             \
+        STOREF(x, pos_out, i);                                                            \
+        STOREF(y, pos_out + stride, i);                                                   \
+        STOREF(z, pos_out + 2 * stride, i);                                               \
+    }                                                                                     \
+    break;
 
 __kernel void deform_history(__global const float *pos_in, __global float *pos_out,
                              __global const int *birth, __global const float *records,
                              const int k0, const int k1, const int n, const int stride) {
     const int base = (int)get_global_id(0) * SPAN;
     if (base >= n) return;
-    real_t x[GROUPS], y[GROUPS], z[GROUPS];
-    int_t b[GROUPS];
     int bmin = 0, bmax = 0;
-    for (int g = 0; g < GROUPS; ++g) {
-        const int i = base + g * LANES;
-        x[g] = LOADF(pos_in, i);
-        y[g] = LOADF(pos_in + stride, i);
-        z[g] = LOADF(pos_in + 2 * stride, i);
-    }
     if (birth) {
         bmin = 0x7fffffff;
         for (int g = 0; g < GROUPS; ++g) {
-            b[g] = LOADI(birth, base + g * LANES);
+            const int_t b = LOADI(birth, base + g * LANES);
 #if LANES == 8
-            int4 lo4 = SEL(b[g].lo, b[g].hi, b[g].hi < b[g].lo);
+            int4 lo4 = SEL(b.lo, b.hi, b.hi < b.lo);
             int2 lo2 = SEL(lo4.lo, lo4.hi, lo4.hi < lo4.lo);
             bmin = IMIN(bmin, IMIN(lo2.x, lo2.y));
-            int4 hi4 = SEL(b[g].lo, b[g].hi, b[g].hi > b[g].lo);
+            int4 hi4 = SEL(b.lo, b.hi, b.hi > b.lo);
             int2 hi2 = SEL(hi4.lo, hi4.hi, hi4.hi > hi4.lo);
             bmax = IMAX(bmax, IMAX(hi2.x, hi2.y));
 #else
-            bmin = IMIN(bmin, b[g]);
-            bmax = IMAX(bmax, b[g]);
+            bmin = IMIN(bmin, b);
+            bmax = IMAX(bmax, b);
 #endif
         }
     }
+    __global const float *src = pos_in;
     for (int k = IMAX(k0, bmin); k < k1; ++k) {
         rec_t r = records + k * REC_SIZE;
         if (r[R_ENABLED] == 0.0f) continue;
-        const int type = (int)r[R_TYPE];
-        int_t mask[GROUPS];
-        /* every lane born (the usual case): constant mask, the selects are no-ops */
-        for (int g = 0; g < GROUPS; ++g) mask[g] = k >= bmax ? (int_t)(-1) : b[g] <= k;
-        switch (type) {
-        case T_SPHERE: EACH_GROUP(t_sphere(r, &x[g], &y[g], &z[g], mask[g])) break;
-        case T_LINE: EACH_GROUP(t_line(r, 0, &x[g], &y[g], &z[g], mask[g])) break;
-        case T_COMB: EACH_GROUP(t_line(r, 1, &x[g], &y[g], &z[g], mask[g])) break;
-        case T_SHELL: EACH_GROUP(t_shell(r, 0, &x[g], &y[g], &z[g], mask[g])) break;
-        case T_VORTEX: EACH_GROUP(t_shell(r, 1, &x[g], &y[g], &z[g], mask[g])) break;
-        case T_WAVE: EACH_GROUP(t_wave(r, &x[g], &y[g], &z[g], mask[g])) break;
-        case T_WELD: EACH_GROUP(t_weld(r, &x[g], &y[g], &z[g], mask[g])) break;
-        default: break;
+        switch ((int)r[R_TYPE]) {
+        case T_SPHERE: STEP_GROUPS(t_sphere(r, &x, &y, &z, mask))
+        case T_LINE: STEP_GROUPS(t_line(r, 0, &x, &y, &z, mask))
+        case T_COMB: STEP_GROUPS(t_line(r, 1, &x, &y, &z, mask))
+        case T_SHELL: STEP_GROUPS(t_shell(r, 0, &x, &y, &z, mask))
+        case T_VORTEX: STEP_GROUPS(t_shell(r, 1, &x, &y, &z, mask))
+        case T_WAVE: STEP_GROUPS(t_wave(r, &x, &y, &z, mask))
+        case T_WELD: STEP_GROUPS(t_weld(r, &x, &y, &z, mask))
+        default: continue;
         }
+        src = pos_out;
     }
-    for (int g = 0; g < GROUPS; ++g) {
-        const int i = base + g * LANES;
-        STOREF(x[g], pos_out, i);
-        STOREF(y[g], pos_out + stride, i);
-        STOREF(z[g], pos_out + 2 * stride, i);
+    /* no step applied: pos_out still needs the input */
+    if (src != pos_out) {
+        for (int g = 0; g < GROUPS; ++g) {
+            const int i = base + g * LANES;
+            STOREF(LOADF(src, i), pos_out, i);
+            STOREF(LOADF(src + stride, i), pos_out + stride, i);
+            STOREF(LOADF(src + 2 * stride, i), pos_out + 2 * stride, i);
+        }
     }
 }

@@ -31,6 +31,9 @@ INL void t_sphere_inv(rec_t r, real_t *px, real_t *py, real_t *pz) {
     *pz = az + qz * scale;
 }
 
+#define EACH_GROUP(call) \
+    for (int g = 0; g < GROUPS; ++g) { call; }
+
 __kernel void section_walk(__global const float *pos_in, __global float *out,
                            __global const float *records, __global const int *stops,
                            const int n_tools, const int n_stops, const int n, const int stride) {
