@@ -380,8 +380,11 @@ INL void t_weld(rec_t r, real_t *px, real_t *py, real_t *pz, int_t mask) {
     }                                                                                     \
     break;
 
+/* birth and records are never written and never alias the positions (restrict lets the
+ * record loads and the decay/variant branches leave the group loops) */
 __kernel void deform_history(__global const float *pos_in, __global float *pos_out,
-                             __global const int *birth, __global const float *records,
+                             __global const int *restrict birth,
+                             __global const float *restrict records,
                              const int k0, const int k1, const int n, const int stride) {
     const int base = (int)get_global_id(0) * SPAN;
     if (base >= n) return;
