@@ -83,6 +83,10 @@ _FEATURE_ANGLE = math.radians(30.0)
 _CORNER_TURN = math.radians(30.0)
 # Rounds of the greedy independent-set selection per collapse / flip round.
 _MIS_ITERATIONS = 16
+#: A round whose region (see :func:`_region_faces`) holds more of the faces runs on them all.
+_REGION_MAX_FRACTION = 0.5
+_REGION_RINGS = 2
+_REGION_MAX_SEEDS = 0.2
 # Round caps: split rounds per split phase, collapse-and-flip rounds per pass (what is left
 # goes to the next pass).
 _SPLIT_ROUNDS = 400
@@ -302,6 +306,7 @@ class _Topology:
     he1: ArrayI  # (E,) first half-edge id (3 f + k)
     he2: ArrayI  # (E,) second half-edge id, -1 on boundary edges
     n: int
+    faces: ArrayI  # (F, 3) the faces the half-edge ids refer to
 
     @classmethod
     def build(cls, faces: ArrayI, n: int) -> _Topology:
@@ -324,7 +329,7 @@ class _Topology:
         second = np.minimum(starts + 1, nh - 1)
         he2 = np.where(count >= 2, order[second], -1)
         edges = np.stack([keys // n, keys % n], axis=1)
-        return cls(edges, keys, face_edge.reshape(-1, 3), count, he1, he2, n)
+        return cls(edges, keys, face_edge.reshape(-1, 3), count, he1, he2, n, faces)
 
     def vertex_neighbours(self) -> tuple[ArrayI, ArrayI]:
         """CSR ``(ptr, nbr)`` of vertex neighbours."""
@@ -341,13 +346,25 @@ class _Topology:
         return self.keys[pos] == q if self.keys.size else np.zeros(q.shape, bool)
 
 
-def _vertex_faces(faces: ArrayI, n: int) -> tuple[ArrayI, ArrayI]:
-    """CSR ``(ptr, face)`` of the faces incident to each vertex."""
-    flat = faces.ravel()
-    order = np.argsort(flat, kind="stable")
-    ptr = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum(np.bincount(flat, minlength=n), out=ptr[1:])
-    return ptr, order // 3
+def _region_faces(faces: ArrayI, seed: NDArray[np.bool_]) -> ArrayI | None:
+    """Faces touching a vertex within two rings of the ``seed`` vertices, or ``None`` when
+    that is most of the mesh.
+
+    A collapse or flip round judges only edges at a seed vertex (nothing else changed since
+    it was last judged). Everything those judgements read (the stars, links and valences of
+    the edge's end and opposite vertices, and the vertex normals of their neighbours) lies
+    in these faces, so a round can build its topology on them alone: the late rounds, with a
+    few dozen seeds, then cost milliseconds instead of a whole-mesh rebuild each.
+    """
+    if np.count_nonzero(seed) > _REGION_MAX_SEEDS * len(seed):
+        return None  # two rings around that many seeds cover most of the mesh anyway
+    mark = seed.copy()
+    for _ in range(_REGION_RINGS):
+        mark[faces[mark[faces].any(axis=1)].ravel()] = True
+    hit = mark[faces].any(axis=1)
+    if np.count_nonzero(hit) > _REGION_MAX_FRACTION * len(faces):
+        return None
+    return np.flatnonzero(hit)
 
 
 def _opposite(faces: ArrayI, he: ArrayI) -> ArrayI:
@@ -356,7 +373,7 @@ def _opposite(faces: ArrayI, he: ArrayI) -> ArrayI:
 
 
 def _greedy_independent(
-    rank: ArrayI, claim_row: ArrayI, claim_item: ArrayI, n_items: int, n_rows: int
+    rank: ArrayI, claim_row: ArrayI, claim_item: ArrayI, n_rows: int
 ) -> NDArray[np.bool_]:
     """Greedy independent set: rows whose claimed items no better-ranked chosen row claims.
 
@@ -368,27 +385,35 @@ def _greedy_independent(
         Row ``claim_row[k]`` claims item ``claim_item[k]``.
     """
     chosen = np.zeros(n_rows, dtype=bool)
+    if claim_row.size == 0:
+        return chosen
+    # Claims sorted by (item, rank), once: the best live claim of an item is then the first
+    # live one of its run (a reduceat per iteration instead of an unbuffered minimum.at).
+    order = np.argsort(claim_item * np.int64(n_rows) + rank[claim_row])
+    row, item = claim_row[order], claim_item[order]
+    rk = rank[row]
+    head = np.empty(row.size, dtype=bool)
+    head[0] = True
+    np.not_equal(item[1:], item[:-1], out=head[1:])
+    starts = np.flatnonzero(head)
+    group = np.cumsum(head) - 1
     alive = np.ones(n_rows, dtype=bool)
-    taken = np.zeros(n_items, dtype=bool)
+    taken = np.zeros(starts.size, dtype=bool)
     big = np.iinfo(np.int64).max
     for _ in range(_MIS_ITERATIONS):
-        live = alive[claim_row]
+        live = alive[row]
         if not live.any():
             break
-        r, it = claim_row[live], claim_item[live]
-        best = np.full(n_items, big, dtype=np.int64)
-        np.minimum.at(best, it, rank[r])
+        best = np.minimum.reduceat(np.where(live, rk, big), starts)
         lost = np.zeros(n_rows, dtype=bool)
-        lost[r[best[it] != rank[r]]] = True
+        lost[row[live & (best[group] != rk)]] = True
         win = alive & ~lost
         if not win.any():
             break
         chosen |= win
-        taken[claim_item[win[claim_row]]] = True
+        taken[group[win[row]]] = True
         alive &= ~win
-        blocked = np.zeros(n_rows, dtype=bool)
-        blocked[claim_row[taken[claim_item]]] = True
-        alive &= ~blocked
+        alive[row[taken[group]]] = False
     return chosen
 
 
@@ -447,6 +472,8 @@ class _Remesher:
         self.dirty_c: NDArray[np.bool_] | None = None
         self.dirty_f: NDArray[np.bool_] | None = None
         self.split_touched = np.zeros(n, dtype=bool)
+        # Vertices whose position or star changed since the last split phase (None: all).
+        self.changed: NDArray[np.bool_] | None = None
         self.stopped = False
         self._fraction = 0.0
         self.cos_max = math.cos(math.radians(settings.max_angle))
@@ -460,8 +487,8 @@ class _Remesher:
         return out
 
     def mark_dirty(self, vertices: ArrayI) -> None:
-        """Collapses and flips around ``vertices`` must be judged again."""
-        for name in ("dirty_c", "dirty_f"):
+        """Collapses and flips around ``vertices`` must be judged again (and splits)."""
+        for name in ("dirty_c", "dirty_f", "changed"):
             mask = getattr(self, name)
             if mask is not None:
                 mask[vertices] = True
@@ -509,16 +536,24 @@ class _Remesher:
             measured = length * 0.5 * (w[e[:, 0]] + w[e[:, 1]])
         return length, measured, cos
 
-    def features(self, topo: _Topology) -> tuple[NDArray[np.bool_], NDArray[np.int8]]:
+    def features(
+        self, topo: _Topology, near: NDArray[np.bool_] | None = None
+    ) -> tuple[NDArray[np.bool_], NDArray[np.int8]]:
         """Feature edges of the rest mesh and vertex classes (0 smooth, 1 on a line, 2 corner).
 
         Boundary and non-manifold edges, and edges across which the rest face normals turn by
         more than ``_FEATURE_ANGLE``, are features. A vertex with two feature edges that
         continue each other (turn below ``_CORNER_TURN``) lies on a feature line; one with
-        one, three or more, or a sharp turn, is a corner.
+        one, three or more, or a sharp turn, is a corner. With ``near`` (a vertex mask) only
+        the edges at those vertices are tested for creases: the edge flags there and the
+        classes of those vertices are exact, the rest are not to be read.
         """
         n = len(self.rest)
-        feat = (topo.count != 2) | self.creases(topo, np.arange(len(topo.keys)))
+        feat = topo.count != 2
+        e = topo.edges
+        judge = (np.arange(len(topo.keys)) if near is None
+                 else np.flatnonzero(near[e[:, 0]] | near[e[:, 1]]))
+        feat[judge] |= self.creases(topo, judge)
         e = topo.edges[feat]
         deg = np.bincount(e.ravel(), minlength=n)
         cls = np.zeros(n, dtype=np.int8)
@@ -537,8 +572,9 @@ class _Remesher:
     def creases(self, topo: _Topology, edges: ArrayI) -> NDArray[np.bool_]:
         """Whether the rest face normals turn by more than ``_FEATURE_ANGLE`` across ``edges``
         (a boundary edge compares its face with itself: no crease)."""
-        f1 = self.faces[topo.he1[edges] // 3]
-        f2 = self.faces[np.maximum(topo.he2[edges], topo.he1[edges]) // 3]
+        h1, h2 = topo.he1[edges], topo.he2[edges]
+        f1 = topo.faces[h1 // 3]
+        f2 = topo.faces[np.where(h2 >= 0, h2, h1) // 3]
         n1 = _unit(_face_normals(self.rest, f1))
         n2 = _unit(_face_normals(self.rest, f2))
         return np.einsum("ij,ij->i", n1, n2) < math.cos(_FEATURE_ANGLE)
@@ -552,6 +588,11 @@ class _Remesher:
         for good: each round examines only the faces created by the previous one (vertex
         normal sums are updated in place), and one round over the whole mesh confirms the end
         (vertex normals, so the angle test, change around every split).
+
+        After the first phase, only faces with a corner in ``self.changed`` can fail the tests
+        (an edge's length, end normals, labels and generations, and a face's fold test, change
+        only where a collapse or flip touched a vertex): the phase starts there, and ends
+        without a whole-mesh round when nothing there splits.
         """
         s = self.s
         faces = self.faces
@@ -562,7 +603,8 @@ class _Remesher:
         vns = np.stack([np.bincount(faces.ravel(), weights=np.repeat(fn[:, k], 3),
                                     minlength=n) for k in range(3)], axis=1)
         weight = self.curvature_weights(faces) if s.curvature_weighted else None
-        dirty = np.arange(len(faces))
+        seed = None if weight is not None else self.changed  # weights change a ring further
+        dirty = np.arange(len(faces)) if seed is None else np.flatnonzero(seed[faces].any(1))
         confirming = True
         # Vertices whose star this phase changed (see run: later passes judge only there).
         self.split_touched = np.zeros(n, dtype=bool)
@@ -761,6 +803,10 @@ class _Remesher:
         none = np.empty(0, np.int64)
         if not len(faces) or (self.dirty_c is not None and not self.dirty_c.any()):
             return 0, none  # nothing changed since every edge was judged
+        if self.dirty_c is not None:
+            region = _region_faces(faces, self.dirty_c)
+            if region is not None:
+                faces = faces[region]
         topo = _Topology.build(faces, n)
         vn = _vertex_normals(self.deformed, faces)
         length, measured, cos = self.edge_measures(topo, vn)
@@ -780,7 +826,9 @@ class _Remesher:
         if cand.size == 0:
             return 0, none
         self.check()
-        feat, cls = self.features(topo)
+        ends = np.zeros(n, dtype=bool)
+        ends[topo.edges[cand].ravel()] = True
+        feat, cls = self.features(topo, ends)
         ptr, nbr = topo.vertex_neighbours()
         valence = np.diff(ptr)
         bnd_v = np.zeros(n, dtype=bool)
@@ -824,7 +872,7 @@ class _Remesher:
         rows = np.arange(cand.size, dtype=np.int64)
         claim_row = np.concatenate([rows, rows, ra, rb])
         claim_item = np.concatenate([a, b, nbr[pa], nbr[pb]])
-        win = _greedy_independent(rank, claim_row, claim_item, n, cand.size)
+        win = _greedy_independent(rank, claim_row, claim_item, cand.size)
         self.dirty_c[a[~win]] = True  # not judged yet: retry next round
         self.dirty_c[b[~win]] = True
         sel = np.flatnonzero(win)
@@ -842,7 +890,7 @@ class _Remesher:
         if self.labels is not None:
             tl = np.stack([self.labels[a], self.labels[a], self.labels[b]])
             tl[0, mids] = self.labels_of(mr, self.owner[a[mids]])
-        valid = allow & self._collapse_geometry(a, b, tr, td, allow, vn, tl)
+        valid = allow & self._collapse_geometry(faces, a, b, tr, td, allow, vn, tl)
         choice = np.argmax(valid, axis=0)
         good = valid[choice, np.arange(k)]
         rej = topo.keys[cand[~good]]
@@ -857,7 +905,7 @@ class _Remesher:
         self.deformed[a] = td[c, g]
         remap = np.arange(n, dtype=np.int64)
         remap[b] = a
-        nf = remap[faces]
+        nf = remap[self.faces]
         alive = (nf[:, 0] != nf[:, 1]) & (nf[:, 1] != nf[:, 2]) & (nf[:, 2] != nf[:, 0])
         self.faces = nf[alive]
         moved = np.zeros(n, dtype=bool)
@@ -869,24 +917,26 @@ class _Remesher:
         return int(g.size), np.concatenate([bad_topo, rej])
 
     def _collapse_geometry(
-        self, a: ArrayI, b: ArrayI, tr: ArrayF, td: ArrayF, allow: NDArray[np.bool_],
-        vn: ArrayF, tl: ArrayI | None = None,
+        self, faces: ArrayI, a: ArrayI, b: ArrayI, tr: ArrayF, td: ArrayF,
+        allow: NDArray[np.bool_], vn: ArrayF, tl: ArrayI | None = None,
     ) -> NDArray[np.bool_]:
         """(3, k) validity of collapsing ``a``-``b`` to each of the targets ``tr``/``td``.
 
         A target is valid when no surviving star face of M or M' degenerates or turns too far,
         no triangle of M' drops below the quality floor, and no edge from the new vertex would
         be split again (longer than ``max_edge``, or bent beyond ``max_angle`` while longer
-        than ``2 * min_edge``).
+        than ``2 * min_edge``). ``faces`` holds every face around ``a`` and ``b``; the edges
+        are independent (no two share a vertex of their closed 1-rings), so a face touches the
+        end points of one edge at most.
         """
-        faces = self.faces
         n = len(self.rest)
         k = a.size
-        vptr, vface = _vertex_faces(faces, n)
-        row_a, pos_a = _ragged(vptr, a)
-        row_b, pos_b = _ragged(vptr, b)
-        row = np.concatenate([row_a, row_b])
-        f = np.concatenate([vface[pos_a], vface[pos_b]])
+        vrow = np.full(n, -1, dtype=np.int64)
+        vrow[a] = np.arange(k)
+        vrow[b] = np.arange(k)
+        fr = vrow[faces]
+        f = np.flatnonzero((fr >= 0).any(axis=1))
+        row = fr[f].max(axis=1)
         fv = faces[f]
         hit = (fv == a[row][:, None]) | (fv == b[row][:, None])
         # Faces holding both end points disappear; every other star face appears exactly once.
@@ -948,6 +998,9 @@ class _Remesher:
         n = len(self.rest)
         if not len(faces) or (self.dirty_f is not None and not self.dirty_f.any()):
             return 0  # nothing changed since every edge was judged
+        region = None if self.dirty_f is None else _region_faces(faces, self.dirty_f)
+        if region is not None:
+            faces = faces[region]
         topo = _Topology.build(faces, n)
         inner = np.flatnonzero(topo.count == 2)
         if inner.size == 0:
@@ -1022,7 +1075,7 @@ class _Remesher:
         rows = np.arange(cand.size, dtype=np.int64)
         fa, fb = topo.he1[i] // 3, topo.he2[i] // 3
         win = _greedy_independent(rank, np.concatenate([rows, rows]),
-                                  np.concatenate([fa, fb]), len(faces), cand.size)
+                                  np.concatenate([fa, fb]), cand.size)
         # Two flips creating the same new edge: drop both.
         key = np.minimum(vc, vd) * np.int64(n) + np.maximum(vc, vd)
         wk = key[win]
@@ -1033,9 +1086,12 @@ class _Remesher:
         w = np.flatnonzero(win)
         if w.size == 0:
             return 0
-        new = faces.copy()
-        new[fa[w]] = np.stack([va[w], vd[w], vc[w]], 1)
-        new[fb[w]] = np.stack([vd[w], vb[w], vc[w]], 1)
+        fa, fb = fa[w], fb[w]
+        if region is not None:
+            fa, fb = region[fa], region[fb]
+        new = self.faces.copy()
+        new[fa] = np.stack([va[w], vd[w], vc[w]], 1)
+        new[fb] = np.stack([vd[w], vb[w], vc[w]], 1)
         self.faces = new
         self.mark_dirty(np.concatenate([va[w], vb[w], vc[w], vd[w]]))
         self.flips += int(w.size)
@@ -1057,6 +1113,8 @@ class _Remesher:
         self.owner = self.owner[used]
         if self.labels is not None:
             self.labels = self.labels[used]
+        if self.changed is not None:
+            self.changed = self.changed[used]
         self.gen = self.gen[used]
         self.keep = self.keep[used]
 
@@ -1077,6 +1135,7 @@ class _Remesher:
         self.report(0.0, "remeshing")
         self.compact()
         self.split_phase(0.0, 0.25)
+        self.changed = np.zeros(len(self.rest), dtype=bool)
         for p in range(self.max_passes):
             passes = p + 1
             base = 1.0 - 0.5 ** (p + 1)
@@ -1103,6 +1162,7 @@ class _Remesher:
             self.compact()
             self.keep_new = p >= 1  # from the third split phase on
             split = self.split_phase(base + span / 2, span / 2)
+            self.changed = np.zeros(len(self.rest), dtype=bool)
             if split == 0 and settled:
                 converged = True
                 break

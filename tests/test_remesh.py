@@ -11,6 +11,7 @@ import pytest
 from intersect import self_intersections, triangle_pairs_intersect
 
 from marble_core import meshutil as mu
+from marble_core import remesh as remesh_module
 from marble_core.evaluate import NumpyBackend
 from marble_core.primitives import icosphere, project_sphere
 from marble_core.remesh import RemeshCancelled, RemeshSettings, remesh
@@ -162,6 +163,47 @@ def test_twisted_sphere_edges_volume_quality(twisted):
     assert q.min() > 0
     assert np.mean(q >= 15) >= 0.95
     assert len(self_intersections(res.deformed, res.faces)) == 0
+
+
+def test_region_rounds_decide_as_whole_mesh_rounds(monkeypatch):
+    """Late collapse and flip rounds build their topology on the faces within two rings of
+    the changed vertices only; that must not change a single decision."""
+    rest, deformed, faces, evaluate, project, _ = _twisted_sphere()
+    settings = RemeshSettings(max_edge=0.12, min_edge=0.03)
+    out = []
+    for fraction in (-1.0, 1.0):  # never / whenever a region is smaller than the mesh
+        monkeypatch.setattr(remesh_module, "_REGION_MAX_FRACTION", fraction)
+        out.append(remesh(rest, deformed, faces, np.zeros(len(rest), np.int32), evaluate,
+                          settings, project=project))
+    whole, region = out
+    assert whole.collapses > 100 and whole.flips > 100
+    assert (whole.splits, whole.collapses, whole.flips, whole.passes) == (
+        region.splits, region.collapses, region.flips, region.passes)
+    # the same oriented triangles (a flip may write its two faces in either row and rotation)
+    def canonical(f):
+        f = np.take_along_axis(f, (np.argmin(f, axis=1)[:, None] + np.arange(3)) % 3, axis=1)
+        return f[np.lexsort(f.T[::-1])]
+
+    np.testing.assert_array_equal(canonical(whole.faces), canonical(region.faces))
+    np.testing.assert_array_equal(whole.rest, region.rest)
+
+
+def test_creases_whatever_the_half_edge_order():
+    """A 90-degree fold is a crease whichever of its faces the edge table lists first."""
+    class Rest:
+        rest = np.array([[0.0, 0, 0], [1, 0, 0], [0.5, 1, 0], [0.5, 0, 1]])
+
+    for faces in ([[0, 1, 2], [1, 0, 3]], [[1, 0, 3], [0, 1, 2]]):
+        f = np.array(faces)
+        topo = remesh_module._Topology.build(f, 4)
+        shared = np.flatnonzero(topo.count == 2)
+        assert shared.size == 1
+        assert remesh_module._Remesher.creases(Rest(), topo, shared).all()
+        flat = f.copy()
+        topo_flat = remesh_module._Topology.build(flat, 4)
+        Rest.rest = np.array([[0.0, 0, 0], [1, 0, 0], [0.5, 1, 0], [0.5, -1, 0.01]])
+        assert not remesh_module._Remesher.creases(Rest(), topo_flat, shared).any()
+        Rest.rest = np.array([[0.0, 0, 0], [1, 0, 0], [0.5, 1, 0], [0.5, 0, 1]])
 
 
 def test_identity_map_coarsens_fine_mesh():
