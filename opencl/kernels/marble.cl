@@ -380,11 +380,10 @@ INL void t_weld(rec_t r, real_t *px, real_t *py, real_t *pz, int_t mask) {
     }                                                                                     \
     break;
 
-/* birth and records are never written and never alias the positions (restrict lets the
- * record loads and the decay/variant branches leave the group loops) */
+/* (restrict on birth and records gained 3% at K = 10 but made PoCL's first-launch compile
+ * 0.4 s slower: left out for the cold start) */
 __kernel void deform_history(__global const float *pos_in, __global float *pos_out,
-                             __global const int *restrict birth,
-                             __global const float *restrict records,
+                             __global const int *birth, __global const float *records,
                              const int k0, const int k1, const int n, const int stride) {
     const int base = (int)get_global_id(0) * SPAN;
     if (base >= n) return;
