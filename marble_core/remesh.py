@@ -86,7 +86,6 @@ _MIS_ITERATIONS = 16
 #: A round whose region (see :func:`_region_faces`) holds more of the faces runs on them all.
 _REGION_MAX_FRACTION = 0.5
 _REGION_RINGS = 2
-_REGION_MAX_SEEDS = 0.2
 # Round caps: split rounds per split phase, collapse-and-flip rounds per pass (what is left
 # goes to the next pass).
 _SPLIT_ROUNDS = 400
@@ -356,15 +355,14 @@ def _region_faces(faces: ArrayI, seed: NDArray[np.bool_]) -> ArrayI | None:
     in these faces, so a round can build its topology on them alone: the late rounds, with a
     few dozen seeds, then cost milliseconds instead of a whole-mesh rebuild each.
     """
-    if np.count_nonzero(seed) > _REGION_MAX_SEEDS * len(seed):
-        return None  # two rings around that many seeds cover most of the mesh anyway
+    limit = _REGION_MAX_FRACTION * len(faces)
     mark = seed.copy()
-    for _ in range(_REGION_RINGS):
-        mark[faces[mark[faces].any(axis=1)].ravel()] = True
-    hit = mark[faces].any(axis=1)
-    if np.count_nonzero(hit) > _REGION_MAX_FRACTION * len(faces):
-        return None
-    return np.flatnonzero(hit)
+    for _ in range(_REGION_RINGS + 1):
+        hit = np.flatnonzero(mark[faces].any(axis=1))
+        if hit.size > limit:
+            return None  # most of the mesh: cheaper to build it whole
+        mark[faces[hit].ravel()] = True
+    return hit
 
 
 def _opposite(faces: ArrayI, he: ArrayI) -> ArrayI:
