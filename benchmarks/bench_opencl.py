@@ -101,7 +101,8 @@ def main(argv: list[str] | None = None) -> int:
                                   ev._record_buf, 0, k)  # noqa: B023
                 cl_backend.queue.finish()
 
-            s = _best(resident, 3)
+            resident()  # untimed: the first write to dst faults its pages in
+            s = _best(resident, 5)
             print(json.dumps(_row("opencl", "resident", device, v, k, s)), flush=True)
             del ev
 
