@@ -8,7 +8,7 @@ import secrets
 from collections.abc import Iterator
 from pathlib import Path
 
-__all__ = ["atomic_path", "atomic_write_bytes", "fsync_dir", "temporary_glob"]
+__all__ = ["atomic_path", "atomic_write_bytes", "fsync_dir", "pid_alive", "temporary_glob"]
 
 
 def temporary_glob(path: str | Path, pid: int | str = "*") -> str:
@@ -61,3 +61,14 @@ def fsync_dir(folder: str | Path) -> None:
             os.fsync(dfd)
         finally:
             os.close(dfd)
+
+
+def pid_alive(pid: int) -> bool:
+    """Whether process ``pid`` exists (POSIX ``kill(pid, 0)``; a process of another user counts)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:
+        return True
+    return True

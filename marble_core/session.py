@@ -50,6 +50,7 @@ from pydantic import (
 )
 from pydantic_core import PydanticCustomError
 
+from marble_core.fileutil import pid_alive
 from marble_core.tools import Tool, ToolError, tool_from_dict
 
 __all__ = [
@@ -1200,16 +1201,6 @@ def _create_exclusive(folder: Path, name: str, suffix: str = ".tmp") -> tuple[in
     raise FileExistsError(errno.EEXIST, "cannot create a unique temporary file", str(folder))
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except OSError:
-        return True
-    return True
-
-
 def _remove_stale_temps(folder: Path, name: str) -> None:
     """Delete temporary files of earlier saves of ``name`` whose process is gone (POSIX)."""
     if os.name != "posix":
@@ -1226,7 +1217,7 @@ def _remove_stale_temps(folder: Path, name: str) -> None:
         if match is None:
             continue
         pid = int(match.group(1))
-        if pid == os.getpid() or _pid_alive(pid):
+        if pid == os.getpid() or pid_alive(pid):
             continue
         try:
             os.unlink(entry.path)

@@ -17,7 +17,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from marble_core.fileutil import atomic_write_bytes
+from marble_core.fileutil import atomic_write_bytes, pid_alive
 from marble_core.session import Session, dumps_session, loads_session
 
 __all__ = ["RecoveryEntry", "RecoveryStore", "default_recovery_dir"]
@@ -40,18 +40,6 @@ def default_recovery_dir() -> Path:
     if not base:
         base = str(Path.home() / ".local" / "share" / "marble")
     return Path(base) / "recovery"
-
-
-def _alive(pid: int) -> bool:
-    if pid == os.getpid():
-        return True
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except OSError:
-        return True
-    return True
 
 
 @dataclass(frozen=True)
@@ -133,7 +121,7 @@ class RecoveryStore:
             except (OSError, ValueError):
                 meta = {}
             pid = meta.get("pid")
-            if isinstance(pid, int) and _alive(pid):
+            if isinstance(pid, int) and pid_alive(pid):
                 continue
             out.append(RecoveryEntry(path, meta))
         return sorted(out, key=lambda e: e.saved_at, reverse=True)

@@ -19,8 +19,8 @@ from marble_core.render import (
     BACKGROUND_BOTTOM,
     BACKGROUND_TOP,
     add_colored_mesh,
+    apply_camera,
     colored_polydata,
-    default_camera,
     sharp_colors,
 )
 
@@ -316,23 +316,7 @@ class MeshView:
 
     def apply_view(self, view: Any | None, bounds: np.ndarray | None = None) -> None:
         """Set the camera to a session ``view``, or frame ``bounds`` in a three-quarter view."""
-        b = self.bounds() if bounds is None else bounds
-        cam = default_camera(b)
-        if view is not None:
-            cam.update(position=tuple(view.position), focal_point=tuple(view.focal_point),
-                       up=tuple(view.up))
-            if getattr(view, "view_angle", None) is not None:
-                cam["view_angle"] = view.view_angle
-            cam["parallel"] = bool(getattr(view, "parallel", False))
-        camera = self.plotter.camera
-        camera.position = cam["position"]
-        camera.focal_point = cam["focal_point"]
-        camera.up = cam["up"]
-        camera.view_angle = cam["view_angle"]
-        camera.parallel_projection = cam["parallel"]
-        if cam["parallel"]:
-            camera.parallel_scale = float(np.linalg.norm(b[1] - b[0])) / 2
-        self.plotter.renderer.ResetCameraClippingRange()
+        apply_camera(self.plotter, self.bounds() if bounds is None else bounds, view)
 
     def frame_all(self) -> None:
         """Fit the whole mesh into the view, keeping the viewing direction."""
