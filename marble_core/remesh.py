@@ -801,7 +801,8 @@ class _Remesher:
         none = np.empty(0, np.int64)
         if not len(faces) or (self.dirty_c is not None and not self.dirty_c.any()):
             return 0, none  # nothing changed since every edge was judged
-        if self.dirty_c is not None:
+        # (curvature weights are relative to the mean over the mesh: no region then)
+        if self.dirty_c is not None and not self.s.curvature_weighted:
             region = _region_faces(faces, self.dirty_c)
             if region is not None:
                 faces = faces[region]

@@ -165,20 +165,59 @@ def test_twisted_sphere_edges_volume_quality(twisted):
     assert len(self_intersections(res.deformed, res.faces)) == 0
 
 
-def test_region_rounds_decide_as_whole_mesh_rounds(monkeypatch):
+def _open_twisted_grid(n=21):
+    """The unit square as a grid, twisted about its x axis (an open mesh)."""
+    x, y = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n), indexing="ij")
+    rest = np.stack([x.ravel(), y.ravel(), np.zeros(n * n)], 1)
+    idx = np.arange(n * n).reshape(n, n)
+    a, b = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel()
+    c, d = idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    faces = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    tools = [Weld((0.5, 0.5, 0), (1, 0, 0), 3.0)]
+    be = NumpyBackend()
+
+    def ev(p, o):
+        return be.deform(tools, p)
+
+    return rest, ev(rest, None), faces, ev
+
+
+def _region_case(name):
+    from types import SimpleNamespace
+
+    from marble_core.remesh import pattern_label
+
+    if name == "open grid":
+        rest, d, faces, ev = _open_twisted_grid()
+        return (rest, d, faces, ev, RemeshSettings(max_edge=0.06, min_edge=0.02)), {}
+    rest, d, faces, evaluate, project, _ = _twisted_sphere()
+    args = (rest, d, faces, evaluate)
+    if name == "sphere":
+        return args + (RemeshSettings(max_edge=0.12, min_edge=0.03),), {"project": project}
+    if name == "labels":
+        stripes = SimpleNamespace(kind="stripes", axis=(1.0, 0.3, 0.0), center=(0, 0, 0),
+                                  period=0.25, colors=["#000000", "#ffffff"])
+        return args + (RemeshSettings(max_edge=0.2, min_edge=0.02),), {
+            "project": project, "label": pattern_label([stripes])}
+    return args + (RemeshSettings(max_edge=0.15, curvature_weighted=True),), {
+        "project": project}
+
+
+@pytest.mark.parametrize("case", ["sphere", "open grid", "labels", "curvature weighted"])
+def test_region_rounds_decide_as_whole_mesh_rounds(monkeypatch, case):
     """Late collapse and flip rounds build their topology on the faces within two rings of
-    the changed vertices only; that must not change a single decision."""
-    rest, deformed, faces, evaluate, project, _ = _twisted_sphere()
-    settings = RemeshSettings(max_edge=0.12, min_edge=0.03)
+    the changed vertices only; that must not change a single decision (closed and open
+    meshes, colour labels, curvature-weighted lengths)."""
+    (rest, d, faces, ev, settings), kw = _region_case(case)
     out = []
     for fraction in (-1.0, 1.0):  # never / whenever a region is smaller than the mesh
         monkeypatch.setattr(remesh_module, "_REGION_MAX_FRACTION", fraction)
-        out.append(remesh(rest, deformed, faces, np.zeros(len(rest), np.int32), evaluate,
-                          settings, project=project))
+        out.append(remesh(rest, d, faces, np.zeros(len(rest), np.int32), ev, settings, **kw))
     whole, region = out
-    assert whole.collapses > 100 and whole.flips > 100
+    assert whole.collapses > 50 and whole.flips > 50
     assert (whole.splits, whole.collapses, whole.flips, whole.passes) == (
         region.splits, region.collapses, region.flips, region.passes)
+
     # the same oriented triangles (a flip may write its two faces in either row and rotation)
     def canonical(f):
         f = np.take_along_axis(f, (np.argmin(f, axis=1)[:, None] + np.arange(3)) % 3, axis=1)
@@ -219,20 +258,8 @@ def test_identity_map_coarsens_fine_mesh():
 
 def test_open_mesh_keeps_boundary():
     # A grid of the unit square, bent by a twist; the boundary must survive.
-    n = 21
-    x, y = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n), indexing="ij")
-    rest = np.stack([x.ravel(), y.ravel(), np.zeros(n * n)], 1)
-    idx = np.arange(n * n).reshape(n, n)
-    a, b = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel()
-    c, d = idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
-    faces = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
-    tools = [Weld((0.5, 0.5, 0), (1, 0, 0), 3.0)]
-    be = NumpyBackend()
-
-    def ev(p, o):
-        return be.deform(tools, p)
-
-    res = remesh(rest, ev(rest, None), faces, np.zeros(len(rest), np.int32), ev,
+    rest, d, faces, ev = _open_twisted_grid()
+    res = remesh(rest, d, faces, np.zeros(len(rest), np.int32), ev,
                  RemeshSettings(max_edge=0.06, min_edge=0.02))
     assert len(mu.boundary_loops(res.faces)) == 1
     assert mu.is_manifold_oriented(res.faces)
