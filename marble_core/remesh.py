@@ -385,6 +385,32 @@ def _greedy_independent(
     chosen = np.zeros(n_rows, dtype=bool)
     if claim_row.size == 0:
         return chosen
+    # Claims sorted by (item, rank), once, and compressed to the live rows each iteration:
+    # the best live claim of an item is then the first of its run.
+    order = np.argsort(claim_item * np.int64(n_rows) + rank[claim_row])
+    row, item = claim_row[order], claim_item[order]
+    rk = rank[row]
+    alive = np.ones(n_rows, dtype=bool)
+    taken = np.zeros(int(item.max()) + 1, dtype=bool)
+    for _ in range(_MIS_ITERATIONS):
+        live = alive[row]
+        if not live.any():
+            break
+        row, item, rk = row[live], item[live], rk[live]
+        head = np.empty(row.size, dtype=bool)
+        head[0] = True
+        np.not_equal(item[1:], item[:-1], out=head[1:])
+        first = np.maximum.accumulate(np.where(head, np.arange(row.size), 0))
+        lost = np.zeros(n_rows, dtype=bool)
+        lost[row[rk != rk[first]]] = True
+        win = alive & ~lost
+        if not win.any():
+            break
+        chosen |= win
+        taken[item[win[row]]] = True
+        alive &= ~win
+        alive[row[taken[item]]] = False
+    return chosen
     # Claims sorted by (item, rank), once: the best live claim of an item is then the first
     # live one of its run (a reduceat per iteration instead of an unbuffered minimum.at).
     order = np.argsort(claim_item * np.int64(n_rows) + rank[claim_row])
