@@ -256,7 +256,7 @@ def _min_angles(p0: ArrayF, p1: ArrayF, p2: ArrayF) -> ArrayF:
     """Smallest interior angle (radians) of each triangle; 0 for degenerate ones."""
     e0, e1, e2 = p1 - p0, p2 - p1, p0 - p2
     l0, l1, l2 = _norm(e0), _norm(e1), _norm(e2)
-    twice_area = _norm(np.cross(e0, -e2))
+    twice_area = _norm(_cross(e0, -e2))
     # The smallest angle is opposite the shortest side: sin = 2A / (product of the other two).
     ls = np.stack([l0, l1, l2])
     k = np.argmin(ls, axis=0)
@@ -279,9 +279,21 @@ def _curvature_weights(edges: ArrayI, length: ArrayF, cos: ArrayF, n: int) -> Ar
     return np.clip(k / mean, *_CURVATURE_CLAMP) if mean > 0 else np.ones_like(k)
 
 
+def _cross(u: ArrayF, v: ArrayF) -> ArrayF:
+    """``np.cross`` of (..., 3) arrays, the same arithmetic without its axis bookkeeping
+    (a third of the remesher's cross-product time went there)."""
+    u0, u1, u2 = u[..., 0], u[..., 1], u[..., 2]
+    v0, v1, v2 = v[..., 0], v[..., 1], v[..., 2]
+    out = np.empty(np.broadcast_shapes(u.shape, v.shape))
+    np.subtract(u1 * v2, u2 * v1, out=out[..., 0])
+    np.subtract(u2 * v0, u0 * v2, out=out[..., 1])
+    np.subtract(u0 * v1, u1 * v0, out=out[..., 2])
+    return out
+
+
 def _face_normals(v: ArrayF, faces: ArrayI) -> ArrayF:
     a = v[faces[:, 0]]
-    return np.cross(v[faces[:, 1]] - a, v[faces[:, 2]] - a)
+    return _cross(v[faces[:, 1]] - a, v[faces[:, 2]] - a)
 
 
 def _vertex_normals(v: ArrayF, faces: ArrayI, fn: ArrayF | None = None) -> ArrayF:
@@ -971,8 +983,8 @@ class _Remesher:
         valid = np.zeros((3, k), dtype=bool)
         p_r = self.rest[fv]
         p_d = self.deformed[fv]
-        old_r = np.cross(p_r[:, 1] - p_r[:, 0], p_r[:, 2] - p_r[:, 0])
-        old_d = np.cross(p_d[:, 1] - p_d[:, 0], p_d[:, 2] - p_d[:, 0])
+        old_r = _cross(p_r[:, 1] - p_r[:, 0], p_r[:, 2] - p_r[:, 0])
+        old_d = _cross(p_d[:, 1] - p_d[:, 0], p_d[:, 2] - p_d[:, 0])
         old_q = _min_angles(p_d[:, 0], p_d[:, 1], p_d[:, 2])
         star_q = np.full(k, np.inf)
         np.minimum.at(star_q, row, old_q)
@@ -990,7 +1002,7 @@ class _Remesher:
             fails = np.zeros(rr.size, dtype=bool)
             nn_d = None
             for q, old, cmin in ((qr, old_r[live], cos_r), (qd, old_d[live], cos_d)):
-                nn = np.cross(q[:, 1] - q[:, 0], q[:, 2] - q[:, 0])
+                nn = _cross(q[:, 1] - q[:, 0], q[:, 2] - q[:, 0])
                 ed = q - q[:, [1, 2, 0]]
                 l2 = np.einsum("fij,fij->f", ed, ed)
                 area2 = _norm(nn)
@@ -1053,7 +1065,7 @@ class _Remesher:
         def quality(p0: ArrayF, p1: ArrayF, p2: ArrayF) -> ArrayF:
             # Minimum angle, negative for a face folded against the local surface normal.
             q = _min_angles(p0, p1, p2)
-            up = np.einsum("ij,ij->i", np.cross(p1 - p0, p2 - p0), avg) > 0
+            up = np.einsum("ij,ij->i", _cross(p1 - p0, p2 - p0), avg) > 0
             return np.where(up, q, -q)
 
         old_q = np.minimum(quality(pa, pb, pc), quality(pb, pa, pd))
@@ -1081,13 +1093,13 @@ class _Remesher:
         # M: the new faces keep the rest surface (the old normals). M': the new faces agree with
         # each other and with the vertex normals around (so a fold of M' may be flipped away).
         pa, pb, pc, pd = (self.rest[x] for x in (va, vb, vc, vd))
-        o1, o2 = _unit(np.cross(pb - pa, pc - pa)), _unit(np.cross(pa - pb, pd - pb))
-        n1, n2 = _unit(np.cross(pd - pa, pc - pa)), _unit(np.cross(pb - pd, pc - pd))
+        o1, o2 = _unit(_cross(pb - pa, pc - pa)), _unit(_cross(pa - pb, pd - pb))
+        n1, n2 = _unit(_cross(pd - pa, pc - pa)), _unit(_cross(pb - pd, pc - pd))
         dots = [np.einsum("ij,ij->i", x, y) for x, y in
                 ((o1, o2), (n1, n2), (n1, o1), (n1, o2), (n2, o1), (n2, o2))]
         ok &= np.min(np.stack(dots), axis=0) >= math.cos(_REST_NORMAL_TOL)
         pa, pb, pc, pd = d[va], d[vb], d[vc], d[vd]
-        n1, n2 = _unit(np.cross(pd - pa, pc - pa)), _unit(np.cross(pb - pd, pc - pd))
+        n1, n2 = _unit(_cross(pd - pa, pc - pa)), _unit(_cross(pb - pd, pc - pd))
         dots = [np.einsum("ij,ij->i", x, y) for x, y in ((n1, n2), (n1, avg), (n2, avg))]
         ok &= np.min(np.stack(dots), axis=0) >= math.cos(_DEFORMED_NORMAL_TOL)
         cand, i = cand[ok], i[ok]
