@@ -369,11 +369,12 @@ def _region_faces(faces: ArrayI, seed: NDArray[np.bool_]) -> ArrayI | None:
     """
     limit = _REGION_MAX_FRACTION * len(faces)
     mark = seed.copy()
-    for _ in range(_REGION_RINGS + 1):
+    for ring in range(_REGION_RINGS + 1):
         hit = np.flatnonzero(mark[faces].any(axis=1))
         if hit.size > limit:
             return None  # most of the mesh: cheaper to build it whole
-        mark[faces[hit].ravel()] = True
+        if ring < _REGION_RINGS:
+            mark[faces[hit].ravel()] = True
     return hit
 
 
@@ -422,34 +423,6 @@ def _greedy_independent(
         taken[item[win[row]]] = True
         alive &= ~win
         alive[row[taken[item]]] = False
-    return chosen
-    # Claims sorted by (item, rank), once: the best live claim of an item is then the first
-    # live one of its run (a reduceat per iteration instead of an unbuffered minimum.at).
-    order = np.argsort(claim_item * np.int64(n_rows) + rank[claim_row])
-    row, item = claim_row[order], claim_item[order]
-    rk = rank[row]
-    head = np.empty(row.size, dtype=bool)
-    head[0] = True
-    np.not_equal(item[1:], item[:-1], out=head[1:])
-    starts = np.flatnonzero(head)
-    group = np.cumsum(head) - 1
-    alive = np.ones(n_rows, dtype=bool)
-    taken = np.zeros(starts.size, dtype=bool)
-    big = np.iinfo(np.int64).max
-    for _ in range(_MIS_ITERATIONS):
-        live = alive[row]
-        if not live.any():
-            break
-        best = np.minimum.reduceat(np.where(live, rk, big), starts)
-        lost = np.zeros(n_rows, dtype=bool)
-        lost[row[live & (best[group] != rk)]] = True
-        win = alive & ~lost
-        if not win.any():
-            break
-        chosen |= win
-        taken[group[win[row]]] = True
-        alive &= ~win
-        alive[row[taken[group]]] = False
     return chosen
 
 
