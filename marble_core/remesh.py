@@ -669,37 +669,30 @@ class _Remesher:
                 dirty = dirty[:0]
                 continue
             confirming = False
-            ma, mb = a[mark], b[mark]
-            keys, first = np.unique(np.minimum(ma, mb) * np.int64(n) + np.maximum(ma, mb),
-                                    return_index=True)
-            fa = faces.ravel()
-            fb = faces[:, [1, 2, 0]].ravel()
+            # The split edges as a mask over the edge table (the closure grows it).
+            fe = _Topology.build(faces, n)
+            split = np.zeros(len(fe.keys), dtype=bool)
+            split[fe.face_edge[dirty].ravel()[mark]] = True
             rest = self.rest
-            for _ in range(_CLOSURE_ROUNDS):
-                # Every half-edge of the mesh on a split edge (both sides: no cracks) ...
-                ea, eb = keys // n, keys % n
-                on = np.zeros(n, dtype=bool)
-                on[ea] = True
-                on[eb] = True
-                h = np.flatnonzero(on[fa] & on[fb])
-                hk = np.minimum(fa[h], fb[h]) * np.int64(n) + np.maximum(fa[h], fb[h])
-                pos = np.minimum(np.searchsorted(keys, hk), keys.size - 1)
-                hit = keys[pos] == hk
-                h, pos = h[hit], pos[hit]
-                aff = np.unique(h // 3)
-                # ... and every face cut also bisects its longest edge in M (Rivara's
-                # closure): forced cuts of short sides would otherwise build fans of
-                # medians that never shrink, where f scrambles the faces.
+            for _ in range(_CLOSURE_ROUNDS + 1):
+                # Every face with a split edge (both sides of it: no cracks) ...
+                aff = np.flatnonzero(split[fe.face_edge].any(axis=1))
+                # ... also bisects its longest edge in M (Rivara's closure): forced cuts of
+                # short sides would otherwise build fans of medians that never shrink, where
+                # f scrambles the faces.
                 fa3 = faces[aff]
                 r3 = _norm(rest[fa3[:, [1, 2, 0]]] - rest[fa3])
-                k = np.argmax(r3, axis=1)
-                rows = np.arange(aff.size)
-                u, w = fa3[rows, k], fa3[rows, (k + 1) % 3]
-                need = np.minimum(u, w) * np.int64(n) + np.maximum(u, w)
-                extra = np.setdiff1d(need, keys, assume_unique=False)
-                if extra.size == 0:
+                need = fe.face_edge[aff, np.argmax(r3, axis=1)]
+                need = need[~split[need]]
+                if need.size == 0:
                     break
-                keys = np.union1d(keys, extra)
+                split[need] = True
+            else:
+                aff = np.flatnonzero(split[fe.face_edge].any(axis=1))  # closure cut short
+            eid = np.flatnonzero(split)
+            keys = fe.keys[eid]  # sorted: the new vertices are numbered in key order
+            h = np.flatnonzero(split[fe.face_edge].ravel())
+            pos = (np.cumsum(split) - 1)[fe.face_edge.ravel()[h]]
             if keys.size > s.max_vertices - n:
                 self.stopped = True
                 break
