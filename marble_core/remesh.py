@@ -258,10 +258,8 @@ def _min_angles(p0: ArrayF, p1: ArrayF, p2: ArrayF) -> ArrayF:
     l0, l1, l2 = _norm(e0), _norm(e1), _norm(e2)
     twice_area = _norm(_cross(e0, -e2))
     # The smallest angle is opposite the shortest side: sin = 2A / (product of the other two).
-    ls = np.stack([l0, l1, l2])
-    k = np.argmin(ls, axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):  # degenerate: angle 0
-        prod = np.prod(ls, axis=0) / np.take_along_axis(ls, k[None], 0)[0]
+        prod = (l0 * l1) * l2 / np.minimum(np.minimum(l0, l1), l2)
         s = np.where(prod > 0, twice_area / prod, 0.0)
     return np.arcsin(np.clip(s, 0.0, 1.0))
 
@@ -289,6 +287,12 @@ def _cross(u: ArrayF, v: ArrayF) -> ArrayF:
     np.subtract(u2 * v0, u0 * v2, out=out[..., 1])
     np.subtract(u0 * v1, u1 * v0, out=out[..., 2])
     return out
+
+
+def _any_corner(mask: NDArray[np.bool_], faces: ArrayI) -> NDArray[np.bool_]:
+    """Whether ``mask`` holds at any of each row's three entries (``mask[faces].any(1)``
+    without numpy's slow reduction over a length-3 axis)."""
+    return mask[faces[:, 0]] | mask[faces[:, 1]] | mask[faces[:, 2]]
 
 
 def _face_normals(v: ArrayF, faces: ArrayI) -> ArrayF:
@@ -370,7 +374,7 @@ def _region_faces(faces: ArrayI, seed: NDArray[np.bool_]) -> ArrayI | None:
     limit = _REGION_MAX_FRACTION * len(faces)
     mark = seed.copy()
     for ring in range(_REGION_RINGS + 1):
-        hit = np.flatnonzero(mark[faces].any(axis=1))
+        hit = np.flatnonzero(_any_corner(mark, faces))
         if hit.size > limit:
             return None  # most of the mesh: cheaper to build it whole
         if ring < _REGION_RINGS:
@@ -613,7 +617,7 @@ class _Remesher:
                                     minlength=n) for k in range(3)], axis=1)
         weight = self.curvature_weights(faces) if s.curvature_weighted else None
         seed = None if weight is not None else self.changed  # weights change a ring further
-        dirty = np.arange(len(faces)) if seed is None else np.flatnonzero(seed[faces].any(1))
+        dirty = np.arange(len(faces)) if seed is None else np.flatnonzero(_any_corner(seed, faces))
         confirming = True
         # Vertices whose star this phase changed (see run: later passes judge only there).
         self.split_touched = np.zeros(n, dtype=bool)
@@ -638,7 +642,8 @@ class _Remesher:
             gen = np.maximum(self.gen[a], self.gen[b])
             # Faces of M' folded over (against their corners' normals) split like bent edges.
             fu = _unit(_face_normals(d, fd))
-            fold = np.einsum("fkj,fj->fk", vf, fu).min(axis=1) < cos_fold
+            c3 = np.einsum("fkj,fj->fk", vf, fu)
+            fold = np.minimum(np.minimum(c3[:, 0], c3[:, 1]), c3[:, 2]) < cos_fold
             bent = (cos < self.cos_max) | np.repeat(fold, 3)
             if self.labels is not None:
                 bent |= self.labels[a] != self.labels[b]
@@ -676,7 +681,7 @@ class _Remesher:
             rest = self.rest
             for _ in range(_CLOSURE_ROUNDS + 1):
                 # Every face with a split edge (both sides of it: no cracks) ...
-                aff = np.flatnonzero(split[fe.face_edge].any(axis=1))
+                aff = np.flatnonzero(_any_corner(split, fe.face_edge))
                 # ... also bisects its longest edge in M (Rivara's closure): forced cuts of
                 # short sides would otherwise build fans of medians that never shrink, where
                 # f scrambles the faces.
@@ -688,7 +693,7 @@ class _Remesher:
                     break
                 split[need] = True
             else:
-                aff = np.flatnonzero(split[fe.face_edge].any(axis=1))  # closure cut short
+                aff = np.flatnonzero(_any_corner(split, fe.face_edge))  # closure cut short
             eid = np.flatnonzero(split)
             keys = fe.keys[eid]  # sorted: the new vertices are numbered in key order
             h = np.flatnonzero(split[fe.face_edge].ravel())
@@ -731,7 +736,7 @@ class _Remesher:
             # The new faces, and every face whose corners' normals the split changed.
             touched = np.zeros(n2, dtype=bool)
             touched[parents.ravel()] = True
-            dirty = np.flatnonzero(touched[faces].any(axis=1))
+            dirty = np.flatnonzero(_any_corner(touched, faces))
             self.split_touched = np.concatenate(
                 [self.split_touched, np.ones(keys.size, dtype=bool)])
             self.split_touched[parents.ravel()] = True
@@ -913,7 +918,7 @@ class _Remesher:
         self.faces = nf[alive]
         moved = np.zeros(n, dtype=bool)
         moved[a] = True
-        touched = self.faces[moved[self.faces].any(axis=1)].ravel()
+        touched = self.faces[_any_corner(moved, self.faces)].ravel()
         self.mark_dirty(touched)
         self.collapses += int(g.size)
         # Rejected keys refer to the current numbering; collapses keep it (compaction is later).
