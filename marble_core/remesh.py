@@ -675,29 +675,28 @@ class _Remesher:
                 continue
             confirming = False
             # The split edges as a mask over the edge table (the closure grows it).
-            fe = _Topology.build(faces, n)
-            split = np.zeros(len(fe.keys), dtype=bool)
-            split[fe.face_edge[dirty].ravel()[mark]] = True
+            topo = _Topology.build(faces, n)
+            split = np.zeros(len(topo.keys), dtype=bool)
+            split[topo.face_edge[dirty].ravel()[mark]] = True
             rest = self.rest
-            for _ in range(_CLOSURE_ROUNDS + 1):
+            for _ in range(_CLOSURE_ROUNDS):
                 # Every face with a split edge (both sides of it: no cracks) ...
-                aff = np.flatnonzero(_any_corner(split, fe.face_edge))
+                aff = np.flatnonzero(_any_corner(split, topo.face_edge))
                 # ... also bisects its longest edge in M (Rivara's closure): forced cuts of
                 # short sides would otherwise build fans of medians that never shrink, where
                 # f scrambles the faces.
                 fa3 = faces[aff]
                 r3 = _norm(rest[fa3[:, [1, 2, 0]]] - rest[fa3])
-                need = fe.face_edge[aff, np.argmax(r3, axis=1)]
+                need = topo.face_edge[aff, np.argmax(r3, axis=1)]
                 need = need[~split[need]]
                 if need.size == 0:
                     break
                 split[need] = True
             else:
-                aff = np.flatnonzero(_any_corner(split, fe.face_edge))  # closure cut short
-            eid = np.flatnonzero(split)
-            keys = fe.keys[eid]  # sorted: the new vertices are numbered in key order
-            h = np.flatnonzero(split[fe.face_edge].ravel())
-            pos = (np.cumsum(split) - 1)[fe.face_edge.ravel()[h]]
+                aff = np.flatnonzero(_any_corner(split, topo.face_edge))  # closure cut short
+            keys = topo.keys[split]  # sorted: the new vertices are numbered in key order
+            h = np.flatnonzero(split[topo.face_edge].ravel())
+            pos = (np.cumsum(split) - 1)[topo.face_edge.ravel()[h]]
             if keys.size > s.max_vertices - n:
                 self.stopped = True
                 break
