@@ -186,9 +186,14 @@ def bunny_vortex_case() -> tuple[Any, list[Tool], float]:
 
 def remesh_bunny_case(backend: DeformBackend | None = None) -> tuple[Any, list[Tool], Any, Any]:
     """Remesh :func:`bunny_vortex_case`; returns the mesh, tools, settings and the result."""
+    mesh, tools, settings, _, res = _remesh_bunny(backend or NumpyBackend())
+    return mesh, tools, settings, res
+
+
+def _remesh_bunny(backend: DeformBackend) -> tuple[Any, list[Tool], Any, np.ndarray, Any]:
+    """:func:`remesh_bunny_case`, also returning the unremeshed deformed points."""
     from marble_core.remesh import RemeshSettings, remesh
 
-    backend = backend or NumpyBackend()
     mesh, tools, max_edge = bunny_vortex_case()
     deformed = np.asarray(backend.deform(tools, mesh.vertices), dtype=np.float64)
 
@@ -198,7 +203,7 @@ def remesh_bunny_case(backend: DeformBackend | None = None) -> tuple[Any, list[T
     settings = RemeshSettings(max_edge=max_edge)
     res = remesh(mesh.vertices, deformed, mesh.faces, np.zeros(len(mesh.vertices), np.int32),
                  evaluate, settings)
-    return mesh, tools, settings, res
+    return mesh, tools, settings, deformed, res
 
 
 def run_remesh_bench(backend: DeformBackend | None = None, *, quick: bool = False,
@@ -209,22 +214,19 @@ def run_remesh_bench(backend: DeformBackend | None = None, *, quick: bool = Fals
     (``quick``: the rose at 0.1 only). Each row: ``case``, ``faces_in``, ``faces_out``,
     ``passes``, ``seconds``, ``reference_seconds`` (None without pymeshlab), ``converged``.
     """
+    from app.gui.app import DEMO_SESSION
     from marble_core.remesh import remesh_scene
     from marble_core.scene import Scene
     from marble_core.session import load_session
 
     backend = backend or NumpyBackend()
-    rows = []
-    from app.gui.app import DEMO_SESSION
-
     scene = Scene.from_session(load_session(DEMO_SESSION), **({"max_edge": 0.1} if quick else {}))
     mesh = scene.evaluate(backend)
     res = remesh_scene(scene, backend, mesh=mesh)
     ref = pymeshlab_seconds(mesh.points, mesh.faces, scene.max_edge) if reference else None
-    rows.append(_remesh_row("fig8-rose", mesh.faces, res, ref))
+    rows = [_remesh_row("fig8-rose", mesh.faces, res, ref)]
     if not quick:
-        bunny, tools, settings, res = remesh_bunny_case(backend)
-        deformed = np.asarray(backend.deform(tools, bunny.vertices), dtype=np.float64)
+        bunny, _, settings, deformed, res = _remesh_bunny(backend)
         ref = pymeshlab_seconds(deformed, bunny.faces, settings.max_edge) if reference else None
         rows.append(_remesh_row("bunny-closed + cylindrical vortex", bunny.faces, res, ref))
     return rows

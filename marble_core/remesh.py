@@ -300,14 +300,18 @@ def _face_normals(v: ArrayF, faces: ArrayI) -> ArrayF:
     return _cross(v[faces[:, 1]] - a, v[faces[:, 2]] - a)
 
 
-def _vertex_normals(v: ArrayF, faces: ArrayI, fn: ArrayF | None = None) -> ArrayF:
-    fn = _face_normals(v, faces) if fn is None else fn
+def _normal_sums(faces: ArrayI, fn: ArrayF, n: int) -> ArrayF:
+    """(n, 3) sums of the (area-weighted) face normals ``fn`` at each face's corners."""
     idx = faces.ravel()
-    n = np.stack(
-        [np.bincount(idx, weights=np.repeat(fn[:, k], 3), minlength=len(v)) for k in range(3)],
+    return np.stack(
+        [np.bincount(idx, weights=np.repeat(fn[:, k], 3), minlength=n) for k in range(3)],
         axis=1,
     )
-    return _unit(n)
+
+
+def _vertex_normals(v: ArrayF, faces: ArrayI, fn: ArrayF | None = None) -> ArrayF:
+    fn = _face_normals(v, faces) if fn is None else fn
+    return _unit(_normal_sums(faces, fn, len(v)))
 
 
 @dataclass
@@ -563,11 +567,11 @@ class _Remesher:
         """
         n = len(self.rest)
         feat = topo.count != 2
-        e = topo.edges
+        ends = topo.edges
         judge = (np.arange(len(topo.keys)) if near is None
-                 else np.flatnonzero(near[e[:, 0]] | near[e[:, 1]]))
+                 else np.flatnonzero(near[ends[:, 0]] | near[ends[:, 1]]))
         feat[judge] |= self.creases(topo, judge)
-        e = topo.edges[feat]
+        e = ends[feat]
         deg = np.bincount(e.ravel(), minlength=n)
         cls = np.zeros(n, dtype=np.int8)
         if e.size:
@@ -610,11 +614,10 @@ class _Remesher:
         s = self.s
         faces = self.faces
         if not len(faces):
+            self.changed = np.zeros(len(self.rest), dtype=bool)
             return 0
         n = len(self.rest)
-        fn = _face_normals(self.deformed, faces)
-        vns = np.stack([np.bincount(faces.ravel(), weights=np.repeat(fn[:, k], 3),
-                                    minlength=n) for k in range(3)], axis=1)
+        vns = _normal_sums(faces, _face_normals(self.deformed, faces), n)
         weight = self.curvature_weights(faces) if s.curvature_weighted else None
         seed = None if weight is not None else self.changed  # weights change a ring further
         dirty = np.arange(len(faces)) if seed is None else np.flatnonzero(_any_corner(seed, faces))
@@ -721,13 +724,8 @@ class _Remesher:
             children = self._split_faces(parents, fm, self.deformed)
             vns = np.concatenate([vns, np.zeros((keys.size, 3))])
             n2 = len(self.rest)
-            pn = _face_normals(self.deformed, parents)
-            cn = _face_normals(self.deformed, children)
-            for k in range(3):
-                vns[:, k] += np.bincount(children.ravel(), weights=np.repeat(cn[:, k], 3),
-                                         minlength=n2)
-                vns[:, k] -= np.bincount(parents.ravel(), weights=np.repeat(pn[:, k], 3),
-                                         minlength=n2)
+            vns += _normal_sums(children, _face_normals(self.deformed, children), n2)
+            vns -= _normal_sums(parents, _face_normals(self.deformed, parents), n2)
             alive = np.ones(len(faces), dtype=bool)
             alive[aff] = False
             faces = np.concatenate([faces[alive], children])
@@ -742,6 +740,7 @@ class _Remesher:
             total += int(keys.size)
             self.splits += int(keys.size)
             self.report(base + span * (1 - 0.5 ** (r + 1)), f"split {keys.size} edges")
+        self.changed = np.zeros(len(self.rest), dtype=bool)  # judged from here on
         return total
 
     def curvature_weights(self, faces: ArrayI) -> ArrayF:
@@ -827,14 +826,14 @@ class _Remesher:
         self.dirty_c = np.zeros(n, dtype=bool)
         if dirty is not None and cand.size:
             # Nothing around a clean edge changed since it was last judged.
-            cand = cand[dirty[topo.edges[cand, 0]] | dirty[topo.edges[cand, 1]]]
+            cand = cand[dirty[e[cand, 0]] | dirty[e[cand, 1]]]
         if rejected_keys.size and cand.size:
             cand = cand[~np.isin(topo.keys[cand], rejected_keys, assume_unique=False)]
         if cand.size == 0:
             return 0, none
         self.check()
         ends = np.zeros(n, dtype=bool)
-        ends[topo.edges[cand].ravel()] = True
+        ends[e[cand].ravel()] = True
         feat, cls = self.features(topo, ends)
         ptr, nbr = topo.vertex_neighbours()
         valence = np.diff(ptr)
@@ -941,10 +940,9 @@ class _Remesher:
         vrow = np.full(n, -1, dtype=np.int64)
         vrow[a] = np.arange(k)
         vrow[b] = np.arange(k)
-        fr = vrow[faces]
-        f = np.flatnonzero((fr >= 0).any(axis=1))
-        row = fr[f].max(axis=1)
-        fv = faces[f]
+        fv = faces[_any_corner(vrow >= 0, faces)]
+        fr = vrow[fv]
+        row = np.maximum(np.maximum(fr[:, 0], fr[:, 1]), fr[:, 2])
         hit = (fv == a[row][:, None]) | (fv == b[row][:, None])
         # Faces holding both end points disappear; every other star face appears exactly once.
         keep = hit.sum(axis=1) == 1
@@ -1142,7 +1140,6 @@ class _Remesher:
         self.report(0.0, "remeshing")
         self.compact()
         self.split_phase(0.0, 0.25)
-        self.changed = np.zeros(len(self.rest), dtype=bool)
         for p in range(self.max_passes):
             passes = p + 1
             base = 1.0 - 0.5 ** (p + 1)
@@ -1169,7 +1166,6 @@ class _Remesher:
             self.compact()
             self.keep_new = p >= 1  # from the third split phase on
             split = self.split_phase(base + span / 2, span / 2)
-            self.changed = np.zeros(len(self.rest), dtype=bool)
             if split == 0 and settled:
                 converged = True
                 break

@@ -16,9 +16,9 @@ __all__ = [
     "RenderError",
     "SharpColors",
     "add_colored_mesh",
+    "apply_camera",
     "color_texture",
     "colored_polydata",
-    "apply_camera",
     "default_camera",
     "render_png",
     "sharp_colors",
@@ -61,6 +61,27 @@ def default_camera(bounds: np.ndarray) -> dict[str, Any]:
         "view_angle": view_angle,
         "parallel": False,
     }
+
+
+def apply_camera(plotter: Any, bounds: np.ndarray, view: Any | None = None) -> None:
+    """Point ``plotter``'s camera at a session ``view`` (position, focal point, up, optional
+    view angle and parallel projection), or frame ``bounds`` (2, 3) in a three-quarter view."""
+    cam = default_camera(bounds)
+    if view is not None:
+        cam.update(position=tuple(view.position), focal_point=tuple(view.focal_point),
+                   up=tuple(view.up))
+        if getattr(view, "view_angle", None) is not None:
+            cam["view_angle"] = view.view_angle
+        cam["parallel"] = bool(getattr(view, "parallel", False))
+    camera = plotter.camera
+    camera.position = cam["position"]
+    camera.focal_point = cam["focal_point"]
+    camera.up = cam["up"]
+    camera.view_angle = cam["view_angle"]
+    camera.parallel_projection = cam["parallel"]
+    if cam["parallel"]:
+        camera.parallel_scale = float(np.linalg.norm(bounds[1] - bounds[0])) / 2
+    plotter.renderer.ResetCameraClippingRange()
 
 
 @dataclass(frozen=True)
@@ -111,27 +132,6 @@ class SharpColors:
         tc[:, 0] = (self.index + 0.5) / max(len(self.table), 1)
         return tc
 
-
-
-def apply_camera(plotter: Any, bounds: np.ndarray, view: Any | None = None) -> None:
-    """Point ``plotter``'s camera at a session ``view`` (position, focal point, up, optional
-    view angle and parallel projection), or frame ``bounds`` (2, 3) in a three-quarter view."""
-    cam = default_camera(bounds)
-    if view is not None:
-        cam.update(position=tuple(view.position), focal_point=tuple(view.focal_point),
-                   up=tuple(view.up))
-        if getattr(view, "view_angle", None) is not None:
-            cam["view_angle"] = view.view_angle
-        cam["parallel"] = bool(getattr(view, "parallel", False))
-    camera = plotter.camera
-    camera.position = cam["position"]
-    camera.focal_point = cam["focal_point"]
-    camera.up = cam["up"]
-    camera.view_angle = cam["view_angle"]
-    camera.parallel_projection = cam["parallel"]
-    if cam["parallel"]:
-        camera.parallel_scale = float(np.linalg.norm(bounds[1] - bounds[0])) / 2
-    plotter.renderer.ResetCameraClippingRange()
 
 def sharp_colors(
     faces: np.ndarray, colors: np.ndarray, *, max_colors: int = MAX_SHARP_COLORS

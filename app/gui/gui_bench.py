@@ -19,8 +19,8 @@ from typing import Any
 __all__ = ["run_gui_bench", "main"]
 
 
-
-def _scene_sessions() -> list[tuple[str, Any, str]]:
+def _scene_sessions() -> list[tuple[str, Any, str, bool]]:
+    """(label, session, dragged tool, drag on the remeshed model) of each scene."""
     from marble_core.session import Remesh, load_session
 
     from .app import DEMO_SESSION

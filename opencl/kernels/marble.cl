@@ -360,11 +360,11 @@ INL void t_weld(rec_t r, real_t *px, real_t *py, real_t *pz, int_t mask) {
 
 /* Each applied step streams every lane group of the work-item from src (pos_in for the first
  * applied step, pos_out after it) through the tool and back to pos_out, one group at a time,
- * with the group in registers. Keeping all groups in private arrays across the step loop
- * (the previous layout) left them in memory anyway (the compiler does not promote arrays
- * indexed in a loop over groups inside the type switch), and it serialised the memory traffic
- * of a one-step history with its arithmetic. Measured side by side on PoCL (2 cores):
- * 1.35x at K = 1 (the drag of the last step), 1.04-1.06x at K = 10 and 50, bit-identical.
+ * with the group in registers. Private arrays holding every group across the step loop stay
+ * in memory (the compiler does not promote arrays indexed in a loop over groups inside the
+ * type switch) and serialise a one-step history's memory traffic with its arithmetic:
+ * streaming measured 1.35x faster on PoCL (2 cores) at K = 1 (the drag of the last step) and
+ * 1.04-1.06x at K = 10 and 50, bit-identical.
  * The group's birth mask is reloaded per step only when some lane is born after it. */
 #define STEP_GROUPS(call)                                                                 \
     for (int g = 0; g < GROUPS; ++g) {                                                    \
