@@ -40,6 +40,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from marble_core.cores import untangle as untangle_cores
+
 __all__ = [
     "Evaluate",
     "Label",
@@ -213,6 +215,9 @@ class RemeshResult:
     long_edges : int
         Edges of M' still longer than ``max_edge`` (0 at convergence, unless rest edges reached
         the safety floor; nonzero when refinement was stopped).
+    cores : int
+        Tangled singular cores (a vortex or shell axis through the surface) retriangulated
+        at the end (see :mod:`marble_core.cores`).
     """
 
     rest: ArrayF
@@ -227,6 +232,7 @@ class RemeshResult:
     stopped_by_max_vertices: bool = False
     converged: bool = False
     long_edges: int = 0
+    cores: int = 0
 
 
 # --------------------------------------------------------------------------- small helpers
@@ -1185,6 +1191,7 @@ def remesh(
     progress: Progress | None = None,
     cancel: Callable[[], bool] | None = None,
     max_passes: int = 50,
+    untangle: bool = True,
 ) -> RemeshResult:
     """Adaptively remesh a deformed mesh and its rest mesh together.
 
@@ -1214,6 +1221,10 @@ def remesh(
         raised.
     max_passes : int
         Passes of split / collapse / flip before giving up (``converged`` is then False).
+    untangle : bool
+        At the end, retriangulate the cores where ``M'`` crosses itself because ``f`` swirls
+        without bound (a vortex or shell axis through the surface; see
+        :func:`marble_core.cores.untangle`). The points stay; only the connectivity changes.
 
     Returns
     -------
@@ -1231,6 +1242,11 @@ def remesh(
     state = _Remesher(rest, deformed, faces, owner, evaluate, settings, project, progress,
                       cancel, max_passes, label)
     passes, converged = state.run()
+    cores = 0
+    if untangle and len(state.faces):
+        state.report(state._fraction, "untangling singular cores")
+        fixed = untangle_cores(state.deformed, state.faces, settings.max_edge, check=state.check)
+        state.faces, cores = fixed.faces, fixed.cores
     state.compact()
     long_edges = state.long_edges()
     result = RemeshResult(
@@ -1246,6 +1262,7 @@ def remesh(
         stopped_by_max_vertices=state.stopped,
         converged=converged and not state.stopped and long_edges == 0,
         long_edges=long_edges,
+        cores=cores,
     )
     state.report(1.0, "remeshing done")
     return result

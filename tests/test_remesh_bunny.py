@@ -45,15 +45,9 @@ def test_volume_and_quality(bunny):
     assert q.min() > 0 and np.mean(q >= 15) >= 0.95
 
 
-def test_self_intersections_only_where_the_vortex_axis_pierces_the_surface(bunny):
-    """Known limit (issue 4 stays open on it): within about one edge of the axis the swirl
-    turns faster than any finite mesh resolves, and triangles there cross. Everywhere else the
-    surface is free of self-intersections."""
-    _, tools, settings, res = bunny
-    pairs = self_intersections(res.deformed, res.faces)
-    corners = res.deformed[res.faces[pairs.ravel()]].reshape(-1, 3)
-    q = corners - np.asarray(tools[0].point)
-    axis = np.asarray(tools[0].direction, dtype=float)
-    axis /= np.linalg.norm(axis)
-    distance = np.linalg.norm(q - np.outer(q @ axis, axis), axis=1)
-    assert distance.max(initial=0.0) < 2.0 * settings.max_edge
+def test_no_self_intersections(bunny):
+    """Where the vortex axis pierces the surface the swirl turns faster than any finite mesh
+    resolves; the remesher retriangulates those two cores (and nothing else crosses)."""
+    _, _, _, res = bunny
+    assert res.cores == 2
+    assert len(self_intersections(res.deformed, res.faces)) == 0

@@ -1,0 +1,401 @@
+"""Untangling the singular cores of a deformed mesh, where no finite mesh can follow ``f``.
+
+Where a vortex or shell axis pierces a surface, the swirl ``θ = D(d - r) / d`` grows without
+bound as the distance ``d`` to the axis goes to 0: the true surface ``f(S)`` winds infinitely
+often around the pierce point. Refinement resolves it down to about one ``max_edge`` from the
+axis; inside that, triangles of ``M'`` that join points at different distances from the axis
+are wrapped around it and cross each other.
+
+A rotation about the axis keeps the distance to the axis and the height along it, so near a
+pierce point ``f(S)`` is still a graph over the plane across the axis. The points of ``M'``
+there are on ``f(S)``; only their connectivity is wrong. So a tangled core is repaired by
+keeping its boundary loop (where ``M'`` is orderly again) and triangulating the points inside
+afresh: a Delaunay triangulation of their projection onto the plane of the loop's vector
+area, lifted back to ``M'``. A triangulation that is positively oriented in one projection is
+a graph over it, so the new core cannot cross itself. The vertices keep their rest points
+(``deformed == f(rest)`` still holds); the rest mesh is scrambled inside the core, as ``f``
+scrambles it.
+
+Cores are found as clusters of folded triangles (normal against a corner's vertex normal)
+that really do intersect each other; folds that do not (the crease of a weld's plane, a
+shell's rim) are left alone. A core is replaced only when the new one is crack-free, within
+``max_edge``, and free of intersections with the mesh around it.
+
+Examples
+--------
+A grid on a paraboloid whose middle points were shuffled (so its middle triangles cross) is
+ordered again:
+
+>>> import numpy as np
+>>> n = 9
+>>> g = np.linspace(-1.0, 1.0, n)
+>>> x, y = np.tile(g, n), np.repeat(g, n)
+>>> pts = np.c_[x, y, 0.3 * (x**2 + y**2)]
+>>> v = (np.arange(n - 1)[None, :] + n * np.arange(n - 1)[:, None]).ravel()
+>>> faces = np.concatenate([np.c_[v, v + 1, v + n + 1], np.c_[v, v + n + 1, v + n]])
+>>> middle = np.flatnonzero((abs(x) < 0.6) & (abs(y) < 0.6))
+>>> pts[middle] = pts[np.roll(middle, 7)]
+>>> bool(intersecting_faces(pts, faces).any())
+True
+>>> out = untangle(pts, faces, max_edge=0.6)
+>>> out.cores, bool(intersecting_faces(pts, out.faces).any())
+(1, False)
+>>> bool((mu.face_normals(pts, out.faces)[:, 2] > 0).all())
+True
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from marble_core import meshutil as mu
+
+__all__ = ["Untangled", "folded_faces", "intersecting_faces", "untangle"]
+
+ArrayF = NDArray[np.float64]
+ArrayI = NDArray[np.int64]
+Mask = NDArray[np.bool_]
+
+#: A face is folded when its normal makes more than 120° with one of its corners' normals.
+FOLD_COS = -0.5
+#: Rings by which a core's region may grow before the core is given up.
+MAX_RINGS = 24
+#: Rings around a new core checked for intersections with it.
+CHECK_RINGS = 3
+#: Interior points of a new core are thinned to this spacing (times ``max_edge``).
+SPACING = 0.45
+
+
+@dataclass(frozen=True)
+class Untangled:
+    """Result of :func:`untangle`.
+
+    Attributes
+    ----------
+    faces : (F, 3) int64
+        The new faces (vertices are not renumbered; some may be left unused).
+    cores : int
+        Cores replaced.
+    failed : int
+        Tangled clusters that no region around them could repair (left as they were).
+    faces_replaced : int
+        Faces removed from the input (the new cores have fewer).
+    """
+
+    faces: ArrayI
+    cores: int = 0
+    failed: int = 0
+    faces_replaced: int = 0
+
+
+def folded_faces(points: ArrayF, faces: ArrayI, cos: float = FOLD_COS) -> Mask:
+    """Faces whose normal turns from one of their corners' vertex normals beyond ``acos(cos)``."""
+    fn = mu.face_normals(points, faces)
+    vn = mu.vertex_normals(points, faces)
+    c = np.einsum("fkj,fj->fk", vn[faces], fn)
+    return np.minimum(np.minimum(c[:, 0], c[:, 1]), c[:, 2]) < cos
+
+
+def _segment_hits(p0: ArrayF, p1: ArrayF, a: ArrayF, b: ArrayF, c: ArrayF) -> Mask:
+    """Segments ``p0``-``p1`` crossing the interiors of triangles ``abc`` (row by row)."""
+    d = p1 - p0
+    e1, e2 = b - a, c - a
+    h = np.cross(d, e2)
+    det = np.einsum("ij,ij->i", e1, h)
+    scale = np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1) * np.linalg.norm(d, axis=1)
+    ok = np.abs(det) > 1e-12 * scale
+    inv = 1.0 / np.where(ok, det, 1.0)
+    s = p0 - a
+    u = np.einsum("ij,ij->i", s, h) * inv
+    q = np.cross(s, e1)
+    v = np.einsum("ij,ij->i", d, q) * inv
+    t = np.einsum("ij,ij->i", e2, q) * inv
+    eps = 1e-12
+    return ok & (u > eps) & (v > eps) & (u + v < 1 - eps) & (t > eps) & (t < 1 - eps)
+
+
+def _ragged_arange(count: ArrayI) -> ArrayI:
+    """``concatenate([arange(c) for c in count])``."""
+    return np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
+
+
+def intersecting_faces(points: ArrayF, faces: ArrayI) -> Mask:
+    """Faces crossing another face of ``faces`` that shares no vertex with them.
+
+    Candidates are the pairs of faces in a common cell of a uniform grid (cells the mean
+    face extent) with overlapping bounding boxes, each tested exactly: an edge of one
+    triangle through the other, both ways.
+    """
+    hit = np.zeros(len(faces), dtype=bool)
+    if len(faces) < 2:
+        return hit
+    tri = points[faces]
+    lo, hi = tri.min(axis=1), tri.max(axis=1)
+    cell = float(np.mean((hi - lo).max(axis=1)))
+    if not cell > 0:
+        cell = float((hi - lo).max()) or 1.0
+    base = lo.min(axis=0)
+    c0 = np.floor((lo - base) / cell).astype(np.int64)
+    c1 = np.floor((hi - base) / cell).astype(np.int64)
+    span = c1 - c0 + 1
+    dims = c1.max(axis=0) + 1
+    per = span.prod(axis=1)
+    face = np.repeat(np.arange(len(faces)), per)
+    k = _ragged_arange(per)
+    sx, sy = span[face, 0], span[face, 1]
+    cx = c0[face, 0] + k % sx
+    cy = c0[face, 1] + (k // sx) % sy
+    cz = c0[face, 2] + k // (sx * sy)
+    key = (cz * dims[1] + cy) * dims[0] + cx
+    order = np.argsort(key, kind="stable")
+    key, face = key[order], face[order]
+    first = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    size = np.diff(np.r_[first, key.size])
+    # Every ordered pair (a, b), a before b, within each cell.
+    pos = np.arange(key.size)
+    after = np.repeat(first + size, size) - pos - 1
+    i = np.repeat(face, after)
+    at = np.repeat(key, after)
+    j = face[np.repeat(pos + 1, after) + _ragged_arange(after)]
+    for ax in range(3):  # one axis at a time: most pairs fail the first
+        lo_a, hi_a = lo[:, ax], hi[:, ax]
+        overlap = (lo_a[i] <= hi_a[j]) & (lo_a[j] <= hi_a[i])
+        i, j, at = i[overlap], j[overlap], at[overlap]
+    # A pair shares several cells: keep it in the cell of its boxes' common lowest corner.
+    ref = np.floor((np.maximum(lo[i], lo[j]) - base) / cell).astype(np.int64)
+    own = (ref[:, 2] * dims[1] + ref[:, 1]) * dims[0] + ref[:, 0] == at
+    i, j = i[own], j[own]
+    fi, fj = faces[i], faces[j]
+    shared = np.zeros(i.size, dtype=bool)
+    for a in range(3):
+        for b in range(3):
+            shared |= fi[:, a] == fj[:, b]
+    i, j = i[~shared], j[~shared]
+    cross = np.zeros(i.size, dtype=bool)
+    for x, y in ((i, j), (j, i)):
+        for k in range(3):
+            cross |= _segment_hits(tri[x, k], tri[x, (k + 1) % 3],
+                                   tri[y, 0], tri[y, 1], tri[y, 2])
+    hit[i[cross]] = True
+    hit[j[cross]] = True
+    return hit
+
+
+def _grow(vmask: Mask, faces: ArrayI, rings: int) -> Mask:
+    """``vmask`` grown by ``rings`` rings of faces."""
+    out = vmask.copy()
+    for _ in range(rings):
+        touch = out[faces].any(axis=1)
+        out[faces[touch].ravel()] = True
+    return out
+
+
+def _in_polygon(pts: ArrayF, poly: ArrayF) -> Mask:
+    """Points strictly inside a simple 2D polygon (crossing number)."""
+    a, b = poly, np.roll(poly, -1, axis=0)
+    x, y = pts[:, None, 0], pts[:, None, 1]
+    straddle = (a[None, :, 1] > y) != (b[None, :, 1] > y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xc = a[None, :, 0] + (y - a[None, :, 1]) * (b[None, :, 0] - a[None, :, 0]) / (
+            b[None, :, 1] - a[None, :, 1])
+    return (np.count_nonzero(straddle & (x < xc), axis=1) % 2) == 1
+
+
+def _orient(p: ArrayF, q: ArrayF, r: ArrayF) -> ArrayF:
+    """Twice the signed areas of 2D triangles ``pqr`` (positive counter-clockwise)."""
+    return (q[:, 0] - p[:, 0]) * (r[:, 1] - p[:, 1]) - (q[:, 1] - p[:, 1]) * (r[:, 0] - p[:, 0])
+
+
+def _simple_polygon(poly: ArrayF) -> bool:
+    """No two non-adjacent sides of a 2D polygon touch or cross."""
+    m = len(poly)
+    if m < 3:
+        return False
+    a, b = poly, np.roll(poly, -1, axis=0)
+    i, j = np.triu_indices(m, 2)
+    adjacent = (j - i == m - 1)
+    i, j = i[~adjacent], j[~adjacent]
+
+    d1 = _orient(a[i], b[i], a[j])
+    d2 = _orient(a[i], b[i], b[j])
+    d3 = _orient(a[j], b[j], a[i])
+    d4 = _orient(a[j], b[j], b[i])
+    return not np.any((d1 * d2 <= 0) & (d3 * d4 <= 0))
+
+
+def _thin(pts: ArrayF, fixed: ArrayF, spacing: float) -> NDArray[np.int64]:
+    """Indices of ``pts`` no closer than ``spacing`` to each other or to ``fixed`` (greedy)."""
+    from scipy.spatial import cKDTree
+
+    if not len(pts):
+        return np.empty(0, np.int64)
+    alive = np.ones(len(pts), dtype=bool)
+    if len(fixed):
+        d, _ = cKDTree(fixed).query(pts, distance_upper_bound=spacing)
+        alive &= ~np.isfinite(d)
+    pairs = cKDTree(pts).query_pairs(spacing, output_type="ndarray")
+    chosen = np.zeros(len(pts), dtype=bool)
+    undecided = alive.copy()
+    i, j = (pairs[:, 0], pairs[:, 1]) if len(pairs) else (np.empty(0, int), np.empty(0, int))
+    rank = np.arange(len(pts))
+    while undecided.any():
+        # A point wins when no undecided neighbour ranks lower (Luby's rounds by index).
+        low = np.full(len(pts), len(pts))
+        live = undecided[i] & undecided[j]
+        np.minimum.at(low, i[live], rank[j[live]])
+        np.minimum.at(low, j[live], rank[i[live]])
+        win = undecided & (rank < low)
+        chosen |= win
+        undecided &= ~win
+        lose = np.zeros(len(pts), dtype=bool)
+        lose[i[win[j]]] = True
+        lose[j[win[i]]] = True
+        undecided &= ~lose
+    return np.flatnonzero(chosen)
+
+
+def _retriangulate(points: ArrayF, faces: ArrayI, region: ArrayI, max_edge: float
+                   ) -> ArrayI | None:
+    """New faces for the disk ``faces[region]`` (same boundary loop), or None."""
+    from scipy.spatial import Delaunay, QhullError
+
+    sub = faces[region]
+    loops = mu.boundary_loops(sub)
+    if len(loops) != 1:
+        return None
+    loop = loops[0]
+    used = np.unique(sub)
+    if mu.euler_characteristic(len(points), sub) != 1 or len(np.unique(loop)) != len(loop):
+        return None
+    lp = points[loop]
+    area = 0.5 * np.cross(lp, np.roll(lp, -1, axis=0)).sum(axis=0)
+    norm = float(np.linalg.norm(area))
+    if norm == 0.0:
+        return None
+    nrm = area / norm
+    helper = np.eye(3)[int(np.argmin(np.abs(nrm)))]
+    u = np.cross(nrm, helper)
+    u /= np.linalg.norm(u)
+    v = np.cross(nrm, u)
+    basis = np.stack([u, v], axis=1)
+    poly = lp @ basis
+    if not _simple_polygon(poly):
+        return None
+    inner = np.setdiff1d(used, loop)
+    ip = points[inner] @ basis
+    inside = _in_polygon(ip, poly)
+    # Keep the loop's sides Delaunay edges: no point in the disk on a side as diameter.
+    a, b = poly, np.roll(poly, -1, axis=0)
+    mid, rad = 0.5 * (a + b), 0.5 * np.linalg.norm(b - a, axis=1)
+    enc = (np.linalg.norm(ip[:, None] - mid[None], axis=2) < 1.05 * rad[None]).any(axis=1)
+    cand = np.flatnonzero(inside & ~enc)
+    keep = cand[_thin(ip[cand], poly, SPACING * max_edge)]
+    dropped = np.setdiff1d(cand, keep)
+    for _ in range(8):
+        ids = np.concatenate([loop, inner[keep]])
+        xy = np.concatenate([poly, ip[keep]])
+        try:
+            tri = Delaunay(xy).simplices.astype(np.int64)
+        except QhullError:
+            return None
+        t = xy[tri]
+        ccw = _orient(t[:, 0], t[:, 1], t[:, 2])
+        tri = np.where((ccw > 0)[:, None], tri, tri[:, ::-1])
+        t = xy[tri]
+        tri = tri[_in_polygon(t.mean(axis=1), poly)]
+        new = ids[tri]
+        # Crack-free: every side of the loop is an edge, in the loop's direction.
+        want = loop * np.int64(len(points)) + np.roll(loop, -1)
+        have = (new[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2) * np.array([len(points), 1])).sum(1)
+        if len(tri) != 2 * keep.size + len(loop) - 2 or not np.isin(want, have).all():
+            return None
+        p3 = points[new]
+        lengths = np.linalg.norm(p3 - p3[:, [1, 2, 0]], axis=2)
+        long = lengths.max(axis=1) > max_edge
+        if not long.any():
+            return new
+        if not dropped.size:
+            return None
+        # Fill the gaps: bring back the dropped point nearest to each long face's centroid.
+        c2 = xy[tri[long]].mean(axis=1)
+        near = np.argmin(np.linalg.norm(ip[dropped][None] - c2[:, None], axis=2), axis=1)
+        back = np.unique(dropped[near])
+        keep = np.union1d(keep, back)
+        dropped = np.setdiff1d(dropped, back)
+    return None
+
+
+def untangle(points: ArrayF, faces: ArrayI, max_edge: float, *,
+             seeds: Mask | None = None, check: Callable[[], None] | None = None) -> Untangled:
+    """Replace the tangled cores of a mesh by graphs over their loops' planes.
+
+    Parameters
+    ----------
+    points : (N, 3) float
+        The deformed mesh's vertices (the rest points are not needed: no vertex moves).
+    faces : (F, 3) int
+        Consistently oriented, manifold triangles.
+    max_edge : float
+        No new edge is longer.
+    seeds : (F,) bool, optional
+        Faces to start from (default: :func:`folded_faces`). Only clusters that intersect
+        themselves are repaired.
+    check : callable, optional
+        Called between steps (a cancellation hook: it may raise).
+
+    Returns
+    -------
+    Untangled
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    faces = np.asarray(faces, dtype=np.int64)
+    points = np.asarray(points, dtype=np.float64)
+    n = len(points)
+    seeds = folded_faces(points, faces) if seeds is None else np.asarray(seeds, dtype=bool)
+    if not seeds.any():
+        return Untangled(faces)
+    vmask = np.zeros(n, dtype=bool)
+    vmask[faces[seeds].ravel()] = True
+    vmask = _grow(vmask, faces, 2)
+    inner = faces[vmask[faces].all(axis=1)]
+    e = inner[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    graph = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+    _, label = connected_components(graph, directed=False)
+    cores = failed = replaced = 0
+    check = check or (lambda: None)
+    for comp in np.unique(label[vmask]):
+        check()
+        cluster = vmask & (label == comp)
+        near = np.flatnonzero(_grow(cluster, faces, 1)[faces].any(axis=1))
+        if not intersecting_faces(points, faces[near]).any():
+            continue  # a fold, not a tangle
+        done = False
+        for rings in range(1, MAX_RINGS + 1):
+            check()
+            region_v = _grow(cluster, faces, rings)
+            region = np.flatnonzero(region_v[faces].all(axis=1))
+            new = _retriangulate(points, faces, region, max_edge)
+            if new is None:
+                continue
+            rest = np.ones(len(faces), dtype=bool)
+            rest[region] = False
+            candidate = np.concatenate([faces[rest], new])
+            core_v = np.zeros(n, dtype=bool)
+            core_v[new.ravel()] = True
+            around = _grow(core_v, candidate, CHECK_RINGS)
+            local = np.flatnonzero(around[candidate].any(axis=1))
+            if intersecting_faces(points, candidate[local]).any():
+                continue
+            replaced += region.size
+            faces = candidate
+            cores += 1
+            done = True
+            break
+        failed += not done
+    return Untangled(faces, cores=cores, failed=failed, faces_replaced=replaced)

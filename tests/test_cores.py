@@ -1,0 +1,148 @@
+"""Singular cores (marble_core.cores): tangles where a vortex axis pierces a surface are
+retriangulated, and nothing else is touched.
+
+References are independent: the test suite's own grid-based intersection test
+(``tests/intersect.py``), the float64 numpy tools, the exact sphere volume.
+"""
+
+from __future__ import annotations
+
+import doctest
+
+import numpy as np
+import pytest
+from intersect import self_intersections
+from test_remesh import _edges_len, _min_angles_deg
+
+from marble_core import cores
+from marble_core import meshutil as mu
+from marble_core.evaluate import NumpyBackend
+from marble_core.primitives import icosphere, project_sphere
+from marble_core.remesh import RemeshSettings, remesh
+from marble_core.tools import Vortex
+
+
+def _sheet(n=13, shuffle=None, seed=0):
+    """A grid on a paraboloid (an open disk), with the points of ``shuffle`` permuted."""
+    g = np.linspace(-1.0, 1.0, n)
+    x, y = np.tile(g, n), np.repeat(g, n)
+    pts = np.c_[x, y, 0.3 * (x**2 + y**2)]
+    v = (np.arange(n - 1)[None, :] + n * np.arange(n - 1)[:, None]).ravel()
+    faces = np.concatenate([np.c_[v, v + 1, v + n + 1], np.c_[v, v + n + 1, v + n]])
+    if shuffle is not None:
+        idx = np.flatnonzero(shuffle(x, y))
+        pts[idx] = pts[np.random.default_rng(seed).permutation(idx)]
+    return pts, faces
+
+
+def _mask(pairs, n):
+    m = np.zeros(n, dtype=bool)
+    m[np.asarray(pairs, dtype=np.int64).ravel()] = True
+    return m
+
+
+def test_module_examples():
+    result = doctest.testmod(cores)
+    assert result.attempted > 0 and result.failed == 0
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_intersecting_faces_agrees_with_the_reference(seed):
+    pts, faces = _sheet(shuffle=lambda x, y: np.hypot(x, y) < 0.5 + 0.1 * seed, seed=seed)
+    got = cores.intersecting_faces(pts, faces)
+    assert got.any()
+    np.testing.assert_array_equal(got, _mask(self_intersections(pts, faces), len(faces)))
+
+
+def test_a_shuffled_middle_is_ordered_again():
+    pts, faces = _sheet(n=25, shuffle=lambda x, y: np.hypot(x, y) < 0.45)
+    out = cores.untangle(pts, faces, max_edge=0.5)
+    assert (out.cores, out.failed) == (1, 0)
+    assert len(self_intersections(pts, out.faces)) == 0
+    # The same disk with the same boundary: one loop, Euler characteristic 1, upward faces.
+    loops_in, loops_out = mu.boundary_loops(faces), mu.boundary_loops(out.faces)
+    assert len(loops_out) == 1 and set(loops_out[0]) == set(loops_in[0])
+    assert mu.euler_characteristic(len(pts), out.faces) == 1
+    assert mu.is_manifold_oriented(out.faces)
+    assert (mu.face_normals(pts, out.faces)[:, 2] > 0).all()
+    assert _edges_len(pts, out.faces).max() <= 0.5
+    assert _min_angles_deg(pts, out.faces).min() > 0
+    # Faces away from the tangle are kept as they were.
+    far = np.hypot(pts[:, 0], pts[:, 1]) > 0.9
+    kept = {tuple(f) for f in faces[far[faces].all(axis=1)]}
+    assert kept <= {tuple(f) for f in out.faces}
+
+
+def test_meshes_that_do_not_cross_are_left_alone():
+    # Every face a seed, but nothing crosses: a fold is not a tangle.
+    pts, faces = _sheet()
+    pts[:, 2] = 3.0 * np.abs(pts[:, 0])  # a sharp crease
+    out = cores.untangle(pts, faces, max_edge=0.5, seeds=np.ones(len(faces), dtype=bool))
+    assert (out.cores, out.failed) == (0, 0)
+    np.testing.assert_array_equal(out.faces, faces)
+
+
+def test_a_tangle_with_no_orderly_ring_around_it_is_left_as_it_was():
+    pts, faces = _sheet(shuffle=lambda x, y: np.ones_like(x, dtype=bool))
+    out = cores.untangle(pts, faces, max_edge=0.5, seeds=np.ones(len(faces), dtype=bool))
+    assert (out.cores, out.failed) == (0, 1)
+    np.testing.assert_array_equal(out.faces, faces)
+
+
+@pytest.fixture(scope="module")
+def vortex_sphere():
+    """A unit sphere with a cylindrical vortex through it (tilted axis, off centre)."""
+    tools = [Vortex(point=(0.1, 0.0, 0.0), direction=(0.4, 0.0, 1.0), radius=0.5, alpha=0.3,
+                    lam=0.5, shape="cylindrical")]
+    be = NumpyBackend()
+    rest, faces = icosphere((0, 0, 0), 1.0, 0.1)
+
+    def evaluate(p, o):
+        return be.deform(tools, p)
+
+    def project(p, o):
+        return project_sphere(p, (0, 0, 0), 1.0)
+
+    settings = RemeshSettings(max_edge=0.1)
+    args = (rest, evaluate(rest, None), faces, np.zeros(len(rest), np.int32), evaluate, settings)
+    plain = remesh(*args, project=project, untangle=False)
+    res = remesh(*args, project=project)
+    return tools, settings, plain, res
+
+
+def test_vortex_through_a_sphere_crosses_itself_without_untangling(vortex_sphere):
+    _, _, plain, _ = vortex_sphere
+    assert plain.cores == 0 and len(self_intersections(plain.deformed, plain.faces)) > 0
+
+
+def test_vortex_through_a_sphere_is_untangled(vortex_sphere):
+    tools, settings, plain, res = vortex_sphere
+    assert res.cores == 2 and res.converged
+    assert len(self_intersections(res.deformed, res.faces)) == 0
+    assert mu.is_closed(res.faces) and mu.is_manifold_oriented(res.faces)
+    assert mu.euler_characteristic(len(res.rest), res.faces) == 2
+    assert _edges_len(res.deformed, res.faces).max() <= settings.max_edge * (1 + 1e-12)
+    np.testing.assert_allclose(res.deformed, NumpyBackend().deform(tools, res.rest), atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(res.rest, axis=1), 1.0, atol=1e-9)
+    assert abs(mu.signed_volume(res.deformed, res.faces) / (4 / 3 * np.pi) - 1) < 5e-3
+    q = _min_angles_deg(res.deformed, res.faces)
+    assert q.min() > 0 and np.mean(q >= 15) >= 0.95
+
+
+def test_untangling_changes_only_the_cores(vortex_sphere):
+    tools, settings, plain, res = vortex_sphere
+    # Both runs are the same until the cores are replaced: away from the axis (where the
+    # swirl is bounded) they have the same faces, compared by their rest corners.
+    axis = np.asarray(tools[0].direction, dtype=float)
+    axis /= np.linalg.norm(axis)
+
+    def far_faces(r):
+        q = r.deformed - np.asarray(tools[0].point)
+        dist = np.linalg.norm(q - np.outer(q @ axis, axis), axis=1)
+        f = r.faces[(dist[r.faces] > 3 * settings.max_edge).all(axis=1)]
+        return {tuple(np.round(r.rest[f].reshape(-1, 9)[i], 12)) for i in range(len(f))}
+
+    far = far_faces(res)
+    assert len(far) > 0.8 * len(res.faces)
+    assert far == far_faces(plain)
+    assert len(res.faces) < len(plain.faces)  # the tangles' crowded points are thinned
