@@ -190,7 +190,26 @@ def remesh_bunny_case(backend: DeformBackend | None = None) -> tuple[Any, list[T
     return mesh, tools, settings, res
 
 
-def _remesh_bunny(backend: DeformBackend) -> tuple[Any, list[Tool], Any, np.ndarray, Any]:
+class PollClock:
+    """A ``cancel`` callback that never cancels and records the longest gap between polls.
+
+    The gap bounds how long a cancellation waits (the remesher's "cancellable within 100 ms").
+    """
+
+    def __init__(self) -> None:
+        self.last: float | None = None
+        self.max_gap = 0.0
+
+    def __call__(self) -> bool:
+        now = time.perf_counter()
+        if self.last is not None:
+            self.max_gap = max(self.max_gap, now - self.last)
+        self.last = now
+        return False
+
+
+def _remesh_bunny(backend: DeformBackend, cancel: Any = None
+                  ) -> tuple[Any, list[Tool], Any, np.ndarray, Any]:
     """:func:`remesh_bunny_case`, also returning the unremeshed deformed points."""
     from marble_core.remesh import RemeshSettings, remesh
 
@@ -202,7 +221,7 @@ def _remesh_bunny(backend: DeformBackend) -> tuple[Any, list[Tool], Any, np.ndar
 
     settings = RemeshSettings(max_edge=max_edge)
     res = remesh(mesh.vertices, deformed, mesh.faces, np.zeros(len(mesh.vertices), np.int32),
-                 evaluate, settings)
+                 evaluate, settings, cancel=cancel)
     return mesh, tools, settings, deformed, res
 
 
@@ -212,7 +231,9 @@ def run_remesh_bench(backend: DeformBackend | None = None, *, quick: bool = Fals
 
     Cases: the rose demo at its own ``max_edge`` and the bunny with a cylindrical vortex
     (``quick``: the rose at 0.1 only). Each row: ``case``, ``faces_in``, ``faces_out``,
-    ``passes``, ``seconds``, ``reference_seconds`` (None without pymeshlab), ``converged``.
+    ``passes``, ``seconds``, ``reference_seconds`` (None without pymeshlab), ``converged``,
+    ``cores`` (singular cores untangled) and ``max_poll_gap_ms`` (the longest time between two
+    polls of the cancel callback: how long a cancellation can wait).
     """
     from app.gui.app import DEMO_SESSION
     from marble_core.remesh import remesh_scene
@@ -222,17 +243,20 @@ def run_remesh_bench(backend: DeformBackend | None = None, *, quick: bool = Fals
     backend = backend or NumpyBackend()
     scene = Scene.from_session(load_session(DEMO_SESSION), **({"max_edge": 0.1} if quick else {}))
     mesh = scene.evaluate(backend)
-    res = remesh_scene(scene, backend, mesh=mesh)
+    clock = PollClock()
+    res = remesh_scene(scene, backend, mesh=mesh, cancel=clock)
     ref = pymeshlab_seconds(mesh.points, mesh.faces, scene.max_edge) if reference else None
-    rows = [_remesh_row("fig8-rose", mesh.faces, res, ref)]
+    rows = [_remesh_row("fig8-rose", mesh.faces, res, ref, clock)]
     if not quick:
-        bunny, _, settings, deformed, res = _remesh_bunny(backend)
+        clock = PollClock()
+        bunny, _, settings, deformed, res = _remesh_bunny(backend, clock)
         ref = pymeshlab_seconds(deformed, bunny.faces, settings.max_edge) if reference else None
-        rows.append(_remesh_row("bunny-closed + cylindrical vortex", bunny.faces, res, ref))
+        rows.append(_remesh_row("bunny-closed + cylindrical vortex", bunny.faces, res, ref, clock))
     return rows
 
 
-def _remesh_row(case: str, faces_in: np.ndarray, res: Any, ref: float | None) -> dict[str, Any]:
+def _remesh_row(case: str, faces_in: np.ndarray, res: Any, ref: float | None,
+                clock: PollClock) -> dict[str, Any]:
     return {
         "case": case,
         "faces_in": int(len(faces_in)),
@@ -241,4 +265,6 @@ def _remesh_row(case: str, faces_in: np.ndarray, res: Any, ref: float | None) ->
         "seconds": round(float(res.seconds), 4),
         "reference_seconds": None if ref is None else round(ref, 4),
         "converged": bool(res.converged),
+        "cores": int(res.cores),
+        "max_poll_gap_ms": round(clock.max_gap * 1e3, 1),
     }

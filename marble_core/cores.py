@@ -123,8 +123,11 @@ def _ragged_arange(count: ArrayI) -> ArrayI:
     return np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
 
 
-def intersecting_faces(points: ArrayF, faces: ArrayI) -> Mask:
+def intersecting_faces(points: ArrayF, faces: ArrayI,
+                       check: Callable[[], None] | None = None) -> Mask:
     """Faces crossing another face of ``faces`` that shares no vertex with them.
+
+    ``check`` (optional) is called between the stages (a cancellation hook: it may raise).
 
     Candidates are the pairs of faces in a common cell of a uniform grid (cells the mean
     face extent) with overlapping bounding boxes, each tested exactly: an edge of one
@@ -175,8 +178,12 @@ def intersecting_faces(points: ArrayF, faces: ArrayI) -> Mask:
         for b in range(3):
             shared |= fi[:, a] == fj[:, b]
     i, j = i[~shared], j[~shared]
+    if check is not None:
+        check()
     cross = np.zeros(i.size, dtype=bool)
     for x, y in ((i, j), (j, i)):
+        if check is not None:
+            check()
         for k in range(3):
             cross |= _segment_hits(tri[x, k], tri[x, (k + 1) % 3],
                                    tri[y, 0], tri[y, 1], tri[y, 2])
@@ -373,7 +380,7 @@ def untangle(points: ArrayF, faces: ArrayI, max_edge: float, *,
         check()
         cluster = vmask & (label == comp)
         near = np.flatnonzero(_grow(cluster, faces, 1)[faces].any(axis=1))
-        if not intersecting_faces(points, faces[near]).any():
+        if not intersecting_faces(points, faces[near], check).any():
             continue  # a fold, not a tangle
         done = False
         for rings in range(1, MAX_RINGS + 1):
@@ -390,7 +397,7 @@ def untangle(points: ArrayF, faces: ArrayI, max_edge: float, *,
             core_v[new.ravel()] = True
             around = _grow(core_v, candidate, CHECK_RINGS)
             local = np.flatnonzero(around[candidate].any(axis=1))
-            if intersecting_faces(points, candidate[local]).any():
+            if intersecting_faces(points, candidate[local], check).any():
                 continue
             replaced += region.size
             faces = candidate

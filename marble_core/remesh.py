@@ -624,6 +624,7 @@ class _Remesher:
             return 0
         n = len(self.rest)
         vns = _normal_sums(faces, _face_normals(self.deformed, faces), n)
+        self.check()
         weight = self.curvature_weights(faces) if s.curvature_weighted else None
         seed = None if weight is not None else self.changed  # weights change a ring further
         dirty = np.arange(len(faces)) if seed is None else np.flatnonzero(_any_corner(seed, faces))
@@ -653,6 +654,7 @@ class _Remesher:
             fu = _unit(_face_normals(d, fd))
             c3 = np.einsum("fkj,fj->fk", vf, fu)
             fold = np.minimum(np.minimum(c3[:, 0], c3[:, 1]), c3[:, 2]) < cos_fold
+            self.check()
             bent = (cos < self.cos_max) | np.repeat(fold, 3)
             if self.labels is not None:
                 bent |= self.labels[a] != self.labels[b]
@@ -685,6 +687,7 @@ class _Remesher:
             confirming = False
             # The split edges as a mask over the edge table (the closure grows it).
             topo = _Topology.build(faces, n)
+            self.check()
             split = np.zeros(len(topo.keys), dtype=bool)
             split[topo.face_edge[dirty].ravel()[mark]] = True
             rest = self.rest
@@ -728,6 +731,7 @@ class _Remesher:
                 weight = np.concatenate([weight, 0.5 * (weight[ea] + weight[eb])])
             parents = faces[aff]
             children = self._split_faces(parents, fm, self.deformed)
+            self.check()
             vns = np.concatenate([vns, np.zeros((keys.size, 3))])
             n2 = len(self.rest)
             vns += _normal_sums(children, _face_normals(self.deformed, children), n2)
@@ -820,7 +824,9 @@ class _Remesher:
             if region is not None:
                 faces = faces[region]
         topo = _Topology.build(faces, n)
+        self.check()
         vn = _vertex_normals(self.deformed, faces)
+        self.check()
         length, measured, cos = self.edge_measures(topo, vn)
         s = self.s
         short = measured < s.min_edge
@@ -842,6 +848,7 @@ class _Remesher:
         ends[e[cand].ravel()] = True
         feat, cls = self.features(topo, ends)
         ptr, nbr = topo.vertex_neighbours()
+        self.check()
         valence = np.diff(ptr)
         bnd_v = np.zeros(n, dtype=bool)
         bnd_v[topo.edges[topo.count == 1].ravel()] = True
@@ -871,6 +878,7 @@ class _Remesher:
         ok &= ~(bnd_v[a] & bnd_v[b] & (topo.count[cand] == 2))
         bad_topo = topo.keys[cand[~ok]]
         keep = np.flatnonzero(ok)
+        self.check()
         cand, a, b = cand[keep], a[keep], b[keep]
         allow = np.stack([allow_mid[keep], allow_a[keep], allow_b[keep]])
         if cand.size == 0:
@@ -903,6 +911,7 @@ class _Remesher:
             tl = np.stack([self.labels[a], self.labels[a], self.labels[b]])
             tl[0, mids] = self.labels_of(mr, self.owner[a[mids]])
         valid = allow & self._collapse_geometry(faces, a, b, tr, td, allow, vn, tl)
+        self.check()
         choice = np.argmax(valid, axis=0)
         good = valid[choice, np.arange(k)]
         rej = topo.keys[cand[~good]]
@@ -1013,6 +1022,7 @@ class _Remesher:
         if region is not None:
             faces = faces[region]
         topo = _Topology.build(faces, n)
+        self.check()
         inner = np.flatnonzero(topo.count == 2)
         if inner.size == 0:
             return 0
@@ -1034,6 +1044,7 @@ class _Remesher:
         d = self.deformed
         pa, pb, pc, pd = d[va], d[vb], d[vc], d[vd]
         vn = _vertex_normals(d, faces)
+        self.check()
         avg = _unit(vn[va] + vn[vb] + vn[vc] + vn[vd])
 
         def quality(p0: ArrayF, p1: ArrayF, p2: ArrayF) -> ArrayF:
@@ -1043,6 +1054,7 @@ class _Remesher:
             return np.where(up, q, -q)
 
         old_q = np.minimum(quality(pa, pb, pc), quality(pb, pa, pd))
+        self.check()
         new_q = np.minimum(quality(pa, pd, pc), quality(pd, pb, pc))
         gain = new_q - old_q
         cand = np.flatnonzero((gain > _FLIP_GAIN) & (vc != vd))

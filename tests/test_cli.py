@@ -205,6 +205,7 @@ def test_bench_json_shape(capsys):
     assert remesh["faces_out"] > remesh["faces_in"] and remesh["passes"] >= 1
     assert remesh["seconds"] > 0
     assert remesh["reference_seconds"] is None or remesh["reference_seconds"] > 0
+    assert remesh["cores"] == 0 and remesh["max_poll_gap_ms"] > 0
 
 
 def test_console_script_gives_no_traceback(tmp_path):

@@ -18,7 +18,7 @@ from marble_core import cores
 from marble_core import meshutil as mu
 from marble_core.evaluate import NumpyBackend
 from marble_core.primitives import icosphere, project_sphere
-from marble_core.remesh import RemeshSettings, remesh
+from marble_core.remesh import RemeshCancelled, RemeshSettings, remesh
 from marble_core.tools import Vortex
 
 
@@ -71,6 +71,19 @@ def test_a_shuffled_middle_is_ordered_again():
     far = np.hypot(pts[:, 0], pts[:, 1]) > 0.9
     kept = {tuple(f) for f in faces[far[faces].all(axis=1)]}
     assert kept <= {tuple(f) for f in out.faces}
+
+
+def test_untangle_polls_its_check_and_stops_when_it_raises():
+    pts, faces = _sheet(n=25, shuffle=lambda x, y: np.hypot(x, y) < 0.45)
+    calls = []
+    cores.untangle(pts, faces, max_edge=0.5, check=lambda: calls.append(1))
+    assert len(calls) >= 4  # per cluster, per region tried and within the intersection tests
+
+    def stop():
+        raise RemeshCancelled("stop")
+
+    with pytest.raises(RemeshCancelled):
+        cores.untangle(pts, faces, max_edge=0.5, check=stop)
 
 
 def test_meshes_that_do_not_cross_are_left_alone():
