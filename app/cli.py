@@ -272,7 +272,7 @@ def remesh_info(scene: Any, mesh: Any, result: Any) -> dict[str, Any]:
     q = np.quantile(min_angle, [0.0, 0.01, 0.05, 0.5]) if len(min_angle) else np.zeros(4)
     return {
         "splits": result.splits, "collapses": result.collapses, "flips": result.flips,
-        "cores": result.cores,
+        "cores": result.cores, "tangled": result.tangled,
         "passes": result.passes, "seconds": result.seconds, "converged": result.converged,
         "stopped_by_max_vertices": result.stopped_by_max_vertices,
         "max_edge": float(edges.max()) if len(edges) else 0.0,
@@ -309,6 +309,8 @@ def cmd_info(args: argparse.Namespace) -> int:
             "stopped at max_vertices" if rm["stopped_by_max_vertices"] else "not converged")
         angles = rm["min_angle_quantiles"]
         cores = f", {rm['cores']} singular cores untangled" if rm["cores"] else ""
+        if rm["tangled"]:
+            cores += f", {rm['tangled']} tangled cores left (no plane to untangle them over)"
         print(f"remesh: {rm['splits']} splits, {rm['collapses']} collapses, {rm['flips']} "
               f"flips{cores}, {rm['passes']} passes, {rm['seconds']:.2f} s, {stop}; max edge "
               f"{rm['max_edge']:.4g} (limit {rm['max_edge_limit']:.4g}); min angle "

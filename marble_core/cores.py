@@ -63,7 +63,7 @@ Mask = NDArray[np.bool_]
 #: A face is folded when its normal makes more than 120° with one of its corners' normals.
 FOLD_COS = -0.5
 #: Rings by which a core's region may grow before the core is given up.
-MAX_RINGS = 24
+MAX_RINGS = 8
 #: Rings around a new core checked for intersections with it.
 CHECK_RINGS = 3
 #: Interior points of a new core are thinned to this spacing (times ``max_edge``).

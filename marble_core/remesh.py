@@ -218,6 +218,9 @@ class RemeshResult:
     cores : int
         Tangled singular cores (a vortex or shell axis through the surface) retriangulated
         at the end (see :mod:`marble_core.cores`).
+    tangled : int
+        Tangled clusters left as they were: no disk around them is a graph over a plane
+        (e.g. a spherical vortex centred on the surface with its axis along it).
     """
 
     rest: ArrayF
@@ -233,6 +236,7 @@ class RemeshResult:
     converged: bool = False
     long_edges: int = 0
     cores: int = 0
+    tangled: int = 0
 
 
 # --------------------------------------------------------------------------- small helpers
@@ -1254,11 +1258,11 @@ def remesh(
     state = _Remesher(rest, deformed, faces, owner, evaluate, settings, project, progress,
                       cancel, max_passes, label)
     passes, converged = state.run()
-    cores = 0
+    cores = tangled = 0
     if untangle and len(state.faces):
         state.report(state._fraction, "untangling singular cores")
         fixed = untangle_cores(state.deformed, state.faces, settings.max_edge, check=state.check)
-        state.faces, cores = fixed.faces, fixed.cores
+        state.faces, cores, tangled = fixed.faces, fixed.cores, fixed.failed
     state.compact()
     long_edges = state.long_edges()
     result = RemeshResult(
@@ -1275,6 +1279,7 @@ def remesh(
         converged=converged and not state.stopped and long_edges == 0,
         long_edges=long_edges,
         cores=cores,
+        tangled=tangled,
     )
     state.report(1.0, "remeshing done")
     return result

@@ -19,7 +19,7 @@ from marble_core import meshutil as mu
 from marble_core.evaluate import NumpyBackend
 from marble_core.primitives import icosphere, project_sphere
 from marble_core.remesh import RemeshCancelled, RemeshSettings, remesh
-from marble_core.tools import Vortex
+from marble_core.tools import Shell, Vortex
 
 
 def _sheet(n=13, shuffle=None, seed=0):
@@ -159,3 +159,45 @@ def test_untangling_changes_only_the_cores(vortex_sphere):
     assert len(far) > 0.8 * len(res.faces)
     assert far == far_faces(plain)
     assert len(res.faces) < len(plain.faces)  # the tangles' crowded points are thinned
+
+
+def _sphere_case(tool):
+    be = NumpyBackend()
+    rest, faces = icosphere((0, 0, 0), 1.0, 0.1)
+
+    def evaluate(p, o):
+        return be.deform([tool], p)
+
+    def project(p, o):
+        return project_sphere(p, (0, 0, 0), 1.0)
+
+    return remesh(rest, evaluate(rest, None), faces, np.zeros(len(rest), np.int32), evaluate,
+                  RemeshSettings(max_edge=0.1), project=project)
+
+
+@pytest.mark.parametrize("tool", [
+    Shell(point=(0.1, 0.0, 0.0), direction=(0.4, 0.0, 1.0), radius=0.5, alpha=0.3, lam=0.5,
+          shape="cylindrical"),
+    # A spherical vortex centred on the surface, its axis across it (along the normal, tilted).
+    Vortex(point=(0.0, 0.0, 1.0), direction=(0.0, 0.0, 1.0), radius=0.4, alpha=0.3, lam=0.5,
+           shape="spherical"),
+    Vortex(point=(0.0, 0.0, 1.0), direction=(1.0, 0.0, 1.0), radius=0.4, alpha=0.3, lam=0.5,
+           shape="spherical"),
+], ids=["cylindrical-shell", "spherical-vortex-normal", "spherical-vortex-tilted"])
+def test_other_singular_tools_are_untangled(tool):
+    res = _sphere_case(tool)
+    assert res.cores >= 1 and res.tangled == 0 and res.converged
+    assert len(self_intersections(res.deformed, res.faces)) == 0
+    assert mu.is_closed(res.faces) and mu.is_manifold_oriented(res.faces)
+    assert mu.euler_characteristic(len(res.rest), res.faces) == 2
+
+
+def test_a_core_with_no_plane_is_reported_and_the_mesh_kept_whole():
+    # Centred on the surface with its axis along it, a spherical vortex twists the surface
+    # into a screw around the centre: no disk there is a graph over a plane.
+    res = _sphere_case(Vortex(point=(0.0, 0.0, 1.0), direction=(1.0, 0.0, 0.0), radius=0.4,
+                              alpha=0.3, lam=0.5, shape="spherical"))
+    assert res.cores == 0 and res.tangled == 1
+    assert len(self_intersections(res.deformed, res.faces)) > 0
+    assert mu.is_closed(res.faces) and mu.is_manifold_oriented(res.faces)
+    assert mu.euler_characteristic(len(res.rest), res.faces) == 2
