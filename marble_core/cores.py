@@ -100,22 +100,20 @@ def folded_faces(points: ArrayF, faces: ArrayI, cos: float = FOLD_COS) -> Mask:
     return np.minimum(np.minimum(c[:, 0], c[:, 1]), c[:, 2]) < cos
 
 
+def _volumes(w: ArrayF, x: ArrayF, y: ArrayF, z: ArrayF) -> ArrayF:
+    """Six times the signed volumes of tetrahedra ``wxyz``, row by row."""
+    return np.einsum("ij,ij->i", w - z, np.cross(x - z, y - z))
+
+
 def _segment_hits(p0: ArrayF, p1: ArrayF, a: ArrayF, b: ArrayF, c: ArrayF) -> Mask:
-    """Segments ``p0``-``p1`` crossing the interiors of triangles ``abc`` (row by row)."""
-    d = p1 - p0
-    e1, e2 = b - a, c - a
-    h = np.cross(d, e2)
-    det = np.einsum("ij,ij->i", e1, h)
-    scale = np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1) * np.linalg.norm(d, axis=1)
-    ok = np.abs(det) > 1e-12 * scale
-    inv = 1.0 / np.where(ok, det, 1.0)
-    s = p0 - a
-    u = np.einsum("ij,ij->i", s, h) * inv
-    q = np.cross(s, e1)
-    v = np.einsum("ij,ij->i", d, q) * inv
-    t = np.einsum("ij,ij->i", e2, q) * inv
-    eps = 1e-12
-    return ok & (u > eps) & (v > eps) & (u + v < 1 - eps) & (t > eps) & (t < 1 - eps)
+    """Segments ``p0``-``p1`` crossing the interiors of triangles ``abc`` (row by row).
+
+    The ends lie strictly on both sides of the triangle's plane, and the segment's line passes
+    on the same side of all three edges (the signs of five tetrahedron volumes).
+    """
+    side = _volumes(a, b, c, p0) * _volumes(a, b, c, p1) < 0
+    e1, e2, e3 = _volumes(p0, p1, a, b), _volumes(p0, p1, b, c), _volumes(p0, p1, c, a)
+    return side & (((e1 > 0) & (e2 > 0) & (e3 > 0)) | ((e1 < 0) & (e2 < 0) & (e3 < 0)))
 
 
 def _ragged_arange(count: ArrayI) -> ArrayI:
