@@ -100,20 +100,26 @@ def folded_faces(points: ArrayF, faces: ArrayI, cos: float = FOLD_COS) -> Mask:
     return np.minimum(np.minimum(c[:, 0], c[:, 1]), c[:, 2]) < cos
 
 
-def _volumes(w: ArrayF, x: ArrayF, y: ArrayF, z: ArrayF) -> ArrayF:
-    """Six times the signed volumes of tetrahedra ``wxyz``, row by row."""
-    return np.einsum("ij,ij->i", w - z, np.cross(x - z, y - z))
+def _volume_signs(w: ArrayF, x: ArrayF, y: ArrayF, z: ArrayF) -> NDArray[np.int8]:
+    """Signs of the volumes of tetrahedra ``wxyz`` row by row, 0 within rounding of flat."""
+    u, v, t = w - z, x - z, y - z
+    vol = np.einsum("ij,ij->i", u, np.cross(v, t))
+    scale = np.linalg.norm(u, axis=1) * np.linalg.norm(v, axis=1) * np.linalg.norm(t, axis=1)
+    return (np.sign(vol) * (np.abs(vol) > 1e-12 * scale)).astype(np.int8)
 
 
 def _segment_hits(p0: ArrayF, p1: ArrayF, a: ArrayF, b: ArrayF, c: ArrayF) -> Mask:
     """Segments ``p0``-``p1`` crossing the interiors of triangles ``abc`` (row by row).
 
     The ends lie strictly on both sides of the triangle's plane, and the segment's line passes
-    on the same side of all three edges (the signs of five tetrahedron volumes).
+    strictly on the same side of all three edges (signs of five tetrahedron volumes; flat
+    within rounding counts as touching, not crossing).
     """
-    side = _volumes(a, b, c, p0) * _volumes(a, b, c, p1) < 0
-    e1, e2, e3 = _volumes(p0, p1, a, b), _volumes(p0, p1, b, c), _volumes(p0, p1, c, a)
-    return side & (((e1 > 0) & (e2 > 0) & (e3 > 0)) | ((e1 < 0) & (e2 < 0) & (e3 < 0)))
+    side = _volume_signs(a, b, c, p0) * _volume_signs(a, b, c, p1) < 0
+    e1 = _volume_signs(p0, p1, a, b)
+    e2 = _volume_signs(p0, p1, b, c)
+    e3 = _volume_signs(p0, p1, c, a)
+    return side & (e1 != 0) & (e1 == e2) & (e2 == e3)
 
 
 def _ragged_arange(count: ArrayI) -> ArrayI:
