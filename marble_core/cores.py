@@ -64,6 +64,8 @@ Mask = NDArray[np.bool_]
 FOLD_COS = -0.5
 #: Rings by which a core's region may grow before the core is given up.
 MAX_RINGS = 8
+#: A region of more faces is not retriangulated (the 2D tests are quadratic in its size).
+MAX_REGION_FACES = 20_000
 #: Rings around a new core checked for intersections with it.
 CHECK_RINGS = 3
 #: Interior points of a new core are thinned to this spacing (times ``max_edge``).
@@ -391,12 +393,14 @@ def untangle(points: ArrayF, faces: ArrayI, max_edge: float, *,
             check()
             region_v = _grow(cluster, faces, rings)
             region = np.flatnonzero(region_v[faces].all(axis=1))
+            if region.size > MAX_REGION_FACES:
+                break
             new = _retriangulate(points, faces, region, max_edge)
             if new is None:
                 continue
-            rest = np.ones(len(faces), dtype=bool)
-            rest[region] = False
-            candidate = np.concatenate([faces[rest], new])
+            outside = np.ones(len(faces), dtype=bool)
+            outside[region] = False
+            candidate = np.concatenate([faces[outside], new])
             core_v = np.zeros(n, dtype=bool)
             core_v[new.ravel()] = True
             around = _grow(core_v, candidate, CHECK_RINGS)
