@@ -52,6 +52,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+# At import, not at the first tangle: importing scipy.spatial takes about half a second, which
+# would delay a cancellation that much.
+from scipy.spatial import Delaunay, QhullError, cKDTree
+
 from marble_core import meshutil as mu
 
 __all__ = ["Untangled", "folded_faces", "intersecting_faces", "untangle"]
@@ -198,6 +202,27 @@ def intersecting_faces(points: ArrayF, faces: ArrayI,
     return hit
 
 
+def _components(edges: ArrayI, n: int) -> ArrayI:
+    """Connected-component label of each of ``n`` vertices (the smallest vertex id in it).
+
+    Hooking and pointer jumping: every round links each edge's larger root under the smaller
+    one and then flattens the trees, so it takes a few rounds, not a component's diameter.
+    """
+    label = np.arange(n, dtype=np.int64)
+    u, v = edges[:, 0], edges[:, 1]
+    while True:
+        lu, lv = label[u], label[v]
+        differ = lu != lv
+        if not differ.any():
+            return label
+        np.minimum.at(label, np.maximum(lu, lv)[differ], np.minimum(lu, lv)[differ])
+        while True:
+            up = label[label]
+            if np.array_equal(up, label):
+                break
+            label = up
+
+
 def _grow(vmask: Mask, faces: ArrayI, rings: int) -> Mask:
     """``vmask`` grown by ``rings`` rings of faces."""
     out = vmask.copy()
@@ -242,8 +267,6 @@ def _simple_polygon(poly: ArrayF) -> bool:
 
 def _thin(pts: ArrayF, fixed: ArrayF, spacing: float) -> NDArray[np.int64]:
     """Indices of ``pts`` no closer than ``spacing`` to each other or to ``fixed`` (greedy)."""
-    from scipy.spatial import cKDTree
-
     if not len(pts):
         return np.empty(0, np.int64)
     alive = np.ones(len(pts), dtype=bool)
@@ -274,8 +297,6 @@ def _thin(pts: ArrayF, fixed: ArrayF, spacing: float) -> NDArray[np.int64]:
 def _retriangulate(points: ArrayF, faces: ArrayI, region: ArrayI, max_edge: float
                    ) -> ArrayI | None:
     """New faces for the disk ``faces[region]`` (same boundary loop), or None."""
-    from scipy.spatial import Delaunay, QhullError
-
     sub = faces[region]
     loops = mu.boundary_loops(sub)
     if len(loops) != 1:
@@ -364,9 +385,6 @@ def untangle(points: ArrayF, faces: ArrayI, max_edge: float, *,
     -------
     Untangled
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     faces = np.asarray(faces, dtype=np.int64)
     points = np.asarray(points, dtype=np.float64)
     n = len(points)
@@ -377,9 +395,7 @@ def untangle(points: ArrayF, faces: ArrayI, max_edge: float, *,
     vmask[faces[seeds].ravel()] = True
     vmask = _grow(vmask, faces, 2)
     inner = faces[vmask[faces].all(axis=1)]
-    e = inner[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-    graph = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
-    _, label = connected_components(graph, directed=False)
+    label = _components(inner[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), n)
     cores = failed = replaced = 0
     check = check or (lambda: None)
     for comp in np.unique(label[vmask]):

@@ -41,6 +41,25 @@ def _mask(pairs, n):
     return m
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_components_agree_with_scipy(seed):
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    rng = np.random.default_rng(seed)
+    n = 400
+    edges = rng.integers(0, n, size=(300, 2))
+    label = cores._components(edges, n)
+    count, ref = connected_components(coo_matrix((np.ones(300), edges.T), shape=(n, n)),
+                                      directed=False)
+    assert len(np.unique(label)) == count
+    # The same partition (labels map one to one), each labelled by its smallest vertex.
+    assert len(np.unique(np.c_[label, ref], axis=0)) == count
+    smallest = np.full(n, n)
+    np.minimum.at(smallest, label, np.arange(n))
+    np.testing.assert_array_equal(smallest[label], label)
+
+
 def test_module_examples():
     result = doctest.testmod(cores)
     assert result.attempted > 0 and result.failed == 0

@@ -35,6 +35,10 @@ __all__ = [
 Job = Callable[[Callable[[float, str], None], Callable[[], bool]], Any]
 
 
+def _import_remesher() -> None:
+    import marble_core.remesh  # noqa: F401
+
+
 class JobCancelled(Exception):  # noqa: N818 - says what happened
     """A job stopped because it was cancelled or superseded."""
 
@@ -110,6 +114,9 @@ class RemeshService(QObject):
         self._lock = threading.Lock()
         self.running: int | None = None
         self._done.connect(self._on_done)
+        # Import the remesher (and scipy.spatial, about half a second) while the app is idle,
+        # in the worker, so a job never spends that time unable to poll its cancel flag.
+        self._pool.submit(_import_remesher)
 
     def request(self, revision: int, job: Job) -> None:
         """Run ``job`` for ``revision``, cancelling every earlier job."""
