@@ -220,3 +220,29 @@ def test_a_core_with_no_plane_is_reported_and_the_mesh_kept_whole():
     assert len(self_intersections(res.deformed, res.faces)) > 0
     assert mu.is_closed(res.faces) and mu.is_manifold_oriented(res.faces)
     assert mu.euler_characteristic(len(res.rest), res.faces) == 2
+
+
+def test_a_remeshed_core_remeshes_again_after_the_vortex_changes(vortex_sphere):
+    # The app keeps the remeshed rest mesh across edits: the untangled core (scrambled in M)
+    # is deformed by the edited vortex and remeshed again, and must come out as clean.
+    tools, settings, _, res = vortex_sphere
+    be = NumpyBackend()
+    edited = [Vortex(point=tools[0].point, direction=tools[0].direction, radius=0.5, alpha=0.2,
+                     lam=0.5, shape="cylindrical")]
+
+    def evaluate(p, o):
+        return be.deform(edited, p)
+
+    def project(p, o):
+        return project_sphere(p, (0, 0, 0), 1.0)
+
+    again = remesh(res.rest, evaluate(res.rest, None), res.faces, res.owner, evaluate, settings,
+                   project=project)
+    assert again.converged and again.tangled == 0
+    assert len(self_intersections(again.deformed, again.faces)) == 0
+    assert mu.is_closed(again.faces) and mu.is_manifold_oriented(again.faces)
+    assert mu.euler_characteristic(len(again.rest), again.faces) == 2
+    assert _edges_len(again.deformed, again.faces).max() <= settings.max_edge * (1 + 1e-12)
+    assert abs(mu.signed_volume(again.deformed, again.faces) / (4 / 3 * np.pi) - 1) < 5e-3
+    q = _min_angles_deg(again.deformed, again.faces)
+    assert q.min() > 0 and np.mean(q >= 15) >= 0.95
