@@ -10,6 +10,8 @@ only where no face of ``M`` or ``M'`` flips or degenerates.
 
 Everything is done on whole arrays: all marked edges split at once with crack-free templates,
 collapses and flips on independent sets chosen by priority, one ``evaluate`` call per round.
+At the end, the cores where ``M'`` crosses itself because ``f`` swirls without bound (a vortex
+or shell axis through the surface) are retriangulated (:mod:`marble_core.cores`).
 The module depends on numpy only and is a pure function over arrays, so a GUI can run it in a
 worker thread (``cancel`` and ``progress`` callbacks).
 
