@@ -12,8 +12,8 @@ Everything is done on whole arrays: all marked edges split at once with crack-fr
 collapses and flips on independent sets chosen by priority, one ``evaluate`` call per round.
 At the end, the cores where ``M'`` crosses itself because ``f`` swirls without bound (a vortex
 or shell axis through the surface) are retriangulated (:mod:`marble_core.cores`).
-The module depends on numpy only and is a pure function over arrays, so a GUI can run it in a
-worker thread (``cancel`` and ``progress`` callbacks).
+The module depends on numpy (and scipy.spatial, for the cores) and is a pure function over
+arrays, so a GUI can run it in a worker thread (``cancel`` and ``progress`` callbacks).
 
 Examples
 --------
