@@ -706,9 +706,7 @@ class MainWindow(QMainWindow):
         self._show_engine_mesh()
         self.view.render()
         self._update_status(force=True)
-        self.statusBar().showMessage(
-            f"remeshed in {outcome.seconds:.2f} s: {getattr(res, 'splits', 0)} splits, "
-            f"{getattr(res, 'collapses', 0)} collapses", 5000)
+        self.statusBar().showMessage(remesh_message(outcome.seconds, res), 5000)
         self._remesh_done_ui("applied", outcome.revision)
         self.remesh_applied.emit(outcome.revision)
 
@@ -1152,6 +1150,17 @@ class ScreenshotDialog(QDialog):
     def size(self) -> tuple[int, int]:  # type: ignore[override]
         """The chosen size in pixels."""
         return int(self.width_box.value()), int(self.height_box.value())
+
+
+def remesh_message(seconds: float, res: Any) -> str:
+    """The status bar's line after a remesh (``res``: a :class:`RemeshResult`)."""
+    text = (f"remeshed in {seconds:.2f} s: {getattr(res, 'splits', 0)} splits, "
+            f"{getattr(res, 'collapses', 0)} collapses")
+    if getattr(res, "cores", 0):
+        text += f", {res.cores} singular cores untangled"
+    if getattr(res, "tangled", 0):
+        text += f"; {res.tangled} tangled cores left (no plane to untangle them over)"
+    return text
 
 
 def _one_line(exc: BaseException) -> str:

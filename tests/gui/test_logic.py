@@ -259,3 +259,15 @@ def test_gui_bench_reports_every_scene_and_stage(monkeypatch):
     for r in rows.values():
         assert r["frames"] == 3 and set(r["ms"]) == {"deform", "normals", "upload", "render"}
         assert r["fps"] > 0 and r["total_ms"] == pytest.approx(sum(r["ms"].values()), abs=0.05)
+
+
+def test_remesh_status_message_names_untangled_and_tangled_cores():
+    from types import SimpleNamespace
+
+    from app.gui.main_window import remesh_message
+
+    plain = SimpleNamespace(splits=10, collapses=3, cores=0, tangled=0)
+    assert remesh_message(1.5, plain) == "remeshed in 1.50 s: 10 splits, 3 collapses"
+    cored = SimpleNamespace(splits=10, collapses=3, cores=2, tangled=1)
+    text = remesh_message(1.5, cored)
+    assert "2 singular cores untangled" in text and "1 tangled cores left" in text
