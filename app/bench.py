@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -208,7 +208,7 @@ class PollClock:
         return False
 
 
-def _remesh_bunny(backend: DeformBackend, cancel: Any = None
+def _remesh_bunny(backend: DeformBackend, cancel: Callable[[], bool] | None = None
                   ) -> tuple[Any, list[Tool], Any, np.ndarray, Any]:
     """:func:`remesh_bunny_case`, also returning the unremeshed deformed points."""
     from marble_core.remesh import RemeshSettings, remesh

@@ -308,9 +308,9 @@ def cmd_info(args: argparse.Namespace) -> int:
         stop = "converged" if rm["converged"] else (
             "stopped at max_vertices" if rm["stopped_by_max_vertices"] else "not converged")
         angles = rm["min_angle_quantiles"]
-        cores = f", {rm['cores']} singular cores untangled" if rm["cores"] else ""
-        if rm["tangled"]:
-            cores += f", {rm['tangled']} tangled cores left (no plane to untangle them over)"
+        from marble_core.remesh import cores_note
+
+        cores = cores_note(rm["cores"], rm["tangled"])
         print(f"remesh: {rm['splits']} splits, {rm['collapses']} collapses, {rm['flips']} "
               f"flips{cores}, {rm['passes']} passes, {rm['seconds']:.2f} s, {stop}; max edge "
               f"{rm['max_edge']:.4g} (limit {rm['max_edge_limit']:.4g}); min angle "

@@ -329,6 +329,8 @@ def _retriangulate(points: ArrayF, faces: ArrayI, region: ArrayI, max_edge: floa
     cand = np.flatnonzero(inside & ~enc)
     keep = cand[_thin(ip[cand], poly, SPACING * max_edge)]
     dropped = np.setdiff1d(cand, keep)
+    # Crack-free: every side of the loop must be an edge, in the loop's direction.
+    want = loop * np.int64(len(points)) + np.roll(loop, -1)
     for _ in range(8):
         ids = np.concatenate([loop, inner[keep]])
         xy = np.concatenate([poly, ip[keep]])
@@ -342,8 +344,6 @@ def _retriangulate(points: ArrayF, faces: ArrayI, region: ArrayI, max_edge: floa
         t = xy[tri]
         tri = tri[_in_polygon(t.mean(axis=1), poly)]
         new = ids[tri]
-        # Crack-free: every side of the loop is an edge, in the loop's direction.
-        want = loop * np.int64(len(points)) + np.roll(loop, -1)
         have = (new[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2) * np.array([len(points), 1])).sum(1)
         if len(tri) != 2 * keep.size + len(loop) - 2 or not np.isin(want, have).all():
             return None
@@ -355,8 +355,7 @@ def _retriangulate(points: ArrayF, faces: ArrayI, region: ArrayI, max_edge: floa
         if not dropped.size:
             return None
         # Fill the gaps: bring back the dropped point nearest to each long face's centroid.
-        c2 = xy[tri[long]].mean(axis=1)
-        near = np.argmin(np.linalg.norm(ip[dropped][None] - c2[:, None], axis=2), axis=1)
+        _, near = cKDTree(ip[dropped]).query(xy[tri[long]].mean(axis=1))
         back = np.unique(dropped[near])
         keep = np.union1d(keep, back)
         dropped = np.setdiff1d(dropped, back)
@@ -401,13 +400,15 @@ def untangle(points: ArrayF, faces: ArrayI, max_edge: float, *,
     for comp in np.unique(label[vmask]):
         check()
         cluster = vmask & (label == comp)
-        near = np.flatnonzero(_grow(cluster, faces, 1)[faces].any(axis=1))
+        region_v = _grow(cluster, faces, 1)
+        near = np.flatnonzero(region_v[faces].any(axis=1))
         if not intersecting_faces(points, faces[near], check).any():
             continue  # a fold, not a tangle
         done = False
         for rings in range(1, MAX_RINGS + 1):
             check()
-            region_v = _grow(cluster, faces, rings)
+            if rings > 1:
+                region_v = _grow(region_v, faces, 1)
             region = np.flatnonzero(region_v[faces].all(axis=1))
             if region.size > MAX_REGION_FACES:
                 break

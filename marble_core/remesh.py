@@ -52,6 +52,7 @@ __all__ = [
     "RemeshCancelled",
     "RemeshResult",
     "RemeshSettings",
+    "cores_note",
     "remesh",
     "remesh_scene",
     "pattern_label",
@@ -1285,6 +1286,14 @@ def remesh(
     )
     state.report(1.0, "remeshing done")
     return result
+
+
+def cores_note(cores: int, tangled: int) -> str:
+    """What a status line adds about singular cores (``""`` when there were none)."""
+    text = f", {cores} singular cores untangled" if cores else ""
+    if tangled:
+        text += f", {tangled} tangled cores left (no plane to untangle them over)"
+    return text
 
 
 # --------------------------------------------------------------------------- scenes

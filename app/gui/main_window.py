@@ -1154,13 +1154,11 @@ class ScreenshotDialog(QDialog):
 
 def remesh_message(seconds: float, res: Any) -> str:
     """The status bar's line after a remesh (``res``: a :class:`RemeshResult`)."""
-    text = (f"remeshed in {seconds:.2f} s: {getattr(res, 'splits', 0)} splits, "
-            f"{getattr(res, 'collapses', 0)} collapses")
-    if getattr(res, "cores", 0):
-        text += f", {res.cores} singular cores untangled"
-    if getattr(res, "tangled", 0):
-        text += f"; {res.tangled} tangled cores left (no plane to untangle them over)"
-    return text
+    from marble_core.remesh import cores_note
+
+    return (f"remeshed in {seconds:.2f} s: {getattr(res, 'splits', 0)} splits, "
+            f"{getattr(res, 'collapses', 0)} collapses"
+            + cores_note(getattr(res, "cores", 0), getattr(res, "tangled", 0)))
 
 
 def _one_line(exc: BaseException) -> str:
