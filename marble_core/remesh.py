@@ -106,6 +106,9 @@ _MAX_ANGLE_GENERATION = 8
 _MAX_LENGTH_GENERATION = 1000
 # Rounds of the longest-edge closure of one split round.
 _CLOSURE_ROUNDS = 64
+# A face whose three edges f stretches alike within this ratio, none of them bent, skips the
+# longest-edge closure (see split_phase).
+_CALM = 3.0
 # Relative area below which a triangle counts as degenerate (times the squared edge length).
 _DEGENERATE = 1e-10
 # Safety net only: rest edges shorter than this times the rest scene's size are never split.
@@ -697,16 +700,25 @@ class _Remesher:
             self.check()
             split = np.zeros(len(topo.keys), dtype=bool)
             split[topo.face_edge[dirty].ravel()[mark]] = True
+            bent_edge = np.zeros(len(topo.keys), dtype=bool)
+            bent_edge[topo.face_edge[dirty].ravel()[bent & mark]] = True
             rest = self.rest
             for _ in range(_CLOSURE_ROUNDS):
                 # Every face with a split edge (both sides of it: no cracks) ...
                 aff = np.flatnonzero(_any_corner(split, topo.face_edge))
                 # ... also bisects its longest edge in M (Rivara's closure): forced cuts of
                 # short sides would otherwise build fans of medians that never shrink, where
-                # f scrambles the faces.
+                # f scrambles the faces, or where angle and colour splits cut the same fan
+                # again and again. A calm face (f stretches its edges alike, none is bent)
+                # needs no closure: its edges' lengths in M' follow M, so it is refined where
+                # it is long, and forced cuts there only made edges that were collapsed again.
                 fa3 = faces[aff]
                 r3 = _norm(rest[fa3[:, [1, 2, 0]]] - rest[fa3])
-                need = topo.face_edge[aff, np.argmax(r3, axis=1)]
+                stretch = _norm(self.deformed[fa3[:, [1, 2, 0]]] - self.deformed[fa3])
+                stretch /= np.maximum(r3, np.finfo(np.float64).tiny)
+                calm = stretch.max(axis=1) < _CALM * stretch.min(axis=1)
+                calm &= ~bent_edge[topo.face_edge[aff]].any(axis=1)
+                need = topo.face_edge[aff[~calm], np.argmax(r3[~calm], axis=1)]
                 need = need[~split[need]]
                 if need.size == 0:
                     break

@@ -256,6 +256,21 @@ def test_identity_map_coarsens_fine_mesh():
     np.testing.assert_allclose(res.deformed, res.rest)
 
 
+def test_an_affine_stretch_is_refined_without_churn():
+    # f stretches every face's edges alike within a small ratio: the longest-edge closure is
+    # skipped there, so refinement makes few edges the collapse rounds undo (with the closure
+    # everywhere this case collapsed 42% as many edges as it split).
+    rest, faces = icosphere((0, 0, 0), 1.0, 0.2)
+    stretch = np.array([2.5, 1.0, 0.4])
+    res = remesh(rest, rest * stretch, faces, np.zeros(len(rest), np.int32),
+                 lambda p, o: p * stretch, RemeshSettings(max_edge=0.1),
+                 project=lambda p, o: project_sphere(p, (0, 0, 0), 1.0))
+    assert res.converged and _edges_len(res.deformed, res.faces).max() <= 0.1 * (1 + 1e-12)
+    assert res.collapses < 0.3 * res.splits
+    assert np.mean(_min_angles_deg(res.deformed, res.faces) >= 15) >= 0.95
+    assert mu.is_closed(res.faces) and mu.euler_characteristic(len(res.rest), res.faces) == 2
+
+
 def test_open_mesh_keeps_boundary():
     # A grid of the unit square, bent by a twist; the boundary must survive.
     rest, d, faces, ev = _open_twisted_grid()
