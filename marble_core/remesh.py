@@ -702,7 +702,8 @@ class _Remesher:
             split[topo.face_edge[dirty].ravel()[mark]] = True
             bent_edge = np.zeros(len(topo.keys), dtype=bool)
             bent_edge[topo.face_edge[dirty].ravel()[bent & mark]] = True
-            rest = self.rest
+            # The edge each face's closure cuts (-1: none), judged once per face and round.
+            closure = np.full(len(faces), -2, dtype=np.int64)
             for _ in range(_CLOSURE_ROUNDS):
                 # Every face with a split edge (both sides of it: no cracks) ...
                 aff = np.flatnonzero(_any_corner(split, topo.face_edge))
@@ -712,13 +713,16 @@ class _Remesher:
                 # again and again. A calm face (f stretches its edges alike, none is bent)
                 # needs no closure: its edges' lengths in M' follow M, so it is refined where
                 # it is long, and forced cuts there only made edges that were collapsed again.
-                fa3 = faces[aff]
-                r3 = _norm(rest[fa3[:, [1, 2, 0]]] - rest[fa3])
-                stretch = _norm(self.deformed[fa3[:, [1, 2, 0]]] - self.deformed[fa3])
+                new = aff[closure[aff] == -2]
+                f3 = faces[new]
+                r3 = _norm(self.rest[f3[:, [1, 2, 0]]] - self.rest[f3])
+                stretch = _norm(self.deformed[f3[:, [1, 2, 0]]] - self.deformed[f3])
                 stretch /= np.maximum(r3, np.finfo(np.float64).tiny)
                 calm = stretch.max(axis=1) < _CALM * stretch.min(axis=1)
-                calm &= ~bent_edge[topo.face_edge[aff]].any(axis=1)
-                need = topo.face_edge[aff[~calm], np.argmax(r3[~calm], axis=1)]
+                calm &= ~bent_edge[topo.face_edge[new]].any(axis=1)
+                closure[new] = np.where(calm, -1, topo.face_edge[new, np.argmax(r3, axis=1)])
+                need = closure[aff]
+                need = need[need >= 0]
                 need = need[~split[need]]
                 if need.size == 0:
                     break
