@@ -211,15 +211,20 @@ def test_other_singular_tools_are_untangled(tool):
     assert mu.euler_characteristic(len(res.rest), res.faces) == 2
 
 
-def test_a_core_with_no_plane_is_reported_and_the_mesh_kept_whole():
+def test_a_vortex_centred_on_the_surface_along_it_comes_out_clean():
     # Centred on the surface with its axis along it, a spherical vortex twists the surface
-    # into a screw around the centre: no disk there is a graph over a plane.
+    # into a screw around the centre, where no disk is a graph over a plane (the earlier
+    # remesher left a tangle there, reported). The compiled remesher's collapses and flips keep
+    # every face of M' within 30° of its neighbours, so no tangle forms; were one left, it
+    # would be reported (the untangle unit tests above cover that path).
     res = _sphere_case(Vortex(point=(0.0, 0.0, 1.0), direction=(1.0, 0.0, 0.0), radius=0.4,
                               alpha=0.3, lam=0.5, shape="spherical"))
-    assert res.cores == 0 and res.tangled == 1
-    assert len(self_intersections(res.deformed, res.faces)) > 0
+    assert res.converged and res.tangled == 0
+    assert len(self_intersections(res.deformed, res.faces)) == 0
     assert mu.is_closed(res.faces) and mu.is_manifold_oriented(res.faces)
     assert mu.euler_characteristic(len(res.rest), res.faces) == 2
+    q = _min_angles_deg(res.deformed, res.faces)
+    assert q.min() > 0 and np.mean(q >= 15) >= 0.95
 
 
 def test_a_remeshed_core_remeshes_again_after_the_vortex_changes(vortex_sphere):

@@ -11,7 +11,7 @@ import pytest
 from intersect import self_intersections, triangle_pairs_intersect
 
 from marble_core import meshutil as mu
-from marble_core import remesh as remesh_module
+from marble_core import remesh_kernels as K
 from marble_core.evaluate import NumpyBackend
 from marble_core.primitives import icosphere, project_sphere
 from marble_core.remesh import RemeshCancelled, RemeshSettings, remesh
@@ -204,45 +204,54 @@ def _region_case(name):
 
 
 @pytest.mark.parametrize("case", ["sphere", "open grid", "labels", "curvature weighted"])
-def test_region_rounds_decide_as_whole_mesh_rounds(monkeypatch, case):
-    """Late collapse and flip rounds build their topology on the faces within two rings of
-    the changed vertices only; that must not change a single decision (closed and open
-    meshes, colour labels, curvature-weighted lengths)."""
+def test_judging_only_around_changes_decides_as_judging_everything(monkeypatch, case):
+    """Split, collapse and flip candidates are judged only around the vertices that an edit
+    touched since they were last judged; that must not change a single decision (closed and
+    open meshes, colour labels, curvature-weighted lengths)."""
     (rest, d, faces, ev, settings), kw = _region_case(case)
-    out = []
-    for fraction in (-1.0, 1.0):  # never / whenever a region is smaller than the mesh
-        monkeypatch.setattr(remesh_module, "_REGION_MAX_FRACTION", fraction)
-        out.append(remesh(rest, d, faces, np.zeros(len(rest), np.int32), ev, settings, **kw))
-    whole, region = out
+    owner = np.zeros(len(rest), np.int32)
+    local = remesh(rest, d, faces, owner, ev, settings, **kw)
+    split, collapse, near, sweep = (K.split_candidates, K.collapse_candidates, K.edges_near,
+                                    K.flip_sweep)
+
+    def everything(fn):
+        def call(*args):
+            args[-1][:] = K.ALL  # the touched mask: judge every edge
+            return fn(*args)
+        return call
+
+    def all_edges(verts, F, opp, vhe, nf):
+        return near(np.flatnonzero(vhe >= 0), F, opp, vhe, nf)
+
+    def every_sweep(hs, start, stop, F, opp, vhe, R, D, labels, flags, vn, dirty, *rest_args):
+        return sweep(hs, start, stop, F, opp, vhe, R, D, labels, flags, vn,
+                     np.ones_like(dirty), *rest_args)
+
+    monkeypatch.setattr(K, "split_candidates", everything(split))
+    monkeypatch.setattr(K, "collapse_candidates", everything(collapse))
+    monkeypatch.setattr(K, "edges_near", all_edges)
+    monkeypatch.setattr(K, "flip_sweep", every_sweep)
+    whole = remesh(rest, d, faces, owner, ev, settings, **kw)
     assert whole.collapses > 50 and whole.flips > 50
     assert (whole.splits, whole.collapses, whole.flips, whole.passes) == (
-        region.splits, region.collapses, region.flips, region.passes)
-
-    # the same oriented triangles (a flip may write its two faces in either row and rotation)
-    def canonical(f):
-        f = np.take_along_axis(f, (np.argmin(f, axis=1)[:, None] + np.arange(3)) % 3, axis=1)
-        return f[np.lexsort(f.T[::-1])]
-
-    np.testing.assert_array_equal(canonical(whole.faces), canonical(region.faces))
-    np.testing.assert_array_equal(whole.rest, region.rest)
+        local.splits, local.collapses, local.flips, local.passes)
+    np.testing.assert_array_equal(whole.faces, local.faces)
+    np.testing.assert_array_equal(whole.rest, local.rest)
 
 
 def test_creases_whatever_the_half_edge_order():
-    """A 90-degree fold is a crease whichever of its faces the edge table lists first."""
-    class Rest:
-        rest = np.array([[0.0, 0, 0], [1, 0, 0], [0.5, 1, 0], [0.5, 0, 1]])
-
-    for faces in ([[0, 1, 2], [1, 0, 3]], [[1, 0, 3], [0, 1, 2]]):
-        f = np.array(faces)
-        topo = remesh_module._Topology.build(f, 4)
-        shared = np.flatnonzero(topo.count == 2)
-        assert shared.size == 1
-        assert remesh_module._Remesher.creases(Rest(), topo, shared).all()
-        flat = f.copy()
-        topo_flat = remesh_module._Topology.build(flat, 4)
-        Rest.rest = np.array([[0.0, 0, 0], [1, 0, 0], [0.5, 1, 0], [0.5, -1, 0.01]])
-        assert not remesh_module._Remesher.creases(Rest(), topo_flat, shared).any()
-        Rest.rest = np.array([[0.0, 0, 0], [1, 0, 0], [0.5, 1, 0], [0.5, 0, 1]])
+    """A 90-degree fold is a feature edge whichever of its faces comes first; a flat pair is
+    not; a boundary edge always is."""
+    for pts, crease in (([[0.0, 0, 0], [1, 0, 0], [0.5, 1, 0], [0.5, 0, 1]], True),
+                        ([[0.0, 0, 0], [1, 0, 0], [0.5, 1, 0], [0.5, -1, 0.01]], False)):
+        rest = np.array(pts)
+        for faces in ([[0, 1, 2], [1, 0, 3]], [[1, 0, 3], [0, 1, 2]]):
+            f = np.array(faces, dtype=np.int64)
+            opp, _, flags = K.build(f, 4)
+            shared = [h for h in range(6) if opp[h] >= 0]
+            assert len(shared) == 2 and not flags.any()
+            assert all(K._is_feature(h, f, opp, rest) == crease for h in shared)
+            assert all(K._is_feature(h, f, opp, rest) for h in range(6) if opp[h] < 0)
 
 
 def test_identity_map_coarsens_fine_mesh():

@@ -1,0 +1,1027 @@
+"""The remesher's sequential core, compiled with numba: local edits of a half-edge table.
+
+A mesh is held in flat arrays that :mod:`marble_core.remesh` owns and grows:
+
+- ``F`` (face capacity, 3) int64: corners; a deleted face has ``F[f, 0] == -1``.
+- ``opp`` (3 × face capacity,) int64: the twin of half-edge ``h = 3 f + k`` (corner ``k`` to
+  corner ``k + 1`` of face ``f``), or -1 on a boundary.
+- ``vhe`` (vertex capacity,) int64: one half-edge leaving each vertex, -1 for deleted ones.
+- ``R``, ``D`` (vertex capacity, 3) float64: rest mesh M and deformed mesh M' = f(M).
+- per vertex: ``label`` (colour index), ``gen`` (generation of midpoints), ``flags``
+  (``PINNED``: a non-manifold vertex, never moved or removed; ``KEEP``: never collapsed).
+
+Every function edits in place and never calls back into Python; the driver polls ``cancel``
+between calls, each of which does a bounded amount of work. ``f`` of new rest points is
+evaluated by the driver in batches (a split round's midpoints, a collapse pass's midpoints), so
+the deformation itself still runs on whatever backend the caller chose (OpenCL included).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+PINNED = np.int8(1)
+KEEP = np.int8(2)
+# Bits of ``touched``: the vertex's position or star changed since the split / collapse / flip
+# candidates around it were last judged. Every edit sets all three on the vertices it changes.
+SPLIT = np.uint8(1)
+COLLAPSE = np.uint8(2)
+FLIP = np.uint8(4)
+ALL = np.uint8(7)
+
+# Limits of the local checks (see remesh.py, where they are documented with the settings).
+_REST_NORMAL_COS = math.cos(math.radians(20.0))
+_DEFORMED_NORMAL_COS = math.cos(math.radians(30.0))
+_COLLAPSE_MIN_QUALITY = math.radians(15.0)
+_FLIP_GAIN = math.radians(0.5)
+# No collapse or flip makes a rest triangle thinner than this (unless one already was): where f
+# shears, good triangles of M' are thin in M, but collinear rest corners would put later
+# midpoints onto existing vertices.
+_REST_MIN_QUALITY = math.radians(1.0)
+# Rest triangles thinner than this are split along their longest rest edge (see
+# split_candidates).
+_CLOSURE_ANGLE = math.radians(25.0)
+_FEATURE_COS = math.cos(math.radians(30.0))
+_CORNER_SIN = 2.0 * math.sin(0.5 * math.radians(30.0))
+_DEGENERATE = 1e-10
+_FAN = 512  # longest vertex fan walked (a longer one is treated as pinned)
+
+
+# --------------------------------------------------------------------------- half-edge basics
+
+
+@njit(cache=True)
+def _nxt(h):
+    return h - h % 3 + (h % 3 + 1) % 3
+
+
+@njit(cache=True)
+def _prv(h):
+    return h - h % 3 + (h % 3 + 2) % 3
+
+
+@njit(cache=True)
+def _org(F, h):
+    return F[h // 3, h % 3]
+
+
+@njit(cache=True)
+def _dst(F, h):
+    return F[h // 3, (h % 3 + 1) % 3]
+
+
+@njit(cache=True)
+def _fan(v, F, opp, vhe, buf):
+    """Half-edges leaving ``v``, into ``buf``: (count, closed); count -1 when too long."""
+    h0 = vhe[v]
+    if h0 < 0:
+        return 0, False
+    n = 0
+    h = h0
+    cap = buf.shape[0]
+    while True:
+        if n >= cap:
+            return -1, False
+        buf[n] = h
+        n += 1
+        t = opp[_prv(h)]
+        if t < 0:
+            break
+        if t == h0:
+            return n, True
+        h = t
+    t = opp[h0]
+    while t >= 0:
+        h = _nxt(t)
+        if n >= cap:
+            return -1, False
+        buf[n] = h
+        n += 1
+        t = opp[h]
+    return n, False
+
+
+@njit(cache=True)
+def _neighbours(v, F, opp, vhe, hbuf, nbuf):
+    """Vertices joined to ``v`` by an edge, into ``nbuf``: (count, closed); -1 when too long."""
+    n, closed = _fan(v, F, opp, vhe, hbuf)
+    if n < 0:
+        return -1, False
+    k = 0
+    for i in range(n):
+        h = hbuf[i]
+        nbuf[k] = _dst(F, h)
+        k += 1
+        if not closed and opp[_prv(h)] < 0:
+            nbuf[k] = _org(F, _prv(h))
+            k += 1
+    return k, closed
+
+
+@njit(cache=True)
+def _find(a, b, F, opp, vhe, hbuf):
+    """The half-edge a -> b, or -1."""
+    n, closed = _fan(a, F, opp, vhe, hbuf)
+    for i in range(n):
+        if _dst(F, hbuf[i]) == b:
+            return hbuf[i]
+    return -1
+
+
+@njit(cache=True)
+def _cross(ax, ay, az, bx, by, bz):
+    return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+
+
+@njit(cache=True)
+def _tri_normal(P, i, j, k):
+    """Area-weighted (twice the area) normal of the triangle (P[i], P[j], P[k])."""
+    return _cross(P[j, 0] - P[i, 0], P[j, 1] - P[i, 1], P[j, 2] - P[i, 2],
+                  P[k, 0] - P[i, 0], P[k, 1] - P[i, 1], P[k, 2] - P[i, 2])
+
+
+@njit(cache=True)
+def _min_angle_pts(x0, y0, z0, x1, y1, z1, x2, y2, z2):
+    """Smallest interior angle (radians) of a triangle; 0 when degenerate."""
+    ax, ay, az = x1 - x0, y1 - y0, z1 - z0
+    bx, by, bz = x2 - x1, y2 - y1, z2 - z1
+    cx, cy, cz = x0 - x2, y0 - y2, z0 - z2
+    la = math.sqrt(ax * ax + ay * ay + az * az)
+    lb = math.sqrt(bx * bx + by * by + bz * bz)
+    lc = math.sqrt(cx * cx + cy * cy + cz * cz)
+    nx, ny, nz = _cross(ax, ay, az, -cx, -cy, -cz)
+    twice = math.sqrt(nx * nx + ny * ny + nz * nz)
+    lo = min(la, lb, lc)
+    prod = la * lb * lc
+    if lo <= 0.0 or prod <= 0.0:
+        return 0.0
+    s = twice * lo / prod  # sine of the angle opposite the shortest side
+    return math.asin(min(1.0, max(0.0, s)))
+
+
+@njit(cache=True)
+def _min_angle(P, i, j, k):
+    return _min_angle_pts(P[i, 0], P[i, 1], P[i, 2], P[j, 0], P[j, 1], P[j, 2],
+                          P[k, 0], P[k, 1], P[k, 2])
+
+
+@njit(cache=True)
+def _vertex_normal(v, F, opp, vhe, P, hbuf):
+    """Unit sum of the area-weighted normals of the faces around ``v`` (zero if none)."""
+    n, _ = _fan(v, F, opp, vhe, hbuf)
+    sx = sy = sz = 0.0
+    for i in range(n):
+        f = hbuf[i] // 3
+        x, y, z = _tri_normal(P, F[f, 0], F[f, 1], F[f, 2])
+        sx += x
+        sy += y
+        sz += z
+    ln = math.sqrt(sx * sx + sy * sy + sz * sz)
+    if ln > 0.0:
+        return sx / ln, sy / ln, sz / ln
+    return 0.0, 0.0, 0.0
+
+
+@njit(cache=True)
+def vertex_normals(F, nf, P, nv):
+    """(nv, 3) unit vertex normals of the live faces (area-weighted face normals)."""
+    out = np.zeros((nv, 3))
+    for f in range(nf):
+        if F[f, 0] < 0:
+            continue
+        x, y, z = _tri_normal(P, F[f, 0], F[f, 1], F[f, 2])
+        for k in range(3):
+            v = F[f, k]
+            out[v, 0] += x
+            out[v, 1] += y
+            out[v, 2] += z
+    for v in range(nv):
+        ln = math.sqrt(out[v, 0] ** 2 + out[v, 1] ** 2 + out[v, 2] ** 2)
+        if ln > 0.0:
+            out[v, 0] /= ln
+            out[v, 1] /= ln
+            out[v, 2] /= ln
+    return out
+
+
+@njit(cache=True)
+def _is_feature(h, F, opp, R):
+    """A boundary edge, or one across which the rest face normals turn by more than 30°."""
+    t = opp[h]
+    if t < 0:
+        return True
+    f, g = h // 3, t // 3
+    ax, ay, az = _tri_normal(R, F[f, 0], F[f, 1], F[f, 2])
+    bx, by, bz = _tri_normal(R, F[g, 0], F[g, 1], F[g, 2])
+    la = math.sqrt(ax * ax + ay * ay + az * az)
+    lb = math.sqrt(bx * bx + by * by + bz * bz)
+    if la <= 0.0 or lb <= 0.0:
+        return False
+    return ax * bx + ay * by + az * bz < _FEATURE_COS * la * lb
+
+
+@njit(cache=True)
+def _vertex_class(v, F, opp, vhe, R, flags, hbuf):
+    """0: smooth, 1: on a feature line (moves only along it), 2: corner or pinned (never moves)."""
+    if flags[v] & PINNED:
+        return 2
+    n, closed = _fan(v, F, opp, vhe, hbuf)
+    if n < 0:
+        return 2
+    count = 0
+    sx = sy = sz = 0.0
+    for i in range(n):
+        h = hbuf[i]
+        if _is_feature(h, F, opp, R):
+            count += 1
+            w = _dst(F, h)
+            dx, dy, dz = R[w, 0] - R[v, 0], R[w, 1] - R[v, 1], R[w, 2] - R[v, 2]
+            ln = math.sqrt(dx * dx + dy * dy + dz * dz)
+            if ln > 0.0:
+                sx += dx / ln
+                sy += dy / ln
+                sz += dz / ln
+        if not closed and opp[_prv(h)] < 0:  # the incoming boundary edge at the fan's end
+            count += 1
+            w = _org(F, _prv(h))
+            dx, dy, dz = R[w, 0] - R[v, 0], R[w, 1] - R[v, 1], R[w, 2] - R[v, 2]
+            ln = math.sqrt(dx * dx + dy * dy + dz * dz)
+            if ln > 0.0:
+                sx += dx / ln
+                sy += dy / ln
+                sz += dz / ln
+    if count == 0:
+        return 0
+    # Two feature edges that continue each other: their unit vectors nearly cancel.
+    if count == 2 and math.sqrt(sx * sx + sy * sy + sz * sz) <= _CORNER_SIN:
+        return 1
+    return 2
+
+
+# --------------------------------------------------------------------------- building
+
+
+@njit(cache=True)
+def pin_nonmanifold(F, nf, opp, vhe, nv, flags):
+    """Pin vertices whose faces do not form one fan (the walk from ``vhe`` misses some)."""
+    count = np.zeros(nv, np.int64)
+    for f in range(nf):
+        if F[f, 0] >= 0:
+            for k in range(3):
+                count[F[f, k]] += 1
+    hbuf = np.empty(_FAN, np.int64)
+    pinned = 0
+    for v in range(nv):
+        if vhe[v] < 0:
+            continue
+        n, _ = _fan(v, F, opp, vhe, hbuf)
+        if n != count[v]:
+            flags[v] |= PINNED
+            pinned += 1
+    return pinned
+
+
+def build(F: np.ndarray, nv: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Twin table, a leaving half-edge per vertex and the pinned vertices of faces ``F``.
+
+    Half-edges with no unique twin (a non-manifold edge, or two faces that disagree in
+    orientation) become boundaries and their end points are pinned.
+    """
+    F = np.asarray(F, dtype=np.int64)
+    nh = 3 * len(F)
+    a = F.ravel()
+    b = F[:, [1, 2, 0]].ravel()
+    n = np.int64(max(nv, 1))
+    key = a * n + b
+    order = np.argsort(key, kind="stable")
+    sk = key[order]
+    flags = np.zeros(nv, np.int8)
+    dup = np.zeros(nh, dtype=bool)
+    if nh:
+        same = sk[1:] == sk[:-1]
+        dup[order[1:][same]] = True
+        dup[order[:-1][same]] = True
+    rkey = b * n + a
+    pos = np.searchsorted(sk, rkey)
+    pos = np.minimum(pos, max(nh - 1, 0))
+    found = (sk[pos] == rkey) if nh else np.zeros(0, bool)
+    opp = np.where(found, order[pos] if nh else pos, -1).astype(np.int64)
+    bad = dup.copy()
+    if nh:
+        bad |= found & dup[np.maximum(opp, 0)]
+    opp[bad] = -1
+    if nh:
+        sym = opp >= 0
+        back = np.full(nh, -1, np.int64)
+        back[sym] = opp[opp[sym]]
+        lost = sym & (back != np.arange(nh))
+        opp[lost] = -1
+        bad |= lost
+    flags[a[bad]] |= PINNED
+    flags[b[bad]] |= PINNED
+    vhe = np.full(nv, -1, np.int64)
+    vhe[a] = np.arange(nh, dtype=np.int64)
+    return opp, vhe, flags
+
+
+# --------------------------------------------------------------------------- splits
+
+
+@njit(cache=True)
+def split_candidates(F, nf, opp, R, D, nv, labels, gen, weight, max_edge, min_edge, cos_max,
+                     rest_floor, max_angle_gen, max_length_gen, touched):
+    """Edges to split this round, longest first: (a, b) pairs and their deformed lengths.
+
+    An edge is split when its (measured) length in M' exceeds ``max_edge``, or while it is
+    longer than ``2 * min_edge``, when the vertex normals across it differ by more than
+    ``max_angle`` or its ends differ in colour. A face of M' folded against its corners'
+    normals (a kink of f) splits its longest rest edge, so the rest triangles shrink there.
+    Only faces with a corner whose ``touched`` has the ``SPLIT`` bit are judged: nothing
+    else changed since they were last judged.
+    """
+    vn = vertex_normals(F, nf, D, nv)
+    mark = np.zeros(3 * nf, np.bool_)
+    two_min = 2.0 * min_edge
+    for f in range(nf):
+        if F[f, 0] < 0:
+            continue
+        if not ((touched[F[f, 0]] | touched[F[f, 1]] | touched[F[f, 2]]) & SPLIT):
+            continue
+        # Fold: the face normal against one of its corners' vertex normals.
+        x, y, z = _tri_normal(D, F[f, 0], F[f, 1], F[f, 2])
+        ln = math.sqrt(x * x + y * y + z * z)
+        fold = False
+        if ln > 0.0:
+            for k in range(3):
+                v = F[f, k]
+                if x * vn[v, 0] + y * vn[v, 1] + z * vn[v, 2] < 0.0:
+                    fold = True
+        best = -1
+        best_len = -1.0
+        longest = -1
+        longest_len = max_edge
+        for k in range(3):
+            a, b = F[f, k], F[f, (k + 1) % 3]
+            h = 3 * f + k
+            dx, dy, dz = D[b, 0] - D[a, 0], D[b, 1] - D[a, 1], D[b, 2] - D[a, 2]
+            length = math.sqrt(dx * dx + dy * dy + dz * dz)
+            rx, ry, rz = R[b, 0] - R[a, 0], R[b, 1] - R[a, 1], R[b, 2] - R[a, 2]
+            rest = math.sqrt(rx * rx + ry * ry + rz * rz)
+            if rest <= rest_floor:
+                continue
+            g = max(gen[a], gen[b])
+            measured = max(length * 0.5 * (weight[a] + weight[b]), length)
+            # Too long: only a face's longest edge in M' is bisected this round (the others
+            # may be short enough once it is), so a face slightly too big is cut in two, not
+            # in four.
+            if measured > longest_len and g < max_length_gen:
+                longest, longest_len = h, measured
+            if length > two_min and g < max_angle_gen:
+                cos = vn[a, 0] * vn[b, 0] + vn[a, 1] * vn[b, 1] + vn[a, 2] * vn[b, 2]
+                if cos < cos_max or labels[a] != labels[b]:
+                    mark[h] = True
+            if fold and length > two_min and g < max_angle_gen and rest > best_len:
+                best, best_len = h, rest
+        if longest >= 0:
+            mark[longest] = True
+        if best >= 0:
+            mark[best] = True
+    # Longest-edge closure (Rivara) on thin rest triangles: a face thinner than
+    # _CLOSURE_ANGLE in M with a split edge also bisects its longest rest edge, so repeated
+    # splits never thin a rest triangle towards collinear corners (whose later midpoints would
+    # land on existing vertices). Faces of good shape may be split along any edge: where f
+    # shears, that lets M' be refined evenly without forced cuts that collapses would undo.
+    stack = np.empty(6 * nf + 16, np.int64)
+    top = 0
+    for h in range(3 * nf):
+        if mark[h]:
+            stack[top] = h // 3
+            top += 1
+            t = opp[h]
+            if t >= 0:
+                stack[top] = t // 3
+                top += 1
+    while top > 0:
+        top -= 1
+        f = stack[top]
+        if _min_angle(R, F[f, 0], F[f, 1], F[f, 2]) >= _CLOSURE_ANGLE:
+            continue
+        best = -1
+        best_len = -1.0
+        for k in range(3):
+            a, b = F[f, k], F[f, (k + 1) % 3]
+            rest = math.sqrt((R[b, 0] - R[a, 0]) ** 2 + (R[b, 1] - R[a, 1]) ** 2
+                             + (R[b, 2] - R[a, 2]) ** 2)
+            if rest > best_len:
+                best, best_len = 3 * f + k, rest
+        t = opp[best]
+        if mark[best] or (t >= 0 and mark[t]) or best_len <= rest_floor:
+            continue
+        mark[best] = True
+        if t >= 0:
+            if top >= stack.shape[0]:
+                grown = np.empty(2 * stack.shape[0] + 16, np.int64)
+                grown[:top] = stack[:top]
+                stack = grown
+            stack[top] = t // 3
+            top += 1
+    # One entry per edge (a half-edge stands for its twin too), longest in M first: a face
+    # with several split edges is cut along its longest first.
+    count = 0
+    for h in range(3 * nf):
+        if mark[h]:
+            t = opp[h]
+            if t >= 0 and mark[t] and t < h:
+                continue
+            count += 1
+    ea = np.empty(count, np.int64)
+    eb = np.empty(count, np.int64)
+    el = np.empty(count)
+    i = 0
+    for h in range(3 * nf):
+        if mark[h]:
+            t = opp[h]
+            if t >= 0 and mark[t] and t < h:
+                continue
+            a, b = _org(F, h), _dst(F, h)
+            ea[i], eb[i] = a, b
+            el[i] = math.sqrt((R[b, 0] - R[a, 0]) ** 2 + (R[b, 1] - R[a, 1]) ** 2
+                              + (R[b, 2] - R[a, 2]) ** 2)
+            i += 1
+    order = np.argsort(-el, kind="mergesort")
+    return ea[order], eb[order]
+
+
+@njit(cache=True)
+def _split(h, m, F, opp, vhe, nf):
+    """Split the edge of half-edge ``h`` at the new vertex ``m``; returns the face count."""
+    f0 = h // 3
+    h1 = opp[h]
+    b = _dst(F, h)
+    n0 = _nxt(h)  # b -> c, becomes m -> c
+    o_bc = opp[n0]
+    k0 = h % 3
+    c = F[f0, (k0 + 2) % 3]
+    F[f0, (k0 + 1) % 3] = m
+    g0 = nf
+    nf += 1
+    F[g0, 0], F[g0, 1], F[g0, 2] = m, b, c
+    opp[3 * g0 + 1] = o_bc
+    if o_bc >= 0:
+        opp[o_bc] = 3 * g0 + 1
+    opp[n0] = 3 * g0 + 2
+    opp[3 * g0 + 2] = n0
+    if vhe[b] == n0:
+        vhe[b] = 3 * g0 + 1
+    vhe[m] = 3 * g0
+    if h1 < 0:
+        opp[h] = -1
+        opp[3 * g0] = -1
+        return nf
+    f1 = h1 // 3
+    a = _dst(F, h1)
+    n1 = _nxt(h1)  # a -> d, becomes m -> d
+    o_ad = opp[n1]
+    k1 = h1 % 3
+    d = F[f1, (k1 + 2) % 3]
+    F[f1, (k1 + 1) % 3] = m
+    g1 = nf
+    nf += 1
+    F[g1, 0], F[g1, 1], F[g1, 2] = m, a, d
+    opp[3 * g1 + 1] = o_ad
+    if o_ad >= 0:
+        opp[o_ad] = 3 * g1 + 1
+    opp[n1] = 3 * g1 + 2
+    opp[3 * g1 + 2] = n1
+    if vhe[a] == n1:
+        vhe[a] = 3 * g1 + 1
+    # Twins across the split edge: a -> m with m -> a, b -> m with m -> b.
+    opp[h] = 3 * g1
+    opp[3 * g1] = h
+    opp[h1] = 3 * g0
+    opp[3 * g0] = h1
+    return nf
+
+
+@njit(cache=True)
+def apply_splits(ea, eb, start, stop, mid_r, mid_d, mid_label, F, opp, vhe, R, D, owner,
+                 labels, gen, flags, weight, nf, nv, keep_new, touched):
+    """Split edges ``start:stop`` of a :func:`split_candidates` list at the given midpoints.
+
+    The caller has grown the arrays for them. Returns (faces, vertices, splits done).
+    """
+    hbuf = np.empty(_FAN, np.int64)
+    done = 0
+    for i in range(start, stop):
+        a, b = ea[i], eb[i]
+        h = _find(a, b, F, opp, vhe, hbuf)
+        if h < 0:
+            h = _find(b, a, F, opp, vhe, hbuf)
+        if h < 0:
+            continue  # only where both ends are pinned and the edge lies off their walks
+        m = nv
+        nv += 1
+        for k in range(3):
+            R[m, k] = mid_r[i, k]
+            D[m, k] = mid_d[i, k]
+        owner[m] = owner[a]
+        labels[m] = mid_label[i]
+        gen[m] = max(gen[a], gen[b]) + 1
+        flags[m] = KEEP if keep_new else 0
+        weight[m] = 0.5 * (weight[a] + weight[b])
+        touched[m] = touched[a] = touched[b] = touched[_org(F, _prv(h))] = ALL
+        if opp[h] >= 0:
+            touched[_org(F, _prv(opp[h]))] = ALL
+        nf = _split(h, m, F, opp, vhe, nf)
+        done += 1
+    return nf, nv, done
+
+
+# --------------------------------------------------------------------------- collapses
+
+
+@njit(cache=True)
+def collapse_candidates(F, nf, opp, vhe, R, D, nv, flags, weight, vn, min_edge, max_edge,
+                        cos_min, touched):
+    """Edges to collapse, shortest first: (a, b, whether the midpoint may be the target).
+
+    Short edges (measured length below ``min_edge``) and flat ones (vertex normals within
+    ``min_angle``, shorter than ``max_edge / 2``), neither end kept or pinned.
+    """
+    hbuf = np.empty(_FAN, np.int64)
+    cls = np.full(nv, -1, np.int8)
+    n = 0
+    ea = np.empty(3 * nf, np.int64)
+    eb = np.empty(3 * nf, np.int64)
+    el = np.empty(3 * nf)
+    em = np.empty(3 * nf, np.bool_)
+    for h in range(3 * nf):
+        f = h // 3
+        if F[f, 0] < 0:
+            continue
+        t = opp[h]
+        if t >= 0 and t < h:
+            continue
+        a, b = _org(F, h), _dst(F, h)
+        if ((flags[a] | flags[b]) & (PINNED | KEEP)) or not ((touched[a] | touched[b]) & COLLAPSE):
+            continue
+        dx, dy, dz = D[b, 0] - D[a, 0], D[b, 1] - D[a, 1], D[b, 2] - D[a, 2]
+        length = math.sqrt(dx * dx + dy * dy + dz * dz)
+        measured = length * 0.5 * (weight[a] + weight[b])
+        cos = vn[a, 0] * vn[b, 0] + vn[a, 1] * vn[b, 1] + vn[a, 2] * vn[b, 2]
+        if not (measured < min_edge or (cos > cos_min and length < 0.5 * max_edge)):
+            continue
+        for v in (a, b):
+            if cls[v] < 0:
+                cls[v] = _vertex_class(v, F, opp, vhe, R, flags, hbuf)
+        ca, cb = cls[a], cls[b]
+        if ca == 2 and cb == 2:
+            continue
+        feat = _is_feature(h, F, opp, R)
+        if ca == 1 and cb == 1 and not feat:
+            continue  # two feature lines are never pinched together
+        ea[n], eb[n], el[n] = a, b, measured
+        em[n] = (ca == 0 and cb == 0) or (ca == 1 and cb == 1 and feat)
+        n += 1
+    order = np.argsort(el[:n], kind="mergesort")
+    return ea[:n][order], eb[:n][order], em[:n][order]
+
+
+@njit(cache=True)
+def _target_ok(a, b, tr, td, tl, F, opp, vhe, R, D, labels, vn, max_edge, min_edge, cos_max,
+               f0, f1, hbuf, hbuf2, pr, pd):
+    """Whether moving ``a`` and ``b`` to the target (``tr`` in M, ``td`` in M') keeps M and M'
+    sound: no surviving face degenerates or turns too far, no triangle of M' drops below the
+    quality floor (unless its star already was), no new edge would be split again."""
+    # The worst triangle of the star now.
+    star_q = 10.0
+    star_r = 10.0
+    for v in (a, b):
+        n, _ = _fan(v, F, opp, vhe, hbuf)
+        for i in range(n):
+            f = hbuf[i] // 3
+            star_q = min(star_q, _min_angle(D, F[f, 0], F[f, 1], F[f, 2]))
+            star_r = min(star_r, _min_angle(R, F[f, 0], F[f, 1], F[f, 2]))
+    floor_q = min(star_q, _COLLAPSE_MIN_QUALITY)
+    floor_r = min(star_r, _REST_MIN_QUALITY)
+    sx = sy = sz = 0.0
+    for v in (a, b):
+        n, _ = _fan(v, F, opp, vhe, hbuf)
+        for i in range(n):
+            f = hbuf[i] // 3
+            if f == f0 or f == f1:
+                continue
+            # Corners of the face with a or b replaced by the target.
+            for k in range(3):
+                w = F[f, k]
+                if w == a or w == b:
+                    for j in range(3):
+                        pr[k, j] = tr[j]
+                        pd[k, j] = td[j]
+                else:
+                    for j in range(3):
+                        pr[k, j] = R[w, j]
+                        pd[k, j] = D[w, j]
+            for P, Q, cmin in ((pr, R, _REST_NORMAL_COS), (pd, D, _DEFORMED_NORMAL_COS)):
+                nx, ny, nz = _tri_normal(P, 0, 1, 2)
+                ox, oy, oz = _tri_normal(Q, F[f, 0], F[f, 1], F[f, 2])
+                l2 = 0.0
+                for k in range(3):
+                    for j in range(3):
+                        l2 += (P[(k + 1) % 3, j] - P[k, j]) ** 2
+                area2 = math.sqrt(nx * nx + ny * ny + nz * nz)
+                lo = math.sqrt(ox * ox + oy * oy + oz * oz)
+                if area2 <= _DEGENERATE * l2:
+                    return False
+                if lo > 0.0 and nx * ox + ny * oy + nz * oz < cmin * area2 * lo:
+                    return False
+            if _min_angle(pd, 0, 1, 2) < floor_q or _min_angle(pr, 0, 1, 2) < floor_r:
+                return False
+            nx, ny, nz = _tri_normal(pd, 0, 1, 2)
+            sx += nx
+            sy += ny
+            sz += nz
+    ln = math.sqrt(sx * sx + sy * sy + sz * sz)
+    if ln > 0.0:
+        sx, sy, sz = sx / ln, sy / ln, sz / ln
+    # New edges from the target: none longer than max_edge, none bent while long.
+    for v in (a, b):
+        n, closed = _neighbours(v, F, opp, vhe, hbuf, hbuf2)
+        for i in range(n):
+            w = hbuf2[i]
+            if w == a or w == b:
+                continue
+            dist = math.sqrt((D[w, 0] - td[0]) ** 2 + (D[w, 1] - td[1]) ** 2
+                             + (D[w, 2] - td[2]) ** 2)
+            if dist > max_edge:
+                return False
+            if dist > 2.0 * min_edge:
+                cos = sx * vn[w, 0] + sy * vn[w, 1] + sz * vn[w, 2]
+                if cos < cos_max or labels[w] != tl:
+                    return False
+    return True
+
+
+@njit(cache=True)
+def _collapse(h, F, opp, vhe, hbuf):
+    """Collapse half-edge ``h`` = a -> b onto ``a`` (``b`` is deleted)."""
+    a, b = _org(F, h), _dst(F, h)
+    h1 = opp[h]
+    f0 = h // 3
+    o1 = opp[_nxt(h)]  # c -> b
+    o2 = opp[_prv(h)]  # a -> c
+    c = _org(F, _prv(h))
+    o3 = -1
+    o4 = -1
+    d = -1
+    f1 = -1
+    if h1 >= 0:
+        f1 = h1 // 3
+        o3 = opp[_nxt(h1)]  # d -> a
+        o4 = opp[_prv(h1)]  # b -> d, becomes a -> d
+        d = _org(F, _prv(h1))
+    # Rename b to a in every face around b.
+    n, _ = _fan(b, F, opp, vhe, hbuf)
+    for i in range(n):
+        hh = hbuf[i]
+        F[hh // 3, hh % 3] = a
+    # The twins of the deleted faces' outer edges become twins of each other.
+    if o1 >= 0:
+        opp[o1] = o2
+    if o2 >= 0:
+        opp[o2] = o1
+    if h1 >= 0:
+        if o3 >= 0:
+            opp[o3] = o4
+        if o4 >= 0:
+            opp[o4] = o3
+    for k in range(3):
+        opp[3 * f0 + k] = -1
+    F[f0, 0] = F[f0, 1] = F[f0, 2] = -1
+    if f1 >= 0:
+        for k in range(3):
+            opp[3 * f1 + k] = -1
+        F[f1, 0] = F[f1, 1] = F[f1, 2] = -1
+    vhe[b] = -1
+    # Leaving half-edges that still exist.
+    if o2 >= 0:
+        vhe[a] = o2
+    elif o4 >= 0:
+        vhe[a] = o4
+    elif o1 >= 0:
+        vhe[a] = _nxt(o1)
+    else:
+        vhe[a] = _nxt(o3)
+    if vhe[c] // 3 == f0 or vhe[c] // 3 == f1:
+        vhe[c] = o1 if o1 >= 0 else _nxt(o2)
+    if d >= 0 and (vhe[d] // 3 == f0 or vhe[d] // 3 == f1):
+        vhe[d] = o3 if o3 >= 0 else _nxt(o4)
+
+
+@njit(cache=True)
+def apply_collapses(ea, eb, has_mid, mid_r, mid_d, mid_label, start, stop, F, opp, vhe, R, D,
+                    labels, gen, flags, weight, vn, moved, min_edge, max_edge, cos_min,
+                    cos_max, touched):
+    """Collapse edges ``start:stop`` of a :func:`collapse_candidates` list where they are still
+    short or flat and every check passes. ``moved`` marks vertices moved this pass (their
+    precomputed midpoints are stale: only the end points remain targets). Returns the count."""
+    hbuf = np.empty(_FAN, np.int64)
+    hbuf2 = np.empty(2 * _FAN, np.int64)
+    nbuf = np.empty(2 * _FAN, np.int64)
+    tr = np.empty(3)
+    td = np.empty(3)
+    pr = np.empty((3, 3))
+    pd = np.empty((3, 3))
+    done = 0
+    for i in range(start, stop):
+        a, b = ea[i], eb[i]
+        if vhe[a] < 0 or vhe[b] < 0:
+            continue
+        h = _find(a, b, F, opp, vhe, hbuf)
+        if h < 0:
+            h = _find(b, a, F, opp, vhe, hbuf)
+            if h < 0:
+                continue
+        dx, dy, dz = D[b, 0] - D[a, 0], D[b, 1] - D[a, 1], D[b, 2] - D[a, 2]
+        length = math.sqrt(dx * dx + dy * dy + dz * dz)
+        measured = length * 0.5 * (weight[a] + weight[b])
+        cos = vn[a, 0] * vn[b, 0] + vn[a, 1] * vn[b, 1] + vn[a, 2] * vn[b, 2]
+        if not (measured < min_edge or (cos > cos_min and length < 0.5 * max_edge)):
+            continue
+        h1 = opp[h]
+        # Topology: the link condition; no vertex of valence below 3 left behind; two
+        # boundary vertices joined by an interior edge would pinch the surface.
+        na, ca_closed = _neighbours(a, F, opp, vhe, hbuf, nbuf)
+        nb, cb_closed = _neighbours(b, F, opp, vhe, hbuf, hbuf2)
+        if na < 0 or nb < 0:
+            continue
+        common = 0
+        for p in range(na):
+            for q in range(nb):
+                if nbuf[p] == hbuf2[q]:
+                    common += 1
+        if common != (2 if h1 >= 0 else 1):
+            continue
+        if h1 >= 0 and not ca_closed and not cb_closed:
+            continue
+        c = _org(F, _prv(h))
+        nc, c_closed = _neighbours(c, F, opp, vhe, hbuf, nbuf)
+        if nc < (4 if c_closed else 3):
+            continue
+        f1 = -1
+        d = -1
+        if h1 >= 0:
+            f1 = h1 // 3
+            d = _org(F, _prv(h1))
+            nd, d_closed = _neighbours(d, F, opp, vhe, hbuf, nbuf)
+            if nd < (4 if d_closed else 3):
+                continue
+        f0 = h // 3
+        ca = _vertex_class(a, F, opp, vhe, R, flags, hbuf)
+        cb = _vertex_class(b, F, opp, vhe, R, flags, hbuf)
+        feat = _is_feature(h, F, opp, R)
+        # Targets in order: the midpoint, a's place (b moves), b's place (a moves).
+        ok = False
+        tl = labels[a]
+        for opt in range(3):
+            if opt == 0:
+                if not (has_mid[i] and not moved[a] and not moved[b]):
+                    continue
+                if not ((ca == 0 and cb == 0) or (ca == 1 and cb == 1 and feat)):
+                    continue
+                for k in range(3):
+                    tr[k], td[k] = mid_r[i, k], mid_d[i, k]
+                tl = mid_label[i]
+            elif opt == 1:
+                if not (cb == 0 or (cb == 1 and feat)):
+                    continue
+                for k in range(3):
+                    tr[k], td[k] = R[a, k], D[a, k]
+                tl = labels[a]
+            else:
+                if not (ca == 0 or (ca == 1 and feat)):
+                    continue
+                for k in range(3):
+                    tr[k], td[k] = R[b, k], D[b, k]
+                tl = labels[b]
+            if _target_ok(a, b, tr, td, tl, F, opp, vhe, R, D, labels, vn, max_edge,
+                          min_edge, cos_max, f0, f1, hbuf, hbuf2, pr, pd):
+                ok = True
+                break
+        if not ok:
+            continue
+        _collapse(h, F, opp, vhe, hbuf)
+        for k in range(3):
+            R[a, k], D[a, k] = tr[k], td[k]
+        labels[a] = tl
+        gen[a] = max(gen[a], gen[b])
+        weight[a] = 0.5 * (weight[a] + weight[b])
+        moved[a] = True
+        moved[b] = True
+        x, y, z = _vertex_normal(a, F, opp, vhe, D, hbuf)
+        vn[a, 0], vn[a, 1], vn[a, 2] = x, y, z
+        touched[a] = ALL
+        n, _ = _neighbours(a, F, opp, vhe, hbuf, nbuf)
+        for p in range(n):
+            touched[nbuf[p]] = ALL
+        done += 1
+    return done
+
+
+# --------------------------------------------------------------------------- flips
+
+
+@njit(cache=True)
+def _quality(D, i, j, k, ax, ay, az):
+    """Minimum angle of (i, j, k) in M', negative when it faces against (ax, ay, az)."""
+    q = _min_angle(D, i, j, k)
+    x, y, z = _tri_normal(D, i, j, k)
+    return q if x * ax + y * ay + z * az > 0.0 else -q
+
+
+@njit(cache=True)
+def _unit3(x, y, z):
+    ln = math.sqrt(x * x + y * y + z * z)
+    if ln > 0.0:
+        return x / ln, y / ln, z / ln
+    return 0.0, 0.0, 0.0
+
+
+@njit(cache=True)
+def edges_near(verts, F, opp, vhe, nf):
+    """Sorted canonical half-edges (the smaller of a twin pair) of the edges whose ends or
+    opposite corners are among ``verts``: the edges whose flip a change there may affect."""
+    seen = np.zeros(3 * nf, np.bool_)
+    out = np.empty(12 * len(verts) + 16, np.int64)
+    n = 0
+    hbuf = np.empty(_FAN, np.int64)
+    for v in verts:
+        k, _ = _fan(v, F, opp, vhe, hbuf)
+        for i in range(k):
+            for h in (hbuf[i], _nxt(hbuf[i])):
+                t = opp[h]
+                if t < 0:
+                    continue
+                c = min(h, t)
+                if seen[c]:
+                    continue
+                seen[c] = True
+                if n >= out.shape[0]:
+                    grown = np.empty(2 * out.shape[0], np.int64)
+                    grown[:n] = out[:n]
+                    out = grown
+                out[n] = c
+                n += 1
+    return np.sort(out[:n])
+
+
+@njit(cache=True)
+def flip_sweep(hs, start, stop, F, opp, vhe, R, D, labels, flags, vn, dirty, touched, max_edge,
+               min_edge, cos_max):
+    """Flip edges among half-edges ``hs[start:stop]`` (see :func:`edges_near`) that raise the
+    smaller minimum angle of their two triangles in M' by more than 0.5°, where M and M' stay
+    sound. Only edges with an end or opposite corner in ``dirty`` are judged; flips mark their
+    corners in ``touched``. Returns the number of flips."""
+    hbuf = np.empty(_FAN, np.int64)
+    nbuf = np.empty(2 * _FAN, np.int64)
+    done = 0
+    for i in range(start, stop):
+        h = hs[i]
+        f0 = h // 3
+        if F[f0, 0] < 0:
+            continue
+        h1 = opp[h]
+        if h1 < 0 or h1 < h:
+            continue
+        f1 = h1 // 3
+        a, b = _org(F, h), _dst(F, h)
+        c = _org(F, _prv(h))
+        d = _org(F, _prv(h1))
+        if not (dirty[a] or dirty[b] or dirty[c] or dirty[d]):
+            continue
+        if c == d or ((flags[a] | flags[b] | flags[c] | flags[d]) & PINNED):
+            continue
+        ax, ay, az = _unit3(vn[a, 0] + vn[b, 0] + vn[c, 0] + vn[d, 0],
+                            vn[a, 1] + vn[b, 1] + vn[c, 1] + vn[d, 1],
+                            vn[a, 2] + vn[b, 2] + vn[c, 2] + vn[d, 2])
+        old_q = min(_quality(D, a, b, c, ax, ay, az), _quality(D, b, a, d, ax, ay, az))
+        new_q = min(_quality(D, a, d, c, ax, ay, az), _quality(D, d, b, c, ax, ay, az))
+        if new_q - old_q <= _FLIP_GAIN:
+            continue
+        old_r = min(_min_angle(R, a, b, c), _min_angle(R, b, a, d))
+        new_r = min(_min_angle(R, a, d, c), _min_angle(R, d, b, c))
+        if new_r < min(old_r, _REST_MIN_QUALITY):
+            continue
+        # The new edge must not be split again.
+        new_len = math.sqrt((D[c, 0] - D[d, 0]) ** 2 + (D[c, 1] - D[d, 1]) ** 2
+                            + (D[c, 2] - D[d, 2]) ** 2)
+        if new_len > max_edge:
+            continue
+        if new_len > 2.0 * min_edge:
+            cos = vn[c, 0] * vn[d, 0] + vn[c, 1] * vn[d, 1] + vn[c, 2] * vn[d, 2]
+            if cos < cos_max or labels[c] != labels[d]:
+                continue
+        if _is_feature(h, F, opp, R):
+            continue
+        # Valence: a and b each lose an edge.
+        na, _ = _neighbours(a, F, opp, vhe, hbuf, nbuf)
+        if na <= 3:
+            continue
+        nb, _ = _neighbours(b, F, opp, vhe, hbuf, nbuf)
+        if nb <= 3:
+            continue
+        nc, _ = _neighbours(c, F, opp, vhe, hbuf, nbuf)
+        exists = False
+        for p in range(nc):
+            if nbuf[p] == d:
+                exists = True
+        if exists or nc < 0:
+            continue
+        # M: the new faces keep the rest surface (its old normals).
+        o1x, o1y, o1z = _tri_normal(R, a, b, c)
+        o2x, o2y, o2z = _tri_normal(R, b, a, d)
+        n1x, n1y, n1z = _tri_normal(R, a, d, c)
+        n2x, n2y, n2z = _tri_normal(R, d, b, c)
+        o1x, o1y, o1z = _unit3(o1x, o1y, o1z)
+        o2x, o2y, o2z = _unit3(o2x, o2y, o2z)
+        n1x, n1y, n1z = _unit3(n1x, n1y, n1z)
+        n2x, n2y, n2z = _unit3(n2x, n2y, n2z)
+        lim = _REST_NORMAL_COS
+        if (o1x * o2x + o1y * o2y + o1z * o2z < lim or n1x * n2x + n1y * n2y + n1z * n2z < lim
+                or n1x * o1x + n1y * o1y + n1z * o1z < lim
+                or n1x * o2x + n1y * o2y + n1z * o2z < lim
+                or n2x * o1x + n2y * o1y + n2z * o1z < lim
+                or n2x * o2x + n2y * o2y + n2z * o2z < lim):
+            continue
+        # M': the new faces agree with each other and with the vertex normals around.
+        n1x, n1y, n1z = _tri_normal(D, a, d, c)
+        n1x, n1y, n1z = _unit3(n1x, n1y, n1z)
+        n2x, n2y, n2z = _tri_normal(D, d, b, c)
+        n2x, n2y, n2z = _unit3(n2x, n2y, n2z)
+        lim = _DEFORMED_NORMAL_COS
+        if (n1x * n2x + n1y * n2y + n1z * n2z < lim or n1x * ax + n1y * ay + n1z * az < lim
+                or n2x * ax + n2y * ay + n2z * az < lim):
+            continue
+        # Rewrite f0 = (a, d, c) and f1 = (d, b, c).
+        o_bc, o_ca = opp[_nxt(h)], opp[_prv(h)]
+        o_ad, o_db = opp[_nxt(h1)], opp[_prv(h1)]
+        F[f0, 0], F[f0, 1], F[f0, 2] = a, d, c
+        F[f1, 0], F[f1, 1], F[f1, 2] = d, b, c
+        e0, e1 = 3 * f0, 3 * f1
+        opp[e0] = o_ad
+        opp[e0 + 1] = e1 + 2
+        opp[e0 + 2] = o_ca
+        opp[e1] = o_db
+        opp[e1 + 1] = o_bc
+        opp[e1 + 2] = e0 + 1
+        for x, y in ((o_ad, e0), (o_ca, e0 + 2), (o_db, e1), (o_bc, e1 + 1)):
+            if x >= 0:
+                opp[x] = y
+        vhe[a], vhe[b], vhe[c], vhe[d] = e0, e1 + 1, e0 + 2, e1
+        touched[a] = touched[b] = touched[c] = touched[d] = ALL
+        done += 1
+    return done
+
+
+# --------------------------------------------------------------------------- weights
+
+
+@njit(cache=True)
+def curvature_weights(F, nf, opp, D, nv, lo, hi):
+    """Per-vertex curvature (mean normal turn per length over its edges) over its mean,
+    clamped to [lo, hi]."""
+    vn = vertex_normals(F, nf, D, nv)
+    k = np.zeros(nv)
+    deg = np.zeros(nv)
+    for h in range(3 * nf):
+        if F[h // 3, 0] < 0:
+            continue
+        t = opp[h]
+        if t >= 0 and t < h:
+            continue
+        a, b = _org(F, h), _dst(F, h)
+        length = math.sqrt((D[b, 0] - D[a, 0]) ** 2 + (D[b, 1] - D[a, 1]) ** 2
+                           + (D[b, 2] - D[a, 2]) ** 2)
+        cos = vn[a, 0] * vn[b, 0] + vn[a, 1] * vn[b, 1] + vn[a, 2] * vn[b, 2]
+        ke = math.acos(min(1.0, max(-1.0, cos))) / length if length > 0.0 else 0.0
+        k[a] += ke
+        k[b] += ke
+        deg[a] += 1.0
+        deg[b] += 1.0
+    total = 0.0
+    used = 0
+    for v in range(nv):
+        if deg[v] > 0:
+            k[v] /= deg[v]
+            total += k[v]
+            used += 1
+    out = np.ones(nv)
+    if used == 0 or total <= 0.0:
+        return out
+    mean = total / used
+    for v in range(nv):
+        out[v] = min(hi, max(lo, k[v] / mean))
+    return out

@@ -1,0 +1,103 @@
+"""The compiled half-edge core (marble_core.remesh_kernels): its tables stay consistent.
+
+After every phase of the remesher the twin table, the leaving half-edge of each vertex and the
+faces must describe the same closed (or bounded) oriented manifold, checked here against
+independent numpy references (meshutil's edge counts, orientation and Euler characteristic).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from marble_core import meshutil as mu
+from marble_core import remesh_kernels as K
+from marble_core.evaluate import NumpyBackend
+from marble_core.primitives import icosphere, project_sphere
+from marble_core.remesh import RemeshSettings, _Remesher
+from marble_core.tools import Line, Vortex
+
+
+def _check_tables(state: _Remesher) -> None:
+    F, opp, vhe = state.F[: state.nf], state.opp[: 3 * state.nf], state.vhe[: state.nv]
+    live = F[:, 0] >= 0
+    h = np.flatnonzero(np.repeat(live, 3))
+    org = F.ravel()[h]
+    dst = F[h // 3, (h % 3 + 1) % 3]
+    t = opp[h]
+    inner = t >= 0
+    # Twins are symmetric and run the other way.
+    np.testing.assert_array_equal(opp[t[inner]], h[inner])
+    np.testing.assert_array_equal(F.ravel()[t[inner]], dst[inner])
+    ti = t[inner]
+    np.testing.assert_array_equal(F[ti // 3, (ti % 3 + 1) % 3], org[inner])
+    assert (F[t[inner] // 3, 0] >= 0).all()
+    # Every used vertex leaves by a live half-edge of its own; unused ones have none.
+    used = np.zeros(state.nv, dtype=bool)
+    used[F[live].ravel()] = True
+    assert (vhe[~used] == -1).all()
+    hv = vhe[used]
+    assert (F[hv // 3, 0] >= 0).all()
+    np.testing.assert_array_equal(F.ravel()[hv], np.flatnonzero(used))
+    # Each vertex's fan walk reaches all of its faces (a manifold vertex).
+    count = np.bincount(F[live].ravel(), minlength=state.nv)
+    buf = np.empty(512, np.int64)
+    for v in np.flatnonzero(used)[:: max(1, used.sum() // 400)]:  # a spread sample
+        n, _ = K._fan(v, state.F, state.opp, state.vhe, buf)
+        assert n == count[v]
+
+
+def _sphere_state(tools, max_edge=0.1):
+    rest, faces = icosphere((0, 0, 0), 1.0, 0.25)
+    be = NumpyBackend()
+
+    def evaluate(p, o):
+        return be.deform(tools, p)
+
+    return _Remesher(rest, evaluate(rest, None), faces, np.zeros(len(rest), np.int32), evaluate,
+                     RemeshSettings(max_edge=max_edge), lambda p, o: project_sphere(p, (0, 0, 0),
+                                                                                    1.0),
+                     None, None, 10)
+
+
+@pytest.mark.parametrize("tools", [
+    [Line((0, 0, 0), (1, 0, 0), 0.8, 0.3)],
+    [Vortex((0.1, 0, 0), (0.3, 0, 1), 0.5, 0.3, 0.5, shape="cylindrical")],
+], ids=["line", "vortex"])
+def test_tables_stay_consistent_through_every_phase(tools):
+    state = _sphere_state(tools)
+    _check_tables(state)
+    for _ in range(3):
+        state.split_phase(0.0, 0.0)
+        _check_tables(state)
+        state.collapse_pass()
+        _check_tables(state)
+        state.flip_phase()
+        _check_tables(state)
+    rest, deformed, faces, _, _ = state.live()
+    assert state.splits > 100 and state.collapses > 10 and state.flips > 10
+    assert mu.is_closed(faces) and mu.is_manifold_oriented(faces)
+    assert mu.euler_characteristic(len(rest), faces) == 2
+    np.testing.assert_allclose(deformed, NumpyBackend().deform(tools, rest), atol=1e-12)
+
+
+def test_non_manifold_vertices_are_pinned_and_kept():
+    # Two tetrahedra sharing one vertex (0): its faces form two fans.
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1],
+                  [-1, 0, 0], [0, -1, 0], [0, 0, -1]], float)
+    tet = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    other = np.array([[0, 5, 4], [0, 4, 6], [0, 6, 5], [4, 5, 6]])
+    faces = np.concatenate([tet, np.where(other == 0, 0, other)])
+    opp, vhe, flags = K.build(faces, len(v))
+    F = faces.astype(np.int64)
+    K.pin_nonmanifold(F, len(F), opp, vhe, len(v), flags)
+    assert flags[0] & K.PINNED and not (flags[1:] & K.PINNED).any()
+    # Twins are still found for every edge (each edge has exactly two faces).
+    assert (opp >= 0).all()
+
+
+def test_inconsistent_orientation_becomes_a_boundary_and_pins():
+    faces = np.array([[0, 1, 2], [0, 1, 3]], dtype=np.int64)  # both run 0 -> 1
+    opp, _, flags = K.build(faces, 4)
+    assert (opp == -1).all()
+    assert flags[0] & K.PINNED and flags[1] & K.PINNED and not flags[2] and not flags[3]
