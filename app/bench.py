@@ -12,7 +12,8 @@ import numpy as np
 from marble_core.evaluate import DeformBackend, NumpyBackend
 from marble_core.tools import Comb, Line, Shell, SphereInsertion, Tool, Vortex, Wave, Weld
 
-__all__ = ["mixed_tools", "bench_deform", "bench_resident", "run_bench", "run_remesh_bench"]
+__all__ = ["BUNNY_CASES", "bunny_case", "mixed_tools", "bench_deform", "bench_resident",
+           "run_bench", "run_remesh_bench"]
 
 
 def mixed_tools(k: int, seed: int = 0) -> list[Tool]:
@@ -174,19 +175,42 @@ def bunny_vortex_case() -> tuple[Any, list[Tool], float]:
     Returns the mesh (vertices and faces), the tools and the ``max_edge`` (1% of the
     bounding-box diagonal, about twice the scan's mean edge, so the detail is kept).
     """
+    return bunny_case("vortex")
+
+
+#: Bunny cases of the remesh bench (and tests): tools placed relative to its bounding box.
+BUNNY_CASES = ("vortex", "vortex+weld", "line+vortex")
+
+
+def bunny_case(name: str) -> tuple[Any, list[Tool], float]:
+    """The closed bunny under one of :data:`BUNNY_CASES`: ``vortex`` (a cylindrical vortex
+    through its body, axis vertical through the centroid), ``vortex+weld`` (then a weld whose
+    axis runs through the body front to back, half a turn across it) or ``line+vortex`` (a line
+    across the body, then the vortex along the up axis). Returns mesh, tools, ``max_edge``."""
     from marble_core.mesh_io import read_mesh
 
     mesh = read_mesh(BUNNY_MESH)
     v = mesh.vertices
     diag = float(np.linalg.norm(v.max(0) - v.min(0)))
-    tools: list[Tool] = [Vortex(point=tuple(v.mean(0)), direction=(0, 1, 0), radius=0.3 * diag,
-                                alpha=0.06 * diag, lam=0.9, shape="cylindrical")]
+    centre = tuple(v.mean(0))
+    vortex = Vortex(point=centre, direction=(0, 1, 0), radius=0.3 * diag, alpha=0.06 * diag,
+                    lam=0.9, shape="cylindrical")
+    tools: list[Tool]
+    if name == "vortex":
+        tools = [vortex]
+    elif name == "vortex+weld":
+        tools = [vortex, Weld(point=centre, direction=(1, 0, 0), twist=float(np.pi / diag))]
+    elif name == "line+vortex":
+        tools = [Line(point=centre, direction=(1, 0, 0), alpha=0.08 * diag, lam=0.3), vortex]
+    else:
+        raise ValueError(f"unknown bunny case {name!r}; choose from {', '.join(BUNNY_CASES)}")
     return mesh, tools, 0.01 * diag
 
 
-def remesh_bunny_case(backend: DeformBackend | None = None) -> tuple[Any, list[Tool], Any, Any]:
-    """Remesh :func:`bunny_vortex_case`; returns the mesh, tools, settings and the result."""
-    mesh, tools, settings, _, res = _remesh_bunny(backend or NumpyBackend())
+def remesh_bunny_case(backend: DeformBackend | None = None, case: str = "vortex"
+                      ) -> tuple[Any, list[Tool], Any, Any]:
+    """Remesh :func:`bunny_case`; returns the mesh, tools, settings and the result."""
+    mesh, tools, settings, _, res = _remesh_bunny(backend or NumpyBackend(), case=case)
     return mesh, tools, settings, res
 
 
@@ -208,12 +232,12 @@ class PollClock:
         return False
 
 
-def _remesh_bunny(backend: DeformBackend, cancel: Callable[[], bool] | None = None
-                  ) -> tuple[Any, list[Tool], Any, np.ndarray, Any]:
+def _remesh_bunny(backend: DeformBackend, cancel: Callable[[], bool] | None = None,
+                  case: str = "vortex") -> tuple[Any, list[Tool], Any, np.ndarray, Any]:
     """:func:`remesh_bunny_case`, also returning the unremeshed deformed points."""
     from marble_core.remesh import RemeshSettings, remesh
 
-    mesh, tools, max_edge = bunny_vortex_case()
+    mesh, tools, max_edge = bunny_case(case)
     deformed = np.asarray(backend.deform(tools, mesh.vertices), dtype=np.float64)
 
     def evaluate(p: np.ndarray, owner: np.ndarray) -> np.ndarray:
@@ -225,45 +249,132 @@ def _remesh_bunny(backend: DeformBackend, cancel: Callable[[], bool] | None = No
     return mesh, tools, settings, deformed, res
 
 
+def numba_compile_seconds() -> dict[str, float | None]:
+    """The remesher's compile time with an empty numba cache, and its cache load time, each in
+    a fresh process (``NUMBA_CACHE_DIR`` a new folder; the second process finds the first's
+    cache there)."""
+    import os
+    import subprocess
+    import sys
+    import tempfile
+
+    code = "from marble_core.remesh import warm_up; print(warm_up())"
+    out: dict[str, float | None] = {}
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        for key in ("compile_seconds", "load_seconds"):
+            result = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                                    text=True, timeout=600)
+            try:
+                out[key] = round(float(result.stdout.strip().splitlines()[-1]), 3)
+            except (ValueError, IndexError):
+                out[key] = None
+    return out
+
+
+class PeakMemory:
+    """Peak resident memory of this process over a block, in MB above its start (Linux: the
+    kernel's high-water mark, reset through ``/proc/self/clear_refs``; None elsewhere)."""
+
+    def __enter__(self) -> PeakMemory:
+        self.start = self._rss("VmRSS")
+        try:
+            with open("/proc/self/clear_refs", "w") as f:
+                f.write("5")
+        except OSError:
+            self.start = None
+        self.peak_mb: float | None = None
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        peak = self._rss("VmHWM")
+        if self.start is not None and peak is not None:
+            self.peak_mb = round((peak - self.start) / 1024, 1)
+
+    @staticmethod
+    def _rss(field: str) -> float | None:
+        try:
+            with open("/proc/self/status") as f:
+                for line in f:
+                    if line.startswith(field + ":"):
+                        return float(line.split()[1])  # kB
+        except OSError:
+            return None
+        return None
+
+
 def run_remesh_bench(backend: DeformBackend | None = None, *, quick: bool = False,
-                     reference: bool = True) -> list[dict[str, Any]]:
+                     reference: bool = True, compile_times: bool = True
+                     ) -> list[dict[str, Any]]:
     """Adaptive remeshing to convergence vs one pymeshlab iteration, side by side.
 
-    Cases: the rose demo at its own ``max_edge`` and the bunny with a cylindrical vortex
-    (``quick``: the rose at 0.1 only). Each row: ``case``, ``faces_in``, ``faces_out``,
-    ``passes``, ``seconds``, ``reference_seconds`` (None without pymeshlab), ``converged``,
-    ``cores`` (singular cores untangled) and ``max_poll_gap_ms`` (the longest time between two
-    polls of the cancel callback: how long a cancellation can wait).
+    Cases: every bundled demo at its own ``max_edge`` and the bunny cases of
+    :data:`BUNNY_CASES` (``quick``: the rose at 0.1 only). Each row: ``case``, ``faces_in``,
+    ``faces_out``, ``splits``, ``collapses``, ``flips``, ``ops_per_face`` (edits per output
+    face: churn), ``passes``, ``seconds``, ``reference_seconds`` (one pymeshlab isotropic
+    iteration at target length ``max_edge`` on the same unremeshed deformed mesh; None without
+    pymeshlab), ``ratio`` (seconds / reference_seconds), ``compile_seconds`` and
+    ``load_seconds`` (numba, fresh processes; the same for every row), ``peak_mb`` (peak
+    resident memory above the start of the remesh), ``converged``, ``cores`` and
+    ``max_poll_gap_ms`` (the longest time between two polls of ``cancel``).
     """
+    import glob
+    import os
+
     from app.gui.app import DEMO_SESSION
-    from marble_core.remesh import remesh_scene
+    from marble_core.remesh import remesh_scene, warm_up
     from marble_core.scene import Scene
     from marble_core.session import load_session
 
     backend = backend or NumpyBackend()
-    scene = Scene.from_session(load_session(DEMO_SESSION), **({"max_edge": 0.1} if quick else {}))
-    mesh = scene.evaluate(backend)
-    clock = PollClock()
-    res = remesh_scene(scene, backend, mesh=mesh, cancel=clock)
-    ref = pymeshlab_seconds(mesh.points, mesh.faces, scene.max_edge) if reference else None
-    rows = [_remesh_row("fig8-rose", mesh.faces, res, ref, clock)]
-    if not quick:
+    compiled = numba_compile_seconds() if compile_times and not quick else {
+        "compile_seconds": None, "load_seconds": None}
+    warm_up()  # this process: load the cache before timing
+    if quick:
+        sessions = [(DEMO_SESSION, {"max_edge": 0.1})]
+    else:
+        pattern = os.path.join(os.path.dirname(DEMO_SESSION), "*.marble.json")
+        sessions = [(path, {}) for path in sorted(glob.glob(pattern))]
+    rows = []
+    for path, kw in sessions:
+        scene = Scene.from_session(load_session(path), **kw)
+        mesh = scene.evaluate(backend)
         clock = PollClock()
-        bunny, _, settings, deformed, res = _remesh_bunny(backend, clock)
-        ref = pymeshlab_seconds(deformed, bunny.faces, settings.max_edge) if reference else None
-        rows.append(_remesh_row("bunny-closed + cylindrical vortex", bunny.faces, res, ref, clock))
+        with PeakMemory() as mem:
+            res = remesh_scene(scene, backend, mesh=mesh, cancel=clock)
+        ref = pymeshlab_seconds(mesh.points, mesh.faces, scene.max_edge) if reference else None
+        name = os.path.basename(str(path)).split(".")[0]
+        rows.append(_remesh_row(name, mesh.faces, res, ref, clock, mem.peak_mb, compiled))
+    if not quick:
+        for case in BUNNY_CASES:
+            clock = PollClock()
+            with PeakMemory() as mem:
+                bunny, _, settings, deformed, res = _remesh_bunny(backend, clock, case)
+            ref = (pymeshlab_seconds(deformed, bunny.faces, settings.max_edge) if reference
+                   else None)
+            rows.append(_remesh_row(f"bunny-closed + {case}", bunny.faces, res, ref, clock,
+                                    mem.peak_mb, compiled))
     return rows
 
 
 def _remesh_row(case: str, faces_in: np.ndarray, res: Any, ref: float | None,
-                clock: PollClock) -> dict[str, Any]:
+                clock: PollClock, peak_mb: float | None, compiled: dict[str, float | None]
+                ) -> dict[str, Any]:
+    ops = int(res.splits + res.collapses + res.flips)
     return {
         "case": case,
         "faces_in": int(len(faces_in)),
         "faces_out": int(len(res.faces)),
+        "splits": int(res.splits),
+        "collapses": int(res.collapses),
+        "flips": int(res.flips),
+        "ops_per_face": round(ops / max(len(res.faces), 1), 2),
         "passes": int(res.passes),
         "seconds": round(float(res.seconds), 4),
         "reference_seconds": None if ref is None else round(ref, 4),
+        "ratio": None if not ref else round(float(res.seconds) / ref, 2),
+        **compiled,
+        "peak_mb": peak_mb,
         "converged": bool(res.converged),
         "cores": int(res.cores),
         "max_poll_gap_ms": round(clock.max_gap * 1e3, 1),

@@ -74,6 +74,10 @@ MAX_REGION_FACES = 20_000
 CHECK_RINGS = 3
 #: Interior points of a new core are thinned to this spacing (times ``max_edge``).
 SPACING = 0.45
+#: Grid cells per face, on average, at most (the grid coarsens beyond).
+_CELLS_PER_FACE = 8
+#: Candidate pairs generated and tested at a time.
+_PAIR_BATCH = 2_000_000
 
 
 @dataclass(frozen=True)
@@ -152,11 +156,17 @@ def intersecting_faces(points: ArrayF, faces: ArrayI,
     if not cell > 0:
         cell = float((hi - lo).max()) or 1.0
     base = lo.min(axis=0)
-    c0 = np.floor((lo - base) / cell).astype(np.int64)
-    c1 = np.floor((hi - base) / cell).astype(np.int64)
-    span = c1 - c0 + 1
+    # Faces far larger than the mean (a few stretched ones) would each cover many cells: the
+    # grid coarsens until the face-cell entries stay within a few per face (bounded memory).
+    while True:
+        c0 = np.floor((lo - base) / cell).astype(np.int64)
+        c1 = np.floor((hi - base) / cell).astype(np.int64)
+        span = c1 - c0 + 1
+        per = span.prod(axis=1)
+        if per.sum() <= _CELLS_PER_FACE * len(faces):
+            break
+        cell *= 2.0
     dims = c1.max(axis=0) + 1
-    per = span.prod(axis=1)
     face = np.repeat(np.arange(len(faces)), per)
     k = _ragged_arange(per)
     sx, sy = span[face, 0], span[face, 1]
@@ -168,11 +178,27 @@ def intersecting_faces(points: ArrayF, faces: ArrayI,
     key, face = key[order], face[order]
     first = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
     size = np.diff(np.r_[first, key.size])
-    # Every ordered pair (a, b), a before b, within each cell.
-    pos = np.arange(key.size)
+    # Every ordered pair (a, b), a before b, within each cell: generated and tested a batch of
+    # cells at a time, so crowded cells cost time, never unbounded memory.
+    pairs = size * (size - 1) // 2
+    bounds = np.searchsorted(np.cumsum(pairs), np.arange(1, 1 + int(pairs.sum()) // _PAIR_BATCH
+                                                        ) * _PAIR_BATCH)
+    for lo_c, hi_c in zip(np.r_[0, bounds], np.r_[bounds, len(first)], strict=True):
+        if hi_c <= lo_c:
+            continue
+        _cell_pairs(tri, faces, lo, hi, base, cell, dims, key, face, first[lo_c:hi_c],
+                    size[lo_c:hi_c], hit, check)
+    return hit
+
+
+def _cell_pairs(tri: ArrayF, faces: ArrayI, lo: ArrayF, hi: ArrayF, base: ArrayF, cell: float,
+                dims: ArrayI, key: ArrayI, face: ArrayI, first: ArrayI, size: ArrayI,
+                hit: Mask, check: Callable[[], None] | None) -> None:
+    """Mark in ``hit`` the crossing pairs among the faces of the given grid cells."""
+    pos = np.repeat(first, size) + _ragged_arange(size)
     after = np.repeat(first + size, size) - pos - 1
-    i = np.repeat(face, after)
-    at = np.repeat(key, after)
+    i = np.repeat(face[pos], after)
+    at = np.repeat(key[pos], after)
     j = face[np.repeat(pos + 1, after) + _ragged_arange(after)]
     for ax in range(3):  # one axis at a time: most pairs fail the first
         lo_a, hi_a = lo[:, ax], hi[:, ax]
@@ -199,7 +225,6 @@ def intersecting_faces(points: ArrayF, faces: ArrayI,
                                    tri[y, 0], tri[y, 1], tri[y, 2])
     hit[i[cross]] = True
     hit[j[cross]] = True
-    return hit
 
 
 def _components(edges: ArrayI, n: int) -> ArrayI:

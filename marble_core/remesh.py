@@ -56,6 +56,7 @@ __all__ = [
     "cores_note",
     "remesh",
     "remesh_scene",
+    "warm_up",
     "pattern_label",
     "scene_callbacks",
 ]
@@ -625,6 +626,27 @@ def _long_edges(deformed: ArrayF, faces: ArrayI, max_edge: float) -> int:
     key = np.unique(lo * np.int64(len(deformed)) + hi)
     lo, hi = key // len(deformed), key % len(deformed)
     return int(np.count_nonzero(np.linalg.norm(deformed[lo] - deformed[hi], axis=1) > max_edge))
+
+
+def warm_up() -> float:
+    """Compile (or load from numba's cache) every kernel of the remesher; returns seconds.
+
+    A remesh of a small stretched, labelled sphere runs every compiled path once. Call it in
+    a background worker at start-up so the first real remesh does not wait for the compiler
+    (about 25 s with an empty cache on a 2-core machine, 0.5 s to load the cache).
+    """
+    from .primitives import icosphere, project_sphere
+
+    start = time.perf_counter()
+    rest, faces = icosphere((0, 0, 0), 1.0, 0.6)
+    stretch = np.array([1.6, 1.0, 0.7])
+    for weighted in (False, True):
+        remesh(rest, rest * stretch, faces, np.zeros(len(rest), np.int32),
+               lambda p, o: p * stretch,
+               RemeshSettings(max_edge=0.3, curvature_weighted=weighted),
+               project=lambda p, o: project_sphere(p, (0, 0, 0), 1.0),
+               label=lambda p, o: (p[:, 0] > 0).astype(np.int64), untangle=False)
+    return time.perf_counter() - start
 
 
 def cores_note(cores: int, tangled: int) -> str:

@@ -73,6 +73,25 @@ def test_intersecting_faces_agrees_with_the_reference(seed):
     np.testing.assert_array_equal(got, _mask(self_intersections(pts, faces), len(faces)))
 
 
+def test_a_few_huge_faces_among_many_small_ones_cost_bounded_memory(monkeypatch):
+    # Long slivers across a fine sheet would each cover thousands of cells of a grid sized for
+    # the mean face: the grid coarsens instead, and candidate pairs are tested in batches.
+    import tracemalloc
+
+    pts, faces = _sheet(n=50, shuffle=lambda x, y: np.hypot(x, y) < 0.2, seed=5)
+    rng = np.random.default_rng(0)
+    big = rng.uniform(-1, 1, (40, 3, 3)) * [1, 1, 0.3]
+    pts = np.concatenate([pts, big.reshape(-1, 3)])
+    faces = np.concatenate([faces, len(pts) - 120 + np.arange(120).reshape(40, 3)])
+    monkeypatch.setattr(cores, "_PAIR_BATCH", 50_000)  # many batches on this small case
+    tracemalloc.start()
+    got = cores.intersecting_faces(pts, faces)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 150e6
+    np.testing.assert_array_equal(got, _mask(self_intersections(pts, faces), len(faces)))
+
+
 def test_a_shuffled_middle_is_ordered_again():
     pts, faces = _sheet(n=25, shuffle=lambda x, y: np.hypot(x, y) < 0.45)
     out = cores.untangle(pts, faces, max_edge=0.5)
