@@ -53,27 +53,27 @@ _FAN = 512  # longest vertex fan walked (a longer one is treated as pinned)
 # --------------------------------------------------------------------------- half-edge basics
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _nxt(h):
     return h - h % 3 + (h % 3 + 1) % 3
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _prv(h):
     return h - h % 3 + (h % 3 + 2) % 3
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _org(F, h):
     return F[h // 3, h % 3]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _dst(F, h):
     return F[h // 3, (h % 3 + 1) % 3]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _fan(v, F, opp, vhe, buf):
     """Half-edges leaving ``v``, into ``buf``: (count, closed); count -1 when too long."""
     h0 = vhe[v]
@@ -104,7 +104,7 @@ def _fan(v, F, opp, vhe, buf):
     return n, False
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _neighbours(v, F, opp, vhe, hbuf, nbuf):
     """Vertices joined to ``v`` by an edge, into ``nbuf``: (count, closed); -1 when too long."""
     n, closed = _fan(v, F, opp, vhe, hbuf)
@@ -121,7 +121,7 @@ def _neighbours(v, F, opp, vhe, hbuf, nbuf):
     return k, closed
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _find(a, b, F, opp, vhe, hbuf):
     """The half-edge a -> b, or -1."""
     n, closed = _fan(a, F, opp, vhe, hbuf)
@@ -131,19 +131,19 @@ def _find(a, b, F, opp, vhe, hbuf):
     return -1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _cross(ax, ay, az, bx, by, bz):
     return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _tri_normal(P, i, j, k):
     """Area-weighted (twice the area) normal of the triangle (P[i], P[j], P[k])."""
     return _cross(P[j, 0] - P[i, 0], P[j, 1] - P[i, 1], P[j, 2] - P[i, 2],
                   P[k, 0] - P[i, 0], P[k, 1] - P[i, 1], P[k, 2] - P[i, 2])
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _min_angle_pts(x0, y0, z0, x1, y1, z1, x2, y2, z2):
     """Smallest interior angle (radians) of a triangle; 0 when degenerate."""
     ax, ay, az = x1 - x0, y1 - y0, z1 - z0
@@ -162,13 +162,13 @@ def _min_angle_pts(x0, y0, z0, x1, y1, z1, x2, y2, z2):
     return math.asin(min(1.0, max(0.0, s)))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _min_angle(P, i, j, k):
     return _min_angle_pts(P[i, 0], P[i, 1], P[i, 2], P[j, 0], P[j, 1], P[j, 2],
                           P[k, 0], P[k, 1], P[k, 2])
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _vertex_normal(v, F, opp, vhe, P, hbuf):
     """Unit sum of the area-weighted normals of the faces around ``v`` (zero if none)."""
     n, _ = _fan(v, F, opp, vhe, hbuf)
@@ -185,7 +185,7 @@ def _vertex_normal(v, F, opp, vhe, P, hbuf):
     return 0.0, 0.0, 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def vertex_normals(F, nf, P, nv):
     """(nv, 3) unit vertex normals of the live faces (area-weighted face normals)."""
     out = np.zeros((nv, 3))
@@ -207,7 +207,7 @@ def vertex_normals(F, nf, P, nv):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _is_feature(h, F, opp, R):
     """A boundary edge, or one across which the rest face normals turn by more than 30°."""
     t = opp[h]
@@ -223,7 +223,7 @@ def _is_feature(h, F, opp, R):
     return ax * bx + ay * by + az * bz < _FEATURE_COS * la * lb
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _vertex_class(v, F, opp, vhe, R, flags, hbuf):
     """0: smooth, 1: on a feature line (moves only along it), 2: corner or pinned (never moves)."""
     if flags[v] & PINNED:
@@ -264,7 +264,7 @@ def _vertex_class(v, F, opp, vhe, R, flags, hbuf):
 # --------------------------------------------------------------------------- building
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def pin_nonmanifold(F, nf, opp, vhe, nv, flags):
     """Pin vertices whose faces do not form one fan (the walk from ``vhe`` misses some)."""
     count = np.zeros(nv, np.int64)
@@ -330,7 +330,7 @@ def build(F: np.ndarray, nv: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 # --------------------------------------------------------------------------- splits
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def split_candidates(F, nf, opp, R, D, nv, labels, gen, weight, max_edge, min_edge, cos_max,
                      rest_floor, max_angle_gen, max_length_gen, touched):
     """Edges to split this round, longest first: (a, b) pairs and their deformed lengths.
@@ -455,7 +455,7 @@ def split_candidates(F, nf, opp, R, D, nv, labels, gen, weight, max_edge, min_ed
     return ea[order], eb[order]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _split(h, m, F, opp, vhe, nf):
     """Split the edge of half-edge ``h`` at the new vertex ``m``; returns the face count."""
     f0 = h // 3
@@ -506,7 +506,7 @@ def _split(h, m, F, opp, vhe, nf):
     return nf
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def apply_splits(ea, eb, start, stop, mid_r, mid_d, mid_label, F, opp, vhe, R, D, owner,
                  labels, gen, flags, weight, nf, nv, keep_new, touched):
     """Split edges ``start:stop`` of a :func:`split_candidates` list at the given midpoints.
@@ -543,7 +543,7 @@ def apply_splits(ea, eb, start, stop, mid_r, mid_d, mid_label, F, opp, vhe, R, D
 # --------------------------------------------------------------------------- collapses
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def collapse_candidates(F, nf, opp, vhe, R, D, nv, flags, weight, vn, min_edge, max_edge,
                         cos_min, touched):
     """Edges to collapse, shortest first: (a, b, whether the midpoint may be the target).
@@ -590,7 +590,7 @@ def collapse_candidates(F, nf, opp, vhe, R, D, nv, flags, weight, vn, min_edge, 
     return ea[:n][order], eb[:n][order], em[:n][order]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _target_ok(a, b, tr, td, tl, F, opp, vhe, R, D, labels, vn, max_edge, min_edge, cos_max,
                f0, f1, hbuf, hbuf2, pr, pd):
     """Whether moving ``a`` and ``b`` to the target (``tr`` in M, ``td`` in M') keeps M and M'
@@ -665,7 +665,7 @@ def _target_ok(a, b, tr, td, tl, F, opp, vhe, R, D, labels, vn, max_edge, min_ed
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _collapse(h, F, opp, vhe, hbuf):
     """Collapse half-edge ``h`` = a -> b onto ``a`` (``b`` is deleted)."""
     a, b = _org(F, h), _dst(F, h)
@@ -721,7 +721,7 @@ def _collapse(h, F, opp, vhe, hbuf):
         vhe[d] = o3 if o3 >= 0 else _nxt(o4)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def apply_collapses(ea, eb, has_mid, mid_r, mid_d, mid_label, start, stop, F, opp, vhe, R, D,
                     labels, gen, flags, weight, vn, moved, min_edge, max_edge, cos_min,
                     cos_max, touched):
@@ -834,7 +834,7 @@ def apply_collapses(ea, eb, has_mid, mid_r, mid_d, mid_label, start, stop, F, op
 # --------------------------------------------------------------------------- flips
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _quality(D, i, j, k, ax, ay, az):
     """Minimum angle of (i, j, k) in M', negative when it faces against (ax, ay, az)."""
     q = _min_angle(D, i, j, k)
@@ -842,7 +842,7 @@ def _quality(D, i, j, k, ax, ay, az):
     return q if x * ax + y * ay + z * az > 0.0 else -q
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _unit3(x, y, z):
     ln = math.sqrt(x * x + y * y + z * z)
     if ln > 0.0:
@@ -850,7 +850,7 @@ def _unit3(x, y, z):
     return 0.0, 0.0, 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def edges_near(verts, F, opp, vhe, nf):
     """Sorted canonical half-edges (the smaller of a twin pair) of the edges whose ends or
     opposite corners are among ``verts``: the edges whose flip a change there may affect."""
@@ -878,7 +878,7 @@ def edges_near(verts, F, opp, vhe, nf):
     return np.sort(out[:n])
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def flip_sweep(hs, start, stop, F, opp, vhe, R, D, labels, flags, vn, dirty, touched, max_edge,
                min_edge, cos_max):
     """Flip edges among half-edges ``hs[start:stop]`` (see :func:`edges_near`) that raise the
@@ -989,7 +989,7 @@ def flip_sweep(hs, start, stop, F, opp, vhe, R, D, labels, flags, vn, dirty, tou
 # --------------------------------------------------------------------------- weights
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def curvature_weights(F, nf, opp, D, nv, lo, hi):
     """Per-vertex curvature (mean normal turn per length over its edges) over its mean,
     clamped to [lo, hi]."""

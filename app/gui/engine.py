@@ -150,6 +150,56 @@ def _look_key(session: Session) -> tuple[Any, ...]:
     )
 
 
+def _object_keys(session: Session, scene: Scene) -> list[Any]:
+    """What each object's rest surface depends on: its creating step (without its look), the
+    tessellation resolution and the folder its mesh files are read from."""
+    base = (session.remesh.max_edge, str(session.base_dir))
+    return [(base, repr(session.steps[o.step_index].model_dump(exclude=_LOOK_KEYS)))
+            for o in scene.objects]
+
+
+class MeshCache:
+    """Least-recently-used store of remeshed rest meshes, bounded in bytes.
+
+    Keys are ``(object key, effective history key)``; values ``(rest, faces)`` of one object
+    (faces numbered from 0). Undo, redo and toggling a step back show a remesh already seen.
+    """
+
+    def __init__(self, max_bytes: int = 256 * 2**20) -> None:
+        from collections import OrderedDict
+
+        self.max_bytes = int(max_bytes)
+        self.bytes = 0
+        self._items: OrderedDict[Any, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def __contains__(self, key: Any) -> bool:
+        return key in self._items
+
+    def get(self, key: Any) -> tuple[np.ndarray, np.ndarray] | None:
+        """The entry for ``key`` (now the most recently used), or None."""
+        item = self._items.get(key)
+        if item is not None:
+            self._items.move_to_end(key)
+        return item
+
+    def put(self, key: Any, rest: np.ndarray, faces: np.ndarray) -> None:
+        """Store an entry, dropping the least recently used ones beyond ``max_bytes``."""
+        size = rest.nbytes + faces.nbytes
+        if size > self.max_bytes:
+            return
+        old = self._items.pop(key, None)
+        if old is not None:
+            self.bytes -= old[0].nbytes + old[1].nbytes
+        self._items[key] = (rest, faces)
+        self.bytes += size
+        while self.bytes > self.max_bytes:
+            _, (r, f) = self._items.popitem(last=False)
+            self.bytes -= r.nbytes + f.nbytes
+
+
 @dataclass(frozen=True)
 class EngineStats:
     """Timings of the last evaluation (seconds) and what it evaluated."""
@@ -203,6 +253,11 @@ class SceneEngine:
         self._normals: FastNormals | None = None
         self._closed_faces = np.zeros(0, bool)
         self._rest_volume = 0.0
+        # Per object: its key, and the effective history its rest mesh was remeshed for (None:
+        # the tessellation, or a remesh for another history).
+        self._obj_keys: list[Any] = []
+        self._remeshed_for: list[Any] = []
+        self.cache = MeshCache()
 
     # -- properties ---------------------------------------------------------------------------
 
@@ -230,28 +285,125 @@ class SceneEngine:
     # -- building -----------------------------------------------------------------------------
 
     def set_session(self, session: Session) -> bool:
-        """Show ``session``; returns True when the rest mesh (and so ``faces``) was rebuilt."""
+        """Show ``session``; returns True when the rest mesh (and so ``faces``) was rebuilt.
+
+        When objects are added, removed or edited, every object whose creating step is
+        unchanged keeps its current (possibly remeshed) rest mesh; only the others are
+        tessellated. An object whose effective history (its enabled later tool steps and the
+        remesh settings) has a remesh in :attr:`cache` shows it at once (undo, redo, toggling).
+        """
         key = _topology_key(session)
         rebuilt = key != self._key or self.scene is None
         recolored = not rebuilt and _look_key(session) != _look_key(self.session)
-        self.session = session
         if rebuilt:
-            self.scene = Scene.from_session(session)
-            mesh = self.scene.rest_mesh()
-            self._key = key
-            self.remeshed = False
-            self._set_rest(mesh.rest, mesh.faces, mesh.object_id, mesh.colors)
+            scene = Scene.from_session(session)
+            parts = dict(zip(self._obj_keys, self._object_parts(), strict=True))
+            self.scene, self.session, self._key = scene, session, key
+            self._obj_keys = _object_keys(session, scene)
+            rest_parts, remeshed_for = [], []
+            for o, ok in zip(scene.objects, self._obj_keys, strict=True):
+                kept = parts.get(ok)
+                if kept is None:
+                    rest_parts.append((o.rest_vertices, o.faces))
+                    remeshed_for.append(None)
+                else:
+                    rest_parts.append(kept[:2])
+                    remeshed_for.append(kept[2])
+            self._remeshed_for = remeshed_for
+            self._assemble(rest_parts)
         elif recolored:
             # A colour or pattern edit: re-colour the current (possibly remeshed) rest points;
             # colours live on rest positions, so neither geometry nor deformation changes.
+            self.session = session
             self.scene = Scene.from_session(session)
             recoloured = self.scene.mesh_from_arrays(self.rest, self.rest, self.faces,
                                                      self.owner)
             self.colors = recoloured.colors
+        self.session = session
         self._set_history(session)
+        swapped = self._use_cached_remeshes()
+        if not swapped:
+            self.points = self._run(lambda: self._evaluator.set_tools(self.tools, self.enabled))
+            self._update_normals()
+        return rebuilt or recolored or swapped
+
+    # -- per-object rest meshes -------------------------------------------------------------
+
+    def effective_keys(self) -> list[Any]:
+        """Per object: what its deformed surface, and so its remesh, depends on besides its
+        rest shape: the enabled tool steps after its creation and the remesh settings."""
+        assert self.scene is not None and self.session is not None
+        session = self.session
+        settings = repr(session.remesh.model_dump())
+        out = []
+        for o in self.scene.objects:
+            steps = tuple(repr(session.steps[i].model_dump()) for k, i in
+                          enumerate(self.tool_steps) if self.enabled[k] and i > o.step_index)
+            out.append((settings, repr(o.pattern), steps))
+        return out
+
+    def _object_parts(self) -> list[tuple[np.ndarray, np.ndarray, Any]]:
+        """The current rest mesh of each object: (rest, faces numbered from 0, the effective
+        history it was remeshed for)."""
+        out = []
+        for oid in range(len(self._obj_keys)):
+            vid = np.flatnonzero(self.owner == oid)
+            local = np.full(len(self.rest), -1, np.int64)
+            local[vid] = np.arange(vid.size)
+            out.append((self.rest[vid], local[self.faces[self.face_owner == oid]],
+                        self._remeshed_for[oid]))
+        return out
+
+    def _assemble(self, parts: Sequence[tuple[np.ndarray, np.ndarray]]) -> None:
+        """Concatenate per-object rest meshes (object order) into the engine's rest mesh."""
+        assert self.scene is not None
+        counts = [len(r) for r, _ in parts]
+        offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        rest = (np.concatenate([r for r, _ in parts]) if parts else np.zeros((0, 3)))
+        faces = (np.concatenate([f + offsets[i] for i, (_, f) in enumerate(parts)])
+                 if parts else np.zeros((0, 3), np.int64))
+        owner = np.repeat(np.arange(len(parts), dtype=np.int32), counts)
+        colors = np.zeros((len(rest), 3), np.uint8)
+        for o in self.scene.objects:
+            sl = slice(offsets[o.id], offsets[o.id + 1])
+            colors[sl] = pattern_colors(o.pattern, o.color, rest[sl])
+        self._set_rest(rest, faces, owner, colors)
+        self.remeshed = any(k is not None for k in self._remeshed_for)
+
+    def _use_cached_remeshes(self) -> bool:
+        """Swap in cached remeshes of objects whose effective history has one; True if any."""
+        if self.scene is None or not len(self.cache):
+            return False
+        eff = self.effective_keys()
+        if not any(self._remeshed_for[oid] != eff[oid] and (ok, eff[oid]) in self.cache
+                   for oid, ok in enumerate(self._obj_keys)):
+            return False
+        parts = self._object_parts()
+        new_parts, changed = [], False
+        for oid, ok in enumerate(self._obj_keys):
+            rest, faces, was = parts[oid]
+            if was != eff[oid]:
+                hit = self.cache.get((ok, eff[oid]))
+                if hit is not None:
+                    rest, faces = hit
+                    self._remeshed_for[oid] = eff[oid]
+                    changed = True
+            new_parts.append((rest, faces))
+        if not changed:
+            return False
+        self._assemble(new_parts)
+        self._set_history(self.session)
         self.points = self._run(lambda: self._evaluator.set_tools(self.tools, self.enabled))
         self._update_normals()
-        return rebuilt or recolored
+        return True
+
+    def needs_remesh(self) -> list[int]:
+        """Objects whose rest mesh was not remeshed for their current effective history."""
+        if self.scene is None:
+            return []
+        eff = self.effective_keys()
+        return [oid for oid in range(len(self.scene.objects))
+                if self._remeshed_for[oid] != eff[oid]]
 
     def _set_rest(
         self, rest: np.ndarray, faces: np.ndarray, owner: np.ndarray, colors: np.ndarray
@@ -393,33 +545,52 @@ class SceneEngine:
 
     # -- remeshing ----------------------------------------------------------------------------
 
-    def remesh_input(self) -> dict[str, Any]:
-        """Copies of everything a remesh job needs (safe to use from a worker thread)."""
+    def remesh_input(self, objects: Sequence[int] | None = None) -> dict[str, Any]:
+        """Copies of everything a remesh job needs (safe to use from a worker thread).
+
+        ``objects``: the objects to remesh (default :meth:`needs_remesh`; the others keep
+        their remesh). The arrays hold those objects only, with their global object ids.
+        """
         assert self.scene is not None and self.session is not None
+        objects = self.needs_remesh() if objects is None else list(objects)
         on = [k for k, e in enumerate(self.enabled) if e]
         steps = np.asarray([self.tool_steps[k] for k in on], dtype=np.int64)
         obj_birth = np.array(
             [int(np.searchsorted(steps, o.step_index)) for o in self.scene.objects] or [0],
             dtype=np.int32,
         )
+        pick = np.zeros(len(self.scene.objects) + 1, dtype=bool)
+        pick[list(objects)] = True
+        vid = np.flatnonzero(pick[self.owner])
+        local = np.full(len(self.rest), -1, np.int64)
+        local[vid] = np.arange(vid.size)
+        faces = local[self.faces[pick[self.face_owner]]]
+        eff = self.effective_keys()
         return {
             "tools": [self.tools[k] for k in on],
             "object_birth": obj_birth,
             "session": self.session,
             "scene": self.scene,
-            "rest": self.rest.copy(),
-            "deformed": self.points.copy(),
-            "faces": self.faces.copy(),
-            "owner": self.owner.copy(),
+            "rest": self.rest[vid].copy(),
+            "deformed": self.points[vid].copy(),
+            "faces": faces,
+            "owner": self.owner[vid].copy(),
+            "objects": list(objects),
+            "remeshed_for": {o: eff[o] for o in objects},
             "key": self._key,
         }
 
     def apply_remesh(
-        self, rest: np.ndarray, faces: np.ndarray, owner: np.ndarray, key: Any = None
+        self, rest: np.ndarray, faces: np.ndarray, owner: np.ndarray, key: Any = None,
+        remeshed_for: dict[int, Any] | None = None,
     ) -> bool:
-        """Replace the rest mesh by a remeshed one (same objects); returns False if stale.
+        """Replace the rest meshes of the remeshed objects (those in ``owner``); returns False
+        if stale.
 
         ``key`` is the topology key of the job's input; a result for other objects is dropped.
+        ``remeshed_for`` maps each object to the effective history it was remeshed for
+        (:meth:`remesh_input`'s ``remeshed_for``; default: the current one); results are kept
+        in :attr:`cache` under it.
         """
         if self.scene is None or self.session is None:
             return False
@@ -427,13 +598,25 @@ class SceneEngine:
             return False
         rest = np.asarray(rest, dtype=np.float64)
         owner = np.asarray(owner, dtype=np.int32)
+        faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
         if len(owner) != len(rest) or (len(owner) and owner.max() >= len(self.scene.objects)):
             raise ValueError("remesh result does not match the scene's objects")
-        colors = np.zeros((len(rest), 3), np.uint8)
-        for o in self.scene.objects:
-            idx = np.flatnonzero(owner == o.id)
-            colors[idx] = pattern_colors(o.pattern, o.color, rest[idx])
-        self._set_rest(rest, faces, owner, colors)
+        if len(faces) and (faces.min() < 0 or faces.max() >= len(rest)):
+            raise ValueError("face index out of range")
+        new_parts = [p[:2] for p in self._object_parts()]
+        face_owner = owner[faces[:, 0]] if len(faces) else np.zeros(0, np.int32)
+        current = self.effective_keys()
+        for oid in (int(o) for o in np.unique(owner)):
+            vid = np.flatnonzero(owner == oid)
+            local = np.full(len(rest), -1, np.int64)
+            local[vid] = np.arange(vid.size)
+            part = (rest[vid], local[faces[face_owner == oid]])
+            new_parts[oid] = part
+            eff = current[oid] if remeshed_for is None else remeshed_for.get(oid)
+            self._remeshed_for[oid] = eff
+            if eff is not None:
+                self.cache.put((self._obj_keys[oid], eff), *part)
+        self._assemble(new_parts)
         self.remeshed = True
         self._set_history(self.session)
         self.points = self._run(lambda: self._evaluator.set_tools(self.tools, self.enabled))

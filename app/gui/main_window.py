@@ -161,6 +161,7 @@ class MainWindow(QMainWindow):
         self._closing = False
         self._selected = -1
         self._remesh_keys: dict[int, Any] = {}
+        self._remesh_for: dict[int, Any] = {}
         self._pending_remesh: RemeshOutcome | None = None
         self._last_status = 0.0
         self.remesh_log: list[tuple[str, int]] = []
@@ -662,7 +663,10 @@ class MainWindow(QMainWindow):
             return None
         rev = self.document.revision
         snapshot = self.engine.remesh_input()
+        if not snapshot["objects"]:
+            return None  # every object already shows its remesh for this history
         self._remesh_keys = {rev: snapshot["key"]}
+        self._remesh_for = {rev: snapshot["remeshed_for"]}
         self.remesh_bar.setValue(0)
         self.remesh_bar.show()
         self.remesh_cancel.show()
@@ -672,6 +676,7 @@ class MainWindow(QMainWindow):
     def request_remesh_job(self, revision: int, job: Any, key: Any = None) -> None:
         """Run an arbitrary remesh ``job`` for ``revision`` (tests, custom remeshers)."""
         self._remesh_keys[revision] = key
+        self._remesh_for.pop(revision, None)
         self.remesh_bar.show()
         self.remesh_cancel.show()
         self.remesher.request(revision, job)
@@ -695,8 +700,10 @@ class MainWindow(QMainWindow):
             return
         res = outcome.result
         key = self._remesh_keys.get(outcome.revision)
+        remeshed_for = self._remesh_for.get(outcome.revision)
         try:
-            applied = self.engine.apply_remesh(res.rest, res.faces, res.owner, key)
+            applied = self.engine.apply_remesh(res.rest, res.faces, res.owner, key,
+                                               remeshed_for)
         except Exception as exc:  # noqa: BLE001 - keep the current mesh
             self._remesh_failed(outcome.revision, _one_line(exc))
             return

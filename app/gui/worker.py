@@ -36,7 +36,9 @@ Job = Callable[[Callable[[float, str], None], Callable[[], bool]], Any]
 
 
 def _import_remesher() -> None:
-    import marble_core.remesh  # noqa: F401
+    from marble_core.remesh import warm_up
+
+    warm_up()  # compiles the kernels once ever (then loads numba's cache: about 0.5 s)
 
 
 class JobCancelled(Exception):  # noqa: N818 - says what happened
@@ -114,8 +116,8 @@ class RemeshService(QObject):
         self._lock = threading.Lock()
         self.running: int | None = None
         self._done.connect(self._on_done)
-        # Import the remesher (and scipy.spatial, about half a second) while the app is idle,
-        # in the worker, so a job never spends that time unable to poll its cancel flag.
+        # Import and compile the remesher (numba; scipy.spatial) while the app is idle, in the
+        # worker, so the first edit neither waits for the compiler nor misses cancel polls.
         self._pool.submit(_import_remesher)
 
     def request(self, revision: int, job: Job) -> None:
@@ -285,20 +287,21 @@ def run_child_process(
         parent.close()
 
 
-def remesh_job(snapshot: dict[str, Any], *, in_process: bool = True) -> Job:
+def remesh_job(snapshot: dict[str, Any], *, child_process: bool = False) -> Job:
     """A job remeshing an engine snapshot (:meth:`SceneEngine.remesh_input`).
 
     It continues from the current (possibly already remeshed) rest mesh with the session's
     ``remesh`` settings, using :func:`marble_core.remesh.remesh`, the scene's exact projections
-    and the committed history. With ``in_process`` (default) the remesher runs in a child
-    process (``spawn``), so its long numpy calls never hold the GUI's interpreter lock (the
-    event loop keeps answering within a few tens of milliseconds); cancelling terminates the
-    child. The result is the remesher's ``RemeshResult``.
+    and the committed history. By default it runs in the calling (worker) thread: the
+    remesher's compiled kernels release the interpreter lock, so the event loop keeps
+    answering, and numba's compiled code stays loaded between jobs. With ``child_process`` it
+    runs in a ``spawn`` child instead (cancelling terminates it). The result is the remesher's
+    ``RemeshResult``.
     """
     payload = _remesh_payload(snapshot)
 
     def job(progress: Callable[[float, str], None], cancel: Callable[[], bool]) -> Any:
-        if not in_process:
+        if not child_process:
             return _run_remesh(payload, progress, cancel)
         outcome: list[Any] = []
 

@@ -12,6 +12,7 @@ from guihelpers import small_session
 from app.gui.document import Document, append_step, move_step, remove_step, set_enabled
 from app.gui.engine import FastNormals, SceneEngine
 from app.gui.gestures import DEFAULTS, TOOLS, build_step, gizmos_of
+from marble_core.evaluate import NumpyBackend
 from marble_core.meshutil import vertex_normals
 from marble_core.session import (
     CombStep,
@@ -271,3 +272,93 @@ def test_remesh_status_message_names_untangled_and_tangled_cores():
     cored = SimpleNamespace(splits=10, collapses=3, cores=2, tangled=1)
     text = remesh_message(1.5, cored)
     assert "2 singular cores untangled" in text and "1 tangled cores left" in text
+
+
+def _remesh_engine(engine):
+    """Run the background remesh job synchronously and apply it, as the window does."""
+    from app.gui.worker import remesh_job
+
+    snap = engine.remesh_input()
+    if not snap["objects"]:
+        return None
+    res = remesh_job(snap)(lambda f, m: None, lambda: False)
+    assert engine.apply_remesh(res.rest, res.faces, res.owner, snap["key"],
+                               snap["remeshed_for"])
+    return snap["objects"]
+
+
+def _two_object_session():
+    from marble_core.session import SphereShape
+
+    session = append_step(small_session(0.25), build_step("line", (0, 0, 1), (0.6, 0, 0), V))
+    second = ObjectStep(shape=SphereShape(center=(2.5, 0, 0), radius=0.6), color="#3060c0")
+    return append_step(append_step(session, second),
+                       build_step("vortex", (2.5, 0, 0.6), (0.4, 0, 0), V))
+
+
+def test_engine_remeshes_only_objects_whose_history_changed():
+    from marble_core.scene import Scene
+
+    session = _two_object_session()
+    engine = SceneEngine()
+    engine.set_session(session)
+    assert engine.needs_remesh() == [0, 1]
+    assert _remesh_engine(engine) == [0, 1] and engine.needs_remesh() == []
+    # The line (step 1) comes before the second object: editing it leaves object 1 alone.
+    line = session.steps[1].model_copy(update={"alpha": 0.5})
+    edited = session.model_copy(update={"steps": [*session.steps[:1], line, *session.steps[2:]]})
+    before = engine.rest[engine.owner == 1].copy()
+    engine.set_session(edited)
+    assert engine.needs_remesh() == [0]
+    assert _remesh_engine(engine) == [0]
+    np.testing.assert_array_equal(engine.rest[engine.owner == 1], before)
+    # The app shows what render and export produce: f of its rest mesh, as Scene computes it.
+    scene = Scene.from_session(edited)
+    births = np.array([o.birth for o in scene.objects])
+    ref = NumpyBackend().deform(scene.tools, engine.rest, births[engine.owner])
+    np.testing.assert_allclose(engine.points, ref, atol=1e-9)
+
+
+def test_adding_a_primitive_keeps_the_other_objects_remeshes():
+    from marble_core.session import BoxShape
+
+    session = _two_object_session()
+    engine = SceneEngine()
+    engine.set_session(session)
+    _remesh_engine(engine)
+    fine = [engine.rest[engine.owner == k].copy() for k in (0, 1)]
+    box = ObjectStep(shape=BoxShape(center=(0, 3, 0), size=(0.5, 0.5, 0.5)))
+    assert engine.set_session(append_step(session, box))
+    for k in (0, 1):
+        np.testing.assert_array_equal(engine.rest[engine.owner == k], fine[k])
+    assert engine.needs_remesh() == [2]  # the new box only
+
+
+def test_undo_to_a_remeshed_revision_shows_its_remesh_at_once():
+    session = _two_object_session()
+    engine = SceneEngine()
+    engine.set_session(session)
+    _remesh_engine(engine)
+    first = (engine.rest.copy(), engine.faces.copy())
+    weld = build_step("weld", (0, 0, 0), (0, 0.7, 0), V)
+    engine.set_session(append_step(session, weld))
+    assert engine.needs_remesh() == [0, 1]
+    _remesh_engine(engine)
+    assert len(engine.rest) != len(first[0])
+    assert engine.set_session(session)  # undo: the cached remesh, no job
+    assert engine.needs_remesh() == []
+    np.testing.assert_array_equal(engine.rest, first[0])
+    np.testing.assert_array_equal(engine.faces, first[1])
+
+
+def test_mesh_cache_is_bounded_and_least_recently_used_out():
+    from app.gui.engine import MeshCache
+
+    cache = MeshCache(max_bytes=3 * (100 * 24 + 50 * 24))
+    entry = (np.zeros((100, 3)), np.zeros((50, 3), np.int64))
+    for k in range(3):
+        cache.put(k, *entry)
+    assert cache.get(0) is not None  # 0 is now the most recently used
+    cache.put(3, *entry)
+    assert 1 not in cache and 0 in cache and 2 in cache and 3 in cache
+    assert cache.bytes <= cache.max_bytes
