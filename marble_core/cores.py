@@ -422,7 +422,13 @@ def untangle(points: ArrayF, faces: ArrayI, max_edge: float, *,
     label = _components(inner[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), n)
     cores = failed = replaced = 0
     check = check or (lambda: None)
-    for comp in np.unique(label[vmask]):
+    # One intersection test over every cluster's surroundings: most folds (a weld's crease, a
+    # shell's rim) cross nothing, and then no cluster needs its own.
+    around = _grow(vmask, faces, 1)
+    near_all = np.flatnonzero(around[faces].any(axis=1))
+    crossing = np.zeros(n, dtype=bool)
+    crossing[faces[near_all[intersecting_faces(points, faces[near_all], check)]].ravel()] = True
+    for comp in np.unique(label[vmask & _grow(crossing, faces, 1)]):
         check()
         cluster = vmask & (label == comp)
         region_v = _grow(cluster, faces, 1)

@@ -86,10 +86,12 @@ _SPLIT_ROUNDS = 200
 _COLLAPSE_ROUNDS = 16
 # Flip sweeps per pass (the first over every edge, then around the last sweep's flips).
 _FLIP_SWEEPS = 8
-# Edits per compiled call between two polls of ``cancel`` (about 10 ms of work each).
-_CHUNK = 20_000
+# Candidates per compiled call between two polls of ``cancel`` (about 10 ms of work each).
+_SPLIT_CHUNK = 20_000
+_COLLAPSE_CHUNK = 2_000
+_FLIP_CHUNK = 5_000
 # New rest points per evaluate call (bounds memory and the time between polls).
-_BATCH = 65_536
+_BATCH = 16_384
 # Normal-driven (angle, colour and fold) splits stop at this generation of midpoints: where f
 # crumples the surface (near a vortex axis) the normals never settle. A crease of f (a weld's
 # plane) is followed down to edges of 2 * min_edge, never resolved further.
@@ -306,6 +308,10 @@ class _Remesher:
         self.flags[:n] = flags
         # Which candidates must be judged again around each vertex (remesh_kernels.SPLIT ...).
         self.touched = np.full(vcap, K.ALL, np.uint8)
+        # Unit vertex normals of M', kept current by refreshing the touched ones (NORMAL).
+        self.vn = np.zeros((vcap, 3))
+        self.vn[:n] = K.vertex_normals(self.F, self.nf, self.D, n)
+        self.touched[:n] &= ~K.NORMAL
         K.pin_nonmanifold(self.F, self.nf, self.opp, self.vhe, n, self.flags)
 
     # ---------------------------------------------------------------- callbacks
@@ -361,7 +367,7 @@ class _Remesher:
             cap = max(need_v, len(self.R) * 3 // 2)
             for name, fill in (("R", 0.0), ("D", 0.0), ("owner", 0), ("labels", 0),
                                ("gen", 0), ("weight", 1.0), ("vhe", -1), ("flags", 0),
-                               ("touched", K.ALL)):
+                               ("touched", K.ALL), ("vn", 0.0)):
                 old = getattr(self, name)
                 new = np.full((cap,) + old.shape[1:], fill, dtype=old.dtype)
                 new[: self.nv] = old[: self.nv]
@@ -388,6 +394,11 @@ class _Remesher:
 
     # ---------------------------------------------------------------- phases
 
+    def normals(self) -> ArrayF:
+        """The current unit vertex normals of M' (a view of the first ``nv`` rows)."""
+        K.refresh_normals(self.F, self.opp, self.vhe, self.D, self.vn, self.touched, self.nv)
+        return self.vn[: self.nv]
+
     def weights(self) -> None:
         """Curvature weights of the current mesh (all ones unless curvature-weighted)."""
         if self.s.curvature_weighted:
@@ -402,9 +413,10 @@ class _Remesher:
             if self.stopped:
                 break
             self.weights()
+            vn = self.normals()
             ea, eb = K.split_candidates(
                 self.F, self.nf, self.opp, self.R, self.D, self.nv, self.labels, self.gen,
-                self.weight, s.max_edge, s.min_edge, self.cos_max, self.rest_floor,
+                self.weight, vn, s.max_edge, s.min_edge, self.cos_max, self.rest_floor,
                 _MAX_ANGLE_GENERATION, _MAX_LENGTH_GENERATION, self.touched)
             self.touched[: self.nv] &= ~K.SPLIT
             self.check()
@@ -418,9 +430,9 @@ class _Remesher:
                     break
             mr, md, ml = self.new_points(0.5 * (self.R[ea] + self.R[eb]), self.owner[ea])
             self.grow(ea.size, 2 * ea.size)
-            for lo in range(0, ea.size, _CHUNK):
+            for lo in range(0, ea.size, _SPLIT_CHUNK):
                 self.nf, self.nv, done = K.apply_splits(
-                    ea, eb, lo, min(ea.size, lo + _CHUNK), mr, md, ml, self.F, self.opp,
+                    ea, eb, lo, min(ea.size, lo + _SPLIT_CHUNK), mr, md, ml, self.F, self.opp,
                     self.vhe, self.R, self.D, self.owner, self.labels, self.gen, self.flags,
                     self.weight, self.nf, self.nv, self.keep_new, self.touched)
                 total += done
@@ -448,7 +460,7 @@ class _Remesher:
         """One round of :meth:`collapse_pass` (one batched ``evaluate`` of midpoints)."""
         s = self.s
         self.weights()
-        vn = K.vertex_normals(self.F, self.nf, self.D, self.nv)
+        vn = self.normals()
         ea, eb, em = K.collapse_candidates(
             self.F, self.nf, self.opp, self.vhe, self.R, self.D, self.nv, self.flags,
             self.weight, vn, s.min_edge, s.max_edge, self.cos_min, self.touched)
@@ -465,9 +477,9 @@ class _Remesher:
                 0.5 * (self.R[ea[m]] + self.R[eb[m]]), self.owner[ea[m]])
         moved = np.zeros(self.nv, dtype=bool)
         total = 0
-        for lo in range(0, ea.size, _CHUNK):
+        for lo in range(0, ea.size, _COLLAPSE_CHUNK):
             total += K.apply_collapses(
-                ea, eb, em, mr, md, ml, lo, min(ea.size, lo + _CHUNK), self.F, self.opp,
+                ea, eb, em, mr, md, ml, lo, min(ea.size, lo + _COLLAPSE_CHUNK), self.F, self.opp,
                 self.vhe, self.R, self.D, self.labels, self.gen, self.flags, self.weight, vn,
                 moved, s.min_edge, s.max_edge, self.cos_min, self.cos_max, self.touched)
             self.check()
@@ -477,15 +489,15 @@ class _Remesher:
         """Sweeps of edge flips that raise the minimum angle of M', until none is left (or
         ``sweeps`` of them)."""
         s = self.s
-        vn = K.vertex_normals(self.F, self.nf, self.D, self.nv)
+        vn = self.normals()
         total = 0
         for _ in range(sweeps):
             dirty = (self.touched[: self.nv] & K.FLIP) != 0
             self.touched[: self.nv] &= ~K.FLIP
             hs = K.edges_near(np.flatnonzero(dirty), self.F, self.opp, self.vhe, self.nf)
             done = 0
-            for lo in range(0, hs.size, _CHUNK):
-                done += K.flip_sweep(hs, lo, min(hs.size, lo + _CHUNK), self.F, self.opp,
+            for lo in range(0, hs.size, _FLIP_CHUNK):
+                done += K.flip_sweep(hs, lo, min(hs.size, lo + _FLIP_CHUNK), self.F, self.opp,
                                      self.vhe, self.R, self.D, self.labels, self.flags, vn,
                                      dirty, self.touched, s.max_edge, s.min_edge, self.cos_max)
                 self.check()
@@ -622,10 +634,12 @@ def _long_edges(deformed: ArrayF, faces: ArrayI, max_edge: float) -> int:
     if not len(faces):
         return 0
     a, b = faces.ravel(), faces[:, [1, 2, 0]].ravel()
-    lo, hi = np.minimum(a, b), np.maximum(a, b)
-    key = np.unique(lo * np.int64(len(deformed)) + hi)
-    lo, hi = key // len(deformed), key % len(deformed)
-    return int(np.count_nonzero(np.linalg.norm(deformed[lo] - deformed[hi], axis=1) > max_edge))
+    d = deformed[a] - deformed[b]
+    long = np.einsum("ij,ij->i", d, d) > max_edge * max_edge
+    if not long.any():
+        return 0
+    lo, hi = np.minimum(a[long], b[long]), np.maximum(a[long], b[long])
+    return int(np.unique(lo * np.int64(len(deformed)) + hi).size)
 
 
 def warm_up() -> float:

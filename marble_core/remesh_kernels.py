@@ -30,7 +30,7 @@ KEEP = np.int8(2)
 SPLIT = np.uint8(1)
 COLLAPSE = np.uint8(2)
 FLIP = np.uint8(4)
-ALL = np.uint8(7)
+ALL = np.uint8(15)  # with NORMAL (below): the vertex normal must be recomputed
 
 # Limits of the local checks (see remesh.py, where they are documented with the settings).
 _REST_NORMAL_COS = math.cos(math.radians(20.0))
@@ -43,7 +43,10 @@ _FLIP_GAIN = math.radians(0.5)
 _REST_MIN_QUALITY = math.radians(1.0)
 # Rest triangles thinner than this are split along their longest rest edge (see
 # split_candidates).
-_CLOSURE_ANGLE = math.radians(25.0)
+_CLOSURE_SIN = math.sin(math.radians(25.0))
+_COLLAPSE_MIN_SIN = math.sin(_COLLAPSE_MIN_QUALITY)
+_REST_MIN_SIN = math.sin(_REST_MIN_QUALITY)
+NORMAL = np.uint8(8)
 _FEATURE_COS = math.cos(math.radians(30.0))
 _CORNER_SIN = 2.0 * math.sin(0.5 * math.radians(30.0))
 _DEGENERATE = 1e-10
@@ -163,6 +166,24 @@ def _min_angle_pts(x0, y0, z0, x1, y1, z1, x2, y2, z2):
 
 
 @njit(cache=True, nogil=True)
+def _min_sin(P, i, j, k):
+    """Sine of the smallest interior angle (at most 60°, so it orders like the angle)."""
+    x0, y0, z0 = P[i, 0], P[i, 1], P[i, 2]
+    ax, ay, az = P[j, 0] - x0, P[j, 1] - y0, P[j, 2] - z0
+    bx, by, bz = P[k, 0] - P[j, 0], P[k, 1] - P[j, 1], P[k, 2] - P[j, 2]
+    cx, cy, cz = x0 - P[k, 0], y0 - P[k, 1], z0 - P[k, 2]
+    la = math.sqrt(ax * ax + ay * ay + az * az)
+    lb = math.sqrt(bx * bx + by * by + bz * bz)
+    lc = math.sqrt(cx * cx + cy * cy + cz * cz)
+    nx, ny, nz = _cross(ax, ay, az, -cx, -cy, -cz)
+    prod = la * lb * lc
+    lo = min(la, lb, lc)
+    if lo <= 0.0 or prod <= 0.0:
+        return 0.0
+    return min(1.0, math.sqrt(nx * nx + ny * ny + nz * nz) * lo / prod)
+
+
+@njit(cache=True, nogil=True)
 def _min_angle(P, i, j, k):
     return _min_angle_pts(P[i, 0], P[i, 1], P[i, 2], P[j, 0], P[j, 1], P[j, 2],
                           P[k, 0], P[k, 1], P[k, 2])
@@ -205,6 +226,18 @@ def vertex_normals(F, nf, P, nv):
             out[v, 1] /= ln
             out[v, 2] /= ln
     return out
+
+
+@njit(cache=True, nogil=True)
+def refresh_normals(F, opp, vhe, D, vn, touched, nv):
+    """Recompute the unit vertex normals ``vn`` of the vertices whose ``touched`` has the
+    ``NORMAL`` bit (an edit changed their fan or moved a neighbour), and clear the bit."""
+    hbuf = np.empty(_FAN, np.int64)
+    for v in range(nv):
+        if touched[v] & NORMAL:
+            x, y, z = _vertex_normal(v, F, opp, vhe, D, hbuf)
+            vn[v, 0], vn[v, 1], vn[v, 2] = x, y, z
+            touched[v] &= ~NORMAL
 
 
 @njit(cache=True, nogil=True)
@@ -331,8 +364,8 @@ def build(F: np.ndarray, nv: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 @njit(cache=True, nogil=True)
-def split_candidates(F, nf, opp, R, D, nv, labels, gen, weight, max_edge, min_edge, cos_max,
-                     rest_floor, max_angle_gen, max_length_gen, touched):
+def split_candidates(F, nf, opp, R, D, nv, labels, gen, weight, vn, max_edge, min_edge,
+                     cos_max, rest_floor, max_angle_gen, max_length_gen, touched):
     """Edges to split this round, longest first: (a, b) pairs and their deformed lengths.
 
     An edge is split when its (measured) length in M' exceeds ``max_edge``, or while it is
@@ -340,9 +373,8 @@ def split_candidates(F, nf, opp, R, D, nv, labels, gen, weight, max_edge, min_ed
     ``max_angle`` or its ends differ in colour. A face of M' folded against its corners'
     normals (a kink of f) splits its longest rest edge, so the rest triangles shrink there.
     Only faces with a corner whose ``touched`` has the ``SPLIT`` bit are judged: nothing
-    else changed since they were last judged.
+    else changed since they were last judged. ``vn``: current unit vertex normals.
     """
-    vn = vertex_normals(F, nf, D, nv)
     mark = np.zeros(3 * nf, np.bool_)
     two_min = 2.0 * min_edge
     for f in range(nf):
@@ -407,7 +439,7 @@ def split_candidates(F, nf, opp, R, D, nv, labels, gen, weight, max_edge, min_ed
     while top > 0:
         top -= 1
         f = stack[top]
-        if _min_angle(R, F[f, 0], F[f, 1], F[f, 2]) >= _CLOSURE_ANGLE:
+        if _min_sin(R, F[f, 0], F[f, 1], F[f, 2]) >= _CLOSURE_SIN:
             continue
         best = -1
         best_len = -1.0
@@ -596,17 +628,25 @@ def _target_ok(a, b, tr, td, tl, F, opp, vhe, R, D, labels, vn, max_edge, min_ed
     """Whether moving ``a`` and ``b`` to the target (``tr`` in M, ``td`` in M') keeps M and M'
     sound: no surviving face degenerates or turns too far, no triangle of M' drops below the
     quality floor (unless its star already was), no new edge would be split again."""
+    # New edges from the target longer than max_edge: the cheapest test, and the usual one.
+    for v in (a, b):
+        n, closed = _neighbours(v, F, opp, vhe, hbuf, hbuf2)
+        for i in range(n):
+            w = hbuf2[i]
+            if w != a and w != b and ((D[w, 0] - td[0]) ** 2 + (D[w, 1] - td[1]) ** 2
+                                      + (D[w, 2] - td[2]) ** 2) > max_edge * max_edge:
+                return False
     # The worst triangle of the star now.
-    star_q = 10.0
-    star_r = 10.0
+    star_q = 1.0
+    star_r = 1.0
     for v in (a, b):
         n, _ = _fan(v, F, opp, vhe, hbuf)
         for i in range(n):
             f = hbuf[i] // 3
-            star_q = min(star_q, _min_angle(D, F[f, 0], F[f, 1], F[f, 2]))
-            star_r = min(star_r, _min_angle(R, F[f, 0], F[f, 1], F[f, 2]))
-    floor_q = min(star_q, _COLLAPSE_MIN_QUALITY)
-    floor_r = min(star_r, _REST_MIN_QUALITY)
+            star_q = min(star_q, _min_sin(D, F[f, 0], F[f, 1], F[f, 2]))
+            star_r = min(star_r, _min_sin(R, F[f, 0], F[f, 1], F[f, 2]))
+    floor_q = min(star_q, _COLLAPSE_MIN_SIN)
+    floor_r = min(star_r, _REST_MIN_SIN)
     sx = sy = sz = 0.0
     for v in (a, b):
         n, _ = _fan(v, F, opp, vhe, hbuf)
@@ -638,7 +678,7 @@ def _target_ok(a, b, tr, td, tl, F, opp, vhe, R, D, labels, vn, max_edge, min_ed
                     return False
                 if lo > 0.0 and nx * ox + ny * oy + nz * oz < cmin * area2 * lo:
                     return False
-            if _min_angle(pd, 0, 1, 2) < floor_q or _min_angle(pr, 0, 1, 2) < floor_r:
+            if _min_sin(pd, 0, 1, 2) < floor_q or _min_sin(pr, 0, 1, 2) < floor_r:
                 return False
             nx, ny, nz = _tri_normal(pd, 0, 1, 2)
             sx += nx
@@ -647,7 +687,7 @@ def _target_ok(a, b, tr, td, tl, F, opp, vhe, R, D, labels, vn, max_edge, min_ed
     ln = math.sqrt(sx * sx + sy * sy + sz * sz)
     if ln > 0.0:
         sx, sy, sz = sx / ln, sy / ln, sz / ln
-    # New edges from the target: none longer than max_edge, none bent while long.
+    # New edges from the target: none bent (or across colours) while long.
     for v in (a, b):
         n, closed = _neighbours(v, F, opp, vhe, hbuf, hbuf2)
         for i in range(n):
@@ -656,8 +696,6 @@ def _target_ok(a, b, tr, td, tl, F, opp, vhe, R, D, labels, vn, max_edge, min_ed
                 continue
             dist = math.sqrt((D[w, 0] - td[0]) ** 2 + (D[w, 1] - td[1]) ** 2
                              + (D[w, 2] - td[2]) ** 2)
-            if dist > max_edge:
-                return False
             if dist > 2.0 * min_edge:
                 cos = sx * vn[w, 0] + sy * vn[w, 1] + sz * vn[w, 2]
                 if cos < cos_max or labels[w] != tl:
@@ -911,9 +949,9 @@ def flip_sweep(hs, start, stop, F, opp, vhe, R, D, labels, flags, vn, dirty, tou
         new_q = min(_quality(D, a, d, c, ax, ay, az), _quality(D, d, b, c, ax, ay, az))
         if new_q - old_q <= _FLIP_GAIN:
             continue
-        old_r = min(_min_angle(R, a, b, c), _min_angle(R, b, a, d))
-        new_r = min(_min_angle(R, a, d, c), _min_angle(R, d, b, c))
-        if new_r < min(old_r, _REST_MIN_QUALITY):
+        old_r = min(_min_sin(R, a, b, c), _min_sin(R, b, a, d))
+        new_r = min(_min_sin(R, a, d, c), _min_sin(R, d, b, c))
+        if new_r < min(old_r, _REST_MIN_SIN):
             continue
         # The new edge must not be split again.
         new_len = math.sqrt((D[c, 0] - D[d, 0]) ** 2 + (D[c, 1] - D[d, 1]) ** 2
