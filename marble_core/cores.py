@@ -77,7 +77,7 @@ SPACING = 0.45
 #: Grid cells per face, on average, at most (the grid coarsens beyond).
 _CELLS_PER_FACE = 8
 #: Candidate pairs generated and tested at a time.
-_PAIR_BATCH = 2_000_000
+_PAIR_BATCH = 100_000
 
 
 @dataclass(frozen=True)
@@ -186,6 +186,8 @@ def intersecting_faces(points: ArrayF, faces: ArrayI,
     for lo_c, hi_c in zip(np.r_[0, bounds], np.r_[bounds, len(first)], strict=True):
         if hi_c <= lo_c:
             continue
+        if check is not None:
+            check()
         _cell_pairs(tri, faces, lo, hi, base, cell, dims, key, face, first[lo_c:hi_c],
                     size[lo_c:hi_c], hit, check)
     return hit
@@ -412,16 +414,19 @@ def untangle(points: ArrayF, faces: ArrayI, max_edge: float, *,
     faces = np.asarray(faces, dtype=np.int64)
     points = np.asarray(points, dtype=np.float64)
     n = len(points)
+    check = check or (lambda: None)
     seeds = folded_faces(points, faces) if seeds is None else np.asarray(seeds, dtype=bool)
+    check()
     if not seeds.any():
         return Untangled(faces)
     vmask = np.zeros(n, dtype=bool)
     vmask[faces[seeds].ravel()] = True
     vmask = _grow(vmask, faces, 2)
+    check()
     inner = faces[vmask[faces].all(axis=1)]
     label = _components(inner[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), n)
+    check()
     cores = failed = replaced = 0
-    check = check or (lambda: None)
     # One intersection test over every cluster's surroundings: most folds (a weld's crease, a
     # shell's rim) cross nothing, and then no cluster needs its own.
     around = _grow(vmask, faces, 1)

@@ -43,6 +43,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from marble_core import remesh_kernels as K
+from marble_core.cores import FOLD_COS
 from marble_core.cores import untangle as untangle_cores
 
 __all__ = [
@@ -90,6 +91,7 @@ _FLIP_SWEEPS = 8
 _SPLIT_CHUNK = 20_000
 _COLLAPSE_CHUNK = 2_000
 _FLIP_CHUNK = 5_000
+_NORMAL_CHUNK = 50_000
 # New rest points per evaluate call (bounds memory and the time between polls).
 _BATCH = 16_384
 # Normal-driven (angle, colour and fold) splits stop at this generation of midpoints: where f
@@ -396,7 +398,10 @@ class _Remesher:
 
     def normals(self) -> ArrayF:
         """The current unit vertex normals of M' (a view of the first ``nv`` rows)."""
-        K.refresh_normals(self.F, self.opp, self.vhe, self.D, self.vn, self.touched, self.nv)
+        for lo in range(0, self.nv, _NORMAL_CHUNK):
+            K.refresh_normals(self.F, self.opp, self.vhe, self.D, self.vn, self.touched, lo,
+                              min(self.nv, lo + _NORMAL_CHUNK))
+            self.check()
         return self.vn[: self.nv]
 
     def weights(self) -> None:
@@ -461,9 +466,17 @@ class _Remesher:
         s = self.s
         self.weights()
         vn = self.normals()
-        ea, eb, em = K.collapse_candidates(
-            self.F, self.nf, self.opp, self.vhe, self.R, self.D, self.nv, self.flags,
-            self.weight, vn, s.min_edge, s.max_edge, self.cos_min, self.touched)
+        cls = np.full(self.nv, -1, np.int8)
+        found = []
+        for lo in range(0, 3 * self.nf, 3 * _SPLIT_CHUNK):
+            found.append(K.collapse_candidates(
+                lo, min(3 * self.nf, lo + 3 * _SPLIT_CHUNK), self.F, self.opp, self.vhe,
+                self.R, self.D, self.flags, self.weight, vn, cls, s.min_edge, s.max_edge,
+                self.cos_min, self.touched))
+            self.check()
+        ea, eb, el, em = (np.concatenate([c[k] for c in found]) for k in range(4))
+        order = np.argsort(el, kind="stable")  # shortest first
+        ea, eb, em = ea[order], eb[order], em[order]
         self.touched[: self.nv] &= ~K.COLLAPSE
         self.check()
         if ea.size == 0:
@@ -494,7 +507,14 @@ class _Remesher:
         for _ in range(sweeps):
             dirty = (self.touched[: self.nv] & K.FLIP) != 0
             self.touched[: self.nv] &= ~K.FLIP
-            hs = K.edges_near(np.flatnonzero(dirty), self.F, self.opp, self.vhe, self.nf)
+            verts = np.flatnonzero(dirty)
+            seen = np.zeros(3 * self.nf, dtype=bool)
+            parts = []
+            for lo in range(0, verts.size, _NORMAL_CHUNK):
+                parts.append(K.edges_near(verts[lo:lo + _NORMAL_CHUNK], self.F, self.opp,
+                                          self.vhe, seen))
+                self.check()
+            hs = np.sort(np.concatenate(parts)) if parts else np.zeros(0, np.int64)
             done = 0
             for lo in range(0, hs.size, _FLIP_CHUNK):
                 done += K.flip_sweep(hs, lo, min(hs.size, lo + _FLIP_CHUNK), self.F, self.opp,
@@ -606,7 +626,9 @@ def remesh(
     cores = tangled = 0
     if untangle and len(faces_out):
         state.report(state._fraction, "untangling singular cores")
-        fixed = untangle_cores(deformed_out, faces_out, settings.max_edge, check=state.check)
+        seeds = K.folded_faces(faces_out, deformed_out, FOLD_COS)
+        fixed = untangle_cores(deformed_out, faces_out, settings.max_edge, seeds=seeds,
+                               check=state.check)
         faces_out, cores, tangled = fixed.faces, fixed.cores, fixed.failed
     long_edges = _long_edges(deformed_out, faces_out, settings.max_edge)
     result = RemeshResult(

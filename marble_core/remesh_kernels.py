@@ -229,11 +229,31 @@ def vertex_normals(F, nf, P, nv):
 
 
 @njit(cache=True, nogil=True)
-def refresh_normals(F, opp, vhe, D, vn, touched, nv):
-    """Recompute the unit vertex normals ``vn`` of the vertices whose ``touched`` has the
-    ``NORMAL`` bit (an edit changed their fan or moved a neighbour), and clear the bit."""
+def folded_faces(F, D, cos):
+    """Faces of ``F`` whose normal makes more than ``acos(cos)`` with one of their corners'
+    vertex normals (as :func:`marble_core.cores.folded_faces`, compiled)."""
+    nf = F.shape[0]
+    vn = vertex_normals(F, nf, D, D.shape[0])
+    out = np.zeros(nf, np.bool_)
+    for f in range(nf):
+        x, y, z = _tri_normal(D, F[f, 0], F[f, 1], F[f, 2])
+        ln = math.sqrt(x * x + y * y + z * z)
+        if ln <= 0.0:
+            continue
+        for k in range(3):
+            v = F[f, k]
+            if x * vn[v, 0] + y * vn[v, 1] + z * vn[v, 2] < cos * ln:
+                out[f] = True
+    return out
+
+
+@njit(cache=True, nogil=True)
+def refresh_normals(F, opp, vhe, D, vn, touched, start, stop):
+    """Recompute the unit vertex normals ``vn`` of the vertices ``start:stop`` whose
+    ``touched`` has the ``NORMAL`` bit (an edit changed their fan or moved a neighbour), and
+    clear the bit."""
     hbuf = np.empty(_FAN, np.int64)
-    for v in range(nv):
+    for v in range(start, stop):
         if touched[v] & NORMAL:
             x, y, z = _vertex_normal(v, F, opp, vhe, D, hbuf)
             vn[v, 0], vn[v, 1], vn[v, 2] = x, y, z
@@ -576,21 +596,23 @@ def apply_splits(ea, eb, start, stop, mid_r, mid_d, mid_label, F, opp, vhe, R, D
 
 
 @njit(cache=True, nogil=True)
-def collapse_candidates(F, nf, opp, vhe, R, D, nv, flags, weight, vn, min_edge, max_edge,
-                        cos_min, touched):
-    """Edges to collapse, shortest first: (a, b, whether the midpoint may be the target).
+def collapse_candidates(start, stop, F, opp, vhe, R, D, flags, weight, vn, cls, min_edge,
+                        max_edge, cos_min, touched):
+    """Edges to collapse among half-edges ``start:stop``: (a, b, measured length, whether the
+    midpoint may be the target); the caller sorts them, shortest first.
 
     Short edges (measured length below ``min_edge``) and flat ones (vertex normals within
-    ``min_angle``, shorter than ``max_edge / 2``), neither end kept or pinned.
+    ``min_angle``, shorter than ``max_edge / 2``), neither end kept or pinned, an end whose
+    ``touched`` has the ``COLLAPSE`` bit. ``cls`` caches vertex classes (-1: not yet known).
     """
     hbuf = np.empty(_FAN, np.int64)
-    cls = np.full(nv, -1, np.int8)
     n = 0
-    ea = np.empty(3 * nf, np.int64)
-    eb = np.empty(3 * nf, np.int64)
-    el = np.empty(3 * nf)
-    em = np.empty(3 * nf, np.bool_)
-    for h in range(3 * nf):
+    size = stop - start
+    ea = np.empty(size, np.int64)
+    eb = np.empty(size, np.int64)
+    el = np.empty(size)
+    em = np.empty(size, np.bool_)
+    for h in range(start, stop):
         f = h // 3
         if F[f, 0] < 0:
             continue
@@ -618,8 +640,7 @@ def collapse_candidates(F, nf, opp, vhe, R, D, nv, flags, weight, vn, min_edge, 
         ea[n], eb[n], el[n] = a, b, measured
         em[n] = (ca == 0 and cb == 0) or (ca == 1 and cb == 1 and feat)
         n += 1
-    order = np.argsort(el[:n], kind="mergesort")
-    return ea[:n][order], eb[:n][order], em[:n][order]
+    return ea[:n], eb[:n], el[:n], em[:n]
 
 
 @njit(cache=True, nogil=True)
@@ -889,10 +910,10 @@ def _unit3(x, y, z):
 
 
 @njit(cache=True, nogil=True)
-def edges_near(verts, F, opp, vhe, nf):
+def edges_near(verts, F, opp, vhe, seen):
     """Sorted canonical half-edges (the smaller of a twin pair) of the edges whose ends or
-    opposite corners are among ``verts``: the edges whose flip a change there may affect."""
-    seen = np.zeros(3 * nf, np.bool_)
+    opposite corners are among ``verts`` and not yet ``seen`` (marked here): the edges whose
+    flip a change there may affect."""
     out = np.empty(12 * len(verts) + 16, np.int64)
     n = 0
     hbuf = np.empty(_FAN, np.int64)

@@ -220,8 +220,8 @@ def test_judging_only_around_changes_decides_as_judging_everything(monkeypatch, 
             return fn(*args)
         return call
 
-    def all_edges(verts, F, opp, vhe, nf):
-        return near(np.flatnonzero(vhe >= 0), F, opp, vhe, nf)
+    def all_edges(verts, F, opp, vhe, seen):
+        return near(np.flatnonzero(vhe >= 0), F, opp, vhe, seen)
 
     def every_sweep(hs, start, stop, F, opp, vhe, R, D, labels, flags, vn, dirty, *rest_args):
         return sweep(hs, start, stop, F, opp, vhe, R, D, labels, flags, vn,
