@@ -57,6 +57,7 @@ from numpy.typing import NDArray
 from scipy.spatial import Delaunay, QhullError, cKDTree
 
 from marble_core import meshutil as mu
+from marble_core import remesh_kernels as K
 
 __all__ = ["Untangled", "folded_faces", "intersecting_faces", "untangle"]
 
@@ -110,38 +111,19 @@ def folded_faces(points: ArrayF, faces: ArrayI, cos: float = FOLD_COS) -> Mask:
     return np.minimum(np.minimum(c[:, 0], c[:, 1]), c[:, 2]) < cos
 
 
-def _volume_signs(w: ArrayF, x: ArrayF, y: ArrayF, z: ArrayF) -> NDArray[np.int8]:
-    """Signs of the volumes of tetrahedra ``wxyz`` row by row, 0 within rounding of flat."""
-    u, v, t = w - z, x - z, y - z
-    vol = np.einsum("ij,ij->i", u, np.cross(v, t))
-    scale = np.linalg.norm(u, axis=1) * np.linalg.norm(v, axis=1) * np.linalg.norm(t, axis=1)
-    return (np.sign(vol) * (np.abs(vol) > 1e-12 * scale)).astype(np.int8)
-
-
-def _segment_hits(p0: ArrayF, p1: ArrayF, a: ArrayF, b: ArrayF, c: ArrayF) -> Mask:
-    """Segments ``p0``-``p1`` crossing the interiors of triangles ``abc`` (row by row).
-
-    The ends lie strictly on both sides of the triangle's plane, and the segment's line passes
-    strictly on the same side of all three edges (signs of five tetrahedron volumes; flat
-    within rounding counts as touching, not crossing).
-    """
-    side = _volume_signs(a, b, c, p0) * _volume_signs(a, b, c, p1) < 0
-    e1 = _volume_signs(p0, p1, a, b)
-    e2 = _volume_signs(p0, p1, b, c)
-    e3 = _volume_signs(p0, p1, c, a)
-    return side & (e1 != 0) & (e1 == e2) & (e2 == e3)
-
-
 def _ragged_arange(count: ArrayI) -> ArrayI:
     """``concatenate([arange(c) for c in count])``."""
     return np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
 
 
 def intersecting_faces(points: ArrayF, faces: ArrayI,
-                       check: Callable[[], None] | None = None) -> Mask:
+                       check: Callable[[], None] | None = None, *, any_only: bool = False
+                       ) -> Mask:
     """Faces crossing another face of ``faces`` that shares no vertex with them.
 
     ``check`` (optional) is called between the stages (a cancellation hook: it may raise).
+    With ``any_only`` the search stops at the first crossing pair (only ``.any()`` of the
+    result is then meaningful).
 
     Candidates are the pairs of faces in a common cell of a uniform grid (cells the mean
     face extent) with overlapping bounding boxes, each tested exactly: an edge of one
@@ -178,55 +160,22 @@ def intersecting_faces(points: ArrayF, faces: ArrayI,
     key, face = key[order], face[order]
     first = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
     size = np.diff(np.r_[first, key.size])
-    # Every ordered pair (a, b), a before b, within each cell: generated and tested a batch of
-    # cells at a time, so crowded cells cost time, never unbounded memory.
+    # Every pair within each cell, tested by compiled code a batch of cells at a time (cancel
+    # is polled between batches; crowded cells cost time, never memory).
     pairs = size * (size - 1) // 2
     bounds = np.searchsorted(np.cumsum(pairs), np.arange(1, 1 + int(pairs.sum()) // _PAIR_BATCH
                                                         ) * _PAIR_BATCH)
+    tri = np.ascontiguousarray(tri)
+    faces = np.ascontiguousarray(faces, dtype=np.int64)
     for lo_c, hi_c in zip(np.r_[0, bounds], np.r_[bounds, len(first)], strict=True):
         if hi_c <= lo_c:
             continue
         if check is not None:
             check()
-        _cell_pairs(tri, faces, lo, hi, base, cell, dims, key, face, first[lo_c:hi_c],
-                    size[lo_c:hi_c], hit, check)
+        if K.cell_pair_hits(tri, faces, lo, hi, face, first, size, int(lo_c), int(hi_c), hit,
+                            any_only) and any_only:
+            break
     return hit
-
-
-def _cell_pairs(tri: ArrayF, faces: ArrayI, lo: ArrayF, hi: ArrayF, base: ArrayF, cell: float,
-                dims: ArrayI, key: ArrayI, face: ArrayI, first: ArrayI, size: ArrayI,
-                hit: Mask, check: Callable[[], None] | None) -> None:
-    """Mark in ``hit`` the crossing pairs among the faces of the given grid cells."""
-    pos = np.repeat(first, size) + _ragged_arange(size)
-    after = np.repeat(first + size, size) - pos - 1
-    i = np.repeat(face[pos], after)
-    at = np.repeat(key[pos], after)
-    j = face[np.repeat(pos + 1, after) + _ragged_arange(after)]
-    for ax in range(3):  # one axis at a time: most pairs fail the first
-        lo_a, hi_a = lo[:, ax], hi[:, ax]
-        overlap = (lo_a[i] <= hi_a[j]) & (lo_a[j] <= hi_a[i])
-        i, j, at = i[overlap], j[overlap], at[overlap]
-    # A pair shares several cells: keep it in the cell of its boxes' common lowest corner.
-    ref = np.floor((np.maximum(lo[i], lo[j]) - base) / cell).astype(np.int64)
-    own = (ref[:, 2] * dims[1] + ref[:, 1]) * dims[0] + ref[:, 0] == at
-    i, j = i[own], j[own]
-    fi, fj = faces[i], faces[j]
-    shared = np.zeros(i.size, dtype=bool)
-    for a in range(3):
-        for b in range(3):
-            shared |= fi[:, a] == fj[:, b]
-    i, j = i[~shared], j[~shared]
-    if check is not None:
-        check()
-    cross = np.zeros(i.size, dtype=bool)
-    for x, y in ((i, j), (j, i)):
-        if check is not None:
-            check()
-        for k in range(3):
-            cross |= _segment_hits(tri[x, k], tri[x, (k + 1) % 3],
-                                   tri[y, 0], tri[y, 1], tri[y, 2])
-    hit[i[cross]] = True
-    hit[j[cross]] = True
 
 
 def _components(edges: ArrayI, n: int) -> ArrayI:
@@ -438,7 +387,7 @@ def untangle(points: ArrayF, faces: ArrayI, max_edge: float, *,
         cluster = vmask & (label == comp)
         region_v = _grow(cluster, faces, 1)
         near = np.flatnonzero(region_v[faces].any(axis=1))
-        if not intersecting_faces(points, faces[near], check).any():
+        if not intersecting_faces(points, faces[near], check, any_only=True).any():
             continue  # a fold, not a tangle
         done = False
         for rings in range(1, MAX_RINGS + 1):
@@ -458,7 +407,7 @@ def untangle(points: ArrayF, faces: ArrayI, max_edge: float, *,
             core_v[new.ravel()] = True
             around = _grow(core_v, candidate, CHECK_RINGS)
             local = np.flatnonzero(around[candidate].any(axis=1))
-            if intersecting_faces(points, candidate[local], check).any():
+            if intersecting_faces(points, candidate[local], check, any_only=True).any():
                 continue
             replaced += region.size
             faces = candidate

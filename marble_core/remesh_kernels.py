@@ -1084,3 +1084,75 @@ def curvature_weights(F, nf, opp, D, nv, lo, hi):
     for v in range(nv):
         out[v] = min(hi, max(lo, k[v] / mean))
     return out
+
+
+# --------------------------------------------------------------------------- intersections
+
+
+@njit(cache=True, nogil=True)
+def _vol_sign(w, x, y, z):
+    """Sign of the volume of tetrahedron wxyz (rows of 3 floats), 0 within rounding of flat."""
+    ux, uy, uz = w[0] - z[0], w[1] - z[1], w[2] - z[2]
+    vx, vy, vz = x[0] - z[0], x[1] - z[1], x[2] - z[2]
+    tx, ty, tz = y[0] - z[0], y[1] - z[1], y[2] - z[2]
+    cx, cy, cz = _cross(vx, vy, vz, tx, ty, tz)
+    vol = ux * cx + uy * cy + uz * cz
+    scale = (math.sqrt(ux * ux + uy * uy + uz * uz) * math.sqrt(vx * vx + vy * vy + vz * vz)
+             * math.sqrt(tx * tx + ty * ty + tz * tz))
+    if abs(vol) <= 1e-12 * scale:
+        return 0
+    return 1 if vol > 0 else -1
+
+
+@njit(cache=True, nogil=True)
+def _segment_hits(p0, p1, a, b, c):
+    """The segment p0-p1 crosses the interior of triangle abc (strictly; touching is not)."""
+    if _vol_sign(a, b, c, p0) * _vol_sign(a, b, c, p1) >= 0:
+        return False
+    e1 = _vol_sign(p0, p1, a, b)
+    if e1 == 0:
+        return False
+    return e1 == _vol_sign(p0, p1, b, c) and e1 == _vol_sign(p0, p1, c, a)
+
+
+@njit(cache=True, nogil=True)
+def cell_pair_hits(tri, faces, lo, hi, cell_faces, first, size, start, stop, hit, any_only):
+    """Mark in ``hit`` the faces that cross another face sharing no vertex with them, among
+    the pairs of faces listed in grid cells ``start:stop`` (``cell_faces[first[c]:first[c] +
+    size[c]]``) whose bounding boxes overlap. ``tri``: (F, 3, 3) corners. With ``any_only``
+    it returns at the first crossing. Returns whether any pair crossed."""
+    found = False
+    for c in range(start, stop):
+        s0 = first[c]
+        s1 = s0 + size[c]
+        for p in range(s0, s1):
+            i = cell_faces[p]
+            for q in range(p + 1, s1):
+                j = cell_faces[q]
+                if hit[i] and hit[j]:
+                    continue
+                if (lo[i, 0] > hi[j, 0] or lo[j, 0] > hi[i, 0] or lo[i, 1] > hi[j, 1]
+                        or lo[j, 1] > hi[i, 1] or lo[i, 2] > hi[j, 2] or lo[j, 2] > hi[i, 2]):
+                    continue
+                shared = False
+                for x in range(3):
+                    for y in range(3):
+                        if faces[i, x] == faces[j, y]:
+                            shared = True
+                if shared:
+                    continue
+                cross = False
+                for k in range(3):
+                    if (_segment_hits(tri[i, k], tri[i, (k + 1) % 3], tri[j, 0], tri[j, 1],
+                                      tri[j, 2])
+                            or _segment_hits(tri[j, k], tri[j, (k + 1) % 3], tri[i, 0],
+                                             tri[i, 1], tri[i, 2])):
+                        cross = True
+                        break
+                if cross:
+                    hit[i] = True
+                    hit[j] = True
+                    found = True
+                    if any_only:
+                        return True
+    return found
