@@ -107,6 +107,7 @@ _MAX_LENGTH_GENERATION = 64
 _REST_FLOOR = 1e-6
 # Clamp of the normalised curvature weights of the curvature-weighted edge length.
 _CURVATURE_CLAMP = (0.25, 4.0)
+_WARM = False  # warm_up() ran in this process
 # _KEEP: vertices made by the split phases after the second are never collapsed, so what a
 # collapse undid and a split redid cannot alternate for ever.
 
@@ -673,6 +674,9 @@ def warm_up() -> float:
     """
     from .primitives import icosphere, project_sphere
 
+    global _WARM
+    if _WARM:
+        return 0.0  # this process has the kernels already
     start = time.perf_counter()
     rest, faces = icosphere((0, 0, 0), 1.0, 0.6)
     stretch = np.array([1.6, 1.0, 0.7])
@@ -682,6 +686,13 @@ def warm_up() -> float:
                RemeshSettings(max_edge=0.3, curvature_weighted=weighted),
                project=lambda p, o: project_sphere(p, (0, 0, 0), 1.0),
                label=lambda p, o: (p[:, 0] > 0).astype(np.int64), untangle=False)
+    # The exact intersection test (the cores step), on two crossing triangles.
+    tri = np.array([[[0, 0, 0], [1, 0, 0], [0, 1, 0]],
+                    [[0.2, 0.2, -1], [0.3, 0.2, 1], [0.2, 0.4, 1]]], dtype=np.float64)
+    K.cell_pair_hits(tri, np.array([[0, 1, 2], [3, 4, 5]]), tri.min(axis=1), tri.max(axis=1),
+                     np.array([0, 1]), np.array([0]), np.array([2]), 0, 1,
+                     np.zeros(2, dtype=bool), False)
+    _WARM = True
     return time.perf_counter() - start
 
 

@@ -545,13 +545,18 @@ class SceneEngine:
 
     # -- remeshing ----------------------------------------------------------------------------
 
-    def remesh_input(self, objects: Sequence[int] | None = None) -> dict[str, Any]:
+    def remesh_input(self, objects: Sequence[int] | None = None,
+                     preview: Step | None = None) -> dict[str, Any]:
         """Copies of everything a remesh job needs (safe to use from a worker thread).
 
         ``objects``: the objects to remesh (default :meth:`needs_remesh`; the others keep
         their remesh). The arrays hold those objects only, with their global object ids.
+        ``preview``: a tool step being dragged, appended to the history (every object is
+        remeshed for it, and ``remeshed_for`` names the history it would commit).
         """
         assert self.scene is not None and self.session is not None
+        if preview is not None:
+            return self._preview_input(preview)
         objects = self.needs_remesh() if objects is None else list(objects)
         on = [k for k, e in enumerate(self.enabled) if e]
         steps = np.asarray([self.tool_steps[k] for k in on], dtype=np.int64)
@@ -579,6 +584,18 @@ class SceneEngine:
             "remeshed_for": {o: eff[o] for o in objects},
             "key": self._key,
         }
+
+    def _preview_input(self, step: Step) -> dict[str, Any]:
+        assert self.scene is not None and self.session is not None
+        snap = self.remesh_input(objects=range(len(self.scene.objects)))
+        tool = step.tool()  # type: ignore[union-attr]
+        snap["tools"] = [*snap["tools"], tool]
+        snap["deformed"] = self.preview_tool(tool).copy()
+        extra = repr(step.model_dump())
+        snap["remeshed_for"] = {o: (eff[0], eff[1], (*eff[2], extra))
+                                for o, eff in snap["remeshed_for"].items()}
+        snap["preview"] = step
+        return snap
 
     def apply_remesh(
         self, rest: np.ndarray, faces: np.ndarray, owner: np.ndarray, key: Any = None,

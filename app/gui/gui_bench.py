@@ -16,7 +16,7 @@ import statistics
 import sys
 from typing import Any
 
-__all__ = ["run_gui_bench", "main"]
+__all__ = ["run_gui_bench", "run_release_bench", "main"]
 
 
 def _scene_sessions() -> list[tuple[str, Any, str, bool]]:
@@ -87,6 +87,86 @@ def _bench_one(session: Any, tool: str, backend: Any, frames: int, size: tuple[i
     }
 
 
+#: The scripted gestures of :func:`run_release_bench`: (tool, drag in units of the radius).
+GESTURES = [("line", 0.5), ("comb", 0.4), ("shell", 0.3), ("vortex", 0.3), ("wave", 0.2),
+            ("weld", 0.4), ("line", 0.3), ("comb", 0.3), ("vortex", 0.25), ("wave", 0.15),
+            ("object", 0.3)]
+
+
+def run_release_bench(session: Any = None, backend: Any = None) -> dict[str, Any]:
+    """Release → remeshed model, for a scripted session of gestures on the rose.
+
+    Each gesture of :data:`GESTURES` (ten tool gestures of every type, then a primitive) is
+    built as a drag makes it (pressed on the model's surface, seen from outside), committed as
+    the window commits it, and the background remesh job run and applied; ``seconds`` is the
+    time from the release to the remeshed model in the engine (the viewport's upload and render,
+    timed by :func:`run_gui_bench`, come on top). Then every step is undone and redone once:
+    ``undo_seconds`` / ``redo_seconds`` to a revision whose remesh is cached, with ``jobs`` the
+    remesh jobs that needed (0 when the cache served it).
+    """
+    import time
+
+    import numpy as np
+
+    from marble_core.evaluate import NumpyBackend
+    from marble_core.meshutil import vertex_normals
+    from marble_core.session import load_session
+
+    from .app import DEMO_SESSION
+    from .document import append_step
+    from .engine import SceneEngine
+    from .gestures import build_step
+    from .worker import remesh_job
+
+    session = session or load_session(DEMO_SESSION)
+    engine = SceneEngine(backend or NumpyBackend())
+
+    def show(s: Any) -> tuple[float, int]:
+        t0 = time.perf_counter()
+        engine.set_session(s)
+        snap = engine.remesh_input()
+        jobs = 0
+        if snap["objects"]:
+            res = remesh_job(snap)(lambda f, m: None, lambda: False)
+            engine.apply_remesh(res.rest, res.faces, res.owner, snap["key"],
+                                snap["remeshed_for"])
+            jobs = 1
+        return time.perf_counter() - t0, jobs
+
+    show(session)  # the opened model, remeshed
+    rng = np.random.default_rng(7)
+    history = [session]
+    rows = []
+    for kind, length in GESTURES:
+        points = engine.points
+        normals = vertex_normals(points, engine.faces)
+        radius = float(np.linalg.norm(np.ptp(points, axis=0))) / 2
+        k = int(rng.integers(len(points)))
+        view = -normals[k]
+        drag = np.cross(view, rng.normal(size=3))
+        drag *= length * radius / np.linalg.norm(drag)
+        step = build_step(kind, points[k], drag, view, scene_radius=radius,
+                          drop_index=len(engine.scene.objects))
+        history.append(append_step(history[-1], step))
+        seconds, jobs = show(history[-1])
+        rows.append({"gesture": kind, "seconds": round(seconds, 3), "jobs": jobs,
+                     "vertices": engine.n_vertices})
+    undo, redo = [], []
+    for s in reversed(history[:-1]):
+        undo.append(show(s))
+    for s in history[1:]:
+        redo.append(show(s))
+    return {
+        "scene": "fig8-rose", "gestures": rows,
+        "max_seconds": max(r["seconds"] for r in rows),
+        "undo_seconds": round(max(t for t, _ in undo), 3),
+        "undo_jobs": sum(j for _, j in undo),
+        "redo_seconds": round(max(t for t, _ in redo), 3),
+        "redo_jobs": sum(j for _, j in redo),
+        "target_seconds": 1.0, "target_undo_seconds": 0.1,
+    }
+
+
 def run_gui_bench(frames: int = 40, size: tuple[int, int] = (1024, 768),
                   backends: tuple[str, ...] = ("auto", "numpy"), quiet: bool = False
                   ) -> dict[str, Any]:
@@ -109,7 +189,7 @@ def run_gui_bench(frames: int = 40, size: tuple[int, int] = (1024, 768),
             row["scene"] = label
             results.append(row)
     doc = {"gui": results, "window": list(size), "multisampling_during_drag": 0,
-           "target_fps_rose": 20}
+           "target_fps_rose": 20, "release_to_remesh": run_release_bench()}
     if not quiet:
         print(json.dumps(doc, indent=2))
     return doc

@@ -58,6 +58,7 @@ class DragController:
         self.press_point = np.zeros(3)
         self.view_dir = np.array([0.0, 0.0, -1.0])
         self.step: Step | None = None
+        self.radius = 1.0
         self.hit_model = False
         self.frames: list[FrameTimes] = []
 
@@ -72,6 +73,9 @@ class DragController:
             return False
         self.press_point, self.hit_model = self.view.pick(x, y)
         self.view_dir = self.view.view_direction()
+        # The scale of the drag (the weld's twist per length) is fixed at the press: the model
+        # the drag deforms (or a remesh of it shown meanwhile) must not change what it means.
+        self.radius = self.scene_radius()
         self.step = None
         self.active = True
         self.view.set_interactive(True)
@@ -86,7 +90,7 @@ class DragController:
         drag = here - self.press_point
         n_objects = len(self.engine.scene.objects) if self.engine.scene else 0
         step = build_step(self.kind, self.press_point, drag, self.view_dir,
-                          scene_radius=self.scene_radius(), settings=self.settings(),
+                          scene_radius=self.radius, settings=self.settings(),
                           drop_index=n_objects)
         self.step = step
         surface = None
@@ -99,8 +103,8 @@ class DragController:
         times.deform = self.engine.stats.deform * 1e3
         times.normals = self.engine.stats.normals * 1e3
         times.upload = self.view.update_points(points, self.engine.normals) * 1e3
-        gizmos = gizmos_of(step, self.scene_radius()) if step is not None else []
-        self.view.set_gizmos(gizmos, preview=True, scale=self.scene_radius(), surface=surface)
+        gizmos = gizmos_of(step, self.radius) if step is not None else []
+        self.view.set_gizmos(gizmos, preview=True, scale=self.radius, surface=surface)
         times.render = self.view.render() * 1e3
         self.frames.append(times)
         if self.on_frame is not None:

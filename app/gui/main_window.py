@@ -132,6 +132,8 @@ class MainWindow(QMainWindow):
     """
 
     remesh_applied = Signal(int)
+    #: A remesh of the drag in progress was shown (its negative job revision).
+    preview_remeshed = Signal(int)
     frame_rendered = Signal()
     autosaved = Signal(str)
 
@@ -212,6 +214,11 @@ class MainWindow(QMainWindow):
         self.remesher.dropped.connect(lambda rev: self._remesh_done_ui("dropped", rev))
         self._remesh_timer = QTimer(self, singleShot=True, interval=300)
         self._remesh_timer.timeout.connect(self.start_remesh)
+        # While dragging, the preview is remeshed once the cursor pauses (latest state wins).
+        self._drag_remesh_timer = QTimer(self, singleShot=True, interval=150)
+        self._drag_remesh_timer.timeout.connect(self.start_preview_remesh)
+        self._preview_rev = 0
+        self._preview_steps: dict[int, Any] = {}
 
         self.recovery = RecoveryStore(recovery_dir)
         self._autosave_timer = QTimer(self, singleShot=True, interval=600)
@@ -486,6 +493,7 @@ class MainWindow(QMainWindow):
         self.push(append_step(self.document.session, step), f"add {step.type}")
 
     def _drag_ended(self) -> None:
+        self._drag_remesh_timer.stop()
         self._show_selection()
         if self._pending_remesh is not None:
             outcome, self._pending_remesh = self._pending_remesh, None
@@ -573,6 +581,57 @@ class MainWindow(QMainWindow):
     def _on_frame(self, times: FrameTimes) -> None:
         self._update_status()
         self.frame_rendered.emit()
+        if self.auto_remesh and self.document.session.remesh.enabled:
+            self._drag_remesh_timer.start()  # restarted by every move: fires on a pause
+
+    def start_preview_remesh(self) -> int | None:
+        """Remesh the model as the drag in progress shows it; returns the job's revision.
+
+        The result replaces the rest mesh during the drag (the drag goes on deforming it) and
+        is cached under the history the drag would commit, so releasing there shows it at once.
+        Only tool steps are previewed (a drop or a new object changes the objects).
+        """
+        from marble_core.session import ObjectStep, SphereStep
+
+        step = self.controller.step
+        if (not self.controller.active or step is None
+                or isinstance(step, ObjectStep | SphereStep) or not self.engine.n_faces):
+            return None
+        self._preview_rev -= 1  # negative: never a document revision
+        rev = self._preview_rev
+        snapshot = self.engine.remesh_input(preview=step)
+        self._remesh_keys = {rev: snapshot["key"]}
+        self._remesh_for = {rev: snapshot["remeshed_for"]}
+        self._preview_steps = {rev: step}
+        self.remesh_bar.setValue(0)
+        self.remesh_bar.show()
+        self.remesh_cancel.show()
+        self.remesher.request(rev, remesh_job(snapshot))
+        return rev
+
+    def _preview_remesh_finished(self, outcome: RemeshOutcome) -> None:
+        step = self._preview_steps.pop(outcome.revision, None)
+        res = outcome.result
+        if not (self.controller.active and step is not None and self.controller.step == step):
+            self._remesh_done_ui("dropped", outcome.revision)  # the drag moved on, or ended
+            return
+        try:
+            applied = self.engine.apply_remesh(res.rest, res.faces, res.owner,
+                                               self._remesh_keys.get(outcome.revision),
+                                               self._remesh_for.get(outcome.revision))
+        except Exception as exc:  # noqa: BLE001 - keep the current mesh
+            self._remesh_failed(outcome.revision, _one_line(exc))
+            return
+        if not applied:
+            self._remesh_done_ui("dropped", outcome.revision)
+            return
+        self._show_engine_mesh()
+        points = self.engine.preview_tool(step.tool())
+        self.view.update_points(points, self.engine.normals)
+        self.view.render()
+        self._update_status(force=True)
+        self._remesh_done_ui("applied", outcome.revision)
+        self.preview_remeshed.emit(outcome.revision)
 
     def _set_gizmos_visible(self, on: bool) -> None:
         self.view.show_gizmos = bool(on)
@@ -687,11 +746,14 @@ class MainWindow(QMainWindow):
         self._remesh_done_ui("cancelled", -1)
 
     def _remesh_progress(self, rev: int, fraction: float, message: str) -> None:
-        if rev == self.document.revision:
+        if rev == self.document.revision or (rev < 0 and rev == self._preview_rev):
             self.remesh_bar.setValue(int(round(fraction * 100)))
             self.remesh_bar.setToolTip(message)
 
     def _remesh_finished(self, outcome: RemeshOutcome) -> None:
+        if outcome.revision < 0:
+            self._preview_remesh_finished(outcome)
+            return
         if self.controller.active or self.playing:
             self._pending_remesh = outcome  # applied when the drag ends, if still current
             return
@@ -1097,7 +1159,8 @@ class MainWindow(QMainWindow):
             return
         self._closing = True
         self._stop_play()
-        for timer in (self._remesh_timer, self._autosave_timer, self._play_timer):
+        for timer in (self._remesh_timer, self._drag_remesh_timer, self._autosave_timer,
+                      self._play_timer):
             timer.stop()
         self.remesher.shutdown()
         self.variations.shutdown()

@@ -302,19 +302,23 @@ def test_ui_stays_responsive_while_the_bunny_remeshes(make_window, qtbot):
 
     def tick() -> None:
         now = time.perf_counter()
-        gaps.append(now - last[0])
+        if window.remesher.busy:  # the remesh runs in the worker thread meanwhile
+            gaps.append(now - last[0])
         last[0] = now
 
     timer = QTimer(interval=20)
     timer.timeout.connect(tick)
-    window.start_remesh()
+    with qtbot.waitSignal(window.remesher.started, timeout=20000):
+        window.start_remesh()
     QApplication.processEvents()  # the repaint after the edit is not part of remeshing
     last[0] = time.perf_counter()
     timer.start()
-    qtbot.waitUntil(lambda: len(gaps) > 100 and window.remesher.busy, timeout=20000)
+    qtbot.waitUntil(lambda: not window.remesher.busy or len(gaps) > 150, timeout=60000)
     timer.stop()
-    with qtbot.waitSignal(window.remesher.cancelled, timeout=20000):
-        window.cancel_remesh()
+    if window.remesher.busy:
+        with qtbot.waitSignal(window.remesher.cancelled, timeout=20000):
+            window.cancel_remesh()
+    assert len(gaps) > 10, "the remesh ran for a while with the event loop ticking"
     assert max(gaps) < 0.1, f"event loop blocked for {max(gaps) * 1e3:.0f} ms"
 
 
@@ -337,3 +341,31 @@ def test_an_opened_session_is_remeshed_in_the_background(make_window, qtbot):
         pass  # no edit: opening is enough
     assert window.engine.remeshed and window.engine.n_faces != faces
     assert window.view.poly.n_cells == window.engine.n_faces
+
+
+@pytest.mark.parametrize("kind", ["vortex", "weld"])
+def test_a_paused_drag_shows_its_remesh_and_release_keeps_it(make_window, qtbot, kind):
+    from marble_core.evaluate import NumpyBackend
+
+    window = make_window(auto_remesh=True)
+    drag = Drag(window)
+    with qtbot.waitSignal(window.remesh_applied, timeout=120_000):
+        pass  # the opened model is remeshed first
+    window.set_tool(kind)
+    committed_rest = window.engine.rest.copy()
+    with qtbot.waitSignal(window.preview_remeshed, timeout=120_000):
+        drag.drag(70, 25, release=False)  # then the cursor pauses
+    assert window.controller.active, "the drag goes on"
+    engine = window.engine
+    assert len(engine.rest) != len(committed_rest), "the preview was remeshed"
+    # What the viewport shows is f of the new rest mesh with the dragged step appended.
+    step = window.controller.step
+    tools = [*[t for t, on in zip(engine.tools, engine.enabled, strict=True) if on], step.tool()]
+    ref = NumpyBackend().deform(tools, engine.rest, np.zeros(len(engine.rest), np.int32))
+    np.testing.assert_allclose(points_of(window), ref, atol=1e-5)
+    remeshed = engine.rest.copy()
+    x, y = drag.center()
+    drag.release(x + 70, y + 25)  # where it paused: the same step
+    assert window.document.session.steps[-1] == step
+    assert engine.needs_remesh() == [], "the commit shows the preview's remesh, no new job"
+    np.testing.assert_array_equal(engine.rest, remeshed)
