@@ -273,6 +273,11 @@ class SceneEngine:
         return f"OpenCL: {name}" if name else "numpy (CPU, float64)"
 
     @property
+    def topology_key(self) -> Any:
+        """What the current rest mesh's objects depend on (remesh results carry it)."""
+        return self._key
+
+    @property
     def n_vertices(self) -> int:
         """Vertices of the mesh."""
         return len(self.points)
@@ -596,6 +601,26 @@ class SceneEngine:
                                 for o, eff in snap["remeshed_for"].items()}
         snap["preview"] = step
         return snap
+
+    def cache_remesh(self, rest: np.ndarray, faces: np.ndarray, owner: np.ndarray,
+                     remeshed_for: dict[int, Any]) -> None:
+        """Keep a remesh result in :attr:`cache` without showing it (a preview's result that
+        arrived after its drag ended: the committed history may be the one it was made for)."""
+        faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+        owner = np.asarray(owner, dtype=np.int32)
+        face_owner = owner[faces[:, 0]] if len(faces) else np.zeros(0, np.int32)
+        for oid, eff in remeshed_for.items():
+            if oid >= len(self._obj_keys) or eff is None:
+                continue
+            vid = np.flatnonzero(owner == oid)
+            local = np.full(len(rest), -1, np.int64)
+            local[vid] = np.arange(vid.size)
+            self.cache.put((self._obj_keys[oid], eff), np.asarray(rest)[vid],
+                           local[faces[face_owner == oid]])
+
+    def use_cached_remeshes(self) -> bool:
+        """Show cached remeshes of objects whose current history has one; True if any."""
+        return self._use_cached_remeshes()
 
     def apply_remesh(
         self, rest: np.ndarray, faces: np.ndarray, owner: np.ndarray, key: Any = None,

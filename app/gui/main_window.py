@@ -612,8 +612,20 @@ class MainWindow(QMainWindow):
     def _preview_remesh_finished(self, outcome: RemeshOutcome) -> None:
         step = self._preview_steps.pop(outcome.revision, None)
         res = outcome.result
+        if not self.controller.active and step is not None:
+            # The drag ended meanwhile: its commit may be this very history.
+            key = self._remesh_keys.get(outcome.revision)
+            if key == self.engine.topology_key:
+                self.engine.cache_remesh(res.rest, res.faces, res.owner,
+                                         self._remesh_for.get(outcome.revision) or {})
+                if self.engine.use_cached_remeshes():
+                    self._show_engine_mesh()
+                    self.view.render()
+                    self._update_status(force=True)
+            self._remesh_done_ui("dropped", outcome.revision)
+            return
         if not (self.controller.active and step is not None and self.controller.step == step):
-            self._remesh_done_ui("dropped", outcome.revision)  # the drag moved on, or ended
+            self._remesh_done_ui("dropped", outcome.revision)  # the drag moved on
             return
         try:
             applied = self.engine.apply_remesh(res.rest, res.faces, res.owner,
@@ -721,6 +733,9 @@ class MainWindow(QMainWindow):
         if not session.remesh.enabled or not self.engine.n_faces:
             return None
         rev = self.document.revision
+        if self.engine.use_cached_remeshes():  # e.g. a preview's remesh that landed late
+            self._show_engine_mesh()
+            self.view.render()
         snapshot = self.engine.remesh_input()
         if not snapshot["objects"]:
             return None  # every object already shows its remesh for this history

@@ -362,3 +362,25 @@ def test_mesh_cache_is_bounded_and_least_recently_used_out():
     cache.put(3, *entry)
     assert 1 not in cache and 0 in cache and 2 in cache and 3 in cache
     assert cache.bytes <= cache.max_bytes
+
+
+def test_a_preview_remesh_landing_after_the_commit_is_used_for_it():
+    from app.gui.worker import remesh_job
+
+    session = _two_object_session()
+    engine = SceneEngine()
+    engine.set_session(session)
+    _remesh_engine(engine)
+    step = build_step("weld", (0, 0, 0.5), (0, 0.6, 0), V)
+    snap = engine.remesh_input(preview=step)  # the drag paused here
+    assert snap["objects"] == [0, 1]
+    res = remesh_job(snap)(lambda f, m: None, lambda: False)
+    engine.set_session(append_step(session, step))  # released before the job finished
+    assert engine.needs_remesh() == [0, 1]
+    engine.cache_remesh(res.rest, res.faces, res.owner, snap["remeshed_for"])
+    assert engine.use_cached_remeshes() and engine.needs_remesh() == []
+    assert len(engine.rest) == len(res.rest)
+    # What it shows is f of that rest mesh under the committed history.
+    ref = NumpyBackend().deform([t for t, on in zip(engine.tools, engine.enabled, strict=True)
+                                 if on], engine.rest, engine.birth)
+    np.testing.assert_allclose(engine.points, ref, atol=1e-9)
