@@ -1,4 +1,4 @@
-"""Adaptive remeshing of deformed meshes (the seed paper's Sect. 4), vectorised in batches.
+"""Adaptive remeshing of deformed meshes (the seed paper's Sect. 4), with a compiled core.
 
 Two meshes share one connectivity: ``M``, the rest mesh, and ``M' = f(M)``, its image under
 the object's later tools. Edges of ``M'`` that are too long, or across which the vertex normals
@@ -8,12 +8,15 @@ refinement converges to ``f(S)`` rather than to the chords of the tessellation. 
 edges are collapsed, and edges are flipped where that improves the minimum angle of ``M'``,
 only where no face of ``M`` or ``M'`` flips or degenerates.
 
-Everything is done on whole arrays: all marked edges split at once with crack-free templates,
-collapses and flips on independent sets chosen by priority, one ``evaluate`` call per round.
+The local edits run sequentially in compiled code over a flat-array half-edge table
+(:mod:`marble_core.remesh_kernels`, numba); this module drives them in rounds: each round
+collects its candidates, evaluates ``f`` of all their new rest points in one batched
+``evaluate`` call (so the deformation runs on the caller's backend, OpenCL included), then
+applies them. Every edit marks the vertices it changed and each phase judges only there.
 At the end, the cores where ``M'`` crosses itself because ``f`` swirls without bound (a vortex
 or shell axis through the surface) are retriangulated (:mod:`marble_core.cores`).
-The module depends on numpy (and scipy.spatial, for the cores) and is a pure function over
-arrays, so a GUI can run it in a worker thread (``cancel`` and ``progress`` callbacks).
+:func:`remesh` is a pure function over arrays, so a GUI can run it in a worker thread
+(``cancel`` and ``progress`` callbacks; the compiled kernels release the interpreter lock).
 
 Examples
 --------
