@@ -315,8 +315,9 @@ def run_remesh_bench(backend: DeformBackend | None = None, *, quick: bool = Fals
     iteration at target length ``max_edge`` on the same unremeshed deformed mesh; None without
     pymeshlab), ``ratio`` (seconds / reference_seconds), ``compile_seconds`` and
     ``load_seconds`` (numba, fresh processes; the same for every row), ``peak_mb`` (peak
-    resident memory above the start of the remesh), ``converged``, ``cores`` and
-    ``max_poll_gap_ms`` (the longest time between two polls of ``cancel``).
+    resident memory above the start of the remesh), ``converged``, ``cores`` (singular cores
+    untangled), ``tangled`` (tangles left, reported) and ``max_poll_gap_ms`` (the longest time
+    between two polls of ``cancel``).
     """
     import glob
     import os
@@ -377,5 +378,6 @@ def _remesh_row(case: str, faces_in: np.ndarray, res: Any, ref: float | None,
         "peak_mb": peak_mb,
         "converged": bool(res.converged),
         "cores": int(res.cores),
+        "tangled": int(res.tangled),
         "max_poll_gap_ms": round(clock.max_gap * 1e3, 1),
     }
