@@ -508,54 +508,46 @@ def split_candidates(F, nf, opp, R, D, nv, labels, gen, weight, vn, max_edge, mi
 
 
 @njit(cache=True, nogil=True)
+def _split_face(h, m, F, opp, vhe, g):
+    """Cut the face of half-edge ``h`` (x -> y, opposite corner z) at ``m`` on that edge: the
+    face becomes (x, m, z), the new face ``g`` is (m, y, z). Twins across h are left to the
+    caller."""
+    f = h // 3
+    k = h % 3
+    y = F[f, (k + 1) % 3]
+    z = F[f, (k + 2) % 3]
+    n = _nxt(h)  # y -> z, becomes m -> z
+    o = opp[n]
+    F[f, (k + 1) % 3] = m
+    F[g, 0], F[g, 1], F[g, 2] = m, y, z
+    opp[3 * g + 1] = o
+    if o >= 0:
+        opp[o] = 3 * g + 1
+    opp[n] = 3 * g + 2
+    opp[3 * g + 2] = n
+    if vhe[y] == n:
+        vhe[y] = 3 * g + 1
+
+
+@njit(cache=True, nogil=True)
 def _split(h, m, F, opp, vhe, nf):
     """Split the edge of half-edge ``h`` at the new vertex ``m``; returns the face count."""
-    f0 = h // 3
     h1 = opp[h]
-    b = _dst(F, h)
-    n0 = _nxt(h)  # b -> c, becomes m -> c
-    o_bc = opp[n0]
-    k0 = h % 3
-    c = F[f0, (k0 + 2) % 3]
-    F[f0, (k0 + 1) % 3] = m
     g0 = nf
-    nf += 1
-    F[g0, 0], F[g0, 1], F[g0, 2] = m, b, c
-    opp[3 * g0 + 1] = o_bc
-    if o_bc >= 0:
-        opp[o_bc] = 3 * g0 + 1
-    opp[n0] = 3 * g0 + 2
-    opp[3 * g0 + 2] = n0
-    if vhe[b] == n0:
-        vhe[b] = 3 * g0 + 1
+    _split_face(h, m, F, opp, vhe, g0)
     vhe[m] = 3 * g0
     if h1 < 0:
         opp[h] = -1
         opp[3 * g0] = -1
-        return nf
-    f1 = h1 // 3
-    a = _dst(F, h1)
-    n1 = _nxt(h1)  # a -> d, becomes m -> d
-    o_ad = opp[n1]
-    k1 = h1 % 3
-    d = F[f1, (k1 + 2) % 3]
-    F[f1, (k1 + 1) % 3] = m
-    g1 = nf
-    nf += 1
-    F[g1, 0], F[g1, 1], F[g1, 2] = m, a, d
-    opp[3 * g1 + 1] = o_ad
-    if o_ad >= 0:
-        opp[o_ad] = 3 * g1 + 1
-    opp[n1] = 3 * g1 + 2
-    opp[3 * g1 + 2] = n1
-    if vhe[a] == n1:
-        vhe[a] = 3 * g1 + 1
+        return nf + 1
+    g1 = nf + 1
+    _split_face(h1, m, F, opp, vhe, g1)
     # Twins across the split edge: a -> m with m -> a, b -> m with m -> b.
     opp[h] = 3 * g1
     opp[3 * g1] = h
     opp[h1] = 3 * g0
     opp[3 * g0] = h1
-    return nf
+    return nf + 2
 
 
 @njit(cache=True, nogil=True)

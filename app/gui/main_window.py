@@ -627,17 +627,8 @@ class MainWindow(QMainWindow):
         if not (self.controller.active and step is not None and self.controller.step == step):
             self._remesh_done_ui("dropped", outcome.revision)  # the drag moved on
             return
-        try:
-            applied = self.engine.apply_remesh(res.rest, res.faces, res.owner,
-                                               self._remesh_keys.get(outcome.revision),
-                                               self._remesh_for.get(outcome.revision))
-        except Exception as exc:  # noqa: BLE001 - keep the current mesh
-            self._remesh_failed(outcome.revision, _one_line(exc))
+        if not self._apply_outcome(outcome):
             return
-        if not applied:
-            self._remesh_done_ui("dropped", outcome.revision)
-            return
-        self._show_engine_mesh()
         points = self.engine.preview_tool(step.tool())
         self.view.update_points(points, self.engine.normals)
         self.view.render()
@@ -776,23 +767,30 @@ class MainWindow(QMainWindow):
             self._remesh_done_ui("dropped", outcome.revision)
             return
         res = outcome.result
-        key = self._remesh_keys.get(outcome.revision)
-        remeshed_for = self._remesh_for.get(outcome.revision)
-        try:
-            applied = self.engine.apply_remesh(res.rest, res.faces, res.owner, key,
-                                               remeshed_for)
-        except Exception as exc:  # noqa: BLE001 - keep the current mesh
-            self._remesh_failed(outcome.revision, _one_line(exc))
+        if not self._apply_outcome(outcome):
             return
-        if not applied:
-            self._remesh_done_ui("dropped", outcome.revision)
-            return
-        self._show_engine_mesh()
         self.view.render()
         self._update_status(force=True)
         self.statusBar().showMessage(remesh_message(outcome.seconds, res), 5000)
         self._remesh_done_ui("applied", outcome.revision)
         self.remesh_applied.emit(outcome.revision)
+
+    def _apply_outcome(self, outcome: RemeshOutcome) -> bool:
+        """Replace the engine's rest mesh by a job's result and rebuild the view; False (and
+        the status said) when it failed or was stale."""
+        res = outcome.result
+        try:
+            applied = self.engine.apply_remesh(res.rest, res.faces, res.owner,
+                                               self._remesh_keys.get(outcome.revision),
+                                               self._remesh_for.get(outcome.revision))
+        except Exception as exc:  # noqa: BLE001 - keep the current mesh
+            self._remesh_failed(outcome.revision, _one_line(exc))
+            return False
+        if not applied:
+            self._remesh_done_ui("dropped", outcome.revision)
+            return False
+        self._show_engine_mesh()
+        return True
 
     def _remesh_failed(self, rev: int, message: str) -> None:
         self._remesh_done_ui("failed", rev)
