@@ -588,6 +588,19 @@ def apply_splits(ea, eb, start, stop, mid_r, mid_d, mid_label, F, opp, vhe, R, D
 
 
 @njit(cache=True, nogil=True)
+def _collapsible(a, b, D, vn, weight, min_edge, max_edge, cos_min):
+    """The measured length of edge a-b if it is short (below ``min_edge``) or flat (vertex
+    normals within ``min_angle``, shorter than ``max_edge / 2``), else -1."""
+    dx, dy, dz = D[b, 0] - D[a, 0], D[b, 1] - D[a, 1], D[b, 2] - D[a, 2]
+    length = math.sqrt(dx * dx + dy * dy + dz * dz)
+    measured = length * 0.5 * (weight[a] + weight[b])
+    cos = vn[a, 0] * vn[b, 0] + vn[a, 1] * vn[b, 1] + vn[a, 2] * vn[b, 2]
+    if measured < min_edge or (cos > cos_min and length < 0.5 * max_edge):
+        return measured
+    return -1.0
+
+
+@njit(cache=True, nogil=True)
 def collapse_candidates(start, stop, F, opp, vhe, R, D, flags, weight, vn, cls, min_edge,
                         max_edge, cos_min, touched):
     """Edges to collapse among half-edges ``start:stop``: (a, b, measured length, whether the
@@ -614,11 +627,8 @@ def collapse_candidates(start, stop, F, opp, vhe, R, D, flags, weight, vn, cls, 
         a, b = _org(F, h), _dst(F, h)
         if ((flags[a] | flags[b]) & (PINNED | KEEP)) or not ((touched[a] | touched[b]) & COLLAPSE):
             continue
-        dx, dy, dz = D[b, 0] - D[a, 0], D[b, 1] - D[a, 1], D[b, 2] - D[a, 2]
-        length = math.sqrt(dx * dx + dy * dy + dz * dz)
-        measured = length * 0.5 * (weight[a] + weight[b])
-        cos = vn[a, 0] * vn[b, 0] + vn[a, 1] * vn[b, 1] + vn[a, 2] * vn[b, 2]
-        if not (measured < min_edge or (cos > cos_min and length < 0.5 * max_edge)):
+        measured = _collapsible(a, b, D, vn, weight, min_edge, max_edge, cos_min)
+        if measured < 0.0:
             continue
         for v in (a, b):
             if cls[v] < 0:
@@ -796,11 +806,8 @@ def apply_collapses(ea, eb, has_mid, mid_r, mid_d, mid_label, start, stop, F, op
             h = _find(b, a, F, opp, vhe, hbuf)
             if h < 0:
                 continue
-        dx, dy, dz = D[b, 0] - D[a, 0], D[b, 1] - D[a, 1], D[b, 2] - D[a, 2]
-        length = math.sqrt(dx * dx + dy * dy + dz * dz)
-        measured = length * 0.5 * (weight[a] + weight[b])
-        cos = vn[a, 0] * vn[b, 0] + vn[a, 1] * vn[b, 1] + vn[a, 2] * vn[b, 2]
-        if not (measured < min_edge or (cos > cos_min and length < 0.5 * max_edge)):
+        measured = _collapsible(a, b, D, vn, weight, min_edge, max_edge, cos_min)
+        if measured < 0.0:
             continue
         h1 = opp[h]
         # Topology: the link condition; no vertex of valence below 3 left behind; two
