@@ -423,10 +423,12 @@ class _Remesher:
                 break
             self.weights()
             vn = self.normals()
-            ea, eb = K.split_candidates(
+            ea, eb, el = K.split_candidates(
                 self.F, self.nf, self.opp, self.R, self.D, self.nv, self.labels, self.gen,
                 self.weight, vn, s.max_edge, s.min_edge, self.cos_max, self.rest_floor,
                 _MAX_ANGLE_GENERATION, _MAX_LENGTH_GENERATION, self.touched)
+            order = np.argsort(-el, kind="stable")  # longest in M first
+            ea, eb = ea[order], eb[order]
             self.touched[: self.nv] &= ~K.SPLIT
             self.check()
             if ea.size == 0:

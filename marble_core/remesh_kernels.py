@@ -386,7 +386,8 @@ def build(F: np.ndarray, nv: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 @njit(cache=True, nogil=True)
 def split_candidates(F, nf, opp, R, D, nv, labels, gen, weight, vn, max_edge, min_edge,
                      cos_max, rest_floor, max_angle_gen, max_length_gen, touched):
-    """Edges to split this round, longest first: (a, b) pairs and their deformed lengths.
+    """Edges to split this round: (a, b) pairs and their rest lengths (the caller splits the
+    longest first).
 
     An edge is split when its (measured) length in M' exceeds ``max_edge``, or while it is
     longer than ``2 * min_edge``, when the vertex normals across it differ by more than
@@ -503,8 +504,7 @@ def split_candidates(F, nf, opp, R, D, nv, labels, gen, weight, vn, max_edge, mi
             el[i] = math.sqrt((R[b, 0] - R[a, 0]) ** 2 + (R[b, 1] - R[a, 1]) ** 2
                               + (R[b, 2] - R[a, 2]) ** 2)
             i += 1
-    order = np.argsort(-el, kind="mergesort")
-    return ea[order], eb[order]
+    return ea, eb, el
 
 
 @njit(cache=True, nogil=True)
@@ -910,7 +910,7 @@ def _unit3(x, y, z):
 
 @njit(cache=True, nogil=True)
 def edges_near(verts, F, opp, vhe, seen):
-    """Sorted canonical half-edges (the smaller of a twin pair) of the edges whose ends or
+    """Canonical half-edges (the smaller of a twin pair) of the edges whose ends or
     opposite corners are among ``verts`` and not yet ``seen`` (marked here): the edges whose
     flip a change there may affect."""
     out = np.empty(12 * len(verts) + 16, np.int64)
@@ -933,7 +933,7 @@ def edges_near(verts, F, opp, vhe, seen):
                     out = grown
                 out[n] = c
                 n += 1
-    return np.sort(out[:n])
+    return out[:n]
 
 
 @njit(cache=True, nogil=True)
