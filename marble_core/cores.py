@@ -105,10 +105,8 @@ class Untangled:
 
 def folded_faces(points: ArrayF, faces: ArrayI, cos: float = FOLD_COS) -> Mask:
     """Faces whose normal turns from one of their corners' vertex normals beyond ``acos(cos)``."""
-    fn = mu.face_normals(points, faces)
-    vn = mu.vertex_normals(points, faces)
-    c = np.einsum("fkj,fj->fk", vn[faces], fn)
-    return np.minimum(np.minimum(c[:, 0], c[:, 1]), c[:, 2]) < cos
+    return K.folded_faces(np.ascontiguousarray(faces, dtype=np.int64),
+                          np.ascontiguousarray(points, dtype=np.float64), float(cos))
 
 
 def _ragged_arange(count: ArrayI) -> ArrayI:

@@ -46,7 +46,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from marble_core import remesh_kernels as K
-from marble_core.cores import FOLD_COS
 from marble_core.cores import untangle as untangle_cores
 
 __all__ = [
@@ -387,8 +386,8 @@ class _Remesher:
             opp[: 3 * self.nf] = self.opp[: 3 * self.nf]
             self.opp = opp
 
-    def live(self) -> tuple[ArrayF, ArrayF, ArrayI, NDArray[np.int32], ArrayI]:
-        """Compact copies: rest, deformed, faces, owner and the kept vertex indices."""
+    def live(self) -> tuple[ArrayF, ArrayF, ArrayI, NDArray[np.int32]]:
+        """Compact copies: rest, deformed, faces and owner."""
         f = self.F[: self.nf]
         f = f[f[:, 0] >= 0]
         used = np.zeros(self.nv, dtype=bool)
@@ -396,7 +395,7 @@ class _Remesher:
         idx = np.flatnonzero(used)
         remap = np.full(self.nv, -1, np.int64)
         remap[idx] = np.arange(idx.size)
-        return (self.R[idx].copy(), self.D[idx].copy(), remap[f], self.owner[idx].copy(), idx)
+        return self.R[idx].copy(), self.D[idx].copy(), remap[f], self.owner[idx].copy()
 
     # ---------------------------------------------------------------- phases
 
@@ -628,13 +627,11 @@ def remesh(
     state = _Remesher(rest, deformed, faces, owner, evaluate, settings, project, progress,
                       cancel, max_passes, label)
     passes, converged = state.run()
-    rest_out, deformed_out, faces_out, owner_out, _ = state.live()
+    rest_out, deformed_out, faces_out, owner_out = state.live()
     cores = tangled = 0
     if untangle and len(faces_out):
         state.report(state._fraction, "untangling singular cores")
-        seeds = K.folded_faces(faces_out, deformed_out, FOLD_COS)
-        fixed = untangle_cores(deformed_out, faces_out, settings.max_edge, seeds=seeds,
-                               check=state.check)
+        fixed = untangle_cores(deformed_out, faces_out, settings.max_edge, check=state.check)
         faces_out, cores, tangled = fixed.faces, fixed.cores, fixed.failed
     long_edges = _long_edges(deformed_out, faces_out, settings.max_edge)
     result = RemeshResult(

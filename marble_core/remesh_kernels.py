@@ -288,24 +288,14 @@ def _vertex_class(v, F, opp, vhe, R, flags, hbuf):
     sx = sy = sz = 0.0
     for i in range(n):
         h = hbuf[i]
-        if _is_feature(h, F, opp, R):
-            count += 1
-            w = _dst(F, h)
-            dx, dy, dz = R[w, 0] - R[v, 0], R[w, 1] - R[v, 1], R[w, 2] - R[v, 2]
-            ln = math.sqrt(dx * dx + dy * dy + dz * dz)
-            if ln > 0.0:
-                sx += dx / ln
-                sy += dy / ln
-                sz += dz / ln
-        if not closed and opp[_prv(h)] < 0:  # the incoming boundary edge at the fan's end
-            count += 1
-            w = _org(F, _prv(h))
-            dx, dy, dz = R[w, 0] - R[v, 0], R[w, 1] - R[v, 1], R[w, 2] - R[v, 2]
-            ln = math.sqrt(dx * dx + dy * dy + dz * dz)
-            if ln > 0.0:
-                sx += dx / ln
-                sy += dy / ln
-                sz += dz / ln
+        # Feature edges at v: the leaving ones, and the incoming boundary edge at the end of
+        # an open fan.
+        for w, on in ((_dst(F, h), _is_feature(h, F, opp, R)),
+                      (_org(F, _prv(h)), not closed and opp[_prv(h)] < 0)):
+            if on:
+                count += 1
+                x, y, z = _unit3(R[w, 0] - R[v, 0], R[w, 1] - R[v, 1], R[w, 2] - R[v, 2])
+                sx, sy, sz = sx + x, sy + y, sz + z
     if count == 0:
         return 0
     # Two feature edges that continue each other: their unit vectors nearly cancel.
@@ -481,29 +471,21 @@ def split_candidates(F, nf, opp, R, D, nv, labels, gen, weight, vn, max_edge, mi
                 stack = grown
             stack[top] = t // 3
             top += 1
-    # One entry per edge (a half-edge stands for its twin too), longest in M first: a face
-    # with several split edges is cut along its longest first.
-    count = 0
-    for h in range(3 * nf):
-        if mark[h]:
-            t = opp[h]
-            if t >= 0 and mark[t] and t < h:
-                continue
-            count += 1
-    ea = np.empty(count, np.int64)
-    eb = np.empty(count, np.int64)
-    el = np.empty(count)
+    # One entry per edge (a half-edge stands for its twin too) with its rest length.
+    ea = np.empty(3 * nf, np.int64)
+    eb = np.empty(3 * nf, np.int64)
+    el = np.empty(3 * nf)
     i = 0
     for h in range(3 * nf):
-        if mark[h]:
-            t = opp[h]
-            if t >= 0 and mark[t] and t < h:
-                continue
-            a, b = _org(F, h), _dst(F, h)
-            ea[i], eb[i] = a, b
-            el[i] = math.sqrt((R[b, 0] - R[a, 0]) ** 2 + (R[b, 1] - R[a, 1]) ** 2
-                              + (R[b, 2] - R[a, 2]) ** 2)
-            i += 1
+        t = opp[h]
+        if not mark[h] or (t >= 0 and mark[t] and t < h):
+            continue
+        a, b = _org(F, h), _dst(F, h)
+        ea[i], eb[i] = a, b
+        el[i] = math.sqrt((R[b, 0] - R[a, 0]) ** 2 + (R[b, 1] - R[a, 1]) ** 2
+                          + (R[b, 2] - R[a, 2]) ** 2)
+        i += 1
+    ea, eb, el = ea[:i], eb[:i], el[:i]
     return ea, eb, el
 
 

@@ -74,7 +74,7 @@ def test_tables_stay_consistent_through_every_phase(tools):
         _check_tables(state)
         state.flip_phase()
         _check_tables(state)
-    rest, deformed, faces, _, _ = state.live()
+    rest, deformed, faces, _ = state.live()
     assert state.splits > 100 and state.collapses > 10 and state.flips > 10
     assert mu.is_closed(faces) and mu.is_manifold_oriented(faces)
     assert mu.euler_characteristic(len(rest), faces) == 2

@@ -724,9 +724,6 @@ class MainWindow(QMainWindow):
         if not session.remesh.enabled or not self.engine.n_faces:
             return None
         rev = self.document.revision
-        if self.engine.use_cached_remeshes():  # e.g. a preview's remesh that landed late
-            self._show_engine_mesh()
-            self.view.render()
         snapshot = self.engine.remesh_input()
         if not snapshot["objects"]:
             return None  # every object already shows its remesh for this history
