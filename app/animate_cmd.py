@@ -8,8 +8,12 @@ model follows. MP4 is encoded with imageio-ffmpeg (libx264, yuv420p), GIF with i
 plugin. The film is written to a temporary file beside the target and renamed over it, so a
 failure never leaves a partial file.
 
-Objects are rendered at their fixed tessellation (``--max-edge``, default the session's
-``remesh.max_edge``); there is no per-frame adaptive remeshing.
+Every frame is adaptively remeshed by default, as ``render`` remeshes a still (each frame starts
+from the previous frame's remesh, so a frame costs what its growing step changed);
+``--no-remesh`` (or the session's ``remesh.enabled: false``) renders every frame on the fixed
+tessellation (``--max-edge``, default the session's ``remesh.max_edge``), a fast preview.
+``--remesh-timeout`` bounds each frame's remesh: past it the command stops with an error and
+writes nothing.
 
 With ``--progress-json`` the command reports on stdout one JSON object per line, for a
 program driving it (the desktop application's Export Animation dialog): ``{"event": "start",
@@ -30,6 +34,7 @@ import math
 import os
 import signal
 import sys
+import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any
@@ -433,11 +438,16 @@ def render_animation(
     size: tuple[int, int],
     *,
     view: Any = None,
+    remesh: bool = False,
+    cancel: Callable[[], bool] | None = None,
 ) -> Any:
     """Yield the rendered frames of ``plan`` (uint8 images), framing the union of all frames.
 
     Evaluates the history three times (cheap: one tool per frame): for the bounds, for the
-    radius of the sphere about their centre that holds every frame, and to render.
+    radius of the sphere about their centre that holds every frame, and to render. With
+    ``remesh`` every frame is adaptively remeshed (:func:`~marble_core.animation.
+    remeshed_frames`; ``cancel`` is polled by the remesher); the framing uses the fixed
+    tessellation, whose vertices lie on the same surfaces.
     """
     from marble_core.animation import (
         evaluate_frames,
@@ -445,6 +455,7 @@ def render_animation(
         frame_radius,
         framing_camera,
         orbit_camera,
+        remeshed_frames,
     )
 
     mesh = scene.rest_mesh()
@@ -452,20 +463,27 @@ def render_animation(
     radius = frame_radius(evaluate_frames(scene, plan, backend, mesh=mesh), bounds.mean(axis=0))
     camera = framing_camera(bounds, view, aspect=size[0] / size[1], radius=radius)
     offsets = np.cumsum([0] + [len(o.rest_vertices) for o in scene.objects])
-    base_rgba = np.concatenate([mesh.colors, np.full((len(mesh.colors), 1), 255, np.uint8)],
-                               axis=1)
+    base_rgba = _opaque(mesh.colors)
+    states = (remeshed_frames(scene, plan, backend, cancel=cancel) if remesh
+              else evaluate_frames(scene, plan, backend, mesh=mesh))
     with OffscreenRenderer(size) as renderer:
         renderer.set_camera(camera)
         alpha_dirty = False
-        for state in evaluate_frames(scene, plan, backend, mesh=mesh):
+        for state in states:
             n = state.n_points
-            rgba = base_rgba[:n]
+            if state.faces is not None:  # a remeshed frame: its own triangles and colours
+                faces, rgba = state.faces, _opaque(state.colors)
+                appearing = state.owner == state.appearing
+            else:
+                faces, rgba = mesh.faces[: state.n_faces], base_rgba[:n]
+                appearing = np.zeros(n, dtype=bool)
+                if state.appearing is not None:
+                    appearing[offsets[state.appearing]:offsets[state.appearing + 1]] = True
             if state.appearing is not None:
                 rgba = rgba.copy()
-                lo, hi = offsets[state.appearing], offsets[state.appearing + 1]
-                rgba[lo:hi, 3] = max(1, round(255 * state.opacity))
+                rgba[appearing, 3] = max(1, round(255 * state.opacity))
             if state.topology_changed:
-                renderer.set_mesh(state.points, mesh.faces[: state.n_faces], rgba)
+                renderer.set_mesh(state.points, faces, rgba)
             else:
                 renderer.set_points(state.points)
                 if state.appearing is not None or alpha_dirty:
@@ -474,6 +492,11 @@ def render_animation(
             if state.frame.segment is None:
                 renderer.set_camera(orbit_camera(camera, state.frame.azimuth))
             yield renderer.snapshot()
+
+
+def _opaque(colors: np.ndarray) -> np.ndarray:
+    """RGBA of RGB ``colors``, fully opaque."""
+    return np.concatenate([colors, np.full((len(colors), 1), 255, np.uint8)], axis=1)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -527,6 +550,12 @@ def add_animate_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="how each step's strength grows (default smoothstep)")
     p.add_argument("--max-edge", type=positive_float, default=None, metavar="L",
                    help="tessellation edge length (default the session's remesh.max_edge)")
+    p.add_argument("--no-remesh", action="store_true",
+                   help="render every frame on the fixed tessellation (fast; default: each "
+                        "frame adaptively remeshed unless the session disables remeshing)")
+    p.add_argument("--remesh-timeout", type=positive_float, default=300.0, metavar="SECONDS",
+                   help="stop with an error when one frame's remesh takes longer "
+                        "(default 300)")
     p.add_argument("--progress-json", action="store_true",
                    help="report progress on stdout as JSON lines (for programs); SIGTERM "
                         "then stops cleanly")
@@ -535,13 +564,43 @@ def add_animate_parser(subparsers: Any) -> argparse.ArgumentParser:
     return p
 
 
+class _FrameDeadline:
+    """A remesher's ``cancel`` that gives each frame ``seconds`` from when it is asked for."""
+
+    def __init__(self, seconds: float) -> None:
+        self.seconds = seconds
+        self.frame = 0
+        self.start = time.monotonic()
+
+    def __call__(self) -> bool:
+        return time.monotonic() - self.start > self.seconds
+
+    def frames(self, images: Any) -> Any:
+        """``images``, the clock restarted before each next frame is made."""
+        iterator = iter(images)
+        try:
+            while True:
+                self.start = time.monotonic()
+                try:
+                    image = next(iterator)
+                except StopIteration:
+                    return
+                yield image
+                self.frame += 1
+        finally:
+            close = getattr(iterator, "close", None)
+            if close is not None:
+                close()
+
+
 def cmd_animate(args: argparse.Namespace) -> int:
     """Run ``marble animate`` (see :func:`add_animate_parser`)."""
     from marble_core.animation import plan_animation
+    from marble_core.remesh import RemeshCancelled
     from marble_core.scene import Scene
     from marble_core.session import load_session
 
-    from .cli import _backend
+    from .cli import REMESH_BY_DEFAULT, _backend
 
     out: Path = args.output
     suffix = out.suffix.lower()
@@ -578,9 +637,19 @@ def cmd_animate(args: argparse.Namespace) -> int:
                        steps=len(plan.segments), pid=os.getpid())
     else:
         progress = ProgressBar(plan.n_frames)
+    remesh = REMESH_BY_DEFAULT and not args.no_remesh and session.remesh.enabled
+    deadline = _FrameDeadline(args.remesh_timeout)
     with _sigterm_interrupts(as_json):
-        frames = render_animation(scene, plan, backend, (width, height), view=session.view)
-        count = write_frames(frames, out, fps=args.fps, size=(width, height), progress=progress)
+        frames = render_animation(scene, plan, backend, (width, height), view=session.view,
+                                  remesh=remesh, cancel=deadline)
+        try:
+            count = write_frames(deadline.frames(frames), out, fps=args.fps,
+                                 size=(width, height), progress=progress)
+        except RemeshCancelled:
+            raise CliError(f"{args.session.name}: remeshing frame {deadline.frame + 1} took "
+                           f"longer than {args.remesh_timeout:g} s (--remesh-timeout); nothing "
+                           f"written (--no-remesh renders the fixed tessellation)",
+                           EXIT_FAILURE) from None
     if isinstance(progress, JsonProgress):
         progress.event("done", path=str(out), frames=count, size=[width, height],
                        seconds=plan.duration)

@@ -24,6 +24,11 @@ axis. :func:`evaluate_frames` evaluates the frames with the backend's incrementa
 that each frame re-evaluates only the growing step; :func:`frame_bounds` is the union of all
 frames' bounds, which :func:`framing_camera` frames so that the camera never jumps.
 
+:func:`remeshed_frames` adds the adaptive remesh of every frame (what ``marble animate`` shows
+by default, as the paper's Fig. 8 sequence does): each frame starts from the previous frame's
+remeshed rest mesh (new objects join at their tessellation), so consecutive frames share most
+of their triangles and only what the growing step stretches is refined, or coarsened again.
+
 Examples
 --------
 >>> from marble_core.session import loads_session
@@ -68,6 +73,7 @@ __all__ = [
     "linear",
     "orbit_camera",
     "plan_animation",
+    "remeshed_frames",
     "smoothstep",
 ]
 
@@ -337,6 +343,13 @@ class FrameState:
         Opacity of the appearing object (1 when none).
     topology_changed : bool
         The set of visible vertices differs from the previous state's (always True first).
+    faces, colors, owner : numpy.ndarray or None
+        A remeshed frame's own triangles, RGB colours and object id per vertex (``points``
+        are then its vertices); ``None`` for a frame on the rest mesh's prefixes.
+    rest : numpy.ndarray or None
+        A remeshed frame's rest points (``points`` is the frame's map of them).
+    remesh : RemeshResult or None
+        The remesh of the frame (statistics), ``None`` unless remeshed.
     """
 
     frame: Frame
@@ -347,6 +360,11 @@ class FrameState:
     appearing: int | None = None
     opacity: float = 1.0
     topology_changed: bool = False
+    faces: np.ndarray | None = None
+    colors: np.ndarray | None = None
+    owner: np.ndarray | None = None
+    rest: np.ndarray | None = None
+    remesh: Any = None
 
 
 class _PrefixEvaluator:
@@ -429,11 +447,15 @@ def evaluate_frames(
         else:
             tools = plan.tools_at(frame, scene.tools)
             points = evaluate(tools, n_pts)
-            if frame.segment is not None:
+            grow = _drop_growth(plan, frame, scene, tools)
+            if grow is not None:
+                oid, centre, scale = grow
+                lo, hi = int(n_vertices[oid]), int(n_vertices[oid + 1])
+                points = points.copy()
+                points[lo:hi] = centre + (points[lo:hi] - centre) * scale
+            elif frame.segment is not None:
                 seg = plan.segments[frame.segment]
-                if seg.kind == "drop" and seg.new_object is not None and frame.strength < 1.0:
-                    points = _grow_drop(points, scene, seg, tools[-1], n_vertices)
-                elif seg.kind == "object" and frame.strength < 1.0:
+                if seg.kind == "object" and frame.strength < 1.0:
                     appearing = seg.new_object
                     opacity = MIN_OPACITY + (1.0 - MIN_OPACITY) * float(frame.strength)
             if frame.segment is None or (
@@ -456,19 +478,112 @@ def evaluate_frames(
         stats["tool_evals"] = evaluate.tool_evals
 
 
-def _grow_drop(
-    points: np.ndarray, scene: Scene, seg: Segment, grown: Tool, n_vertices: np.ndarray
-) -> np.ndarray:
-    """Scale the new drop object to the radius of the partially grown insertion."""
-    assert seg.new_object is not None and seg.tool_index is not None
+def remeshed_frames(
+    scene: Scene,
+    plan: AnimationPlan,
+    backend: DeformBackend | None = None,
+    *,
+    settings: Any = None,
+    frames: Iterable[Frame] | None = None,
+    cancel: Callable[[], bool] | None = None,
+) -> Iterator[FrameState]:
+    """:func:`evaluate_frames`, each frame adaptively remeshed.
+
+    A frame's surface is the remesh of the visible objects under that frame's history (the
+    growing step at its strength, a growing drop at its radius), started from the previous
+    frame's remeshed rest mesh: the remesher splits where the frame stretches more and
+    collapses where it stretches less, so a frame costs what changed since the last one. The
+    turntable reuses the final model's remesh.
+
+    Parameters
+    ----------
+    scene, plan, backend, frames
+        As for :func:`evaluate_frames`.
+    settings : RemeshSettings, optional
+        Default: the session's ``remesh`` table with the scene's edge bounds.
+    cancel : callable, optional
+        Polled by the remesher; returning True raises
+        :class:`~marble_core.remesh.RemeshCancelled`.
+
+    Yields
+    ------
+    FrameState
+        With ``faces``, ``colors``, ``owner``, ``rest`` and ``remesh`` set; ``points`` are the
+        remeshed vertices of the frame (``n_points``/``n_faces`` their counts).
+    """
+    from .remesh import RemeshSettings, pattern_label, remesh, scene_callbacks
+
+    backend = backend or NumpyBackend()
+    if settings is None:
+        settings = RemeshSettings.from_session(
+            getattr(scene.session, "remesh", None), scene.max_edge, scene.min_edge
+        )
+    _, project = scene_callbacks(scene, backend)
+    label = pattern_label([o.pattern for o in scene.objects])
+    births = np.array([o.birth for o in scene.objects], dtype=np.int32)
+    rest = np.zeros((0, 3))
+    faces = np.zeros((0, 3), dtype=np.int64)
+    owner = np.zeros(0, dtype=np.int32)
+    joined = 0  # objects whose tessellation is in (rest, faces, owner)
+    final: FrameState | None = None
+    previous_faces: np.ndarray | None = None
+    for state in evaluate_frames(scene, plan, backend, frames=frames):
+        if state.frame.segment is None and final is not None:
+            yield FrameState(frame=state.frame, points=final.points, n_objects=final.n_objects,
+                             n_points=final.n_points, n_faces=final.n_faces,
+                             faces=final.faces, colors=final.colors, owner=final.owner,
+                             rest=final.rest, remesh=final.remesh, topology_changed=False)
+            continue
+        while joined < state.n_objects:
+            obj = scene.objects[joined]
+            faces = np.concatenate([faces, obj.faces + len(rest)])
+            rest = np.concatenate([rest, obj.rest_vertices])
+            owner = np.concatenate([owner, np.full(len(obj.rest_vertices), joined, np.int32)])
+            joined += 1
+        tools = plan.tools_at(state.frame, scene.tools)
+        grow = _drop_growth(plan, state.frame, scene, tools)
+
+        def evaluate(points: np.ndarray, who: np.ndarray, tools: list[Tool] = tools,
+                     grow: tuple[int, np.ndarray, float] | None = grow) -> np.ndarray:
+            out = np.asarray(backend.deform(tools, points, births[who]), dtype=np.float64)
+            if grow is not None:  # the new drop at the grown insertion's radius
+                oid, centre, scale = grow
+                sel = who == oid
+                out[sel] = centre + (out[sel] - centre) * scale
+            return out
+
+        res = remesh(rest, evaluate(rest, owner), faces, owner, evaluate, settings,
+                     project=project, label=label, cancel=cancel)
+        rest, faces, owner = res.rest, res.faces, res.owner.astype(np.int32)
+        colors = scene.mesh_from_arrays(rest, res.deformed, faces, owner).colors
+        out = FrameState(
+            frame=state.frame, points=res.deformed, n_objects=state.n_objects,
+            n_points=len(rest), n_faces=len(faces), appearing=state.appearing,
+            opacity=state.opacity, faces=faces, colors=colors, owner=owner, rest=rest,
+            remesh=res,
+            topology_changed=previous_faces is None or previous_faces.shape != faces.shape
+            or not np.array_equal(previous_faces, faces),
+        )
+        previous_faces = faces
+        if state.frame.segment is None or (
+            state.frame.segment == len(plan.segments) - 1 and state.frame.strength >= 1.0
+        ):
+            final = out
+        yield out
+
+
+def _drop_growth(plan: AnimationPlan, frame: Frame, scene: Scene, tools: Sequence[Tool]
+                 ) -> tuple[int, np.ndarray, float] | None:
+    """(object id, centre, scale) of a drop growing in ``frame``, else None."""
+    if frame.segment is None or frame.strength >= 1.0:
+        return None
+    seg = plan.segments[frame.segment]
+    if seg.kind != "drop" or seg.new_object is None or seg.tool_index is None:
+        return None
     full = scene.tools[seg.tool_index]
+    grown = tools[-1]
     assert isinstance(full, SphereInsertion) and isinstance(grown, SphereInsertion)
-    scale = grown.radius / full.radius
-    lo, hi = int(n_vertices[seg.new_object]), int(n_vertices[seg.new_object + 1])
-    center = np.asarray(full.center)
-    out = points.copy()
-    out[lo:hi] = center + (out[lo:hi] - center) * scale
-    return out
+    return seg.new_object, np.asarray(full.center, dtype=np.float64), grown.radius / full.radius
 
 
 def frame_bounds(states: Iterable[FrameState]) -> np.ndarray:

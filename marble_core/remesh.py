@@ -672,7 +672,7 @@ def warm_up() -> float:
 
     A remesh of a small stretched, labelled sphere runs every compiled path once. Call it in
     a background worker at start-up so the first real remesh does not wait for the compiler
-    (about 25 s with an empty cache on a 2-core machine, 0.5 s to load the cache).
+    (about 30 s with an empty cache on a 2-core machine, 0.5 s to load the cache).
     """
     from .primitives import icosphere, project_sphere
 
@@ -694,6 +694,7 @@ def warm_up() -> float:
     K.cell_pair_hits(tri, np.array([[0, 1, 2], [3, 4, 5]]), tri.min(axis=1), tri.max(axis=1),
                      np.array([0, 1]), np.array([0]), np.array([2]), 0, 1,
                      np.zeros(2, dtype=bool), False)
+    K.folded_faces(np.array([[0, 1, 2]]), tri[0], 0.5)
     _WARM = True
     return time.perf_counter() - start
 

@@ -135,6 +135,16 @@ def _find(a, b, F, opp, vhe, hbuf):
 
 
 @njit(cache=True, nogil=True)
+def _grown(buf, n):
+    """``buf`` twice as long, its first ``n`` entries kept (an element loop: an array slice
+    assignment would compile numba's shape-mismatch error path, seconds of compile time)."""
+    out = np.empty(2 * buf.shape[0] + 16, buf.dtype)
+    for i in range(n):
+        out[i] = buf[i]
+    return out
+
+
+@njit(cache=True, nogil=True)
 def _cross(ax, ay, az, bx, by, bz):
     return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
 
@@ -466,9 +476,7 @@ def split_candidates(F, nf, opp, R, D, nv, labels, gen, weight, vn, max_edge, mi
         mark[best] = True
         if t >= 0:
             if top >= stack.shape[0]:
-                grown = np.empty(2 * stack.shape[0] + 16, np.int64)
-                grown[:top] = stack[:top]
-                stack = grown
+                stack = _grown(stack, top)
             stack[top] = t // 3
             top += 1
     # One entry per edge (a half-edge stands for its twin too) with its rest length.
@@ -633,6 +641,10 @@ def _target_ok(a, b, tr, td, tl, F, opp, vhe, R, D, labels, vn, max_edge, min_ed
     """Whether moving ``a`` and ``b`` to the target (``tr`` in M, ``td`` in M') keeps M and M'
     sound: no surviving face degenerates or turns too far, no triangle of M' drops below the
     quality floor (unless its star already was), no new edge would be split again."""
+    # Rows of the 3x3 corner buffers as typed integers: literal 0, 1, 2 in the calls below
+    # would compile second copies of _tri_normal and _min_sin.
+    r0 = a - a
+    r1, r2 = r0 + 1, r0 + 2
     # New edges from the target longer than max_edge: the cheapest test, and the usual one.
     for v in (a, b):
         n, closed = _neighbours(v, F, opp, vhe, hbuf, hbuf2)
@@ -671,7 +683,7 @@ def _target_ok(a, b, tr, td, tl, F, opp, vhe, R, D, labels, vn, max_edge, min_ed
                         pr[k, j] = R[w, j]
                         pd[k, j] = D[w, j]
             for P, Q, cmin in ((pr, R, _REST_NORMAL_COS), (pd, D, _DEFORMED_NORMAL_COS)):
-                nx, ny, nz = _tri_normal(P, 0, 1, 2)
+                nx, ny, nz = _tri_normal(P, r0, r1, r2)
                 ox, oy, oz = _tri_normal(Q, F[f, 0], F[f, 1], F[f, 2])
                 l2 = 0.0
                 for k in range(3):
@@ -683,9 +695,9 @@ def _target_ok(a, b, tr, td, tl, F, opp, vhe, R, D, labels, vn, max_edge, min_ed
                     return False
                 if lo > 0.0 and nx * ox + ny * oy + nz * oz < cmin * area2 * lo:
                     return False
-            if _min_sin(pd, 0, 1, 2) < floor_q or _min_sin(pr, 0, 1, 2) < floor_r:
+            if _min_sin(pd, r0, r1, r2) < floor_q or _min_sin(pr, r0, r1, r2) < floor_r:
                 return False
-            nx, ny, nz = _tri_normal(pd, 0, 1, 2)
+            nx, ny, nz = _tri_normal(pd, r0, r1, r2)
             sx += nx
             sy += ny
             sz += nz
@@ -910,9 +922,7 @@ def edges_near(verts, F, opp, vhe, seen):
                     continue
                 seen[c] = True
                 if n >= out.shape[0]:
-                    grown = np.empty(2 * out.shape[0], np.int64)
-                    grown[:n] = out[:n]
-                    out = grown
+                    out = _grown(out, n)
                 out[n] = c
                 n += 1
     return out[:n]

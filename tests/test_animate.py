@@ -21,9 +21,12 @@ from marble_core.animation import (
     framing_camera,
     orbit_camera,
     plan_animation,
+    remeshed_frames,
     smoothstep,
 )
 from marble_core.evaluate import NumpyBackend
+from marble_core.meshutil import is_closed, is_manifold_oriented, signed_volume
+from marble_core.remesh import RemeshSettings, remesh
 from marble_core.render import RenderError
 from marble_core.scene import Scene
 from marble_core.session import load_session, loads_session
@@ -181,6 +184,77 @@ def test_objects_appear_at_their_creation_step_and_drops_grow(drops: Scene) -> N
     assert all(a < b for a, b in zip(radii, radii[1:], strict=False))  # the first drop grows
 
 
+def _object_volumes(points: np.ndarray, faces: np.ndarray, owner: np.ndarray,
+                    n: int) -> np.ndarray:
+    face_owner = owner[faces[:, 0]]
+    return np.array([signed_volume(points, faces[face_owner == o]) for o in range(n)])
+
+
+def test_remeshed_frames_hold_the_remesher_guarantees(drops: Scene) -> None:
+    plan = plan_animation(drops, fps=2, seconds_per_step=1.0, turntable_seconds=1.0)
+    births = np.array([o.birth for o in drops.objects], dtype=np.int32)
+    states = list(remeshed_frames(drops, plan, NumpyBackend()))
+    assert len(states) == plan.n_frames
+    for state in states:
+        faces, owner = state.faces, state.owner
+        assert faces is not None and owner is not None and state.rest is not None
+        assert state.n_points == len(state.points) == len(state.rest) == len(owner)
+        assert state.n_faces == len(faces) and state.colors.shape == (state.n_points, 3)
+        assert is_closed(faces) and is_manifold_oriented(faces)
+        assert set(np.unique(owner)) == set(range(state.n_objects))
+        # f-consistent: every vertex is the frame's map of its rest point (float64 reference)
+        tools = plan.tools_at(state.frame, drops.tools)
+        expected = NumpyBackend().deform(tools, state.rest, births[owner])
+        seg = plan.segments[state.frame.segment] if state.frame.segment is not None else None
+        grown = None
+        if seg is not None and state.frame.strength < 1.0:
+            grown = tools[-1]
+            full = drops.tools[seg.tool_index]
+            sel = owner == seg.new_object
+            centre = np.asarray(full.center)
+            expected[sel] = centre + (expected[sel] - centre) * (grown.radius / full.radius)
+        np.testing.assert_allclose(state.points, expected, rtol=0, atol=1e-9)
+        # converged: every edge of the frame within max_edge
+        assert state.remesh.converged
+        e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+        lengths = np.linalg.norm(state.points[e[:, 0]] - state.points[e[:, 1]], axis=1)
+        assert lengths.max() <= drops.max_edge * (1 + 1e-9)
+        if grown is not None:  # the growing drop holds the grown insertion's volume
+            vol = _object_volumes(state.points, faces, owner, state.n_objects)[seg.new_object]
+            assert vol == pytest.approx(4 / 3 * math.pi * grown.radius ** 3, rel=0.03)
+    # The last history frame is the still that `marble render` remeshes, up to sampling.
+    last = states[plan.history_frames - 1]
+    still, _ = drops.remeshed(NumpyBackend())
+    np.testing.assert_allclose(
+        _object_volumes(last.points, last.faces, last.owner, last.n_objects),
+        _object_volumes(still.points, still.faces, still.object_id, len(drops.objects)),
+        rtol=5e-3)
+    for state in states[plan.history_frames:]:  # the turntable shows the final remesh
+        assert state.faces is last.faces and not state.topology_changed
+
+
+def test_remeshed_frames_start_from_the_previous_frame(rose: Scene) -> None:
+    plan = plan_animation(rose, fps=4, seconds_per_step=1.0)
+    settings = RemeshSettings.from_session(rose.session.remesh, rose.max_edge, rose.min_edge)
+    rest = rose.objects[0].rest_vertices
+    faces = rose.objects[0].faces
+    owner = np.zeros(len(rest), np.int32)
+    fewer = 0
+    for state in remeshed_frames(rose, plan, NumpyBackend()):
+        if state.frame.segment in (None, 0):
+            continue
+        tools = plan.tools_at(state.frame, rose.tools)
+
+        def evaluate(p: np.ndarray, o: np.ndarray, tools: list = tools) -> np.ndarray:
+            return NumpyBackend().deform(tools, p)
+
+        fresh = remesh(rest, evaluate(rest, owner), faces, owner, evaluate, settings)
+        # each frame refines only what its step changed since the previous frame
+        assert state.remesh.splits <= fresh.splits
+        fewer += state.remesh.splits < 0.5 * fresh.splits
+    assert fewer >= 10  # most of the 16 tool frames
+
+
 def test_camera_frames_the_union_of_all_frames(rose: Scene) -> None:
     plan = plan_animation(rose, fps=4, seconds_per_step=1.0, turntable_seconds=1.0)
     bounds = frame_bounds(evaluate_frames(rose, plan))
@@ -263,6 +337,32 @@ def test_tiny_film_is_written_atomically_and_reads_back(
         frames = np.stack(mp4)
         assert meta["fps"] == 2 and meta["codec"] == "h264"
     _check_frames(frames, 5 * 1 + 2, (96, 64))
+
+
+def test_films_are_remeshed_per_frame_unless_told_not_to(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    args = ["--size", "96x64", "--fps", "2", "--seconds-per-step", "0.5", "--max-edge", "0.3",
+            "--backend", "numpy"]
+    remeshed, fixed, off = tmp_path / "r.gif", tmp_path / "f.gif", tmp_path / "off.gif"
+    assert _cli([str(ROSE), "-o", str(remeshed), *args]) == 0
+    assert _cli([str(ROSE), "-o", str(fixed), *args, "--no-remesh"]) == 0
+    doc = json.loads(ROSE.read_text())
+    doc["remesh"]["enabled"] = False
+    session = tmp_path / "rose-off.marble.json"
+    session.write_text(json.dumps(doc))
+    assert _cli([str(session), "-o", str(off), *args]) == 0
+    assert off.read_bytes() == fixed.read_bytes()  # the session's choice is --no-remesh's
+    a, b = _read_gif(remeshed), _read_gif(fixed)
+    assert a.shape == b.shape
+    assert np.abs(a.astype(int) - b.astype(int)).max() > 60  # the remeshed surface differs
+    capsys.readouterr()
+    late = tmp_path / "late.gif"
+    assert _cli([str(ROSE), "-o", str(late), *args, "--remesh-timeout", "1e-6"]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--remesh-timeout" in err and "frame 1 " in err
+    assert not late.exists() and sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        ["r.gif", "f.gif", "off.gif", "rose-off.marble.json"])
 
 
 def test_failure_leaves_no_partial_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -92,6 +92,9 @@ class AnimationSettings:
         Seconds of the final orbit (0: none).
     easing : str
         ``"smoothstep"`` or ``"linear"``.
+    remesh : bool
+        Remesh every frame adaptively (as a still render does); else the fixed tessellation,
+        which is faster.
     """
 
     output: Path
@@ -100,6 +103,7 @@ class AnimationSettings:
     seconds_per_step: float = 1.0
     turntable: float = 0.0
     easing: str = "smoothstep"
+    remesh: bool = True
 
     def problem(self) -> str | None:
         """Why these settings cannot be rendered (one line), or ``None``."""
@@ -124,7 +128,8 @@ class AnimationSettings:
                 "--size", f"{int(w)}x{int(h)}", "--fps", repr(float(self.fps)),
                 "--seconds-per-step", repr(float(self.seconds_per_step)),
                 "--turntable", repr(float(self.turntable)), "--easing", self.easing,
-                "--backend", "numpy", "--progress-json"]
+                "--backend", "numpy", "--progress-json"] + ([] if self.remesh
+                                                             else ["--no-remesh"])
 
 
 def expected_frames(session: Session, fps: float, seconds_per_step: float,
@@ -458,6 +463,11 @@ class AnimationDialog(QDialog):
         time_form.addRow(_label("Each step"), self.step_box)
         time_form.addRow(_label("Turntable"), self.turn_box)
         time_form.addRow(_label("Easing"), self.easing)
+        self.remesh_box = QCheckBox("Remesh every frame")
+        self.remesh_box.setToolTip("Resolve each frame's surface as a still render does "
+                                   "(slower); unchecked, frames keep the fixed tessellation")
+        self.remesh_box.setChecked(True)
+        time_form.addRow("", self.remesh_box)
         outer.addWidget(time_box)
 
         self.summary = QLabel()
@@ -519,6 +529,7 @@ class AnimationDialog(QDialog):
             seconds_per_step=float(self.step_box.value()),
             turntable=float(self.turn_box.value()),
             easing=self.easing.currentText(),
+            remesh=self.remesh_box.isChecked(),
         )
 
     def set_settings(self, s: AnimationSettings) -> None:
@@ -533,6 +544,7 @@ class AnimationDialog(QDialog):
         self.step_box.setValue(float(s.seconds_per_step))
         self.turn_box.setValue(float(s.turntable))
         self.easing.setCurrentText(s.easing)
+        self.remesh_box.setChecked(bool(s.remesh))
         self._update_summary()
 
     def _preset_changed(self, index: int) -> None:
@@ -652,7 +664,7 @@ class AnimationDialog(QDialog):
 
     def _set_running(self, running: bool) -> None:
         for w in (self.path_edit, self.browse, self.format_box, self.preset, self.fps_box,
-                  self.step_box, self.turn_box, self.easing, self.use_camera):
+                  self.step_box, self.turn_box, self.easing, self.use_camera, self.remesh_box):
             w.setEnabled(not running)
         custom = self.preset.itemData(self.preset.currentIndex()) is None
         self.width_box.setEnabled(custom and not running)

@@ -64,6 +64,11 @@ def test_settings_are_validated_before_rendering(make_window, out_dir: Path) -> 
                                           seconds_per_step=0.5, turntable=1.0))
     assert dialog.summary.text().startswith("2 steps × 1 frame + 2 turntable = 4 frames")
     assert expected_frames(window.document.session, 2, 0.5, 1.0) == (2, 1, 2)
+    # Frames are remeshed unless the box is cleared (then --no-remesh, the fixed tessellation).
+    assert dialog.remesh_box.isChecked() and dialog.settings().remesh
+    assert "--no-remesh" not in dialog.settings().argv(out_dir / "s.marble.json")
+    dialog.remesh_box.setChecked(False)
+    assert "--no-remesh" in dialog.settings().argv(out_dir / "s.marble.json")
 
 
 def test_dialog_writes_a_tiny_gif_with_the_requested_frames(make_window, qtbot,
