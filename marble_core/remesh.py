@@ -701,9 +701,10 @@ def warm_up() -> float:
 
 def cores_note(cores: int, tangled: int) -> str:
     """What a status line adds about singular cores (``""`` when there were none)."""
-    text = f", {cores} singular cores untangled" if cores else ""
+    text = f", {cores} singular {'core' if cores == 1 else 'cores'} untangled" if cores else ""
     if tangled:
-        text += f", {tangled} tangled cores left (no plane to untangle them over)"
+        text += (f", {tangled} tangled {'core' if tangled == 1 else 'cores'} left (no plane to "
+                 f"untangle {'it' if tangled == 1 else 'them'} over)")
     return text
 
 

@@ -21,6 +21,7 @@ True
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,7 +35,8 @@ from .pattern import MARBLING_PALETTE, pattern_colors
 from .session import MeshShape, ObjectStep, Session, SphereShape, SphereStep
 from .tools import Tool
 
-__all__ = ["SceneObject", "Scene", "SceneMesh", "DEFAULT_MAX_EDGE"]
+__all__ = ["SceneObject", "Scene", "SceneMesh", "DEFAULT_MAX_EDGE", "object_births",
+           "resolved_max_edge"]
 
 #: max_edge of an empty scene (nothing to take 2% of).
 DEFAULT_MAX_EDGE = 0.04
@@ -114,6 +116,52 @@ class SceneMesh:
         idx = np.flatnonzero(self.object_id == object_id)
         faces = self.faces[self.face_object_id == object_id] - (idx[0] if len(idx) else 0)
         return self.points[idx], faces
+
+
+def _rest_bounds(steps: Sequence[Any], base_dir: Path | None, mesh_cache: dict) -> np.ndarray:
+    """``(2, 3)`` bounds of the enabled objects of ``steps`` at rest (zeros when none)."""
+    shapes = []
+    for step in steps:
+        if not step.enabled:
+            continue
+        if isinstance(step, ObjectStep):
+            shapes.append(step.shape)
+        elif isinstance(step, SphereStep):
+            shapes.append(SphereShape(kind="sphere", center=step.center, radius=step.radius))
+    if not shapes:
+        return np.zeros((2, 3))
+    b = np.stack([_shape_bounds(s, base_dir, mesh_cache) for s in shapes])
+    return np.array([b[:, 0].min(axis=0), b[:, 1].max(axis=0)])
+
+
+def _auto_max_edge(bounds: np.ndarray) -> float:
+    """The tessellation edge of a session that names none: 2% of its rest diagonal."""
+    diag = float(np.linalg.norm(bounds[1] - bounds[0]))
+    return 0.02 * diag if diag > 0 else DEFAULT_MAX_EDGE
+
+
+def resolved_max_edge(session: Session, base_dir: Path | None = None) -> float:
+    """The ``max_edge`` :meth:`Scene.from_session` uses for ``session`` (its own, else 2% of
+    the rest diagonal of its objects), without tessellating anything."""
+    if session.remesh.max_edge is not None:
+        return float(session.remesh.max_edge)
+    base_dir = base_dir if base_dir is not None else getattr(session, "base_dir", None)
+    return _auto_max_edge(_rest_bounds(session.steps, base_dir, {}))
+
+
+def object_births(tool_steps: Sequence[int], step_indices: Sequence[int]) -> np.ndarray:
+    """Birth index of objects created at session steps ``step_indices``, among the enabled
+    tools made by steps ``tool_steps`` (increasing): the first tool that deforms each object.
+
+    A drop is born *after* its own insertion (the insertion opens the hole the drop fills), so a
+    step that is both a tool and an object counts as before its object, as in
+    :meth:`Scene.from_session`.
+
+    >>> object_births([1, 2, 4], [0, 2, 3]).tolist()  # an object, a drop, an object
+    [0, 2, 2]
+    """
+    return np.searchsorted(np.asarray(tool_steps, dtype=np.int64),
+                           np.asarray(step_indices, dtype=np.int64), side="right").astype(np.int32)
 
 
 def primitives_volume(shape: Any) -> float | None:
@@ -231,24 +279,11 @@ class Scene:
         base_dir = base_dir if base_dir is not None else getattr(session, "base_dir", None)
         steps = list(session.steps if upto is None else session.steps[:upto])
         mesh_cache: dict = {}
-        shapes = []
-        for step in steps:
-            if not step.enabled:
-                continue
-            if isinstance(step, ObjectStep):
-                shapes.append(step.shape)
-            elif isinstance(step, SphereStep):
-                shapes.append(SphereShape(kind="sphere", center=step.center, radius=step.radius))
-        if shapes:
-            b = np.stack([_shape_bounds(s, base_dir, mesh_cache) for s in shapes])
-            bounds = np.array([b[:, 0].min(axis=0), b[:, 1].max(axis=0)])
-        else:
-            bounds = np.zeros((2, 3))
-        diag = float(np.linalg.norm(bounds[1] - bounds[0]))
+        bounds = _rest_bounds(steps, base_dir, mesh_cache)
         if max_edge is None:
             max_edge = session.remesh.max_edge
         if max_edge is None:
-            max_edge = 0.02 * diag if diag > 0 else DEFAULT_MAX_EDGE
+            max_edge = _auto_max_edge(bounds)
         min_edge = session.remesh.min_edge
         if min_edge is None or not min_edge < max_edge / 2:
             min_edge = max_edge / 4

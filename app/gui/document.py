@@ -12,7 +12,16 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from marble_core.session import Session, Step, View, load_session, save_session
+from marble_core.scene import resolved_max_edge
+from marble_core.session import (
+    ObjectStep,
+    Session,
+    SphereStep,
+    Step,
+    View,
+    load_session,
+    save_session,
+)
 
 __all__ = [
     "Document",
@@ -22,6 +31,7 @@ __all__ = [
     "replace_step",
     "session_title",
     "set_enabled",
+    "with_resolution",
 ]
 
 Listener = Callable[["Document", str], None]
@@ -52,7 +62,7 @@ class Document:
     """
 
     def __init__(self, session: Session | None = None, path: Path | None = None) -> None:
-        self.session = session if session is not None else Session.new()
+        self.session = with_resolution(session if session is not None else Session.new())
         self.path = Path(path) if path is not None else None
         self.revision = 0
         self._saved: Session | None = self.session
@@ -95,6 +105,7 @@ class Document:
 
     def reset(self, session: Session, path: Path | None, *, dirty: bool = False) -> None:
         """Start over with ``session`` (New, Open, recovery); ``dirty`` marks it unsaved."""
+        session = with_resolution(session)
         self.session = session
         self.path = Path(path) if path is not None else None
         self._saved = None if dirty else session
@@ -131,6 +142,23 @@ class Document:
 
 # ---------------------------------------------------------------------------------------------
 # pure session edits
+
+
+def with_resolution(session: Session) -> Session:
+    """``session`` with its tessellation ``max_edge`` written in, once it has an object.
+
+    A session that names no ``max_edge`` is tessellated at 2% of its objects' diagonal, which
+    moves whenever an object is added; the app keeps each object's (remeshed) surface as it
+    is, so without a fixed value what it shows and what ``render`` makes of the saved file
+    would drift apart. The first object (or opening such a file) fixes the value the scene
+    resolves to then; an explicit value is left alone.
+    """
+    if session.remesh.max_edge is not None or not any(
+        isinstance(s, ObjectStep | SphereStep) and s.enabled for s in session.steps
+    ):
+        return session
+    remesh = session.remesh.model_copy(update={"max_edge": resolved_max_edge(session)})
+    return session.model_copy(update={"remesh": remesh})
 
 
 def append_step(session: Session, step: Step | dict[str, Any]) -> Session:

@@ -26,7 +26,7 @@ import numpy as np
 
 from marble_core.evaluate import NumpyBackend
 from marble_core.pattern import pattern_colors
-from marble_core.scene import Scene, SceneMesh
+from marble_core.scene import Scene, SceneMesh, object_births
 from marble_core.session import ObjectStep, Session, SphereStep, Step
 from marble_core.tools import Tool
 
@@ -437,11 +437,8 @@ class SceneEngine:
         self.tool_steps = tool_steps_of(session)
         self.tools = [session.steps[i].tool() for i in self.tool_steps]  # type: ignore[union-attr]
         self.enabled = [bool(session.steps[i].enabled) for i in self.tool_steps]
-        steps = np.asarray(self.tool_steps, dtype=np.int64)
-        obj_birth = np.array(
-            [int(np.searchsorted(steps, o.step_index)) for o in self.scene.objects] or [0],
-            dtype=np.int32,
-        )
+        obj_birth = object_births(self.tool_steps,
+                                  [o.step_index for o in self.scene.objects] or [0])
         birth = obj_birth[self.owner] if len(self.owner) else np.zeros(0, np.int32)
         if self._evaluator is None or not np.array_equal(birth, self.birth):
             self.birth = birth
@@ -564,11 +561,8 @@ class SceneEngine:
             return self._preview_input(preview)
         objects = self.needs_remesh() if objects is None else list(objects)
         on = [k for k, e in enumerate(self.enabled) if e]
-        steps = np.asarray([self.tool_steps[k] for k in on], dtype=np.int64)
-        obj_birth = np.array(
-            [int(np.searchsorted(steps, o.step_index)) for o in self.scene.objects] or [0],
-            dtype=np.int32,
-        )
+        obj_birth = object_births([self.tool_steps[k] for k in on],
+                                  [o.step_index for o in self.scene.objects] or [0])
         pick = np.zeros(len(self.scene.objects) + 1, dtype=bool)
         pick[list(objects)] = True
         vid = np.flatnonzero(pick[self.owner])

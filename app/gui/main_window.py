@@ -60,6 +60,7 @@ from .document import (
     remove_step,
     replace_step,
     set_enabled,
+    with_resolution,
 )
 from .engine import SceneEngine
 from .gestures import TOOL_BY_KIND, TOOLS, default_settings, gizmos_of
@@ -331,7 +332,9 @@ class MainWindow(QMainWindow):
         undo = self.undo_stack.createUndoAction(self, "&Undo")
         undo.setShortcut(QKeySequence(sk.Undo))
         redo = self.undo_stack.createRedoAction(self, "&Redo")
-        redo.setShortcut(QKeySequence(sk.Redo))
+        # Ctrl+Y as well as the platform's Redo (Ctrl+Shift+Z on Linux): both are habits.
+        redo.setShortcuts(list(dict.fromkeys(
+            [*QKeySequence.keyBindings(sk.Redo), QKeySequence("Ctrl+Y")])))
         self.addActions([undo, redo])
         a["undo"], a["redo"] = undo, redo
         a["delete"] = self._action("&Delete Step", lambda: self.delete_step(self._selected),
@@ -483,7 +486,9 @@ class MainWindow(QMainWindow):
     # -- commands -----------------------------------------------------------------------------
 
     def push(self, after: Session, text: str, merge_key: Any = None) -> None:
-        """Apply ``after`` as one undoable command."""
+        """Apply ``after`` as one undoable command (its resolution fixed, see
+        :func:`~app.gui.document.with_resolution`)."""
+        after = with_resolution(after)
         if self.timeline.value() != self.timeline.maximum():
             self.timeline.setValue(self.timeline.maximum())
         self.undo_stack.push(SessionCommand(self.document, after, text, merge_key))

@@ -30,6 +30,7 @@ import numpy as np
 import pyvista as pv
 from PySide6.QtCore import QObject, QRunnable, QThreadPool, Signal
 
+from marble_core.scene import object_births
 from marble_core.section import (
     SectionHistory,
     SectionObject,
@@ -112,9 +113,8 @@ def engine_history(engine: SceneEngine, cache: dict[str, Any] | None = None) -> 
         return SectionHistory(tools=[], objects=[], bounds=np.zeros((2, 3)))
     on = [k for k, e in enumerate(engine.enabled) if e]
     tools = [engine.tools[k] for k in on]
-    steps = np.asarray([engine.tool_steps[k] for k in on], dtype=np.int64)
-    births = tuple(int(np.searchsorted(steps, o.step_index, side="right"))
-                   for o in scene.objects)
+    births = tuple(int(b) for b in object_births([engine.tool_steps[k] for k in on],
+                                                  [o.step_index for o in scene.objects]))
     cache = cache if cache is not None else {}
     key = (id(scene), births)
     if cache.get("key") != key:

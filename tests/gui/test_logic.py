@@ -271,7 +271,9 @@ def test_remesh_status_message_names_untangled_and_tangled_cores():
     assert remesh_message(1.5, plain) == "remeshed in 1.50 s: 10 splits, 3 collapses"
     cored = SimpleNamespace(splits=10, collapses=3, cores=2, tangled=1)
     text = remesh_message(1.5, cored)
-    assert "2 singular cores untangled" in text and "1 tangled cores left" in text
+    assert "2 singular cores untangled" in text and "1 tangled core left" in text
+    one = remesh_message(1.5, SimpleNamespace(splits=1, collapses=0, cores=1, tangled=2))
+    assert "1 singular core untangled" in one and "2 tangled cores left" in one
 
 
 def _remesh_engine(engine):
@@ -384,3 +386,23 @@ def test_a_preview_remesh_landing_after_the_commit_is_used_for_it():
     ref = NumpyBackend().deform([t for t, on in zip(engine.tools, engine.enabled, strict=True)
                                  if on], engine.rest, engine.birth)
     np.testing.assert_allclose(engine.points, ref, atol=1e-9)
+
+
+def test_the_first_object_fixes_the_resolution_adding_more_keeps_it():
+    from app.gui.document import with_resolution
+    from marble_core.scene import Scene
+    from marble_core.session import Session
+
+    empty = Session.new()
+    assert with_resolution(empty) is empty  # nothing to resolve yet
+    first = with_resolution(append_step(empty, build_step("sphere", (0, 0, 0), (0.5, 0, 0), V)))
+    auto = Scene.from_session(append_step(empty, first.steps[0]))
+    assert first.remesh.max_edge == pytest.approx(auto.max_edge)
+    # A second, bigger drop would move an unpinned resolution; the pinned one stays.
+    big = build_step("sphere", (3, 0, 0), (2.0, 0, 0), V)
+    both = with_resolution(append_step(first, big))
+    assert both.remesh.max_edge == first.remesh.max_edge
+    assert Scene.from_session(append_step(empty, first.steps[0]).with_steps(
+        [first.steps[0], big])).max_edge > 1.5 * first.remesh.max_edge
+    explicit = small_session(0.3)
+    assert with_resolution(explicit) is explicit

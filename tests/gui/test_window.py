@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from guihelpers import Drag, points_of, small_session
 from PySide6.QtCore import QEvent, QPoint, QPointF, Qt
-from PySide6.QtGui import QMouseEvent
+from PySide6.QtGui import QKeySequence, QMouseEvent
 from PySide6.QtWidgets import QApplication
 
 from app.gui.document import append_step
@@ -256,6 +256,20 @@ def test_shortcuts_sheet_lists_standard_keys_and_tools(window):
     dialog.close()
 
 
+def test_ctrl_y_and_ctrl_shift_z_both_redo(window, drag, qtbot):
+    window.set_tool("line")
+    drag.drag(60, 0)
+    step = window.document.session.steps[-1]
+    window.activateWindow()  # window shortcuts need the active window (no WM under Xvfb)
+    qtbot.waitUntil(window.isActiveWindow, timeout=5000)
+    for keys in ("Ctrl+Shift+Z", "Ctrl+Y"):
+        window.undo_stack.undo()
+        assert window.document.session.steps[-1] != step
+        key = QKeySequence(keys)[0]
+        qtbot.keyClick(window, key.key(), key.keyboardModifiers())
+        assert window.document.session.steps[-1] == step, keys
+
+
 def test_remesh_results_are_applied_and_stale_ones_dropped(make_window, qtbot):
     window = make_window(small_session(0.25))
     window.set_tool("line")
@@ -369,3 +383,52 @@ def test_a_paused_drag_shows_its_remesh_and_release_keeps_it(make_window, qtbot,
     assert window.document.session.steps[-1] == step
     assert engine.needs_remesh() == [], "the commit shows the preview's remesh, no new job"
     np.testing.assert_array_equal(engine.rest, remeshed)
+
+
+ROSE = Path(__file__).resolve().parents[2] / "assets" / "sessions" / "fig8-rose.marble.json"
+
+
+@pytest.mark.parametrize("start", ["new", "rose"])
+def test_every_gesture_shows_what_the_saved_session_renders(make_window, tmp_path, start):
+    """After each gesture the viewport's vertices are Scene's f of their rest points, on the
+    session the app saves, and the volume it displays is the volume `marble info` reports."""
+    from app.cli import scene_info
+    from marble_core.evaluate import NumpyBackend
+    from marble_core.meshutil import signed_volume
+    from marble_core.scene import Scene
+
+    window = make_window(load_session(ROSE) if start == "rose" else None)
+    if start == "new":
+        window.new_session()
+        assert window.engine.n_vertices == 0
+    drag = Drag(window)
+    kinds = (["sphere"] if start == "new" else []) + KINDS
+    for i, kind in enumerate(kinds):
+        window.set_tool(kind)
+        drag.drag(80 - 5 * i, 10 + 3 * i)
+        path = tmp_path / f"{start}-{i}-{kind}.marble.json"
+        assert window.save_to(path)
+        scene = Scene.from_session(load_session(path))
+        e = window.engine
+        births = np.array([o.birth for o in scene.objects], dtype=np.int32)
+        ref = NumpyBackend().deform(scene.tools, e.rest, births[e.owner])
+        diag = float(np.linalg.norm(np.ptp(ref, axis=0)))
+        assert np.abs(e.points - ref).max() <= 1e-9 * diag, kind
+        closed = [o.id for o in scene.objects if o.closed]
+        faces = e.faces[np.isin(e.owner[e.faces[:, 0]], closed)]
+        vol, rest = e.volumes()
+        assert vol == pytest.approx(signed_volume(ref, faces), rel=1e-9), kind
+        if not e.remeshed:  # the tessellation: what `marble info --no-remesh` evaluates
+            info = scene_info(scene, scene.evaluate(NumpyBackend()))
+            assert vol == pytest.approx(sum(o["volume"] for o in info["objects"]
+                                            if o["volume"] is not None), rel=1e-9), kind
+            assert rest == pytest.approx(sum(o["rest_volume"] for o in info["objects"]
+                                             if o["volume"] is not None), rel=1e-9), kind
+        # the status bar shows that volume; a drop keeps its own volume (no insertion of its
+        # own pushes it)
+        window._update_status(force=True)
+        assert window.volume_label.text().startswith(f"volume {vol:.5g} / rest {rest:.5g}")
+        if kind == "sphere":
+            drop = scene.objects[-1]
+            sel = faces[e.owner[faces[:, 0]] == drop.id]
+            assert signed_volume(e.points, sel) == pytest.approx(drop.rest_volume, rel=1e-6)
