@@ -472,13 +472,16 @@ class _Remesher:
         self.weights()
         vn = self.normals()
         cls = np.full(self.nv, -1, np.int8)
+        hs = self.edges_touched(K.COLLAPSE)
         found = []
-        for lo in range(0, 3 * self.nf, 3 * _SPLIT_CHUNK):
+        for lo in range(0, hs.size, 3 * _SPLIT_CHUNK):
             found.append(K.collapse_candidates(
-                lo, min(3 * self.nf, lo + 3 * _SPLIT_CHUNK), self.F, self.opp, self.vhe,
+                hs, lo, min(hs.size, lo + 3 * _SPLIT_CHUNK), self.F, self.opp, self.vhe,
                 self.R, self.D, self.flags, self.weight, vn, cls, s.min_edge, s.max_edge,
                 self.cos_min, self.touched))
             self.check()
+        if not found:
+            found.append(tuple(np.zeros(0, t) for t in (np.int64, np.int64, float, bool)))
         ea, eb, el, em = (np.concatenate([c[k] for c in found]) for k in range(4))
         order = np.argsort(el, kind="stable")  # shortest first
         ea, eb, em = ea[order], eb[order], em[order]
@@ -502,6 +505,20 @@ class _Remesher:
                 moved, s.min_edge, s.max_edge, self.cos_min, self.cos_max, self.touched)
             self.check()
         return total
+
+    def edges_touched(self, bit: int) -> NDArray[np.int64]:
+        """Half-edges, increasing, of every edge with an end whose ``touched`` has ``bit``
+        (all half-edges when most vertices have it: cheaper than gathering them)."""
+        verts = np.flatnonzero(self.touched[: self.nv] & bit)
+        if 4 * verts.size > self.nv:
+            return np.arange(3 * self.nf, dtype=np.int64)
+        seen = np.zeros(3 * self.nf, dtype=bool)
+        parts = []
+        for lo in range(0, verts.size, _NORMAL_CHUNK):
+            parts.append(K.edges_at(verts[lo:lo + _NORMAL_CHUNK], self.F, self.opp, self.vhe,
+                                    seen))
+            self.check()
+        return np.sort(np.concatenate(parts)) if parts else np.zeros(0, np.int64)
 
     def flip_phase(self, sweeps: int = _FLIP_SWEEPS) -> int:
         """Sweeps of edge flips that raise the minimum angle of M', until none is left (or

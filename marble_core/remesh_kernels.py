@@ -591,9 +591,36 @@ def _collapsible(a, b, D, vn, weight, min_edge, max_edge, cos_min):
 
 
 @njit(cache=True, nogil=True)
-def collapse_candidates(start, stop, F, opp, vhe, R, D, flags, weight, vn, cls, min_edge,
+def edges_at(verts, F, opp, vhe, seen):
+    """Canonical half-edges (the smaller of a twin pair; a boundary half-edge itself) of the
+    edges with an end among ``verts`` and not yet ``seen`` (marked here)."""
+    out = np.empty(8 * len(verts) + 16, np.int64)
+    n = 0
+    hbuf = np.empty(_FAN, np.int64)
+    for v in verts:
+        k, closed = _fan(v, F, opp, vhe, hbuf)
+        for i in range(k):
+            h = hbuf[i]
+            for e in (h, _prv(h)):
+                t = opp[e]
+                if e != h and (closed or t >= 0):
+                    continue  # an interior edge into v: another fan entry leaves along it
+                c = min(e, t) if t >= 0 else e
+                if seen[c]:
+                    continue
+                seen[c] = True
+                if n >= out.shape[0]:
+                    out = _grown(out, n)
+                out[n] = c
+                n += 1
+    return out[:n]
+
+
+@njit(cache=True, nogil=True)
+def collapse_candidates(hs, start, stop, F, opp, vhe, R, D, flags, weight, vn, cls, min_edge,
                         max_edge, cos_min, touched):
-    """Edges to collapse among half-edges ``start:stop``: (a, b, measured length, whether the
+    """Edges to collapse among half-edges ``hs[start:stop]`` (increasing: all half-edges, or
+    :func:`edges_at` of the touched vertices, sorted): (a, b, measured length, whether the
     midpoint may be the target); the caller sorts them, shortest first.
 
     Short edges (measured length below ``min_edge``) and flat ones (vertex normals within
@@ -607,7 +634,8 @@ def collapse_candidates(start, stop, F, opp, vhe, R, D, flags, weight, vn, cls, 
     eb = np.empty(size, np.int64)
     el = np.empty(size)
     em = np.empty(size, np.bool_)
-    for h in range(start, stop):
+    for j in range(start, stop):
+        h = hs[j]
         f = h // 3
         if F[f, 0] < 0:
             continue
@@ -641,18 +669,11 @@ def _target_ok(a, b, tr, td, tl, F, opp, vhe, R, D, labels, vn, max_edge, min_ed
     """Whether moving ``a`` and ``b`` to the target (``tr`` in M, ``td`` in M') keeps M and M'
     sound: no surviving face degenerates or turns too far, no triangle of M' drops below the
     quality floor (unless its star already was), no new edge would be split again."""
+    # (The caller has checked the new edges' lengths and colours: _near_ok.)
     # Rows of the 3x3 corner buffers as typed integers: literal 0, 1, 2 in the calls below
     # would compile second copies of _tri_normal and _min_sin.
     r0 = a - a
     r1, r2 = r0 + 1, r0 + 2
-    # New edges from the target longer than max_edge: the cheapest test, and the usual one.
-    for v in (a, b):
-        n, closed = _neighbours(v, F, opp, vhe, hbuf, hbuf2)
-        for i in range(n):
-            w = hbuf2[i]
-            if w != a and w != b and ((D[w, 0] - td[0]) ** 2 + (D[w, 1] - td[1]) ** 2
-                                      + (D[w, 2] - td[2]) ** 2) > max_edge * max_edge:
-                return False
     # The worst triangle of the star now.
     star_q = 1.0
     star_r = 1.0
@@ -704,7 +725,7 @@ def _target_ok(a, b, tr, td, tl, F, opp, vhe, R, D, labels, vn, max_edge, min_ed
     ln = math.sqrt(sx * sx + sy * sy + sz * sz)
     if ln > 0.0:
         sx, sy, sz = sx / ln, sy / ln, sz / ln
-    # New edges from the target: none bent (or across colours) while long.
+    # New edges from the target: none bent while long.
     for v in (a, b):
         n, closed = _neighbours(v, F, opp, vhe, hbuf, hbuf2)
         for i in range(n):
@@ -715,8 +736,28 @@ def _target_ok(a, b, tr, td, tl, F, opp, vhe, R, D, labels, vn, max_edge, min_ed
                              + (D[w, 2] - td[2]) ** 2)
             if dist > 2.0 * min_edge:
                 cos = sx * vn[w, 0] + sy * vn[w, 1] + sz * vn[w, 2]
-                if cos < cos_max or labels[w] != tl:
+                if cos < cos_max:
                     return False
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _near_ok(a, b, x, y, z, tl, D, labels, na, nbuf, nb, bbuf, max_edge, min_edge):
+    """The cheap tests of a collapse target at (x, y, z) in M' with colour ``tl``, over the
+    neighbours of ``a`` (``nbuf[:na]``) and ``b`` (``bbuf[:nb]``): no new edge longer than
+    ``max_edge``, none longer than ``2 * min_edge`` across colours (it would be split again).
+    Most rejected targets fail here, before the costlier tests of :func:`_target_ok`."""
+    far = 4.0 * min_edge * min_edge
+    cap = max_edge * max_edge
+    for side in range(2):
+        n = na if side == 0 else nb
+        for i in range(n):
+            w = nbuf[i] if side == 0 else bbuf[i]
+            if w == a or w == b:
+                continue
+            d2 = (D[w, 0] - x) ** 2 + (D[w, 1] - y) ** 2 + (D[w, 2] - z) ** 2
+            if d2 > cap or (d2 > far and labels[w] != tl):
+                return False
     return True
 
 
@@ -819,6 +860,16 @@ def apply_collapses(ea, eb, has_mid, mid_r, mid_d, mid_label, start, stop, F, op
             continue
         if h1 >= 0 and not ca_closed and not cb_closed:
             continue
+        # The cheap target tests on the neighbour lists at hand: most candidates end here.
+        mid_ok = has_mid[i] and not moved[a] and not moved[b] and _near_ok(
+            a, b, mid_d[i, 0], mid_d[i, 1], mid_d[i, 2], mid_label[i], D, labels, na, nbuf,
+            nb, hbuf2, max_edge, min_edge)
+        a_ok = _near_ok(a, b, D[a, 0], D[a, 1], D[a, 2], labels[a], D, labels, na, nbuf, nb,
+                        hbuf2, max_edge, min_edge)
+        b_ok = _near_ok(a, b, D[b, 0], D[b, 1], D[b, 2], labels[b], D, labels, na, nbuf, nb,
+                        hbuf2, max_edge, min_edge)
+        if not (mid_ok or a_ok or b_ok):
+            continue
         c = _org(F, _prv(h))
         nc, c_closed = _neighbours(c, F, opp, vhe, hbuf, nbuf)
         if nc < (4 if c_closed else 3):
@@ -840,7 +891,7 @@ def apply_collapses(ea, eb, has_mid, mid_r, mid_d, mid_label, start, stop, F, op
         tl = labels[a]
         for opt in range(3):
             if opt == 0:
-                if not (has_mid[i] and not moved[a] and not moved[b]):
+                if not mid_ok:
                     continue
                 if not ((ca == 0 and cb == 0) or (ca == 1 and cb == 1 and feat)):
                     continue
@@ -848,13 +899,13 @@ def apply_collapses(ea, eb, has_mid, mid_r, mid_d, mid_label, start, stop, F, op
                     tr[k], td[k] = mid_r[i, k], mid_d[i, k]
                 tl = mid_label[i]
             elif opt == 1:
-                if not (cb == 0 or (cb == 1 and feat)):
+                if not a_ok or not (cb == 0 or (cb == 1 and feat)):
                     continue
                 for k in range(3):
                     tr[k], td[k] = R[a, k], D[a, k]
                 tl = labels[a]
             else:
-                if not (ca == 0 or (ca == 1 and feat)):
+                if not b_ok or not (ca == 0 or (ca == 1 and feat)):
                     continue
                 for k in range(3):
                     tr[k], td[k] = R[b, k], D[b, k]

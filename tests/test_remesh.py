@@ -14,7 +14,7 @@ from marble_core import meshutil as mu
 from marble_core import remesh_kernels as K
 from marble_core.evaluate import NumpyBackend
 from marble_core.primitives import icosphere, project_sphere
-from marble_core.remesh import RemeshCancelled, RemeshSettings, remesh
+from marble_core.remesh import RemeshCancelled, RemeshSettings, _Remesher, remesh
 from marble_core.tools import Weld
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -231,6 +231,8 @@ def test_judging_only_around_changes_decides_as_judging_everything(monkeypatch, 
     monkeypatch.setattr(K, "collapse_candidates", everything(collapse))
     monkeypatch.setattr(K, "edges_near", all_edges)
     monkeypatch.setattr(K, "flip_sweep", every_sweep)
+    monkeypatch.setattr(_Remesher, "edges_touched",
+                        lambda self, bit: np.arange(3 * self.nf, dtype=np.int64))
     whole = remesh(rest, d, faces, owner, ev, settings, **kw)
     assert whole.collapses > 50 and whole.flips > 50
     assert (whole.splits, whole.collapses, whole.flips, whole.passes) == (

@@ -101,3 +101,27 @@ def test_inconsistent_orientation_becomes_a_boundary_and_pins():
     opp, _, flags = K.build(faces, 4)
     assert (opp == -1).all()
     assert flags[0] & K.PINNED and flags[1] & K.PINNED and not flags[2] and not flags[3]
+
+
+@pytest.mark.parametrize("open_mesh", [False, True])
+def test_edges_at_are_the_edges_with_an_end_there(open_mesh):
+    """Collapse candidates come from the edges around touched vertices: each edge with an end
+    among them exactly once, as its canonical half-edge, on closed and open meshes."""
+    rest, faces = icosphere((0, 0, 0), 1.0, 0.3)
+    if open_mesh:
+        faces = faces[rest[faces].mean(axis=1)[:, 2] < 0.3]
+    opp, vhe, _ = K.build(faces.astype(np.int64), len(rest))
+    rng = np.random.default_rng(3)
+    verts = np.unique(faces[rng.integers(0, len(faces), 40)].ravel())
+    seen = np.zeros(3 * len(faces), dtype=bool)
+    got = K.edges_at(verts, faces.astype(np.int64), opp, vhe, seen)
+    # Reference: every half-edge h = 3f + k runs faces[f, k] -> faces[f, (k + 1) % 3].
+    h = np.arange(3 * len(faces))
+    a, b = faces.ravel(), faces[:, [1, 2, 0]].ravel()
+    canonical = np.where(opp >= 0, np.minimum(h, opp), h) == h
+    want = h[canonical & (np.isin(a, verts) | np.isin(b, verts))]
+    assert len(got) == len(np.unique(got))
+    np.testing.assert_array_equal(np.sort(got), want)
+    assert seen[got].all() and seen.sum() == len(got)
+    if open_mesh:
+        assert (opp[got] < 0).any()  # boundary edges are among them
