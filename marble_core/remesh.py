@@ -506,17 +506,20 @@ class _Remesher:
             self.check()
         return total
 
-    def edges_touched(self, bit: int) -> NDArray[np.int64]:
+    def edges_touched(self, bit: int, links: bool = False) -> NDArray[np.int64]:
         """Half-edges, increasing, of every edge with an end whose ``touched`` has ``bit``
-        (all half-edges when most vertices have it: cheaper than gathering them)."""
+        (with ``links``, also the edges opposite such ends). Without ``links``, all half-edges
+        when most vertices have the bit: cheaper than gathering them, and the same candidates
+        (collapse_candidates re-checks ``touched``; a flip sweep, which edits as it goes, must
+        judge the edges as they were when it started)."""
         verts = np.flatnonzero(self.touched[: self.nv] & bit)
-        if 4 * verts.size > self.nv:
+        if not links and 4 * verts.size > self.nv:
             return np.arange(3 * self.nf, dtype=np.int64)
         seen = np.zeros(3 * self.nf, dtype=bool)
         parts = []
         for lo in range(0, verts.size, _NORMAL_CHUNK):
-            parts.append(K.edges_at(verts[lo:lo + _NORMAL_CHUNK], self.F, self.opp, self.vhe,
-                                    seen))
+            parts.append(K.edges_around(verts[lo:lo + _NORMAL_CHUNK], self.F, self.opp,
+                                        self.vhe, seen, links))
             self.check()
         return np.sort(np.concatenate(parts)) if parts else np.zeros(0, np.int64)
 
@@ -528,15 +531,8 @@ class _Remesher:
         total = 0
         for _ in range(sweeps):
             dirty = (self.touched[: self.nv] & K.FLIP) != 0
+            hs = self.edges_touched(K.FLIP, links=True)
             self.touched[: self.nv] &= ~K.FLIP
-            verts = np.flatnonzero(dirty)
-            seen = np.zeros(3 * self.nf, dtype=bool)
-            parts = []
-            for lo in range(0, verts.size, _NORMAL_CHUNK):
-                parts.append(K.edges_near(verts[lo:lo + _NORMAL_CHUNK], self.F, self.opp,
-                                          self.vhe, seen))
-                self.check()
-            hs = np.sort(np.concatenate(parts)) if parts else np.zeros(0, np.int64)
             done = 0
             for lo in range(0, hs.size, _FLIP_CHUNK):
                 done += K.flip_sweep(hs, lo, min(hs.size, lo + _FLIP_CHUNK), self.F, self.opp,

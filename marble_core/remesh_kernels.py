@@ -591,36 +591,10 @@ def _collapsible(a, b, D, vn, weight, min_edge, max_edge, cos_min):
 
 
 @njit(cache=True, nogil=True)
-def edges_at(verts, F, opp, vhe, seen):
-    """Canonical half-edges (the smaller of a twin pair; a boundary half-edge itself) of the
-    edges with an end among ``verts`` and not yet ``seen`` (marked here)."""
-    out = np.empty(8 * len(verts) + 16, np.int64)
-    n = 0
-    hbuf = np.empty(_FAN, np.int64)
-    for v in verts:
-        k, closed = _fan(v, F, opp, vhe, hbuf)
-        for i in range(k):
-            h = hbuf[i]
-            for e in (h, _prv(h)):
-                t = opp[e]
-                if e != h and (closed or t >= 0):
-                    continue  # an interior edge into v: another fan entry leaves along it
-                c = min(e, t) if t >= 0 else e
-                if seen[c]:
-                    continue
-                seen[c] = True
-                if n >= out.shape[0]:
-                    out = _grown(out, n)
-                out[n] = c
-                n += 1
-    return out[:n]
-
-
-@njit(cache=True, nogil=True)
 def collapse_candidates(hs, start, stop, F, opp, vhe, R, D, flags, weight, vn, cls, min_edge,
                         max_edge, cos_min, touched):
     """Edges to collapse among half-edges ``hs[start:stop]`` (increasing: all half-edges, or
-    :func:`edges_at` of the touched vertices, sorted): (a, b, measured length, whether the
+    :func:`edges_around` the touched vertices, sorted): (a, b, measured length, whether the
     midpoint may be the target); the caller sorts them, shortest first.
 
     Short edges (measured length below ``min_edge``) and flat ones (vertex normals within
@@ -954,21 +928,25 @@ def _unit3(x, y, z):
 
 
 @njit(cache=True, nogil=True)
-def edges_near(verts, F, opp, vhe, seen):
-    """Canonical half-edges (the smaller of a twin pair) of the edges whose ends or
-    opposite corners are among ``verts`` and not yet ``seen`` (marked here): the edges whose
-    flip a change there may affect."""
+def edges_around(verts, F, opp, vhe, seen, links):
+    """Canonical half-edges (the smaller of a twin pair; a boundary half-edge itself) of the
+    edges with an end among ``verts`` and, with ``links``, of the edges opposite them in their
+    faces (the edges whose flip a change there may affect), those not yet ``seen`` (marked
+    here)."""
     out = np.empty(12 * len(verts) + 16, np.int64)
     n = 0
     hbuf = np.empty(_FAN, np.int64)
     for v in verts:
-        k, _ = _fan(v, F, opp, vhe, hbuf)
+        k, closed = _fan(v, F, opp, vhe, hbuf)
         for i in range(k):
-            for h in (hbuf[i], _nxt(hbuf[i])):
-                t = opp[h]
-                if t < 0:
+            h = hbuf[i]
+            for e in (h, _prv(h), _nxt(h)):
+                t = opp[e]
+                if e == _prv(h) and (closed or t >= 0):
+                    continue  # an interior edge into v: another fan entry leaves along it
+                if e == _nxt(h) and not links:
                     continue
-                c = min(h, t)
+                c = min(e, t) if t >= 0 else e
                 if seen[c]:
                     continue
                 seen[c] = True
@@ -982,7 +960,7 @@ def edges_near(verts, F, opp, vhe, seen):
 @njit(cache=True, nogil=True)
 def flip_sweep(hs, start, stop, F, opp, vhe, R, D, labels, flags, vn, dirty, touched, max_edge,
                min_edge, cos_max):
-    """Flip edges among half-edges ``hs[start:stop]`` (see :func:`edges_near`) that raise the
+    """Flip edges among half-edges ``hs[start:stop]`` (see :func:`edges_around`) that raise the
     smaller minimum angle of their two triangles in M' by more than 0.5°, where M and M' stay
     sound. Only edges with an end or opposite corner in ``dirty`` are judged; flips mark their
     corners in ``touched``. Returns the number of flips."""

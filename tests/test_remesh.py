@@ -211,8 +211,7 @@ def test_judging_only_around_changes_decides_as_judging_everything(monkeypatch, 
     (rest, d, faces, ev, settings), kw = _region_case(case)
     owner = np.zeros(len(rest), np.int32)
     local = remesh(rest, d, faces, owner, ev, settings, **kw)
-    split, collapse, near, sweep = (K.split_candidates, K.collapse_candidates, K.edges_near,
-                                    K.flip_sweep)
+    split, collapse, sweep = K.split_candidates, K.collapse_candidates, K.flip_sweep
 
     def everything(fn):
         def call(*args):
@@ -220,19 +219,19 @@ def test_judging_only_around_changes_decides_as_judging_everything(monkeypatch, 
             return fn(*args)
         return call
 
-    def all_edges(verts, F, opp, vhe, seen):
-        return near(np.flatnonzero(vhe >= 0), F, opp, vhe, seen)
-
     def every_sweep(hs, start, stop, F, opp, vhe, R, D, labels, flags, vn, dirty, *rest_args):
         return sweep(hs, start, stop, F, opp, vhe, R, D, labels, flags, vn,
                      np.ones_like(dirty), *rest_args)
 
     monkeypatch.setattr(K, "split_candidates", everything(split))
     monkeypatch.setattr(K, "collapse_candidates", everything(collapse))
-    monkeypatch.setattr(K, "edges_near", all_edges)
     monkeypatch.setattr(K, "flip_sweep", every_sweep)
-    monkeypatch.setattr(_Remesher, "edges_touched",
-                        lambda self, bit: np.arange(3 * self.nf, dtype=np.int64))
+    def every_edge(self, bit, links=False):  # as they are when the phase starts
+        verts = np.flatnonzero(self.vhe[: self.nv] >= 0)
+        seen = np.zeros(3 * self.nf, dtype=bool)
+        return np.sort(K.edges_around(verts, self.F, self.opp, self.vhe, seen, links))
+
+    monkeypatch.setattr(_Remesher, "edges_touched", every_edge)
     whole = remesh(rest, d, faces, owner, ev, settings, **kw)
     assert whole.collapses > 50 and whole.flips > 50
     assert (whole.splits, whole.collapses, whole.flips, whole.passes) == (

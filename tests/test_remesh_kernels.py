@@ -104,7 +104,7 @@ def test_inconsistent_orientation_becomes_a_boundary_and_pins():
 
 
 @pytest.mark.parametrize("open_mesh", [False, True])
-def test_edges_at_are_the_edges_with_an_end_there(open_mesh):
+def test_edges_around_are_the_edges_with_an_end_there(open_mesh):
     """Collapse candidates come from the edges around touched vertices: each edge with an end
     among them exactly once, as its canonical half-edge, on closed and open meshes."""
     rest, faces = icosphere((0, 0, 0), 1.0, 0.3)
@@ -114,7 +114,7 @@ def test_edges_at_are_the_edges_with_an_end_there(open_mesh):
     rng = np.random.default_rng(3)
     verts = np.unique(faces[rng.integers(0, len(faces), 40)].ravel())
     seen = np.zeros(3 * len(faces), dtype=bool)
-    got = K.edges_at(verts, faces.astype(np.int64), opp, vhe, seen)
+    got = K.edges_around(verts, faces.astype(np.int64), opp, vhe, seen, False)
     # Reference: every half-edge h = 3f + k runs faces[f, k] -> faces[f, (k + 1) % 3].
     h = np.arange(3 * len(faces))
     a, b = faces.ravel(), faces[:, [1, 2, 0]].ravel()
