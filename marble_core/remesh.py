@@ -422,11 +422,12 @@ class _Remesher:
                 break
             self.weights()
             vn = self.normals()
-            ea, eb, el = K.split_candidates(
-                self.F, self.nf, self.opp, self.R, self.D, self.nv, self.labels, self.gen,
-                self.weight, vn, s.max_edge, s.min_edge, self.cos_max, self.rest_floor,
-                _MAX_ANGLE_GENERATION, _MAX_LENGTH_GENERATION, self.touched)
-            order = np.argsort(-el, kind="stable")  # longest in M first
+            ea, eb, el, eh = K.split_candidates(
+                self.around(K.SPLIT, K.STAR_FACES), self.F, self.nf, self.opp, self.R, self.D,
+                self.nv, self.labels, self.gen, self.weight, vn, s.max_edge, s.min_edge,
+                self.cos_max, self.rest_floor, _MAX_ANGLE_GENERATION, _MAX_LENGTH_GENERATION,
+                self.touched)
+            order = np.lexsort((eh, -el))  # longest in M first, ties in half-edge order
             ea, eb = ea[order], eb[order]
             self.touched[: self.nv] &= ~K.SPLIT
             self.check()
@@ -472,7 +473,7 @@ class _Remesher:
         self.weights()
         vn = self.normals()
         cls = np.full(self.nv, -1, np.int8)
-        hs = self.edges_touched(K.COLLAPSE)
+        hs = self.around(K.COLLAPSE, K.STAR_EDGES)
         found = []
         for lo in range(0, hs.size, 3 * _SPLIT_CHUNK):
             found.append(K.collapse_candidates(
@@ -506,20 +507,20 @@ class _Remesher:
             self.check()
         return total
 
-    def edges_touched(self, bit: int, links: bool = False) -> NDArray[np.int64]:
-        """Half-edges, increasing, of every edge with an end whose ``touched`` has ``bit``
-        (with ``links``, also the edges opposite such ends). Without ``links``, all half-edges
-        when most vertices have the bit: cheaper than gathering them, and the same candidates
-        (collapse_candidates re-checks ``touched``; a flip sweep, which edits as it goes, must
-        judge the edges as they were when it started)."""
+    def around(self, bit: int, what: int) -> NDArray[np.int64]:
+        """The :func:`~marble_core.remesh_kernels.star` (``what``) of the vertices whose
+        ``touched`` has ``bit``, increasing. Edges for collapses and faces for splits: every
+        one when most vertices have the bit (cheaper than gathering them, and the same
+        candidates, as the kernels re-check ``touched``); a flip sweep, which edits as it goes,
+        always gets the edges as they were when it started."""
         verts = np.flatnonzero(self.touched[: self.nv] & bit)
-        if not links and 4 * verts.size > self.nv:
-            return np.arange(3 * self.nf, dtype=np.int64)
-        seen = np.zeros(3 * self.nf, dtype=bool)
+        if what != K.STAR_LINKS and 4 * verts.size > self.nv:
+            return np.arange(self.nf if what == K.STAR_FACES else 3 * self.nf, dtype=np.int64)
+        seen = np.zeros(self.nf if what == K.STAR_FACES else 3 * self.nf, dtype=bool)
         parts = []
         for lo in range(0, verts.size, _NORMAL_CHUNK):
-            parts.append(K.edges_around(verts[lo:lo + _NORMAL_CHUNK], self.F, self.opp,
-                                        self.vhe, seen, links))
+            parts.append(K.star(verts[lo:lo + _NORMAL_CHUNK], self.F, self.opp, self.vhe,
+                                seen, what))
             self.check()
         return np.sort(np.concatenate(parts)) if parts else np.zeros(0, np.int64)
 
@@ -531,7 +532,7 @@ class _Remesher:
         total = 0
         for _ in range(sweeps):
             dirty = (self.touched[: self.nv] & K.FLIP) != 0
-            hs = self.edges_touched(K.FLIP, links=True)
+            hs = self.around(K.FLIP, K.STAR_LINKS)
             self.touched[: self.nv] &= ~K.FLIP
             done = 0
             for lo in range(0, hs.size, _FLIP_CHUNK):

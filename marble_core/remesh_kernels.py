@@ -384,10 +384,11 @@ def build(F: np.ndarray, nv: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 @njit(cache=True, nogil=True)
-def split_candidates(F, nf, opp, R, D, nv, labels, gen, weight, vn, max_edge, min_edge,
+def split_candidates(faces, F, nf, opp, R, D, nv, labels, gen, weight, vn, max_edge, min_edge,
                      cos_max, rest_floor, max_angle_gen, max_length_gen, touched):
-    """Edges to split this round: (a, b) pairs and their rest lengths (the caller splits the
-    longest first).
+    """Edges to split this round among the faces ``faces`` (all, or those around touched
+    vertices): (a, b) pairs, their rest lengths and half-edges (the caller splits the longest
+    first, ties in half-edge order).
 
     An edge is split when its (measured) length in M' exceeds ``max_edge``, or while it is
     longer than ``2 * min_edge``, when the vertex normals across it differ by more than
@@ -397,8 +398,10 @@ def split_candidates(F, nf, opp, R, D, nv, labels, gen, weight, vn, max_edge, mi
     else changed since they were last judged. ``vn``: current unit vertex normals.
     """
     mark = np.zeros(3 * nf, np.bool_)
+    marked = np.empty(2 * len(faces) + 16, np.int64)  # the half-edges of mark, as set
+    m = 0
     two_min = 2.0 * min_edge
-    for f in range(nf):
+    for f in faces:
         if F[f, 0] < 0:
             continue
         if not ((touched[F[f, 0]] | touched[F[f, 1]] | touched[F[f, 2]]) & SPLIT):
@@ -434,29 +437,36 @@ def split_candidates(F, nf, opp, R, D, nv, labels, gen, weight, vn, max_edge, mi
                 longest, longest_len = h, measured
             if length > two_min and g < max_angle_gen:
                 cos = vn[a, 0] * vn[b, 0] + vn[a, 1] * vn[b, 1] + vn[a, 2] * vn[b, 2]
-                if cos < cos_max or labels[a] != labels[b]:
+                if (cos < cos_max or labels[a] != labels[b]) and not mark[h]:
                     mark[h] = True
+                    if m >= marked.shape[0]:
+                        marked = _grown(marked, m)
+                    marked[m] = h
+                    m += 1
             if fold and length > two_min and g < max_angle_gen and rest > best_len:
                 best, best_len = h, rest
-        if longest >= 0:
-            mark[longest] = True
-        if best >= 0:
-            mark[best] = True
+        for h in (longest, best):
+            if h >= 0 and not mark[h]:
+                mark[h] = True
+                if m >= marked.shape[0]:
+                    marked = _grown(marked, m)
+                marked[m] = h
+                m += 1
     # Longest-edge closure (Rivara) on thin rest triangles: a face thinner than
     # _CLOSURE_ANGLE in M with a split edge also bisects its longest rest edge, so repeated
     # splits never thin a rest triangle towards collinear corners (whose later midpoints would
     # land on existing vertices). Faces of good shape may be split along any edge: where f
     # shears, that lets M' be refined evenly without forced cuts that collapses would undo.
-    stack = np.empty(6 * nf + 16, np.int64)
+    stack = np.empty(2 * m + 16, np.int64)
     top = 0
-    for h in range(3 * nf):
-        if mark[h]:
-            stack[top] = h // 3
+    for i in range(m):
+        h = marked[i]
+        stack[top] = h // 3
+        top += 1
+        t = opp[h]
+        if t >= 0:
+            stack[top] = t // 3
             top += 1
-            t = opp[h]
-            if t >= 0:
-                stack[top] = t // 3
-                top += 1
     while top > 0:
         top -= 1
         f = stack[top]
@@ -474,27 +484,32 @@ def split_candidates(F, nf, opp, R, D, nv, labels, gen, weight, vn, max_edge, mi
         if mark[best] or (t >= 0 and mark[t]) or best_len <= rest_floor:
             continue
         mark[best] = True
+        if m >= marked.shape[0]:
+            marked = _grown(marked, m)
+        marked[m] = best
+        m += 1
         if t >= 0:
             if top >= stack.shape[0]:
                 stack = _grown(stack, top)
             stack[top] = t // 3
             top += 1
     # One entry per edge (a half-edge stands for its twin too) with its rest length.
-    ea = np.empty(3 * nf, np.int64)
-    eb = np.empty(3 * nf, np.int64)
-    el = np.empty(3 * nf)
+    ea = np.empty(m, np.int64)
+    eb = np.empty(m, np.int64)
+    el = np.empty(m)
+    eh = np.empty(m, np.int64)
     i = 0
-    for h in range(3 * nf):
+    for j in range(m):
+        h = marked[j]
         t = opp[h]
-        if not mark[h] or (t >= 0 and mark[t] and t < h):
+        if t >= 0 and mark[t] and t < h:
             continue
         a, b = _org(F, h), _dst(F, h)
-        ea[i], eb[i] = a, b
+        ea[i], eb[i], eh[i] = a, b, h
         el[i] = math.sqrt((R[b, 0] - R[a, 0]) ** 2 + (R[b, 1] - R[a, 1]) ** 2
                           + (R[b, 2] - R[a, 2]) ** 2)
         i += 1
-    ea, eb, el = ea[:i], eb[:i], el[:i]
-    return ea, eb, el
+    return ea[:i], eb[:i], el[:i], eh[:i]
 
 
 @njit(cache=True, nogil=True)
@@ -594,7 +609,7 @@ def _collapsible(a, b, D, vn, weight, min_edge, max_edge, cos_min):
 def collapse_candidates(hs, start, stop, F, opp, vhe, R, D, flags, weight, vn, cls, min_edge,
                         max_edge, cos_min, touched):
     """Edges to collapse among half-edges ``hs[start:stop]`` (increasing: all half-edges, or
-    :func:`edges_around` the touched vertices, sorted): (a, b, measured length, whether the
+    :func:`star` of the touched vertices, sorted): (a, b, measured length, whether the
     midpoint may be the target); the caller sorts them, shortest first.
 
     Short edges (measured length below ``min_edge``) and flat ones (vertex normals within
@@ -913,8 +928,9 @@ def apply_collapses(ea, eb, has_mid, mid_r, mid_d, mid_label, start, stop, F, op
 
 @njit(cache=True, nogil=True)
 def _quality(D, i, j, k, ax, ay, az):
-    """Minimum angle of (i, j, k) in M', negative when it faces against (ax, ay, az)."""
-    q = _min_angle(D, i, j, k)
+    """Sine of the minimum angle of (i, j, k) in M', negative when it faces against
+    (ax, ay, az): ordered as the signed angle (``asin`` of it), without the ``asin``."""
+    q = _min_sin(D, i, j, k)
     x, y, z = _tri_normal(D, i, j, k)
     return q if x * ax + y * ay + z * az > 0.0 else -q
 
@@ -927,12 +943,19 @@ def _unit3(x, y, z):
     return 0.0, 0.0, 0.0
 
 
+#: What :func:`star` gathers around vertices.
+STAR_EDGES, STAR_LINKS, STAR_FACES = 0, 1, 2
+
+
 @njit(cache=True, nogil=True)
-def edges_around(verts, F, opp, vhe, seen, links):
-    """Canonical half-edges (the smaller of a twin pair; a boundary half-edge itself) of the
-    edges with an end among ``verts`` and, with ``links``, of the edges opposite them in their
-    faces (the edges whose flip a change there may affect), those not yet ``seen`` (marked
-    here)."""
+def star(verts, F, opp, vhe, seen, what):
+    """Elements around ``verts`` not yet ``seen`` (marked here), in the order found.
+
+    ``what``: :data:`STAR_EDGES`, the canonical half-edges (the smaller of a twin pair; a
+    boundary half-edge itself) of the edges with an end among ``verts``; :data:`STAR_LINKS`,
+    those and the edges opposite them in their faces (the edges whose flip a change there may
+    affect); :data:`STAR_FACES`, the faces with a corner among them (``seen`` per face).
+    """
     out = np.empty(12 * len(verts) + 16, np.int64)
     n = 0
     hbuf = np.empty(_FAN, np.int64)
@@ -942,11 +965,16 @@ def edges_around(verts, F, opp, vhe, seen, links):
             h = hbuf[i]
             for e in (h, _prv(h), _nxt(h)):
                 t = opp[e]
-                if e == _prv(h) and (closed or t >= 0):
-                    continue  # an interior edge into v: another fan entry leaves along it
-                if e == _nxt(h) and not links:
-                    continue
-                c = min(e, t) if t >= 0 else e
+                if what == STAR_FACES:
+                    if e != h:
+                        continue
+                    c = h // 3
+                else:
+                    if e == _prv(h) and (closed or t >= 0):
+                        continue  # an interior edge into v: another fan entry leaves along it
+                    if e == _nxt(h) and what != STAR_LINKS:
+                        continue
+                    c = min(e, t) if t >= 0 else e
                 if seen[c]:
                     continue
                 seen[c] = True
@@ -960,7 +988,7 @@ def edges_around(verts, F, opp, vhe, seen, links):
 @njit(cache=True, nogil=True)
 def flip_sweep(hs, start, stop, F, opp, vhe, R, D, labels, flags, vn, dirty, touched, max_edge,
                min_edge, cos_max):
-    """Flip edges among half-edges ``hs[start:stop]`` (see :func:`edges_around`) that raise the
+    """Flip edges among half-edges ``hs[start:stop]`` (see :func:`star`) that raise the
     smaller minimum angle of their two triangles in M' by more than 0.5°, where M and M' stay
     sound. Only edges with an end or opposite corner in ``dirty`` are judged; flips mark their
     corners in ``touched``. Returns the number of flips."""
@@ -988,7 +1016,7 @@ def flip_sweep(hs, start, stop, F, opp, vhe, R, D, labels, flags, vn, dirty, tou
                             vn[a, 2] + vn[b, 2] + vn[c, 2] + vn[d, 2])
         old_q = min(_quality(D, a, b, c, ax, ay, az), _quality(D, b, a, d, ax, ay, az))
         new_q = min(_quality(D, a, d, c, ax, ay, az), _quality(D, d, b, c, ax, ay, az))
-        if new_q - old_q <= _FLIP_GAIN:
+        if new_q <= old_q or math.asin(new_q) - math.asin(old_q) <= _FLIP_GAIN:
             continue
         old_r = min(_min_sin(R, a, b, c), _min_sin(R, b, a, d))
         new_r = min(_min_sin(R, a, d, c), _min_sin(R, d, b, c))

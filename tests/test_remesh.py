@@ -226,12 +226,12 @@ def test_judging_only_around_changes_decides_as_judging_everything(monkeypatch, 
     monkeypatch.setattr(K, "split_candidates", everything(split))
     monkeypatch.setattr(K, "collapse_candidates", everything(collapse))
     monkeypatch.setattr(K, "flip_sweep", every_sweep)
-    def every_edge(self, bit, links=False):  # as they are when the phase starts
+    def everywhere(self, bit, what):  # every edge or face, as it is when the phase starts
         verts = np.flatnonzero(self.vhe[: self.nv] >= 0)
-        seen = np.zeros(3 * self.nf, dtype=bool)
-        return np.sort(K.edges_around(verts, self.F, self.opp, self.vhe, seen, links))
+        seen = np.zeros(self.nf if what == K.STAR_FACES else 3 * self.nf, dtype=bool)
+        return np.sort(K.star(verts, self.F, self.opp, self.vhe, seen, what))
 
-    monkeypatch.setattr(_Remesher, "edges_touched", every_edge)
+    monkeypatch.setattr(_Remesher, "around", everywhere)
     whole = remesh(rest, d, faces, owner, ev, settings, **kw)
     assert whole.collapses > 50 and whole.flips > 50
     assert (whole.splits, whole.collapses, whole.flips, whole.passes) == (

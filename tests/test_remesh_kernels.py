@@ -104,7 +104,7 @@ def test_inconsistent_orientation_becomes_a_boundary_and_pins():
 
 
 @pytest.mark.parametrize("open_mesh", [False, True])
-def test_edges_around_are_the_edges_with_an_end_there(open_mesh):
+def test_the_star_of_vertices_is_their_edges_and_faces(open_mesh):
     """Collapse candidates come from the edges around touched vertices: each edge with an end
     among them exactly once, as its canonical half-edge, on closed and open meshes."""
     rest, faces = icosphere((0, 0, 0), 1.0, 0.3)
@@ -114,7 +114,7 @@ def test_edges_around_are_the_edges_with_an_end_there(open_mesh):
     rng = np.random.default_rng(3)
     verts = np.unique(faces[rng.integers(0, len(faces), 40)].ravel())
     seen = np.zeros(3 * len(faces), dtype=bool)
-    got = K.edges_around(verts, faces.astype(np.int64), opp, vhe, seen, False)
+    got = K.star(verts, faces.astype(np.int64), opp, vhe, seen, K.STAR_EDGES)
     # Reference: every half-edge h = 3f + k runs faces[f, k] -> faces[f, (k + 1) % 3].
     h = np.arange(3 * len(faces))
     a, b = faces.ravel(), faces[:, [1, 2, 0]].ravel()
@@ -125,3 +125,12 @@ def test_edges_around_are_the_edges_with_an_end_there(open_mesh):
     assert seen[got].all() and seen.sum() == len(got)
     if open_mesh:
         assert (opp[got] < 0).any()  # boundary edges are among them
+    seen_f = np.zeros(len(faces), dtype=bool)
+    got_f = K.star(verts, faces.astype(np.int64), opp, vhe, seen_f, K.STAR_FACES)
+    np.testing.assert_array_equal(np.sort(got_f),
+                                  np.flatnonzero(np.isin(faces, verts).any(axis=1)))
+    links = K.star(verts, faces.astype(np.int64), opp, vhe,
+                   np.zeros(3 * len(faces), dtype=bool), K.STAR_LINKS)
+    around = np.isin(faces, verts).any(axis=1)  # opposite edges too: every edge of a star face
+    want_links = h[canonical & (around[h // 3] | around[np.where(opp >= 0, opp, h) // 3])]
+    np.testing.assert_array_equal(np.sort(links), want_links)
