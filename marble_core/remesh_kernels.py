@@ -927,12 +927,22 @@ def apply_collapses(ea, eb, has_mid, mid_r, mid_d, mid_label, start, stop, F, op
 
 
 @njit(cache=True, nogil=True)
-def _quality(D, i, j, k, ax, ay, az):
-    """Sine of the minimum angle of (i, j, k) in M', negative when it faces against
-    (ax, ay, az): ordered as the signed angle (``asin`` of it), without the ``asin``."""
-    q = _min_sin(D, i, j, k)
-    x, y, z = _tri_normal(D, i, j, k)
-    return q if x * ax + y * ay + z * az > 0.0 else -q
+def _quality(nx, ny, nz, la, lb, lc, ax, ay, az):
+    """Sine of the minimum angle of a triangle of M' with normal (nx, ny, nz)
+    (:func:`_tri_normal`) and side lengths la, lb, lc, negative when it faces against
+    (ax, ay, az): ordered as the signed angle (``asin`` of it), without the ``asin``; the
+    value of :func:`_min_sin` with the sign, from lengths its neighbour shares."""
+    prod = la * lb * lc
+    lo = min(la, lb, lc)
+    q = 0.0 if lo <= 0.0 or prod <= 0.0 else min(1.0, math.sqrt(nx * nx + ny * ny + nz * nz)
+                                                  * lo / prod)
+    return q if nx * ax + ny * ay + nz * az > 0.0 else -q
+
+
+@njit(cache=True, nogil=True)
+def _dist(P, i, j):
+    return math.sqrt((P[j, 0] - P[i, 0]) ** 2 + (P[j, 1] - P[i, 1]) ** 2
+                     + (P[j, 2] - P[i, 2]) ** 2)
 
 
 @njit(cache=True, nogil=True)
@@ -1014,8 +1024,18 @@ def flip_sweep(hs, start, stop, F, opp, vhe, R, D, labels, flags, vn, dirty, tou
         ax, ay, az = _unit3(vn[a, 0] + vn[b, 0] + vn[c, 0] + vn[d, 0],
                             vn[a, 1] + vn[b, 1] + vn[c, 1] + vn[d, 1],
                             vn[a, 2] + vn[b, 2] + vn[c, 2] + vn[d, 2])
-        old_q = min(_quality(D, a, b, c, ax, ay, az), _quality(D, b, a, d, ax, ay, az))
-        new_q = min(_quality(D, a, d, c, ax, ay, az), _quality(D, d, b, c, ax, ay, az))
+        # The two triangles now, (a, b, c) and (b, a, d), and after, (a, d, c) and (d, b, c):
+        # six sides and four normals between them.
+        lab, lbc, lca = _dist(D, a, b), _dist(D, b, c), _dist(D, c, a)
+        lad, ldb, lcd = _dist(D, a, d), _dist(D, d, b), _dist(D, c, d)
+        u1x, u1y, u1z = _tri_normal(D, a, b, c)
+        u2x, u2y, u2z = _tri_normal(D, b, a, d)
+        m1x, m1y, m1z = _tri_normal(D, a, d, c)
+        m2x, m2y, m2z = _tri_normal(D, d, b, c)
+        old_q = min(_quality(u1x, u1y, u1z, lab, lbc, lca, ax, ay, az),
+                    _quality(u2x, u2y, u2z, lab, lad, ldb, ax, ay, az))
+        new_q = min(_quality(m1x, m1y, m1z, lad, lcd, lca, ax, ay, az),
+                    _quality(m2x, m2y, m2z, ldb, lbc, lcd, ax, ay, az))
         if new_q <= old_q or math.asin(new_q) - math.asin(old_q) <= _FLIP_GAIN:
             continue
         old_r = min(_min_sin(R, a, b, c), _min_sin(R, b, a, d))
@@ -1023,8 +1043,7 @@ def flip_sweep(hs, start, stop, F, opp, vhe, R, D, labels, flags, vn, dirty, tou
         if new_r < min(old_r, _REST_MIN_SIN):
             continue
         # The new edge must not be split again.
-        new_len = math.sqrt((D[c, 0] - D[d, 0]) ** 2 + (D[c, 1] - D[d, 1]) ** 2
-                            + (D[c, 2] - D[d, 2]) ** 2)
+        new_len = lcd
         if new_len > max_edge:
             continue
         if new_len > 2.0 * min_edge:
@@ -1064,10 +1083,8 @@ def flip_sweep(hs, start, stop, F, opp, vhe, R, D, labels, flags, vn, dirty, tou
                 or n2x * o2x + n2y * o2y + n2z * o2z < lim):
             continue
         # M': the new faces agree with each other and with the vertex normals around.
-        n1x, n1y, n1z = _tri_normal(D, a, d, c)
-        n1x, n1y, n1z = _unit3(n1x, n1y, n1z)
-        n2x, n2y, n2z = _tri_normal(D, d, b, c)
-        n2x, n2y, n2z = _unit3(n2x, n2y, n2z)
+        n1x, n1y, n1z = _unit3(m1x, m1y, m1z)
+        n2x, n2y, n2z = _unit3(m2x, m2y, m2z)
         lim = _DEFORMED_NORMAL_COS
         if (n1x * n2x + n1y * n2y + n1z * n2z < lim or n1x * ax + n1y * ay + n1z * az < lim
                 or n2x * ax + n2y * ay + n2z * az < lim):
