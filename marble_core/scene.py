@@ -21,7 +21,7 @@ True
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import MutableMapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -261,6 +261,7 @@ class Scene:
         base_dir: Path | None = None,
         max_edge: float | None = None,
         upto: int | None = None,
+        tessellations: MutableMapping[Any, tuple[np.ndarray, np.ndarray]] | None = None,
     ) -> Scene:
         """Build the scene of ``session``.
 
@@ -275,6 +276,11 @@ class Scene:
             the rest scene's bounding-box diagonal).
         upto
             Only the first ``upto`` steps (the model "after step upto - 1").
+        tessellations
+            A mapping the caller keeps between calls: tessellations are looked up in it (by
+            shape, resolution and folder) and added to it, so an unchanged object is not
+            tessellated again (the app's undo and redo across an added object). The caller
+            bounds it.
         """
         base_dir = base_dir if base_dir is not None else getattr(session, "base_dir", None)
         steps = list(session.steps if upto is None else session.steps[:upto])
@@ -304,7 +310,13 @@ class Scene:
                     shape = SphereShape(kind="sphere", center=step.center, radius=step.radius)
             if shape is None:
                 continue
-            verts, faces = _tessellate(shape, max_edge, base_dir, mesh_cache)
+            tkey = (repr(shape.model_dump()), float(max_edge), str(base_dir))
+            known = tessellations.get(tkey) if tessellations is not None else None
+            if known is None:
+                known = _tessellate(shape, max_edge, base_dir, mesh_cache)
+                if tessellations is not None:
+                    tessellations[tkey] = known
+            verts, faces = known
             oid = len(objects)
             default_name = (
                 Path(shape.path).stem if isinstance(shape, MeshShape) else f"{shape.kind} {oid}"

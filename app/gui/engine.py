@@ -67,6 +67,15 @@ class FastNormals:
         except ImportError:  # pragma: no cover - scipy is a dependency; bincount fallback
             self._matrix = None
 
+    @property
+    def nbytes(self) -> int:
+        """Memory held (for caches that are bounded in bytes)."""
+        m = self._matrix
+        size = sum(a.nbytes for a in self._f) + self._flat.nbytes
+        if m is not None:
+            size += m.data.nbytes + m.indices.nbytes + m.indptr.nbytes
+        return size
+
     def face_normals(self, points: np.ndarray) -> np.ndarray:
         """Unnormalised face normals (length = twice the area), float32 ``(M, 3)``."""
         v = np.asarray(points, dtype=np.float32)
@@ -128,6 +137,9 @@ def tool_steps_of(session: Session) -> list[int]:
     return out
 
 
+#: Object tessellations the engine keeps (shape, resolution) beyond those of its scene.
+_TESSELLATIONS_KEPT = 32
+
 #: Step keys that change how an object looks, not its geometry (edited without re-tessellating).
 _LOOK_KEYS = {"color", "pattern", "name", "label"}
 
@@ -161,8 +173,10 @@ def _object_keys(session: Session, scene: Scene) -> list[Any]:
 class MeshCache:
     """Least-recently-used store of remeshed rest meshes, bounded in bytes.
 
-    Keys are ``(object key, effective history key)``; values ``(rest, faces)`` of one object
-    (faces numbered from 0). Undo, redo and toggling a step back show a remesh already seen.
+    Keys are ``(object key, effective history key)``; values ``(rest, faces, points)`` of one
+    object (faces numbered from 0; ``points``, the rest points deformed by that history, or
+    None until the engine has evaluated them). Undo, redo and toggling a step back show a
+    remesh already seen, without evaluating it again when its points are there.
     """
 
     def __init__(self, max_bytes: int = 256 * 2**20) -> None:
@@ -170,7 +184,7 @@ class MeshCache:
 
         self.max_bytes = int(max_bytes)
         self.bytes = 0
-        self._items: OrderedDict[Any, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+        self._items: OrderedDict[Any, tuple[Any, ...]] = OrderedDict()
 
     def __len__(self) -> int:
         return len(self._items)
@@ -178,26 +192,41 @@ class MeshCache:
     def __contains__(self, key: Any) -> bool:
         return key in self._items
 
-    def get(self, key: Any) -> tuple[np.ndarray, np.ndarray] | None:
+    def get(self, key: Any) -> tuple[Any, ...] | None:
         """The entry for ``key`` (now the most recently used), or None."""
         item = self._items.get(key)
         if item is not None:
             self._items.move_to_end(key)
         return item
 
-    def put(self, key: Any, rest: np.ndarray, faces: np.ndarray) -> None:
+    @staticmethod
+    def _size(item: tuple[Any, ...]) -> int:
+        return sum(int(getattr(a, "nbytes", 0)) for a in item)
+
+    def put(self, key: Any, rest: np.ndarray, faces: np.ndarray,
+            points: np.ndarray | None = None) -> None:
         """Store an entry, dropping the least recently used ones beyond ``max_bytes``."""
-        size = rest.nbytes + faces.nbytes
+        self.put_item(key, (rest, faces, points))
+
+    def put_item(self, key: Any, item: tuple[Any, ...]) -> None:
+        """Store any tuple of arrays (and objects with ``nbytes``) under ``key``."""
+        size = self._size(item)
         if size > self.max_bytes:
             return
         old = self._items.pop(key, None)
         if old is not None:
-            self.bytes -= old[0].nbytes + old[1].nbytes
-        self._items[key] = (rest, faces)
+            self.bytes -= self._size(old)
+        self._items[key] = item
         self.bytes += size
         while self.bytes > self.max_bytes:
-            _, (r, f) = self._items.popitem(last=False)
-            self.bytes -= r.nbytes + f.nbytes
+            _, dropped = self._items.popitem(last=False)
+            self.bytes -= self._size(dropped)
+
+    def add_points(self, key: Any, points: np.ndarray) -> None:
+        """Keep the deformed points of the entry ``key`` (if it is there and has none)."""
+        item = self._items.get(key)
+        if item is not None and item[2] is None and len(points) == len(item[0]):
+            self.put(key, item[0], item[1], points)
 
 
 @dataclass(frozen=True)
@@ -258,6 +287,10 @@ class SceneEngine:
         self._obj_keys: list[Any] = []
         self._remeshed_for: list[Any] = []
         self.cache = MeshCache()
+        from collections import OrderedDict
+
+        #: Tessellations of objects seen lately (undo/redo across an added object).
+        self._tessellations: OrderedDict[Any, tuple[np.ndarray, np.ndarray]] = OrderedDict()
 
     # -- properties ---------------------------------------------------------------------------
 
@@ -301,7 +334,9 @@ class SceneEngine:
         rebuilt = key != self._key or self.scene is None
         recolored = not rebuilt and _look_key(session) != _look_key(self.session)
         if rebuilt:
-            scene = Scene.from_session(session)
+            scene = Scene.from_session(session, tessellations=self._tessellations)
+            while len(self._tessellations) > _TESSELLATIONS_KEPT:
+                self._tessellations.popitem(last=False)
             parts = dict(zip(self._obj_keys, self._object_parts(), strict=True))
             self.scene, self.session, self._key = scene, session, key
             self._obj_keys = _object_keys(session, scene)
@@ -320,17 +355,71 @@ class SceneEngine:
             # A colour or pattern edit: re-colour the current (possibly remeshed) rest points;
             # colours live on rest positions, so neither geometry nor deformation changes.
             self.session = session
-            self.scene = Scene.from_session(session)
+            self.scene = Scene.from_session(session, tessellations=self._tessellations)
             recoloured = self.scene.mesh_from_arrays(self.rest, self.rest, self.faces,
                                                      self.owner)
             self.colors = recoloured.colors
         self.session = session
         self._set_history(session)
         swapped = self._use_cached_remeshes()
-        if not swapped:
-            self.points = self._run(lambda: self._evaluator.set_tools(self.tools, self.enabled))
-            self._update_normals()
+        if not swapped and not self._use_kept_view():
+            self._evaluate_committed()
         return rebuilt or recolored or swapped
+
+    def _use_kept_view(self) -> bool:
+        """Show the kept view of the current history when every object shows its remesh for
+        it (undo and redo across an added or removed object); True if there was one."""
+        if self.scene is None or not len(self.cache):
+            return False
+        eff = self.effective_keys()
+        if not all(r is not None and r == e for r, e in zip(self._remeshed_for, eff,
+                                                             strict=True)):
+            return False
+        view = self.cache.get(self._view_key(eff))
+        if view is None or len(view[0]) != len(self.rest):
+            return False
+        self._restore_view(view, eff)
+        return True
+
+    def _evaluate_committed(self) -> None:
+        """Evaluate the committed history, and keep each remeshed object's points in
+        :attr:`cache` beside its remesh (so undo and redo back to it need no evaluation)."""
+        self.points = self._run(lambda: self._evaluator.set_tools(self.tools, self.enabled))
+        self._update_normals()
+        if self.scene is None or not len(self.cache):
+            return
+        eff = self.effective_keys()
+        for oid, ok in enumerate(self._obj_keys):
+            if self._remeshed_for[oid] == eff[oid] and (ok, eff[oid]) in self.cache:
+                self.cache.add_points((ok, eff[oid]), self.points[self.owner == oid])
+        if all(r is not None and r == e for r, e in zip(self._remeshed_for, eff, strict=True)):
+            self._keep_view(eff)
+
+    def _view_key(self, eff: list[Any]) -> Any:
+        """Key of the whole shown state when every object shows its remesh for ``eff``."""
+        assert self.session is not None
+        return ("view", tuple(zip(self._obj_keys, eff, strict=True)), _look_key(self.session))
+
+    def _keep_view(self, eff: list[Any]) -> None:
+        """Cache everything shown (mesh, colours, points, normals and the normals operator),
+        so going back to this history costs no tessellation, evaluation or set-up."""
+        self.cache.put_item(self._view_key(eff), (
+            self.rest, self.faces, self.owner, self.colors, self.face_owner,
+            self._closed_faces, np.float64(self._rest_volume), self._normals,
+            self.points.copy(), self.normals.copy()))
+
+    def _restore_view(self, view: tuple[Any, ...], eff: list[Any]) -> None:
+        (self.rest, self.faces, self.owner, self.colors, self.face_owner, self._closed_faces,
+         rest_volume, self._normals, points, normals) = view
+        self.points, self.normals = points.copy(), normals.copy()  # the view stays as kept
+        self._rest_volume = float(rest_volume)
+        self._remeshed_for = list(eff)
+        self.remeshed = True
+        self._evaluator = None  # built for these rest points when first needed
+        self.birth = np.zeros(0, np.int32)
+        self.topology_version += 1
+        assert self.session is not None
+        self._set_history(self.session)
 
     # -- per-object rest meshes -------------------------------------------------------------
 
@@ -383,6 +472,10 @@ class SceneEngine:
         if not any(self._remeshed_for[oid] != eff[oid] and (ok, eff[oid]) in self.cache
                    for oid, ok in enumerate(self._obj_keys)):
             return False
+        view = self.cache.get(self._view_key(eff))
+        if view is not None:  # shown before, whole: undo and redo land here
+            self._restore_view(view, eff)
+            return True
         parts = self._object_parts()
         new_parts, changed = [], False
         for oid, ok in enumerate(self._obj_keys):
@@ -390,16 +483,24 @@ class SceneEngine:
             if was != eff[oid]:
                 hit = self.cache.get((ok, eff[oid]))
                 if hit is not None:
-                    rest, faces = hit
+                    rest, faces = hit[:2]
                     self._remeshed_for[oid] = eff[oid]
                     changed = True
             new_parts.append((rest, faces))
         if not changed:
             return False
+        # Every object remeshed for its history, with its points kept: nothing to evaluate.
+        known = [self.cache.get((ok, eff[oid])) if self._remeshed_for[oid] == eff[oid]
+                 else None for oid, ok in enumerate(self._obj_keys)]
         self._assemble(new_parts)
         self._set_history(self.session)
-        self.points = self._run(lambda: self._evaluator.set_tools(self.tools, self.enabled))
-        self._update_normals()
+        if all(k is not None and k[2] is not None for k in known):
+            self.points = (np.concatenate([k[2] for k in known]) if known  # type: ignore[index]
+                           else np.zeros((0, 3)))
+            self._update_normals()
+            self._keep_view(eff)
+        else:
+            self._evaluate_committed()
         return True
 
     def needs_remesh(self) -> list[int]:
@@ -655,8 +756,7 @@ class SceneEngine:
         self._assemble(new_parts)
         self.remeshed = True
         self._set_history(self.session)
-        self.points = self._run(lambda: self._evaluator.set_tools(self.tools, self.enabled))
-        self._update_normals()
+        self._evaluate_committed()
         return True
 
     # -- reports ------------------------------------------------------------------------------

@@ -347,10 +347,38 @@ def test_undo_to_a_remeshed_revision_shows_its_remesh_at_once():
     assert engine.needs_remesh() == [0, 1]
     _remesh_engine(engine)
     assert len(engine.rest) != len(first[0])
-    assert engine.set_session(session)  # undo: the cached remesh, no job
+    first_points = None
+    # Undo: the cached remesh, no job, and (its points kept) no evaluation either.
+    calls = []
+    real = NumpyBackend.evaluator
+
+    def counting(self, rest, birth):
+        ev = real(self, rest, birth)
+        inner = ev.set_tools
+        ev.set_tools = lambda *a, **k: calls.append(1) or inner(*a, **k)
+        return ev
+
+    NumpyBackend.evaluator = counting
+    try:
+        assert engine.set_session(session)
+        assert calls == []
+        first_points = engine.points.copy()
+        assert engine.set_session(append_step(session, weld))  # redo: the same
+        assert calls == []
+    finally:
+        NumpyBackend.evaluator = real
+    assert engine.set_session(session)
     assert engine.needs_remesh() == []
     np.testing.assert_array_equal(engine.rest, first[0])
     np.testing.assert_array_equal(engine.faces, first[1])
+    # The kept points are what the scene's f makes of the rest points (float64 reference).
+    from marble_core.scene import Scene
+
+    scene = Scene.from_session(session)
+    births = np.array([o.birth for o in scene.objects])
+    ref = NumpyBackend().deform(scene.tools, engine.rest, births[engine.owner])
+    np.testing.assert_allclose(first_points, ref, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(engine.points, ref, rtol=0, atol=1e-9)
 
 
 def test_mesh_cache_is_bounded_and_least_recently_used_out():
@@ -406,3 +434,43 @@ def test_the_first_object_fixes_the_resolution_adding_more_keeps_it():
         [first.steps[0], big])).max_edge > 1.5 * first.remesh.max_edge
     explicit = small_session(0.3)
     assert with_resolution(explicit) is explicit
+
+
+def test_undo_across_an_added_object_shows_the_kept_view_without_evaluating():
+    from marble_core.scene import Scene
+    from marble_core.session import BoxShape
+
+    session = _two_object_session()
+    engine = SceneEngine()
+    engine.set_session(session)
+    _remesh_engine(engine)
+    shown = engine.points.copy()
+    box = ObjectStep(shape=BoxShape(center=(0, 3, 0), size=(0.5, 0.5, 0.5)))
+    engine.set_session(append_step(session, box))
+    _remesh_engine(engine)
+    calls = []
+    real = NumpyBackend.evaluator
+
+    def counting(self, rest, birth):
+        ev = real(self, rest, birth)
+        inner = ev.set_tools
+        ev.set_tools = lambda *a, **k: calls.append(1) or inner(*a, **k)
+        return ev
+
+    NumpyBackend.evaluator = counting
+    try:
+        assert engine.set_session(session)  # undo the box: the view kept before it
+        assert calls == [] and engine.needs_remesh() == []
+    finally:
+        NumpyBackend.evaluator = real
+    np.testing.assert_array_equal(engine.points, shown)
+    scene = Scene.from_session(session)
+    births = np.array([o.birth for o in scene.objects])
+    ref = NumpyBackend().deform(scene.tools, engine.rest, births[engine.owner])
+    np.testing.assert_allclose(engine.points, ref, rtol=0, atol=1e-9)
+    # A drag after it evaluates from the restored rest points (the evaluator is rebuilt).
+    line = build_step("line", (0, 0, 1), (0.3, 0, 0), V)
+    moved = engine.preview_tool(line.tool())
+    ref2 = NumpyBackend().deform([*scene.tools, line.tool()], engine.rest,
+                                 births[engine.owner])
+    np.testing.assert_allclose(moved, ref2, rtol=0, atol=1e-9)
