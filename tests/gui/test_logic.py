@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import threading
 
@@ -336,6 +337,26 @@ def test_adding_a_primitive_keeps_the_other_objects_remeshes():
     assert engine.needs_remesh() == [2]  # the new box only
 
 
+@contextlib.contextmanager
+def _counting_evaluations():
+    """A list that gets an entry per evaluation (``set_tools``) of the numpy evaluators made
+    inside the block."""
+    calls: list[int] = []
+    real = NumpyBackend.evaluator
+
+    def counting(self, rest, birth):
+        ev = real(self, rest, birth)
+        inner = ev.set_tools
+        ev.set_tools = lambda *a, **k: calls.append(1) or inner(*a, **k)
+        return ev
+
+    NumpyBackend.evaluator = counting
+    try:
+        yield calls
+    finally:
+        NumpyBackend.evaluator = real
+
+
 def test_undo_to_a_remeshed_revision_shows_its_remesh_at_once():
     session = _two_object_session()
     engine = SceneEngine()
@@ -347,26 +368,13 @@ def test_undo_to_a_remeshed_revision_shows_its_remesh_at_once():
     assert engine.needs_remesh() == [0, 1]
     _remesh_engine(engine)
     assert len(engine.rest) != len(first[0])
-    first_points = None
     # Undo: the cached remesh, no job, and (its points kept) no evaluation either.
-    calls = []
-    real = NumpyBackend.evaluator
-
-    def counting(self, rest, birth):
-        ev = real(self, rest, birth)
-        inner = ev.set_tools
-        ev.set_tools = lambda *a, **k: calls.append(1) or inner(*a, **k)
-        return ev
-
-    NumpyBackend.evaluator = counting
-    try:
+    with _counting_evaluations() as calls:
         assert engine.set_session(session)
         assert calls == []
         first_points = engine.points.copy()
         assert engine.set_session(append_step(session, weld))  # redo: the same
         assert calls == []
-    finally:
-        NumpyBackend.evaluator = real
     assert engine.set_session(session)
     assert engine.needs_remesh() == []
     np.testing.assert_array_equal(engine.rest, first[0])
@@ -448,21 +456,9 @@ def test_undo_across_an_added_object_shows_the_kept_view_without_evaluating():
     box = ObjectStep(shape=BoxShape(center=(0, 3, 0), size=(0.5, 0.5, 0.5)))
     engine.set_session(append_step(session, box))
     _remesh_engine(engine)
-    calls = []
-    real = NumpyBackend.evaluator
-
-    def counting(self, rest, birth):
-        ev = real(self, rest, birth)
-        inner = ev.set_tools
-        ev.set_tools = lambda *a, **k: calls.append(1) or inner(*a, **k)
-        return ev
-
-    NumpyBackend.evaluator = counting
-    try:
+    with _counting_evaluations() as calls:
         assert engine.set_session(session)  # undo the box: the view kept before it
         assert calls == [] and engine.needs_remesh() == []
-    finally:
-        NumpyBackend.evaluator = real
     np.testing.assert_array_equal(engine.points, shown)
     scene = Scene.from_session(session)
     births = np.array([o.birth for o in scene.objects])
