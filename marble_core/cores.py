@@ -78,7 +78,7 @@ SPACING = 0.45
 #: Grid cells per face, on average, at most (the grid coarsens beyond).
 _CELLS_PER_FACE = 8
 #: Candidate pairs generated and tested at a time.
-_PAIR_BATCH = 100_000
+_PAIR_BATCH = 25_000
 
 
 @dataclass(frozen=True)
@@ -130,6 +130,7 @@ def intersecting_faces(points: ArrayF, faces: ArrayI,
     hit = np.zeros(len(faces), dtype=bool)
     if len(faces) < 2:
         return hit
+    poll = check if check is not None else (lambda: None)
     tri = points[faces]
     lo, hi = tri.min(axis=1), tri.max(axis=1)
     cell = float(np.mean((hi - lo).max(axis=1)))
@@ -146,6 +147,8 @@ def intersecting_faces(points: ArrayF, faces: ArrayI,
         if per.sum() <= _CELLS_PER_FACE * len(faces):
             break
         cell *= 2.0
+        poll()
+    poll()
     dims = c1.max(axis=0) + 1
     face = np.repeat(np.arange(len(faces)), per)
     k = _ragged_arange(per)
@@ -154,6 +157,7 @@ def intersecting_faces(points: ArrayF, faces: ArrayI,
     cy = c0[face, 1] + (k // sx) % sy
     cz = c0[face, 2] + k // (sx * sy)
     key = (cz * dims[1] + cy) * dims[0] + cx
+    poll()
     order = np.argsort(key, kind="stable")
     key, face = key[order], face[order]
     first = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
@@ -165,11 +169,11 @@ def intersecting_faces(points: ArrayF, faces: ArrayI,
                                                         ) * _PAIR_BATCH)
     tri = np.ascontiguousarray(tri)
     faces = np.ascontiguousarray(faces, dtype=np.int64)
+    poll()
     for lo_c, hi_c in zip(np.r_[0, bounds], np.r_[bounds, len(first)], strict=True):
         if hi_c <= lo_c:
             continue
-        if check is not None:
-            check()
+        poll()
         if K.cell_pair_hits(tri, faces, lo, hi, face, first, size, int(lo_c), int(hi_c), hit,
                             any_only) and any_only:
             break
@@ -378,6 +382,7 @@ def untangle(points: ArrayF, faces: ArrayI, max_edge: float, *,
     # shell's rim) cross nothing, and then no cluster needs its own.
     around = _grow(vmask, faces, 1)
     near_all = np.flatnonzero(around[faces].any(axis=1))
+    check()
     crossing = np.zeros(n, dtype=bool)
     crossing[faces[near_all[intersecting_faces(points, faces[near_all], check)]].ravel()] = True
     for comp in np.unique(label[vmask & _grow(crossing, faces, 1)]):

@@ -422,11 +422,18 @@ class _Remesher:
                 break
             self.weights()
             vn = self.normals()
-            ea, eb, el, eh = K.split_candidates(
-                self.around(K.SPLIT, K.STAR_FACES), self.F, self.nf, self.opp, self.R, self.D,
-                self.nv, self.labels, self.gen, self.weight, vn, s.max_edge, s.min_edge,
-                self.cos_max, self.rest_floor, _MAX_ANGLE_GENERATION, _MAX_LENGTH_GENERATION,
-                self.touched)
+            faces = self.around(K.SPLIT, K.STAR_FACES)
+            mark = np.zeros(3 * self.nf, dtype=bool)
+            marked, m = np.empty(2 * faces.size + 16, np.int64), 0
+            for lo in range(0, faces.size, _NORMAL_CHUNK):
+                marked, m = K.split_marks(
+                    faces, lo, min(faces.size, lo + _NORMAL_CHUNK), self.F, self.opp, self.R,
+                    self.D, self.labels, self.gen, self.weight, vn, s.max_edge, s.min_edge,
+                    self.cos_max, self.rest_floor, _MAX_ANGLE_GENERATION,
+                    _MAX_LENGTH_GENERATION, mark, marked, m, self.touched)
+                self.check()
+            ea, eb, el, eh = K.split_edges(self.F, self.opp, self.R, mark, marked, m,
+                                           self.rest_floor)
             order = np.lexsort((eh, -el))  # longest in M first, ties in half-edge order
             ea, eb = ea[order], eb[order]
             self.touched[: self.nv] &= ~K.SPLIT
@@ -441,6 +448,7 @@ class _Remesher:
                     break
             mr, md, ml = self.new_points(0.5 * (self.R[ea] + self.R[eb]), self.owner[ea])
             self.grow(ea.size, 2 * ea.size)
+            self.check()
             for lo in range(0, ea.size, _SPLIT_CHUNK):
                 self.nf, self.nv, done = K.apply_splits(
                     ea, eb, lo, min(ea.size, lo + _SPLIT_CHUNK), mr, md, ml, self.F, self.opp,
@@ -647,7 +655,8 @@ def remesh(
         state.report(state._fraction, "untangling singular cores")
         fixed = untangle_cores(deformed_out, faces_out, settings.max_edge, check=state.check)
         faces_out, cores, tangled = fixed.faces, fixed.cores, fixed.failed
-    long_edges = _long_edges(deformed_out, faces_out, settings.max_edge)
+        state.check()
+    long_edges = _long_edges(deformed_out, faces_out, settings.max_edge, state.check)
     result = RemeshResult(
         rest=rest_out,
         deformed=deformed_out,
@@ -668,17 +677,21 @@ def remesh(
     return result
 
 
-def _long_edges(deformed: ArrayF, faces: ArrayI, max_edge: float) -> int:
-    """Number of edges of M' longer than ``max_edge``."""
-    if not len(faces):
-        return 0
-    a, b = faces.ravel(), faces[:, [1, 2, 0]].ravel()
-    d = deformed[a] - deformed[b]
-    long = np.einsum("ij,ij->i", d, d) > max_edge * max_edge
-    if not long.any():
-        return 0
-    lo, hi = np.minimum(a[long], b[long]), np.maximum(a[long], b[long])
-    return int(np.unique(lo * np.int64(len(deformed)) + hi).size)
+def _long_edges(deformed: ArrayF, faces: ArrayI, max_edge: float,
+                check: Callable[[], None] | None = None) -> int:
+    """Number of edges of M' longer than ``max_edge`` (``check`` is called between chunks)."""
+    keys = []
+    for lo_f in range(0, len(faces), _NORMAL_CHUNK):
+        f = faces[lo_f:lo_f + _NORMAL_CHUNK]
+        a, b = f.ravel(), f[:, [1, 2, 0]].ravel()
+        d = deformed[a] - deformed[b]
+        long = np.einsum("ij,ij->i", d, d) > max_edge * max_edge
+        if long.any():
+            lo, hi = np.minimum(a[long], b[long]), np.maximum(a[long], b[long])
+            keys.append(lo * np.int64(len(deformed)) + hi)
+        if check is not None:
+            check()
+    return int(np.unique(np.concatenate(keys)).size) if keys else 0
 
 
 def warm_up() -> float:

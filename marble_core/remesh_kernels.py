@@ -42,7 +42,7 @@ _FLIP_GAIN = math.radians(0.5)
 # midpoints onto existing vertices.
 _REST_MIN_QUALITY = math.radians(1.0)
 # Rest triangles thinner than this are split along their longest rest edge (see
-# split_candidates).
+# split_edges).
 _CLOSURE_SIN = math.sin(math.radians(25.0))
 _COLLAPSE_MIN_SIN = math.sin(_COLLAPSE_MIN_QUALITY)
 _REST_MIN_SIN = math.sin(_REST_MIN_QUALITY)
@@ -384,11 +384,11 @@ def build(F: np.ndarray, nv: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 @njit(cache=True, nogil=True)
-def split_candidates(faces, F, nf, opp, R, D, nv, labels, gen, weight, vn, max_edge, min_edge,
-                     cos_max, rest_floor, max_angle_gen, max_length_gen, touched):
-    """Edges to split this round among the faces ``faces`` (all, or those around touched
-    vertices): (a, b) pairs, their rest lengths and half-edges (the caller splits the longest
-    first, ties in half-edge order).
+def split_marks(faces, start, stop, F, opp, R, D, labels, gen, weight, vn, max_edge, min_edge,
+                cos_max, rest_floor, max_angle_gen, max_length_gen, mark, marked, m, touched):
+    """Mark the half-edges to split this round among ``faces[start:stop]`` (all faces, or
+    those around touched vertices), in ``mark`` (per half-edge) and ``marked[:m]`` (the list,
+    as set); returns ``(marked, m)``. :func:`split_edges` then closes and lists them.
 
     An edge is split when its (measured) length in M' exceeds ``max_edge``, or while it is
     longer than ``2 * min_edge``, when the vertex normals across it differ by more than
@@ -397,11 +397,9 @@ def split_candidates(faces, F, nf, opp, R, D, nv, labels, gen, weight, vn, max_e
     Only faces with a corner whose ``touched`` has the ``SPLIT`` bit are judged: nothing
     else changed since they were last judged. ``vn``: current unit vertex normals.
     """
-    mark = np.zeros(3 * nf, np.bool_)
-    marked = np.empty(2 * len(faces) + 16, np.int64)  # the half-edges of mark, as set
-    m = 0
     two_min = 2.0 * min_edge
-    for f in faces:
+    for j in range(start, stop):
+        f = faces[j]
         if F[f, 0] < 0:
             continue
         if not ((touched[F[f, 0]] | touched[F[f, 1]] | touched[F[f, 2]]) & SPLIT):
@@ -452,6 +450,13 @@ def split_candidates(faces, F, nf, opp, R, D, nv, labels, gen, weight, vn, max_e
                     marked = _grown(marked, m)
                 marked[m] = h
                 m += 1
+    return marked, m
+
+
+@njit(cache=True, nogil=True)
+def split_edges(F, opp, R, mark, marked, m, rest_floor):
+    """The edges of :func:`split_marks`' half-edges, closed: (a, b) pairs, their rest
+    lengths and half-edges (the caller splits the longest first, ties in half-edge order)."""
     # Longest-edge closure (Rivara) on thin rest triangles: a face thinner than
     # _CLOSURE_ANGLE in M with a split edge also bisects its longest rest edge, so repeated
     # splits never thin a rest triangle towards collinear corners (whose later midpoints would
@@ -558,7 +563,7 @@ def _split(h, m, F, opp, vhe, nf):
 @njit(cache=True, nogil=True)
 def apply_splits(ea, eb, start, stop, mid_r, mid_d, mid_label, F, opp, vhe, R, D, owner,
                  labels, gen, flags, weight, nf, nv, keep_new, touched):
-    """Split edges ``start:stop`` of a :func:`split_candidates` list at the given midpoints.
+    """Split edges ``start:stop`` of a :func:`split_edges` list at the given midpoints.
 
     The caller has grown the arrays for them. Returns (faces, vertices, splits done).
     """

@@ -211,7 +211,7 @@ def test_judging_only_around_changes_decides_as_judging_everything(monkeypatch, 
     (rest, d, faces, ev, settings), kw = _region_case(case)
     owner = np.zeros(len(rest), np.int32)
     local = remesh(rest, d, faces, owner, ev, settings, **kw)
-    split, collapse, sweep = K.split_candidates, K.collapse_candidates, K.flip_sweep
+    split, collapse, sweep = K.split_marks, K.collapse_candidates, K.flip_sweep
 
     def everything(fn):
         def call(*args):
@@ -223,7 +223,7 @@ def test_judging_only_around_changes_decides_as_judging_everything(monkeypatch, 
         return sweep(hs, start, stop, F, opp, vhe, R, D, labels, flags, vn,
                      np.ones_like(dirty), *rest_args)
 
-    monkeypatch.setattr(K, "split_candidates", everything(split))
+    monkeypatch.setattr(K, "split_marks", everything(split))
     monkeypatch.setattr(K, "collapse_candidates", everything(collapse))
     monkeypatch.setattr(K, "flip_sweep", every_sweep)
     def everywhere(self, bit, what):  # every edge or face, as it is when the phase starts
