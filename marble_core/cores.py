@@ -401,6 +401,7 @@ def untangle(points: ArrayF, faces: ArrayI, max_edge: float, *,
             if region.size > MAX_REGION_FACES:
                 break
             new = _retriangulate(points, faces, region, max_edge)
+            check()
             if new is None:
                 continue
             outside = np.ones(len(faces), dtype=bool)
@@ -409,6 +410,7 @@ def untangle(points: ArrayF, faces: ArrayI, max_edge: float, *,
             core_v = np.zeros(n, dtype=bool)
             core_v[new.ravel()] = True
             around = _grow(core_v, candidate, CHECK_RINGS)
+            check()
             local = np.flatnonzero(around[candidate].any(axis=1))
             if intersecting_faces(points, candidate[local], check, any_only=True).any():
                 continue

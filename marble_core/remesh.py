@@ -483,9 +483,9 @@ class _Remesher:
         cls = np.full(self.nv, -1, np.int8)
         hs = self.around(K.COLLAPSE, K.STAR_EDGES)
         found = []
-        for lo in range(0, hs.size, 3 * _SPLIT_CHUNK):
+        for lo in range(0, hs.size, _SPLIT_CHUNK):
             found.append(K.collapse_candidates(
-                hs, lo, min(hs.size, lo + 3 * _SPLIT_CHUNK), self.F, self.opp, self.vhe,
+                hs, lo, min(hs.size, lo + _SPLIT_CHUNK), self.F, self.opp, self.vhe,
                 self.R, self.D, self.flags, self.weight, vn, cls, s.min_edge, s.max_edge,
                 self.cos_min, self.touched))
             self.check()
@@ -526,8 +526,8 @@ class _Remesher:
             return np.arange(self.nf if what == K.STAR_FACES else 3 * self.nf, dtype=np.int64)
         seen = np.zeros(self.nf if what == K.STAR_FACES else 3 * self.nf, dtype=bool)
         parts = []
-        for lo in range(0, verts.size, _NORMAL_CHUNK):
-            parts.append(K.star(verts[lo:lo + _NORMAL_CHUNK], self.F, self.opp, self.vhe,
+        for lo in range(0, verts.size, _SPLIT_CHUNK):
+            parts.append(K.star(verts[lo:lo + _SPLIT_CHUNK], self.F, self.opp, self.vhe,
                                 seen, what))
             self.check()
         return np.sort(np.concatenate(parts)) if parts else np.zeros(0, np.int64)
