@@ -197,6 +197,7 @@ class MainWindow(QMainWindow):
         self.properties.step_edited.connect(self._step_edited)
         self.properties.defaults_edited.connect(lambda _k: None)
         right = Qt.DockWidgetArea.RightDockWidgetArea
+        self._side_docks: list[QDockWidget] = []
         for title, widget, area in (("History", self.history, right),
                                     ("Properties", self.properties, right)):
             dock = QDockWidget(title, self)
@@ -205,6 +206,7 @@ class MainWindow(QMainWindow):
             dock.setFeatures(QDockWidget.DockWidgetFeature.DockWidgetMovable
                              | QDockWidget.DockWidgetFeature.DockWidgetFloatable)
             self.addDockWidget(area, dock)
+            self._side_docks.append(dock)
 
         self._build_status_bar()
         self.remesher = RemeshService(self)
@@ -264,12 +266,37 @@ class MainWindow(QMainWindow):
         self._play_state: tuple[int, int] | None = None
         return bar
 
+    #: Widest share of the window the side panels take by themselves (the viewport is the work).
+    SIDE_SHARE = 0.34
+    #: Window widths below which the status bar drops the timing, the device, then the mesh
+    #: size (all stay in the volume label's tooltip), so messages are not cut off.
+    STATUS_WIDE = (1250, 1000, 900)
+
+    def resizeEvent(self, event: Any) -> None:  # noqa: N802 - Qt's name
+        super().resizeEvent(event)
+        self._fit_layout()
+
+    def _fit_layout(self) -> None:
+        """Keep the side panels to :attr:`SIDE_SHARE` of the width and the status bar's
+        permanent labels to what leaves room for a message."""
+        if not hasattr(self, "device_label"):
+            return  # a resize while the window is being built
+        width = self.width()
+        cap = max(200, int(self.SIDE_SHARE * width))
+        docks = [d for d in self._side_docks if d.isVisible() and not d.isFloating()
+                 and self.dockWidgetArea(d) in (Qt.DockWidgetArea.RightDockWidgetArea,
+                                                Qt.DockWidgetArea.LeftDockWidgetArea)]
+        if docks and max(d.width() for d in docks) > cap:
+            self.resizeDocks(docks, [cap] * len(docks), Qt.Orientation.Horizontal)
+        self.eval_label.setVisible(width >= self.STATUS_WIDE[0])
+        self.device_label.setVisible(width >= self.STATUS_WIDE[1])
+        self.mesh_label.setVisible(width >= self.STATUS_WIDE[2])
+        self._update_status(force=True)
+
     def _build_status_bar(self) -> None:
         sb = self.statusBar()
         self.mesh_label = QLabel()
         self.volume_label = QLabel()
-        self.volume_label.setToolTip("Volume of the closed objects now / at rest: every tool "
-                                     "preserves volume")
         self.eval_label = QLabel()
         self.device_label = QLabel()
         for w in (self.mesh_label, self.volume_label, self.eval_label, self.device_label):
@@ -471,17 +498,26 @@ class MainWindow(QMainWindow):
             return
         self._last_status = now
         e = self.engine
-        self.mesh_label.setText(f"{e.n_vertices:,} vertices · {e.n_faces:,} faces"
+        narrow = self.width() < self.STATUS_WIDE[1]  # short labels leave room for messages
+        self.mesh_label.setText((f"{e.n_faces:,} faces" if narrow else
+                                 f"{e.n_vertices:,} vertices · {e.n_faces:,} faces")
                                 + (" · remeshed" if e.remeshed else ""))
         vol, rest = e.volumes()
         if rest:
-            self.volume_label.setText(f"volume {vol:.5g} / rest {rest:.5g} "
-                                      f"({(vol / rest - 1) * 100:+.3f}%)")
+            change = f"({(vol / rest - 1) * 100:+.3f}%)"
+            self.volume_label.setText(f"volume {vol:.5g} {change}" if narrow else
+                                      f"volume {vol:.5g} / rest {rest:.5g} {change}")
         else:
             self.volume_label.setText("volume —")
+        self.volume_label.setToolTip(
+            f"volume {vol:.6g} / rest {rest:.6g}: closed objects now and at rest (every tool "
+            f"preserves volume)" if rest else "no closed object")
         self.eval_label.setText(f"eval {e.stats.deform * 1e3:.1f} ms "
                                 f"+ normals {e.stats.normals * 1e3:.1f} ms")
         self.device_label.setText(e.device_name)
+        self.mesh_label.setToolTip(f"{self.eval_label.text()} on {e.device_name}")
+        self.volume_label.setToolTip(self.volume_label.toolTip() + "\n" + self.mesh_label.text()
+                                     + "\n" + self.mesh_label.toolTip())
 
     # -- commands -----------------------------------------------------------------------------
 

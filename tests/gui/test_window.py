@@ -432,3 +432,41 @@ def test_every_gesture_shows_what_the_saved_session_renders(make_window, tmp_pat
             drop = scene.objects[-1]
             sel = faces[e.owner[faces[:, 0]] == drop.id]
             assert signed_volume(e.points, sel) == pytest.approx(drop.rest_volume, rel=1e-6)
+
+
+def test_a_small_window_keeps_the_viewport_and_whole_status_messages(make_window, qtbot):
+    from app.gui.main_window import remesh_message
+
+    window = make_window(load_session(ROSE))
+    window.resize(800, 600)
+    qtbot.waitUntil(lambda: window.width() == 800, timeout=5000)
+    QApplication.processEvents()
+    window._update_status(force=True)
+    QApplication.processEvents()
+    # The panels take at most their share; the viewport keeps the rest.
+    assert all(d.width() <= window.SIDE_SHARE * window.width() + 2 for d in window._side_docks)
+    assert window.plotter.width() >= 0.6 * window.width()
+    # A long remesh message fits beside the labels that stay (timing and device move to a
+    # tooltip), and the status bar lies inside the window.
+    res = type("R", (), {"splits": 12345, "collapses": 678, "cores": 1, "tangled": 0})()
+    message = remesh_message(1.23, res)
+    assert "1 singular core untangled" in message
+    window.statusBar().showMessage(message)
+    QApplication.processEvents()
+    sb = window.statusBar()
+    shown = [w for w in (window.mesh_label, window.volume_label, window.eval_label,
+                         window.device_label) if w.isVisible()]
+    assert window.volume_label in shown
+    tip = window.volume_label.toolTip()  # what the narrow bar leaves out is one hover away
+    assert "rest" in tip and window.eval_label.text() in tip and "faces" in tip
+    assert window.volume_label.text().startswith("volume ") and "%" in window.volume_label.text()
+    # The message is drawn left of the permanent labels: it must fit there.
+    room = min(w.geometry().left() for w in shown)
+    assert sb.fontMetrics().horizontalAdvance(message) + 16 <= room
+    assert sb.isVisible() and sb.geometry().bottom() < window.height()
+    # Wide again: everything back.
+    window.resize(1400, 900)
+    qtbot.waitUntil(lambda: window.width() == 1400, timeout=5000)
+    QApplication.processEvents()
+    assert window.eval_label.isVisible() and window.device_label.isVisible()
+    assert window.mesh_label.isVisible() and "vertices" in window.mesh_label.text()
