@@ -157,25 +157,6 @@ def _tri_normal(P, i, j, k):
 
 
 @njit(cache=True, nogil=True)
-def _min_angle_pts(x0, y0, z0, x1, y1, z1, x2, y2, z2):
-    """Smallest interior angle (radians) of a triangle; 0 when degenerate."""
-    ax, ay, az = x1 - x0, y1 - y0, z1 - z0
-    bx, by, bz = x2 - x1, y2 - y1, z2 - z1
-    cx, cy, cz = x0 - x2, y0 - y2, z0 - z2
-    la = math.sqrt(ax * ax + ay * ay + az * az)
-    lb = math.sqrt(bx * bx + by * by + bz * bz)
-    lc = math.sqrt(cx * cx + cy * cy + cz * cz)
-    nx, ny, nz = _cross(ax, ay, az, -cx, -cy, -cz)
-    twice = math.sqrt(nx * nx + ny * ny + nz * nz)
-    lo = min(la, lb, lc)
-    prod = la * lb * lc
-    if lo <= 0.0 or prod <= 0.0:
-        return 0.0
-    s = twice * lo / prod  # sine of the angle opposite the shortest side
-    return math.asin(min(1.0, max(0.0, s)))
-
-
-@njit(cache=True, nogil=True)
 def _min_sin(P, i, j, k):
     """Sine of the smallest interior angle (at most 60°, so it orders like the angle)."""
     x0, y0, z0 = P[i, 0], P[i, 1], P[i, 2]
@@ -191,12 +172,6 @@ def _min_sin(P, i, j, k):
     if lo <= 0.0 or prod <= 0.0:
         return 0.0
     return min(1.0, math.sqrt(nx * nx + ny * ny + nz * nz) * lo / prod)
-
-
-@njit(cache=True, nogil=True)
-def _min_angle(P, i, j, k):
-    return _min_angle_pts(P[i, 0], P[i, 1], P[i, 2], P[j, 0], P[j, 1], P[j, 2],
-                          P[k, 0], P[k, 1], P[k, 2])
 
 
 @njit(cache=True, nogil=True)

@@ -62,7 +62,7 @@ class Document:
     """
 
     def __init__(self, session: Session | None = None, path: Path | None = None) -> None:
-        self.session = with_resolution(session if session is not None else Session.new())
+        self.session = session if session is not None else Session.new()
         self.path = Path(path) if path is not None else None
         self.revision = 0
         self._saved: Session | None = self.session
@@ -105,7 +105,6 @@ class Document:
 
     def reset(self, session: Session, path: Path | None, *, dirty: bool = False) -> None:
         """Start over with ``session`` (New, Open, recovery); ``dirty`` marks it unsaved."""
-        session = with_resolution(session)
         self.session = session
         self.path = Path(path) if path is not None else None
         self._saved = None if dirty else session
@@ -144,20 +143,22 @@ class Document:
 # pure session edits
 
 
-def with_resolution(session: Session) -> Session:
+def with_resolution(session: Session, shown: float | None = None) -> Session:
     """``session`` with its tessellation ``max_edge`` written in, once it has an object.
 
     A session that names no ``max_edge`` is tessellated at 2% of its objects' diagonal, which
     moves whenever an object is added; the app keeps each object's (remeshed) surface as it
     is, so without a fixed value what it shows and what ``render`` makes of the saved file
-    would drift apart. The first object (or opening such a file) fixes the value the scene
-    resolves to then; an explicit value is left alone.
+    would drift apart. The first edit with an object fixes the value: ``shown``, the one the
+    app tessellates at now (an opened file), else the one ``session`` resolves to (its first
+    object). An explicit value is left alone.
     """
     if session.remesh.max_edge is not None or not any(
         isinstance(s, ObjectStep | SphereStep) and s.enabled for s in session.steps
     ):
         return session
-    remesh = session.remesh.model_copy(update={"max_edge": resolved_max_edge(session)})
+    value = resolved_max_edge(session) if shown is None else float(shown)
+    remesh = session.remesh.model_copy(update={"max_edge": value})
     return session.model_copy(update={"remesh": remesh})
 
 

@@ -415,7 +415,7 @@ class SceneEngine:
         self._rest_volume = float(rest_volume)
         self._remeshed_for = list(eff)
         self.remeshed = True
-        self._evaluator = None  # built for these rest points when first needed
+        self._evaluator = None  # _set_history below builds one for these rest points
         self.birth = np.zeros(0, np.int32)
         self.topology_version += 1
         assert self.session is not None

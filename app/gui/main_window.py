@@ -288,10 +288,13 @@ class MainWindow(QMainWindow):
                                                 Qt.DockWidgetArea.LeftDockWidgetArea)]
         if docks and max(d.width() for d in docks) > cap:
             self.resizeDocks(docks, [cap] * len(docks), Qt.Orientation.Horizontal)
-        self.eval_label.setVisible(width >= self.STATUS_WIDE[0])
-        self.device_label.setVisible(width >= self.STATUS_WIDE[1])
-        self.mesh_label.setVisible(width >= self.STATUS_WIDE[2])
-        self._update_status(force=True)
+        wide = tuple(width >= w for w in self.STATUS_WIDE)
+        if wide != getattr(self, "_status_wide", None):  # the labels change at thresholds only
+            self._status_wide = wide
+            for label, show in zip((self.eval_label, self.device_label, self.mesh_label), wide,
+                                   strict=True):
+                label.setVisible(show)
+            self._update_status(force=True)
 
     def _build_status_bar(self) -> None:
         sb = self.statusBar()
@@ -524,7 +527,9 @@ class MainWindow(QMainWindow):
     def push(self, after: Session, text: str, merge_key: Any = None) -> None:
         """Apply ``after`` as one undoable command (its resolution fixed, see
         :func:`~app.gui.document.with_resolution`)."""
-        after = with_resolution(after)
+        scene = self.engine.scene
+        after = with_resolution(after, scene.max_edge if scene is not None and scene.objects
+                                else None)
         if self.timeline.value() != self.timeline.maximum():
             self.timeline.setValue(self.timeline.maximum())
         self.undo_stack.push(SessionCommand(self.document, after, text, merge_key))
