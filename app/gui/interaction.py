@@ -164,9 +164,14 @@ def _coarse_edge(step: ObjectStep) -> float:
 class MarbleStyle(vtkInteractorStyleTrackballCamera):
     """Trackball camera, except that a left-drag with a tool goes to ``controller``.
 
-    VTK's single-key bindings (``w``, ``s``, ``e``, ``q``, ...) are switched off: the window's
-    actions own the keyboard. Escape cancels a drag.
+    The camera follows sculptors' habits (Blender, ZBrush): middle-drag orbits, Shift+middle pans,
+    Alt+left orbits whatever tool is chosen, and the wheel zooms in fine steps
+    (:attr:`WHEEL_STEP` a notch). VTK's single-key bindings (``w``, ``s``, ``e``, ``q``, ...) are
+    switched off: the window's actions own the keyboard. Escape cancels a drag.
     """
+
+    #: Zoom factor of one wheel notch (three notches zoom about 1.3x).
+    WHEEL_STEP = 1.09
 
     def __init__(self, controller: DragController,
                  on_interaction: Callable[[bool], None] | None = None) -> None:
@@ -174,9 +179,15 @@ class MarbleStyle(vtkInteractorStyleTrackballCamera):
         self.controller = controller
         self.on_interaction = on_interaction
         self._dragging = False
+        self._middle = False
         self.AddObserver("LeftButtonPressEvent", self._press)
         self.AddObserver("MouseMoveEvent", self._move)
         self.AddObserver("LeftButtonReleaseEvent", self._release)
+        self.AddObserver("MiddleButtonPressEvent", self._middle_press)
+        self.AddObserver("MiddleButtonReleaseEvent", self._middle_release)
+        # vtkInteractorStyleTrackballCamera dollies by 1.1 ** (0.2 * MotionFactor * this) a notch.
+        self.SetMouseWheelMotionFactor(
+            float(np.log(self.WHEEL_STEP) / np.log(1.1) / (0.2 * self.GetMotionFactor())))
         self.AddObserver("CharEvent", lambda *_: None)
         self.AddObserver("KeyPressEvent", self._key)
         self.AddObserver("StartInteractionEvent", lambda *_: self._interacting(True))
@@ -192,10 +203,23 @@ class MarbleStyle(vtkInteractorStyleTrackballCamera):
         return int(x), int(y)
 
     def _press(self, *_: Any) -> None:
-        if self.controller.press(*self._pos()):
+        # Alt+left orbits with any tool: the trackball's left button rotates (Shift pans).
+        if not self.GetInteractor().GetAltKey() and self.controller.press(*self._pos()):
             self._dragging = True
         else:
             self.OnLeftButtonDown()
+
+    def _middle_press(self, *_: Any) -> None:
+        # VTK's middle button pans; sculptors orbit with it and pan with Shift+middle, which is
+        # what the trackball's left button does with the same modifiers.
+        if not self._dragging:
+            self._middle = True
+            self.OnLeftButtonDown()
+
+    def _middle_release(self, *_: Any) -> None:
+        if self._middle:
+            self._middle = False
+            self.OnLeftButtonUp()
 
     def _move(self, *_: Any) -> None:
         if self._dragging:

@@ -9,13 +9,12 @@ background (:class:`~app.gui.worker.RemeshService`) and autosaved for crash reco
 
 from __future__ import annotations
 
-import os
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from PySide6.QtCore import QSettings, Qt, QTimer, Signal
+from PySide6.QtCore import QKeyCombination, QSettings, Qt, QTimer, Signal
 from PySide6.QtGui import QAction, QActionGroup, QCloseEvent, QKeySequence, QUndoStack
 from PySide6.QtWidgets import (
     QCheckBox,
@@ -25,12 +24,14 @@ from PySide6.QtWidgets import (
     QDockWidget,
     QFileDialog,
     QFormLayout,
+    QFrame,
     QHBoxLayout,
     QHeaderView,
     QLabel,
     QMainWindow,
     QMessageBox,
     QProgressBar,
+    QScrollArea,
     QSlider,
     QSpinBox,
     QTableWidget,
@@ -52,6 +53,7 @@ from marble_core.session import (
     load_session,
 )
 
+from .app import DEMO_SESSION
 from .commands import SessionCommand
 from .document import (
     Document,
@@ -65,13 +67,21 @@ from .document import (
 from .engine import SceneEngine
 from .gestures import TOOL_BY_KIND, TOOLS, default_settings, gizmos_of
 from .history_panel import HistoryPanel
-from .icons import tool_icon
+from .icons import ACTION_ICON_KINDS, action_icon, tool_icon
 from .interaction import DragController, MarbleStyle
 from .properties_panel import PropertiesPanel
 from .recovery import RecoveryEntry, RecoveryStore
 from .section_view import SectionPlane
 from .viewport import FrameTimes, MeshView
 from .worker import RemeshOutcome, RemeshService, remesh_job
+
+
+def _bundled(path: Path) -> bool:
+    """Whether ``path`` lies in the app's bundled ``assets/`` folder (the demos)."""
+    try:
+        return Path(path).resolve().is_relative_to(DEMO_SESSION.parents[1])
+    except OSError:
+        return False
 
 __all__ = ["MainWindow", "EXPORT_FILTERS", "SCREENSHOT_PRESETS"]
 
@@ -176,6 +186,8 @@ class MainWindow(QMainWindow):
         lay.setSpacing(0)
         self.plotter = QtInteractor(central, multi_samples=multi_samples, auto_update=False)
         self.view = MeshView(self.plotter, multi_samples=multi_samples)
+        # The axes gizmo in a corner: clicking an axis snaps the view to it (VTK's widget).
+        self.orientation_widget = self.plotter.add_camera_orientation_widget()
         self.controller = DragController(self.view, self.engine, self._commit_drag,
                                          lambda: self.tool_settings, on_frame=self._on_frame)
         self.controller.on_end = self._drag_ended
@@ -198,8 +210,16 @@ class MainWindow(QMainWindow):
         self.properties.defaults_edited.connect(lambda _k: None)
         right = Qt.DockWidgetArea.RightDockWidgetArea
         self._side_docks: list[QDockWidget] = []
+        # The properties scroll instead of widening their dock: the dock keeps its width
+        # whichever step they show (a comb's form is wider than a drop's).
+        props = QScrollArea()
+        props.setObjectName("propertiesScroll")
+        props.setWidgetResizable(True)
+        props.setFrameShape(QFrame.Shape.NoFrame)
+        props.setHorizontalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
+        props.setWidget(self.properties)
         for title, widget, area in (("History", self.history, right),
-                                    ("Properties", self.properties, right)):
+                                    ("Properties", props, right)):
             dock = QDockWidget(title, self)
             dock.setObjectName(f"dock_{title.lower()}")
             dock.setWidget(widget)
@@ -239,6 +259,8 @@ class MainWindow(QMainWindow):
         self._refresh(reset=True)
         self._schedule_remesh()  # the opened model is remeshed too, not only later edits
         self.resize(1400, 900)
+        self.resizeDocks(self._side_docks, [self.SIDE_WIDTH] * len(self._side_docks),
+                         Qt.Orientation.Horizontal)
 
     # -- construction ---------------------------------------------------------------------
 
@@ -267,10 +289,14 @@ class MainWindow(QMainWindow):
         return bar
 
     #: Widest share of the window the side panels take by themselves (the viewport is the work).
-    SIDE_SHARE = 0.34
+    SIDE_SHARE = 0.32
+    #: Width of the side panels at start: the widest step's form (three-number fields) fits.
+    SIDE_WIDTH = 360
     #: Window widths below which the status bar drops the timing, the device, then the mesh
     #: size (all stay in the volume label's tooltip), so messages are not cut off.
     STATUS_WIDE = (1250, 1000, 900)
+    #: Window width below which the tool palette shows icons only (names in tooltips).
+    PALETTE_WIDE = 1000
 
     def resizeEvent(self, event: Any) -> None:  # noqa: N802 - Qt's name
         super().resizeEvent(event)
@@ -279,7 +305,7 @@ class MainWindow(QMainWindow):
     def _fit_layout(self) -> None:
         """Keep the side panels to :attr:`SIDE_SHARE` of the width and the status bar's
         permanent labels to what leaves room for a message."""
-        if not hasattr(self, "device_label"):
+        if not hasattr(self, "device_label") or not hasattr(self, "tools_bar"):
             return  # a resize while the window is being built
         width = self.width()
         cap = max(200, int(self.SIDE_SHARE * width))
@@ -288,6 +314,10 @@ class MainWindow(QMainWindow):
                                                 Qt.DockWidgetArea.LeftDockWidgetArea)]
         if docks and max(d.width() for d in docks) > cap:
             self.resizeDocks(docks, [cap] * len(docks), Qt.Orientation.Horizontal)
+        style = (Qt.ToolButtonStyle.ToolButtonTextUnderIcon if width >= self.PALETTE_WIDE
+                 else Qt.ToolButtonStyle.ToolButtonIconOnly)  # names cost the viewport width
+        if self.tools_bar.toolButtonStyle() != style:
+            self.tools_bar.setToolButtonStyle(style)
         wide = tuple(width >= w for w in self.STATUS_WIDE)
         if wide != getattr(self, "_status_wide", None):  # the labels change at thresholds only
             self._status_wide = wide
@@ -379,11 +409,12 @@ class MainWindow(QMainWindow):
         self.tool_group = QActionGroup(self)
         self.tool_group.setExclusive(True)
         self.tool_actions: dict[str, QAction] = {}
-        tools = QToolBar("Tools", self)
+        tools = self.tools_bar = QToolBar("Tools", self)
         tools.setObjectName("tools")
         tools.setMovable(False)
         tools.setIconSize(tools.iconSize() * 1.4)
-        tools.setToolButtonStyle(Qt.ToolButtonStyle.ToolButtonIconOnly)
+        # Names under the icons: a palette read at a glance, not learnt from tooltips.
+        tools.setToolButtonStyle(Qt.ToolButtonStyle.ToolButtonTextUnderIcon)
         tool_menu = mb.addMenu("&Tools")
         for info in TOOLS:
             act = QAction(tool_icon(info.kind), info.label, self)
@@ -421,6 +452,18 @@ class MainWindow(QMainWindow):
         a["gizmos"].setChecked(True)
         a["play"] = self._action("&Play History", self.toggle_play, "Space")
         view.addActions([a["frame"], a["reset_camera"]])
+        snap = view.addMenu("&Views")
+        kp, ctrl = Qt.KeyboardModifier.KeypadModifier, Qt.KeyboardModifier.ControlModifier
+        for name, key, opposite in (("front", Qt.Key.Key_1, "back"),
+                                    ("right", Qt.Key.Key_3, "left"),
+                                    ("top", Qt.Key.Key_7, "bottom")):
+            for side, mods in ((name, Qt.KeyboardModifier.NoModifier), (opposite, ctrl)):
+                act = self._action(side.capitalize(), lambda _=False, v=side: self.snap_view(v))
+                # Numpad keys as in Blender; the row digits too, for keyboards without a numpad.
+                act.setShortcuts([QKeySequence(QKeyCombination(mods | kp, key)),
+                                  QKeySequence(QKeyCombination(mods, key))])
+                snap.addAction(act)
+                a[f"view_{side}"] = act
         view.addSeparator()
         view.addActions([a["wireframe"], a["gizmos"]])
         a["section"] = self._action("&Section Plane", self.set_section_plane, "Shift+S",
@@ -438,6 +481,14 @@ class MainWindow(QMainWindow):
         top = QToolBar("File", self)
         top.setObjectName("file")
         top.setMovable(False)
+        top.setToolButtonStyle(Qt.ToolButtonStyle.ToolButtonIconOnly)
+        for name in ACTION_ICON_KINDS:
+            act = a[name]
+            act.setIcon(action_icon(name))
+            if name not in ("undo", "redo"):  # those tooltips follow the undo text
+                keys = act.shortcut().toString(QKeySequence.SequenceFormat.NativeText)
+                label = act.text().replace("&", "").rstrip("…")
+                act.setToolTip(f"{label} ({keys})" if keys else label)
         top.addActions([a["new"], a["open"], a["save"]])
         top.addSeparator()
         top.addActions([undo, redo])
@@ -921,9 +972,33 @@ class MainWindow(QMainWindow):
         self.view.apply_view(self.document.session.view)
         self.view.render()
 
+    def snap_view(self, name: str) -> None:
+        """Look from the front, back, right, left, top or bottom (numpad 1/3/7, Ctrl: opposite)."""
+        self.view.snap_view(name)
+
     def _last_dir(self) -> str:
+        """Where the session dialogs start: the session's folder, else the last one used, else
+        home (never the bundled demos' folder: saving over a demo loses it at the next update)."""
         p = self.document.path
-        return str(p.parent) if p else str(self.settings.value("last_dir", os.getcwd()))
+        if p is not None and not _bundled(p):
+            return str(p.parent)
+        last = self.settings.value("last_dir", "")
+        if last and Path(str(last)).is_dir() and not _bundled(Path(str(last)) / "x"):
+            return str(last)
+        return str(Path.home())
+
+    def output_path(self, suffix: str, pictures: bool = True) -> str:
+        """The default file of a screenshot, mesh or film dialog: the session's name and folder,
+        or, for a new scene or a bundled demo, ``~/Pictures`` (home without one)."""
+        p = self.document.path
+        stem = (p.name.removesuffix(".json").removesuffix(".marble") if p is not None
+                else "marble")
+        if p is not None and not _bundled(p):
+            folder = p.parent
+        else:
+            pics = Path.home() / "Pictures"
+            folder = pics if pictures and pics.is_dir() else Path.home()
+        return str(folder / f"{stem}{suffix}")
 
     def recent_files(self) -> list[str]:
         """Recently opened or saved sessions (newest first)."""
@@ -1002,7 +1077,7 @@ class MainWindow(QMainWindow):
         dialog = ScreenshotDialog(self, self.plotter.window_size)
         if dialog.exec() != QDialog.DialogCode.Accepted:
             return
-        path, _ = QFileDialog.getSaveFileName(self, "Save screenshot", self._last_dir(),
+        path, _ = QFileDialog.getSaveFileName(self, "Save screenshot", self.output_path(".png"),
                                               "PNG images (*.png)")
         if path:
             if not path.lower().endswith(".png"):
@@ -1038,7 +1113,8 @@ class MainWindow(QMainWindow):
 
     def export_dialog(self) -> None:
         """File → Export Mesh…"""
-        path, chosen = QFileDialog.getSaveFileName(self, "Export mesh", self._last_dir(),
+        path, chosen = QFileDialog.getSaveFileName(self, "Export mesh",
+                                                   self.output_path(".obj", pictures=False),
                                                    ";;".join(EXPORT_FILTERS.values()))
         if not path:
             return
@@ -1077,6 +1153,9 @@ class MainWindow(QMainWindow):
         dock = self.variations_dock = QDockWidget("Variations", self)
         dock.setObjectName("dock_variations")
         dock.setWidget(self.variations)
+        # The side panels own the bottom-right corner: the variations strip never takes the
+        # history's height, so closing it has nothing to give back.
+        self.setCorner(Qt.Corner.BottomRightCorner, Qt.DockWidgetArea.RightDockWidgetArea)
         self.addDockWidget(Qt.DockWidgetArea.BottomDockWidgetArea, dock)
         dock.hide()
         dock.visibilityChanged.connect(self.variations.set_active)
@@ -1108,7 +1187,7 @@ class MainWindow(QMainWindow):
             self._animation_dialog = AnimationDialog(
                 self, session_provider=lambda: self.document.session,
                 view_provider=self.current_view,
-                default_path=Path(self._last_dir()) / f"{stem}.mp4")
+                default_path=Path(self.output_path(".mp4")).with_name(f"{stem}.mp4"))
         dialog = self._animation_dialog
         dialog.show()
         dialog.raise_()

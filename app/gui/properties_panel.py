@@ -72,6 +72,9 @@ def _spin(name: str) -> QDoubleSpinBox:
     box.setDecimals(dec)
     box.setKeyboardTracking(False)
     box.setAccelerated(True)
+    # The range's widest text ("-1000.000") would set the panel's minimum width: three to a
+    # vector field, that widened the dock; the values shown are short.
+    box.setMinimumWidth(64)
     return box
 
 
@@ -108,6 +111,8 @@ class PropertiesPanel(QWidget):
         self.form_host = QWidget()
         self.form = QFormLayout(self.form_host)
         self.form.setFieldGrowthPolicy(QFormLayout.FieldGrowthPolicy.AllNonFixedFieldsGrow)
+        # In a narrow dock a label goes above its field rather than pushing the dock wider.
+        self.form.setRowWrapPolicy(QFormLayout.RowWrapPolicy.WrapLongRows)
         layout.addWidget(self.form_host)
         self.message = QLabel("")
         self.message.setWordWrap(True)

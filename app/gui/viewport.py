@@ -323,6 +323,22 @@ class MeshView:
         self.plotter.reset_camera(bounds=self.bounds().T.ravel().tolist())
         self.render()
 
+    def snap_view(self, name: str) -> None:
+        """Look at the model from one of :data:`SNAP_VIEWS` (numpad 1/3/7, Ctrl: the opposite
+        side), keeping the camera's distance; the focal point moves to the model's centre."""
+        side, up = SNAP_VIEWS[name]
+        b = self.bounds()
+        center = (b[0] + b[1]) / 2
+        cam = self.plotter.camera
+        distance = float(np.linalg.norm(np.asarray(cam.position) - np.asarray(cam.focal_point)))
+        if not np.isfinite(distance) or distance <= 0:
+            distance = float(np.linalg.norm(b[1] - b[0])) * 2
+        cam.focal_point = tuple(center)
+        cam.position = tuple(center + distance * np.asarray(side, dtype=np.float64))
+        cam.up = up
+        self.plotter.renderer.ResetCameraClippingRange()
+        self.render()
+
     def view_direction(self) -> np.ndarray:
         """Unit vector from the camera to its focal point."""
         cam = self.plotter.camera
@@ -403,6 +419,18 @@ class MeshView:
         t0 = time.perf_counter()
         self.plotter.render()
         return time.perf_counter() - t0
+
+
+#: Named views, Y up as the session's default camera: the side the camera looks from and its up.
+#: Top looks down with -Z up on screen, so +X stays to the right in front, right and top views.
+SNAP_VIEWS: dict[str, tuple[tuple[float, float, float], tuple[float, float, float]]] = {
+    "front": ((0.0, 0.0, 1.0), (0.0, 1.0, 0.0)),
+    "back": ((0.0, 0.0, -1.0), (0.0, 1.0, 0.0)),
+    "right": ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0)),
+    "left": ((-1.0, 0.0, 0.0), (0.0, 1.0, 0.0)),
+    "top": ((0.0, 1.0, 0.0), (0.0, 0.0, -1.0)),
+    "bottom": ((0.0, -1.0, 0.0), (0.0, 0.0, 1.0)),
+}
 
 
 def _orient(poly: pv.PolyData, center: Sequence[float], normal: Sequence[float]) -> pv.PolyData:

@@ -1,0 +1,186 @@
+"""Sculptors' habits (issue 15 §3): the camera, a layout that stays put, a named palette and
+file dialogs that start where the user's files are."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from guihelpers import Drag
+from PySide6.QtCore import Qt
+from PySide6.QtWidgets import QToolBar, QToolButton
+
+from app.gui.app import DEMO_SESSION
+from app.gui.gestures import TOOLS
+from marble_core.session import load_session
+
+
+def _camera(window) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    cam = window.plotter.camera
+    return (np.array(cam.position), np.array(cam.focal_point), np.array(cam.up))
+
+
+def _middle_drag(drag: Drag, dx: float, dy: float, shift: bool = False) -> None:
+    x0, y0 = drag.center()
+    drag.iren.SetShiftKey(int(shift))
+    drag.event("MiddleButtonPressEvent", x0, y0)
+    for i in range(1, 4):
+        drag.event("MouseMoveEvent", x0 + dx * i / 3, y0 + dy * i / 3)
+    drag.event("MiddleButtonReleaseEvent", x0 + dx, y0 + dy)
+    drag.iren.SetShiftKey(0)
+
+
+def test_middle_drag_orbits_and_shift_middle_pans(window, drag):
+    window.set_tool("line")  # any tool: the middle button is the camera's
+    pos, focal, _ = _camera(window)
+    _middle_drag(drag, 80, 30)
+    pos1, focal1, _ = _camera(window)
+    assert np.allclose(focal1, focal), "an orbit keeps the focal point"
+    assert not np.allclose(pos1, pos)
+    assert np.linalg.norm(pos1 - focal1) == pytest.approx(np.linalg.norm(pos - focal), rel=1e-6)
+    _middle_drag(drag, 60, 0, shift=True)
+    pos2, focal2, _ = _camera(window)
+    assert not np.allclose(focal2, focal1), "Shift+middle pans"
+    assert np.allclose(pos2 - focal2, pos1 - focal1, atol=1e-9), "a pan keeps the direction"
+    assert len(window.document.session.steps) == 1, "camera moves add no step"
+
+
+def test_alt_left_orbits_with_a_tool_chosen(window, drag):
+    window.set_tool("vortex")
+    pos, focal, _ = _camera(window)
+    drag.iren.SetAltKey(1)
+    try:
+        drag.drag(80, 20)
+    finally:
+        drag.iren.SetAltKey(0)
+    pos1, focal1, _ = _camera(window)
+    assert len(window.document.session.steps) == 1, "Alt+drag is no vortex"
+    assert np.allclose(focal1, focal) and not np.allclose(pos1, pos)
+    drag.drag(80, 20)  # without Alt the tool acts again
+    assert len(window.document.session.steps) == 2
+
+
+def test_the_wheel_zooms_in_fine_steps(window, drag):
+    pos, focal, _ = _camera(window)
+    x, y = drag.center()
+    for _ in range(3):
+        drag.event("MouseWheelForwardEvent", x, y)
+    pos1, focal1, _ = _camera(window)
+    zoom = np.linalg.norm(pos - focal) / np.linalg.norm(pos1 - focal1)
+    assert 1.15 < zoom < 1.45, f"three notches zoom {zoom:.2f}x"
+
+
+@pytest.mark.parametrize(("key", "ctrl", "side", "up"), [
+    (Qt.Key.Key_1, False, (0, 0, 1), (0, 1, 0)), (Qt.Key.Key_1, True, (0, 0, -1), (0, 1, 0)),
+    (Qt.Key.Key_3, False, (1, 0, 0), (0, 1, 0)), (Qt.Key.Key_3, True, (-1, 0, 0), (0, 1, 0)),
+    (Qt.Key.Key_7, False, (0, 1, 0), (0, 0, -1)), (Qt.Key.Key_7, True, (0, -1, 0), (0, 0, 1)),
+])
+@pytest.mark.parametrize("keypad", [True, False])
+def test_numpad_keys_snap_to_the_axis_views(window, qtbot, key, ctrl, side, up, keypad):
+    window.activateWindow()  # window shortcuts need the active window (no WM under Xvfb)
+    qtbot.waitUntil(window.isActiveWindow, timeout=5000)
+    mods = Qt.KeyboardModifier.NoModifier
+    if ctrl:
+        mods |= Qt.KeyboardModifier.ControlModifier
+    if keypad:
+        mods |= Qt.KeyboardModifier.KeypadModifier
+    qtbot.keyClick(window, key, mods)
+    pos, focal, view_up = _camera(window)
+    b = window.view.bounds()
+    assert np.allclose(focal, (b[0] + b[1]) / 2)
+    direction = (pos - focal) / np.linalg.norm(pos - focal)
+    assert np.allclose(direction, side, atol=1e-9)
+    assert np.allclose(view_up, up, atol=1e-9)
+
+
+def test_an_axes_gizmo_sits_in_a_corner(window):
+    widget = window.orientation_widget
+    assert widget.GetEnabled()
+    image = window.plotter.screenshot(None, return_img=True)
+    h, w = image.shape[:2]
+    corner = image[: h // 4, 3 * w // 4:].astype(int)
+    # The axes' red (X), green and yellow handles stand out of the pale gradient background.
+    assert (np.abs(corner[..., 0] - corner[..., 1]) > 80).sum() > 50
+
+
+def test_the_side_dock_keeps_its_width_whatever_it_shows(make_window, qtbot):
+    window = make_window(load_session(DEMO_SESSION), DEMO_SESSION)
+    window.resize(1400, 900)
+    qtbot.wait(50)
+    dock = window._side_docks[1]
+    widths = set()
+    for i in range(len(window.document.session.steps)):
+        window._step_selected(i)
+        qtbot.wait(10)
+        widths.add(dock.width())
+    for info in TOOLS:
+        window.set_tool(info.kind)
+        qtbot.wait(10)
+        widths.add(dock.width())
+    assert len(widths) == 1, widths
+    assert window.properties.width() <= dock.width(), "the form fits the dock (no clipping)"
+
+
+def test_the_toolbar_does_not_shift_when_the_undo_text_changes(window, drag, qtbot):
+    top = window.findChild(QToolBar, "file")
+    buttons = [b for b in top.findChildren(QToolButton) if b.defaultAction() is not None]
+
+    def geometry() -> list[tuple[int, int]]:
+        return [(b.x(), b.width()) for b in buttons]
+
+    assert all(not b.defaultAction().icon().isNull() for b in buttons)
+    assert all(b.toolButtonStyle() == Qt.ToolButtonStyle.ToolButtonIconOnly for b in buttons)
+    before = geometry()
+    window.set_tool("weld")
+    drag.drag(90, 10)
+    qtbot.wait(10)
+    assert "weld" in window.actions_by_name["undo"].text().lower()
+    assert geometry() == before
+    assert "weld" in window.actions_by_name["undo"].toolTip().lower(), "the tooltip names it"
+
+
+def test_the_palette_shows_the_tools_names(window, qtbot):
+    tools = window.findChild(QToolBar, "tools")
+    window.resize(1200, 800)
+    qtbot.waitUntil(lambda: window.width() == 1200, timeout=5000)
+    assert tools.toolButtonStyle() == Qt.ToolButtonStyle.ToolButtonTextUnderIcon
+    labels = {b.text() for b in tools.findChildren(QToolButton)}
+    assert {info.label for info in TOOLS} <= labels
+    window.resize(800, 600)  # a narrow window keeps the viewport: icons only, names in tooltips
+    qtbot.waitUntil(lambda: window.width() == 800, timeout=5000)
+    assert tools.toolButtonStyle() == Qt.ToolButtonStyle.ToolButtonIconOnly
+    assert all(info.label in window.tool_actions[info.kind].toolTip() for info in TOOLS)
+
+
+def test_closing_the_variations_dock_gives_the_history_its_height_back(make_window, qtbot):
+    window = make_window(load_session(DEMO_SESSION), DEMO_SESSION)
+    window.resize(1400, 900)
+    window._step_selected(1)
+    qtbot.wait(50)
+    history = window._side_docks[0]
+    before = history.height()
+    window.variations_dock.show()
+    qtbot.waitUntil(window.variations_dock.isVisible)
+    qtbot.wait(50)
+    window.variations_dock.close()
+    qtbot.wait(50)
+    assert history.height() == before
+
+
+def test_file_dialogs_start_in_the_sessions_folder_never_in_the_bundled_demos(
+        make_window, tmp_path, monkeypatch):
+    home = tmp_path / "home"
+    (home / "Pictures").mkdir(parents=True)
+    monkeypatch.setenv("HOME", str(home))
+    demo = make_window(load_session(DEMO_SESSION), DEMO_SESSION)
+    assert Path(demo.output_path(".png")) == home / "Pictures" / "fig8-rose.png"
+    assert Path(demo.output_path(".obj", pictures=False)).parent == home
+    assert not Path(demo._last_dir()).resolve().is_relative_to(DEMO_SESSION.parents[1])
+    saved = tmp_path / "work" / "mine.marble.json"
+    saved.parent.mkdir()
+    assert demo.save_to(saved)
+    assert Path(demo.output_path(".png")) == saved.parent / "mine.png"
+    assert Path(demo._last_dir()) == saved.parent
+    fresh = make_window()  # a new scene, never saved
+    assert Path(fresh.output_path(".mp4")).parent == home / "Pictures"
