@@ -78,7 +78,7 @@ TOOLS: tuple[ToolInfo, ...] = (
     ToolInfo("comb", "Comb", "C", "Rake of parallel tines: press, drag direction and strength"),
     ToolInfo("shell", "Shell", "S", "Swirl on a shell about the view axis: drag the radius"),
     ToolInfo("vortex", "Vortex", "V", "Vortex about the view axis: drag the radius"),
-    ToolInfo("wave", "Wave", "W", "Egg-crate or ring waves along the view axis: drag amplitude"),
+    ToolInfo("wave", "Wave", "W", "Egg-crate or ring waves pushed along the drag: drag amplitude"),
     ToolInfo("weld", "Weld", "T", "Pattern-welding twist: drag the axis; length sets the twist"),
     ToolInfo("object", "Add primitive", "P", "Add a sphere, torus, box or cylinder: drag size"),
 )
@@ -185,7 +185,13 @@ def build_step(
         count = 2 if pattern == "eggcrate" else 1
         amp = _round(length / 4.0)
         freq = float(s.get("frequency", 6.0))
-        return WaveStep(pattern=pattern, point=point, direction=_vec(v), amplitude=[amp] * count,
+        # The surface moves along the drag, in the view plane, and the pattern runs across the
+        # drag on screen: the silhouette shows the waves (pushing along the view showed nothing).
+        axis = np.cross(v, m)
+        if not np.linalg.norm(axis) > 1e-9:
+            axis = frame_from_normal(m)[1]
+        return WaveStep(pattern=pattern, point=point, direction=_vec(m),
+                        axis=_vec(_unit(axis)), amplitude=[amp] * count,
                         frequency=[freq] * count, phase=[float(s.get("phase", 0.0))] * count)
     if kind == "weld":
         r = max(scene_radius, 1e-9)
@@ -218,8 +224,9 @@ def build_step(
 class Gizmo:
     """One piece of a tool's gizmo, in world coordinates.
 
-    ``kind`` is ``"line"`` (``a`` to ``b``), ``"circle"`` (``center``, ``normal``, ``radius``),
-    ``"sphere"`` (``center``, ``radius``) or ``"point"`` (``center``).
+    ``kind`` is ``"line"`` (``a`` to ``b``), ``"polyline"`` (``points``), ``"circle"``
+    (``center``, ``normal``, ``radius``), ``"sphere"`` (``center``, ``radius``) or ``"point"``
+    (``center``).
     """
 
     kind: str
@@ -228,6 +235,7 @@ class Gizmo:
     center: tuple[float, float, float] = (0.0, 0.0, 0.0)
     normal: tuple[float, float, float] = (0.0, 0.0, 1.0)
     radius: float = 0.0
+    points: tuple[tuple[float, float, float], ...] = ()
 
 
 def _t(v: Any) -> tuple[float, float, float]:
@@ -235,8 +243,71 @@ def _t(v: Any) -> tuple[float, float, float]:
     return (float(a[0]), float(a[1]), float(a[2]))
 
 
-def gizmos_of(step: Step, scale: float = 1.0) -> list[Gizmo]:
-    """The gizmo of ``step``: its line, axis, circle or sphere (``scale``: scene radius)."""
+#: A tool's reach: where its decay has fallen to this share of its strength.
+REACH_SHARE = 0.1
+
+
+def reach(lam: float, decay: str = "exponential", cap: float = math.inf) -> float:
+    """Distance at which ``D(x)`` falls to :data:`REACH_SHARE` of ``alpha`` (at most ``cap``):
+    ``log(share) / log(lambda)`` for the exponential decay, ``lambda (1/share - 1)`` for the
+    hyperbolic one. The gizmos draw it as the tool's extent."""
+    lam = float(lam)
+    if decay == "hyperbolic":
+        x = lam * (1.0 / REACH_SHARE - 1.0)
+    elif 0.0 < lam < 1.0:
+        x = math.log(REACH_SHARE) / math.log(lam)
+    else:
+        x = math.inf
+    return float(min(x, cap))
+
+
+def hover_radius(kind: str, settings: dict[str, dict[str, Any]] | None, scale: float) -> float:
+    """Radius of the brush circle shown under the cursor before a press: how far the chosen
+    tool reaches with its current defaults (a drop or primitive: a small marker)."""
+    s = (settings or DEFAULTS).get(kind, {})
+    if kind in ("line", "shell", "vortex"):
+        return reach(s.get("lambda", 0.1 if kind == "line" else 0.3),
+                     s.get("decay", "exponential"), cap=scale)
+    if kind == "comb":
+        return min(float(s.get("spacing", 0.35)) / 2, scale)
+    if kind == "wave":
+        return min(math.pi / max(float(s.get("frequency", 6.0)), 1e-9), scale)  # half a wave
+    if kind == "weld":
+        return 0.25 * scale
+    return 0.08 * scale
+
+
+def _span(p: np.ndarray, m: np.ndarray, bounds: np.ndarray | None, scale: float
+          ) -> tuple[float, float]:
+    """Parameter range along ``p + t m`` that covers ``bounds`` (2, 3), with a margin: a tool's
+    line is drawn where the model is, not across the whole viewport."""
+    if bounds is None:
+        return -1.5 * scale, 1.5 * scale
+    b = np.asarray(bounds, dtype=np.float64)
+    corners = np.array([[b[i, 0], b[j, 1], b[k, 2]] for i in (0, 1) for j in (0, 1)
+                        for k in (0, 1)])
+    t = (corners - p) @ m
+    margin = 0.1 * scale
+    return float(min(t.min(), 0.0)) - margin, float(max(t.max(), 0.0)) + margin
+
+
+def _wave_sheet(step: WaveStep, scale: float) -> list[Gizmo]:
+    """A small wavy sheet: lines across the wave's plane lifted by ``g(x, y)`` along ``n``, so
+    the gizmo shows the amplitude and the wavelength the step really has."""
+    tool = step.tool()
+    p = np.asarray(step.point, dtype=np.float64)
+    half = 0.8 * scale
+    s = np.linspace(-half, half, 97)
+    _n, u, _v = tool.frame()  # type: ignore[attr-defined]
+    # One section across the drag (u lies in the view plane when the gesture made the step).
+    return [Gizmo("polyline", points=tuple(map(_t, tool.forward(p + np.outer(s, u)))))]
+
+
+def gizmos_of(step: Step, scale: float = 1.0, bounds: np.ndarray | None = None,
+              view: Any = None) -> list[Gizmo]:
+    """The gizmo of ``step``: its line, axis, circle or sphere and its reach (``scale``: scene
+    radius; ``bounds`` (2, 3): the model's, which the tool's lines are drawn across; ``view``:
+    the viewing direction, across which a line's reach is drawn)."""
     if isinstance(step, SphereStep):
         return [Gizmo("sphere", center=_t(step.center), radius=float(step.radius)),
                 Gizmo("point", center=_t(step.center))]
@@ -248,30 +319,50 @@ def gizmos_of(step: Step, scale: float = 1.0) -> list[Gizmo]:
     m = _unit(step.direction)  # type: ignore[union-attr]
     if isinstance(step, LineStep | CombStep):
         length = max(abs(float(step.alpha)), 0.2 * scale)
-        out = [Gizmo("line", a=_t(p - m * 1.5 * scale), b=_t(p + m * 1.5 * scale)),
+        t0, t1 = _span(p, m, bounds, scale)
+        out = [Gizmo("line", a=_t(p + m * t0), b=_t(p + m * t1)),
                Gizmo("line", a=_t(p), b=_t(p + m * length)), Gizmo("point", center=_t(p))]
-        if isinstance(step, CombStep) and step.layout == "rake":
-            n_prime, _ = step.tool().rake_frame()  # type: ignore[attr-defined]
-            for j in (-2, -1, 1, 2):
-                q = p + j * float(step.spacing) * n_prime
-                out.append(Gizmo("line", a=_t(q - m * 1.5 * scale), b=_t(q + m * 1.5 * scale)))
+        if isinstance(step, CombStep):
+            if step.layout == "rake":
+                n_prime, _ = step.tool().rake_frame()  # type: ignore[attr-defined]
+                for j in (-2, -1, 1, 2):
+                    q = p + j * float(step.spacing) * n_prime
+                    out.append(Gizmo("line", a=_t(q + m * t0), b=_t(q + m * t1)))
+            else:  # concentric tubes: their rings about the line
+                out.extend(Gizmo("circle", center=_t(p), normal=_t(m),
+                                 radius=j * float(step.spacing)) for j in (1, 2))
+        else:  # the band the line reaches, across the view: two lines beside the axis
+            r = reach(step.lam, step.decay, cap=scale)
+            w = np.cross(m, _unit(view)) if view is not None else np.zeros(3)
+            if not np.linalg.norm(w) > 1e-9:
+                w = frame_from_normal(m)[1]
+            w = _unit(w)
+            out.extend(Gizmo("line", a=_t(p + w * k * r + m * t0), b=_t(p + w * k * r + m * t1))
+                       for k in (-1, 1))
         return out
     if isinstance(step, ShellStep):  # (and VortexStep)
         r = float(step.radius)
-        out = [Gizmo("line", a=_t(p - m * 1.3 * scale), b=_t(p + m * 1.3 * scale)),
-               Gizmo("point", center=_t(p))]
+        out = [Gizmo("point", center=_t(p))]
+        width = reach(step.lam, getattr(step, "decay", "exponential"), cap=scale)
+        # A shell acts within |d - r| < reach; a vortex swirls everything inside, fading out
+        # past r + reach.
+        radii = [r + width] + ([max(r - width, 0.0)] if not isinstance(step, VortexStep) else [])
         if step.shape == "spherical":
             out.append(Gizmo("sphere", center=_t(p), radius=r))
             out.append(Gizmo("circle", center=_t(p), normal=_t(m), radius=r))
+            out.extend(Gizmo("circle", center=_t(p), normal=_t(m), radius=x) for x in radii)
+            out.append(Gizmo("line", a=_t(p - m * (r + width)), b=_t(p + m * (r + width))))
         else:
-            for z in (-0.8 * scale, 0.0, 0.8 * scale):
+            t0, t1 = _span(p, m, bounds, scale)
+            out.append(Gizmo("line", a=_t(p + m * t0), b=_t(p + m * t1)))
+            for z in (t0, 0.0, t1):
                 out.append(Gizmo("circle", center=_t(p + m * z), normal=_t(m), radius=r))
+            out.extend(Gizmo("circle", center=_t(p), normal=_t(m), radius=x) for x in radii)
         return out
     if isinstance(step, WaveStep):
         amp = max(abs(float(a)) for a in step.amplitude)
-        return [Gizmo("line", a=_t(p - m * amp * 2), b=_t(p + m * amp * 2)),
-                Gizmo("circle", center=_t(p), normal=_t(m), radius=0.6 * scale),
-                Gizmo("point", center=_t(p))]
+        return [Gizmo("line", a=_t(p - m * amp), b=_t(p + m * amp)),
+                Gizmo("point", center=_t(p)), *_wave_sheet(step, scale)]
     if isinstance(step, WeldStep):
         return [Gizmo("line", a=_t(p - m * 1.5 * scale), b=_t(p + m * 1.5 * scale)),
                 Gizmo("circle", center=_t(p + m * 0.7 * scale), normal=_t(m), radius=0.25 * scale),

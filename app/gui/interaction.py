@@ -12,13 +12,14 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+import pyvista as pv
 from vtkmodules.vtkInteractionStyle import vtkInteractorStyleTrackballCamera
 
 from marble_core.scene import Scene
-from marble_core.session import ObjectStep, Session, Step
+from marble_core.session import ObjectStep, Session, SphereStep, Step
 
 from .engine import SceneEngine
-from .gestures import build_step, gizmos_of
+from .gestures import Gizmo, build_step, gizmos_of, hover_radius
 from .viewport import FrameTimes, MeshView
 
 __all__ = ["DragController", "MarbleStyle"]
@@ -53,12 +54,15 @@ class DragController:
         self.settings = settings
         self.on_frame = on_frame
         self.on_end: Callable[[], None] | None = None
+        self.on_hover_end: Callable[[], None] | None = None
+        self.hovering = False
         self.kind: str | None = None
         self.active = False
         self.press_point = np.zeros(3)
         self.view_dir = np.array([0.0, 0.0, -1.0])
         self.step: Step | None = None
         self.radius = 1.0
+        self.bounds = np.array([[-1.0, -1, -1], [1, 1, 1]])
         self.hit_model = False
         self.frames: list[FrameTimes] = []
 
@@ -71,11 +75,13 @@ class DragController:
         """Start a drag at display ``(x, y)``; False when no tool is chosen."""
         if self.kind is None or self.kind == "navigate":
             return False
+        self.hovering = False  # the drag's gizmo replaces the brush circle
         self.press_point, self.hit_model = self.view.pick(x, y)
         self.view_dir = self.view.view_direction()
         # The scale of the drag (the weld's twist per length) is fixed at the press: the model
         # the drag deforms (or a remesh of it shown meanwhile) must not change what it means.
         self.radius = self.scene_radius()
+        self.bounds = self.view.bounds()
         self.step = None
         self.active = True
         self.view.set_interactive(True)
@@ -103,8 +109,14 @@ class DragController:
         times.deform = self.engine.stats.deform * 1e3
         times.normals = self.engine.stats.normals * 1e3
         times.upload = self.view.update_points(points, self.engine.normals) * 1e3
-        gizmos = gizmos_of(step, self.radius) if step is not None else []
-        self.view.set_gizmos(gizmos, preview=True, scale=self.radius, surface=surface)
+        gizmos = (gizmos_of(step, self.radius, self.bounds, self.view_dir) if step is not None
+                  else [])
+        drop = None
+        if isinstance(step, SphereStep):  # the paint itself, in its colour, fills the cavity
+            drop = (pv.Sphere(radius=step.radius, center=step.center, theta_resolution=48,
+                              phi_resolution=32), step.color or "white")
+        self.view.set_gizmos(gizmos, preview=True, scale=self.radius, surface=surface,
+                             drop=drop)
         times.render = self.view.render() * 1e3
         self.frames.append(times)
         if self.on_frame is not None:
@@ -120,6 +132,34 @@ class DragController:
         if step is not None:
             self.on_commit(step)
         return step
+
+    def hover(self, x: float, y: float) -> bool:
+        """Before a press: a brush circle where the tool would act on the model under display
+        ``(x, y)``, facing the camera, as large as the tool reaches; True while one is shown."""
+        if self.active or self.kind is None or self.kind == "navigate":
+            return self.clear_hover()
+        point, hit = self.view.pick(x, y)
+        if not hit:
+            return self.clear_hover()
+        scale = self.scene_radius()
+        r = hover_radius(self.kind, self.settings(), scale)
+        self.view.set_gizmos([Gizmo("circle", center=tuple(point), normal=tuple(
+            self.view.view_direction()), radius=r), Gizmo("point", center=tuple(point))],
+            scale=scale)
+        self.hovering = True
+        self.view.render()
+        return True
+
+    def clear_hover(self) -> bool:
+        """Take the brush circle away (the owner shows the selection's gizmo again)."""
+        if self.hovering:
+            self.hovering = False
+            if self.on_hover_end is not None:
+                self.on_hover_end()
+            else:
+                self.view.set_gizmos([])
+            self.view.render()
+        return False
 
     def cancel(self) -> bool:
         """Esc: drop the drag, restore the committed model; True if a drag was active."""
@@ -227,6 +267,8 @@ class MarbleStyle(vtkInteractorStyleTrackballCamera):
                 self.controller.move(*self._pos())
         else:
             self.OnMouseMove()
+            if self.GetState() == 0:  # VTKIS_NONE: no orbit or pan under way
+                self.controller.hover(*self._pos())
 
     def _release(self, *_: Any) -> None:
         if self._dragging:

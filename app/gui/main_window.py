@@ -191,6 +191,7 @@ class MainWindow(QMainWindow):
         self.controller = DragController(self.view, self.engine, self._commit_drag,
                                          lambda: self.tool_settings, on_frame=self._on_frame)
         self.controller.on_end = self._drag_ended
+        self.controller.on_hover_end = self._show_gizmos
         self.style_ = MarbleStyle(self.controller)
         self.plotter.iren.style = self.style_
         for key in list(getattr(self.plotter, "_key_press_event_callbacks", {})):
@@ -639,17 +640,25 @@ class MainWindow(QMainWindow):
         session = self.document.session
         kind = self.controller.kind
         if 0 <= self._selected < len(session.steps):
-            step = session.steps[self._selected]
-            self.properties.show_step(self._selected, step)
-            self.view.set_gizmos(gizmos_of(step, self.controller.scene_radius()),
-                                 scale=self.controller.scene_radius())
+            self.properties.show_step(self._selected, session.steps[self._selected])
+        elif kind and kind != "navigate":
+            self.properties.show_defaults(kind, self.tool_settings[kind])
         else:
-            if kind and kind != "navigate":
-                self.properties.show_defaults(kind, self.tool_settings[kind])
-            else:
-                self.properties.clear_selection()
-            self.view.set_gizmos([])
+            self.properties.clear_selection()
+        self._show_gizmos()
         self.view.render()
+
+    def _show_gizmos(self, upto: int | None = None) -> None:
+        """The selected step's gizmo, unless the timeline shows the model before that step
+        (``upto``: steps shown; ``None``: all)."""
+        session = self.document.session
+        i = self._selected
+        if 0 <= i < len(session.steps) and (upto is None or i < upto):
+            r = self.controller.scene_radius()
+            self.view.set_gizmos(gizmos_of(session.steps[i], r, self.view.bounds(),
+                                           self.view.view_direction()), scale=r)
+        else:
+            self.view.set_gizmos([])
 
     def set_tool(self, kind: str, primitive: str | None = None) -> None:
         """Choose a palette tool (``"navigate"``: none, the mouse moves the camera)."""
@@ -754,6 +763,7 @@ class MainWindow(QMainWindow):
         e = self.engine
         points, mask = e.view_upto(k, grow)
         self.view.set_visible(mask, points, e.colors, e.normals)
+        self._show_gizmos(k)
         self.view.render()
         self._update_status()
 

@@ -88,10 +88,31 @@ class MeshView:
         self._gizmo_line_actor: Any = None
         self._gizmo_surface_actor: Any = None
         self._gizmo_marker_actor: Any = None
+        self._drop_actor: Any = None
         self._interactive = False
         plotter.set_background(BACKGROUND_BOTTOM, top=BACKGROUND_TOP)
         plotter.enable_lightkit()
         self._set_samples(self.multi_samples)
+        self._overlay = self._add_overlay()
+
+    def _add_overlay(self) -> Any:
+        """A renderer layered over the scene, sharing its camera, for the gizmos: drawn on top
+        of the model (a vortex's circles lie inside it), never hidden by it."""
+        from vtkmodules.vtkRenderingCore import vtkRenderer
+
+        overlay = vtkRenderer()
+        overlay.SetLayer(1)
+        overlay.InteractiveOff()
+        overlay.SetActiveCamera(self.plotter.renderer.GetActiveCamera())
+        rw = self._render_window()
+        if rw is not None:
+            rw.SetNumberOfLayers(max(2, rw.GetNumberOfLayers()))
+            rw.AddRenderer(overlay)
+        return overlay
+
+    def _render_window(self) -> Any:
+        return getattr(self.plotter, "render_window", None) or getattr(self.plotter, "ren_win",
+                                                                      None)
 
     # -- mesh -----------------------------------------------------------------------------
 
@@ -141,7 +162,8 @@ class MeshView:
             self._apply_clip(self.actor)
             self._update_wire()
         if camera is not None:
-            self.plotter.camera = camera
+            # Into the same camera object: the gizmo overlay shares it.
+            self.plotter.renderer.GetActiveCamera().DeepCopy(camera)
 
     def set_visible(self, visible: np.ndarray | None, points: np.ndarray, colors: np.ndarray,
                     normals: np.ndarray) -> None:
@@ -244,9 +266,10 @@ class MeshView:
 
     def set_gizmos(
         self, gizmos: Sequence[Gizmo], *, preview: bool = False, scale: float = 1.0,
-        surface: pv.PolyData | None = None,
+        surface: pv.PolyData | None = None, drop: tuple[pv.PolyData, Any] | None = None,
     ) -> None:
-        """Show ``gizmos`` (lines, circles, spheres; ``surface``: an extra translucent mesh)."""
+        """Show ``gizmos`` (lines, circles, spheres; ``surface``: an extra translucent mesh;
+        ``drop``: ``(mesh, colour)`` of paint being dropped, drawn as it will be)."""
         lines: list[pv.PolyData] = []
         surfaces: list[pv.PolyData] = []
         markers: list[pv.PolyData] = []
@@ -254,6 +277,8 @@ class MeshView:
             for g in gizmos:
                 if g.kind == "line":
                     lines.append(pv.Line(g.a, g.b))
+                elif g.kind == "polyline" and len(g.points) > 1:
+                    lines.append(pv.MultipleLines(np.asarray(g.points)))
                 elif g.kind == "circle" and g.radius > 0:
                     circle = pv.Circle(radius=g.radius, resolution=96)
                     lines.append(_orient(circle.extract_feature_edges(
@@ -271,9 +296,13 @@ class MeshView:
             if surface is not None:
                 surfaces.append(surface)
         color = GIZMO_PREVIEW_COLOR if preview else GIZMO_COLOR
+        self._drop_actor = self._replace(
+            self._drop_actor, [drop[0]] if drop is not None else [], "marble-drop-preview",
+            color=drop[1] if drop is not None else "white", smooth_shading=True,
+            specular=0.3, specular_power=24.0, diffuse=0.85, ambient=0.12)
         self._gizmo_line_actor = self._replace(
             self._gizmo_line_actor, lines, "marble-gizmo-lines", color=color, line_width=3,
-            lighting=False, render_lines_as_tubes=False)
+            lighting=False, overlay=True)
         # Translucency costs a depth-sorted pass (about 40 ms a frame on llvmpipe): only the
         # large previews (drops, primitives) are translucent, point markers are opaque.
         self._gizmo_surface_actor = self._replace(
@@ -281,12 +310,16 @@ class MeshView:
             opacity=0.22, smooth_shading=True)
         self._gizmo_marker_actor = self._replace(
             self._gizmo_marker_actor, markers, "marble-gizmo-markers", color=color,
-            smooth_shading=True)
+            smooth_shading=True, overlay=True)
 
-    def _replace(self, actor: Any, parts: list[pv.PolyData], name: str, **kw: Any) -> Any:
+    def _replace(self, actor: Any, parts: list[pv.PolyData], name: str, overlay: bool = False,
+                 **kw: Any) -> Any:
         if not parts:
             if actor is not None:
-                self.plotter.remove_actor(actor, render=False)
+                if overlay:
+                    self._overlay.RemoveActor(actor)
+                else:
+                    self.plotter.remove_actor(actor, render=False)
             return None
         merged = parts[0] if len(parts) == 1 else pv.merge(parts)
         if actor is not None:
@@ -295,8 +328,20 @@ class MeshView:
             actor.GetMapper().SetInputData(merged)
             actor.GetProperty().SetColor(pv.Color(kw["color"]).float_rgb)
             return actor
-        actor = self.plotter.add_mesh(merged, name=name, render=False, reset_camera=False,
-                                      show_scalar_bar=False, **kw)
+        if overlay:
+            mapper = pv.DataSetMapper(merged)
+            mapper.scalar_visibility = False
+            actor = pv.Actor(mapper=mapper)
+            prop = actor.prop
+            prop.color = kw["color"]
+            prop.line_width = kw.get("line_width", 1.0)
+            prop.lighting = kw.get("lighting", True)
+            if kw.get("smooth_shading"):
+                prop.interpolation = "gouraud"
+            self._overlay.AddActor(actor)
+        else:
+            actor = self.plotter.add_mesh(merged, name=name, render=False, reset_camera=False,
+                                          show_scalar_bar=False, **kw)
         actor.SetPickable(False)
         return actor
 
@@ -385,8 +430,7 @@ class MeshView:
     # -- rendering ----------------------------------------------------------------------------
 
     def _set_samples(self, n: int) -> None:
-        rw = getattr(self.plotter, "render_window", None) or getattr(self.plotter, "ren_win",
-                                                                    None)
+        rw = self._render_window()
         if rw is not None:
             rw.SetMultiSamples(int(n))
 

@@ -54,7 +54,10 @@ def test_every_tool_maps_a_drag_to_its_step(kind, cls):
         # spherical (the default): the centre one radius behind the picked point
         assert np.allclose(step.point, np.asarray(P) + 0.5 * np.asarray(V) / np.linalg.norm(V))
     elif kind == "wave":
-        assert np.allclose(step.direction, V)
+        # pushes along the drag (in the view plane) with the pattern across it on screen
+        assert np.allclose(step.direction, (0.6, 0.8, 0.0))
+        axis = np.asarray(step.axis)
+        assert abs(axis @ (0.6, 0.8, 0)) < 1e-6 and abs(axis @ V) < 1e-6
         assert step.amplitude == [pytest.approx(0.125)] * 2
     elif kind == "weld":
         assert np.allclose(step.direction, (0.6, 0.8, 0.0))

@@ -50,10 +50,10 @@ def test_drag_previews_live_and_commits_one_step(window, drag, kind):
     step = steps[-1]
     assert step.type == kind
     view = window.view.view_direction()
-    if kind in ("line", "comb", "weld"):
+    if kind in ("line", "comb", "weld", "wave"):
         assert abs(np.dot(step.direction, view)) < 1e-3, "drag direction is in the view plane"
         assert np.linalg.norm(step.point) == pytest.approx(1.0, abs=0.03), "picked on the model"
-    if kind in ("shell", "vortex", "wave"):
+    if kind in ("shell", "vortex"):
         assert np.allclose(step.direction, view, atol=1e-3)
     if kind == "sphere":
         assert step.radius > 0.05 and step.color is not None
