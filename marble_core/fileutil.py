@@ -1,59 +1,215 @@
-"""Atomic file writes: temporary file in the same folder, fsync, rename, directory fsync."""
+"""The one atomic output writer: temporary file beside the target, fsync, rename, folder fsync.
+
+Every output of Marble (sessions, meshes, images, films) goes through :func:`atomic_path`:
+
+- a symlinked target is followed: the file it points to is replaced and the link is kept;
+- an existing target that is read-only, a folder or not a regular file is refused (like ``cp``
+  without ``-f``) with :class:`OutputRefused`; a replaced file keeps its mode;
+- the temporary file is ``.NAME.<pid>-<hex>.tmp<suffix>`` (the suffix is the target's, for
+  writers that go by it); temporaries of the same target left by a dead process (a SIGKILL
+  mid-write) are removed before writing;
+- a failure leaves the target as it was, removes the temporary file and raises an
+  :class:`OSError` whose ``filename`` is the target as the caller named it, never the
+  temporary file.
+"""
 
 from __future__ import annotations
 
 import contextlib
+import errno
+import glob
 import os
+import re
 import secrets
-from collections.abc import Iterator
+import stat
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
-__all__ = ["atomic_path", "atomic_write_bytes", "fsync_dir", "pid_alive", "temporary_glob"]
+__all__ = [
+    "OutputRefused",
+    "atomic_path",
+    "atomic_write_bytes",
+    "fsync_dir",
+    "output_target",
+    "pid_alive",
+    "remove_stale_temporaries",
+    "temporary_glob",
+    "temporary_path",
+]
 
 
-def temporary_glob(path: str | Path, pid: int | str = "*") -> str:
+class OutputRefused(OSError):
+    """An existing output that must not be replaced (read-only, a folder, a device...).
+
+    ``strerror`` is the reason (e.g. ``"is read-only (refusing to replace it)"``) and
+    ``filename`` the target as the caller named it.
+    """
+
+
+def output_target(path: str | os.PathLike[str]) -> Path:
+    """The file a write to ``path`` replaces: symlinks are followed, so the link is kept."""
+    return Path(os.path.realpath(path))
+
+
+def temporary_path(target: str | os.PathLike[str], tag: str = "") -> Path:
+    """A fresh temporary name beside ``target`` for this process (``tag``: e.g. ``"bak"``)."""
+    target = Path(target)
+    mark = f".{tag}" if tag else ""
+    return target.parent / (
+        f".{target.name}.{os.getpid()}-{secrets.token_hex(4)}{mark}.tmp{target.suffix}"
+    )
+
+
+def temporary_glob(path: str | os.PathLike[str], pid: int | str = "*") -> str:
     """The glob pattern of :func:`atomic_path`'s temporary files for ``path`` (by process)."""
     path = Path(path)
-    return f".{path.stem}.{pid}-*.tmp{path.suffix}"
+    return f".{glob.escape(path.name)}.{pid}-*.tmp{glob.escape(path.suffix)}"
+
+
+def _stale_pattern(target: Path) -> re.Pattern[str]:
+    # The suffix is optional: earlier session saves left ``.NAME.<pid>-<hex>[.bak].tmp``.
+    tail = f"(?:{re.escape(target.suffix)})?" if target.suffix else ""
+    return re.compile(
+        re.escape(f".{target.name}.") + r"(\d+)-[0-9a-f]{8}(?:\.[a-z]+)?\.tmp" + tail
+    )
+
+
+def remove_stale_temporaries(target: str | os.PathLike[str]) -> list[Path]:
+    """Delete the temporary files of ``target`` whose writer process is gone; return them.
+
+    A temporary file of a live process (another writer right now) is kept. POSIX only (the pid
+    check); elsewhere nothing is removed.
+    """
+    target = Path(target)
+    if os.name != "posix":
+        return []
+    pattern = _stale_pattern(target)
+    prefix = f".{target.name}."
+    removed: list[Path] = []
+    try:
+        entries = list(os.scandir(target.parent))
+    except OSError:
+        return removed
+    for entry in entries:
+        if not entry.name.startswith(prefix):
+            continue
+        match = pattern.fullmatch(entry.name)
+        if match is None:
+            continue
+        pid = int(match.group(1))
+        if pid == os.getpid() or pid_alive(pid):
+            continue
+        with contextlib.suppress(OSError):
+            os.unlink(entry.path)
+            removed.append(Path(entry.path))
+    return removed
+
+
+def _existing(target: Path, shown: str) -> os.stat_result | None:
+    """The stat of the file ``target`` replaces (None if new); refuses what must not be."""
+    try:
+        st = os.stat(target)
+    except FileNotFoundError:
+        return None
+    if stat.S_ISDIR(st.st_mode):
+        raise OutputRefused(errno.EISDIR, "is a directory", shown)
+    if not stat.S_ISREG(st.st_mode):
+        raise OutputRefused(errno.EEXIST, "is not a regular file (refusing to replace it)", shown)
+    # The mode bits too: root may write any file, but a 0444 file says "keep me".
+    if not st.st_mode & 0o222 or not os.access(target, os.W_OK):
+        raise OutputRefused(errno.EACCES, "is read-only (refusing to replace it)", shown)
+    return st
+
+
+def _named(exc: OSError, shown: str) -> OSError:
+    """``exc`` re-made to name the target the caller gave (not a temporary file)."""
+    if isinstance(exc, OutputRefused):
+        return exc
+    if exc.errno is None:
+        return OSError(errno.EIO, str(exc), shown)
+    return OSError(exc.errno, exc.strerror or str(exc), shown)
+
+
+def _create(tmp: Path) -> None:
+    # 0o666 minus the umask, like open(); mkstemp would make the file private (0o600).
+    os.close(os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY | getattr(os, "O_BINARY", 0),
+                     0o666))
+
+
+def _fsync_file(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 @contextlib.contextmanager
-def atomic_path(path: str | Path) -> Iterator[Path]:
-    """Yield a temporary path beside ``path`` (same suffix, for writers that go by it).
+def atomic_path(
+    path: str | os.PathLike[str],
+    *,
+    before_replace: Callable[[Path, os.stat_result | None], None] | None = None,
+) -> Iterator[Path]:
+    """Yield a new, empty temporary file beside ``path``'s target for the caller to fill.
 
-    On success the temporary file replaces ``path`` and the folder is fsynced; on any
-    exception it is removed and ``path`` is left as it was.
+    On success the temporary file gets the replaced file's mode, is fsynced and renamed over
+    the target (a symlink's target: the link stays), and the folder is fsynced; on any
+    exception it is removed and the target is left as it was. ``before_replace(target, stat)``
+    runs just before the rename (a session's ``.bak``).
+
+    Raises
+    ------
+    OutputRefused
+        The existing target is read-only, a folder or not a regular file.
+    OSError
+        The folder is missing or not writable, or the write failed; ``filename`` is ``path``.
     """
-    path = Path(path)
-    tmp = path.parent / f".{path.stem}.{os.getpid()}-{secrets.token_hex(4)}.tmp{path.suffix}"
+    shown = os.fspath(path)
+    target = output_target(path)
+    try:
+        st = _existing(target, shown)
+        remove_stale_temporaries(target)
+        tmp = temporary_path(target)
+        _create(tmp)
+    except OSError as exc:
+        raise _named(exc, shown) from None
     try:
         yield tmp
-        os.replace(tmp, path)
-    except BaseException:
+        _fsync_file(tmp)
+        if st is not None:  # after the writer ran: some writers create the file anew
+            os.chmod(tmp, stat.S_IMODE(st.st_mode))
+        if before_replace is not None:
+            before_replace(target, st)
+        os.replace(tmp, target)
+    except BaseException as exc:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
+        if isinstance(exc, OSError):
+            raise _named(exc, shown) from exc
         raise
-    fsync_dir(path.parent)
+    fsync_dir(target.parent)
 
 
-def atomic_write_bytes(path: str | Path, data: bytes) -> None:
+def atomic_write_bytes(
+    path: str | os.PathLike[str],
+    data: bytes,
+    *,
+    before_replace: Callable[[Path, os.stat_result | None], None] | None = None,
+) -> None:
     """Write ``data`` to ``path`` so that readers see the old file or the new one, never half.
+
+    See :func:`atomic_path` (symlinks, read-only targets, modes, stale temporaries).
 
     Raises
     ------
     OSError
-        The folder is missing or not writable; the target is left untouched.
+        The target is refused, the folder is missing or not writable; the target is untouched.
     """
-    with atomic_path(path) as tmp:
-        # 0o666 minus the umask, like open(); mkstemp would make the file private (0o600).
-        fd = os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666)
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
+    with atomic_path(path, before_replace=before_replace) as tmp, open(tmp, "wb") as fh:
+        fh.write(data)
 
 
-def fsync_dir(folder: str | Path) -> None:
+def fsync_dir(folder: str | os.PathLike[str]) -> None:
     """Flush a directory entry change (rename) to disk where the platform allows."""
     with contextlib.suppress(OSError):
         dfd = os.open(folder, os.O_RDONLY)

@@ -13,7 +13,6 @@ from __future__ import annotations
 import contextlib
 import os
 import re
-import secrets
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from marble_core import meshutil
+from marble_core.fileutil import OutputRefused, atomic_path
 
 __all__ = [
     "MAX_FACES",
@@ -1182,39 +1182,16 @@ def _check_arrays(
     return out
 
 
-def _fsync_dir(folder: Path) -> None:
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
 def _atomic_write(target: Path, source: str, produce: Callable[[Path], None]) -> None:
-    """Run ``produce(tmp)`` on a temporary file next to ``target``, then replace ``target``."""
-    folder = target.parent
-    tmp = folder / f".{target.name}.tmp-{secrets.token_hex(4)}{target.suffix}"
+    """Run ``produce(tmp)`` on :func:`~marble_core.fileutil.atomic_path`'s temporary file."""
     try:
-        fd = os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666)
-        os.close(fd)
-    except OSError as exc:
-        raise _err(source, f"cannot write to {str(folder)!r} ({exc.strerror or exc})") from None
-    try:
-        produce(tmp)
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, target)
-        _fsync_dir(folder)
-    except BaseException as exc:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        if isinstance(exc, MeshError) or not isinstance(exc, Exception):
-            raise
+        with atomic_path(target) as tmp:
+            produce(tmp)
+    except OutputRefused as exc:
+        raise _err(source, str(exc.strerror)) from None
+    except MeshError:
+        raise
+    except Exception as exc:
         detail = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
         raise _err(source, f"cannot write file ({type(exc).__name__}: {detail})") from None
 

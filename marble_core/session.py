@@ -22,14 +22,12 @@ True
 from __future__ import annotations
 
 import difflib
-import errno
 import gc
 import json
 import math
 import numbers
 import os
 import re
-import secrets
 import stat
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
@@ -50,7 +48,12 @@ from pydantic import (
 )
 from pydantic_core import PydanticCustomError
 
-from marble_core.fileutil import pid_alive
+from marble_core.fileutil import (
+    atomic_write_bytes,
+    output_target,
+    remove_stale_temporaries,
+    temporary_path,
+)
 from marble_core.tools import Tool, ToolError, tool_from_dict
 
 __all__ = [
@@ -1183,74 +1186,10 @@ def dumps_session(session: Session) -> str:
     return _pretty(_document(session)) + "\n"
 
 
-_TEMP_RE = re.compile(r"(\d+)-[0-9a-f]{8}(?:\.bak)?\.tmp")
-
-
-def _temp_path(folder: Path, name: str, suffix: str = ".tmp") -> Path:
-    return folder / f".{name}.{os.getpid()}-{secrets.token_hex(4)}{suffix}"
-
-
-def _create_exclusive(folder: Path, name: str, suffix: str = ".tmp") -> tuple[int, Path]:
-    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
-    for _ in range(100):
-        path = _temp_path(folder, name, suffix)
-        try:
-            return os.open(path, flags, 0o666), path
-        except FileExistsError:
-            continue
-    raise FileExistsError(errno.EEXIST, "cannot create a unique temporary file", str(folder))
-
-
-def _remove_stale_temps(folder: Path, name: str) -> None:
-    """Delete temporary files of earlier saves of ``name`` whose process is gone (POSIX)."""
-    if os.name != "posix":
-        return
-    prefix = f".{name}."
-    try:
-        entries = list(os.scandir(folder))
-    except OSError:
-        return
-    for entry in entries:
-        if not entry.name.startswith(prefix):
-            continue
-        match = _TEMP_RE.fullmatch(entry.name[len(prefix) :])
-        if match is None:
-            continue
-        pid = int(match.group(1))
-        if pid == os.getpid() or pid_alive(pid):
-            continue
-        try:
-            os.unlink(entry.path)
-        except OSError:
-            pass
-
-
-def _write_fsynced(fd: int, data: bytes, mode: int | None) -> None:
-    with os.fdopen(fd, "wb") as f:
-        if mode is not None and hasattr(os, "fchmod"):
-            os.fchmod(f.fileno(), mode)
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-
-
-def _fsync_dir(folder: Path) -> None:
-    if os.name != "posix":
-        return
-    fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
-    try:
-        os.fsync(fd)
-    except OSError as err:  # some file systems cannot fsync a directory
-        if err.errno not in (errno.EINVAL, errno.ENOTSUP, errno.EBADF):
-            raise
-    finally:
-        os.close(fd)
-
-
-def _link_or_copy(target: Path, folder: Path, name: str, mode: int) -> Path:
+def _link_or_copy(target: Path, mode: int) -> Path:
     """A new temporary name holding the current content of ``target`` (a hard link or a copy)."""
     for _ in range(100):
-        link = _temp_path(folder, name, ".bak.tmp")
+        link = temporary_path(target, "bak")
         try:
             os.link(target, link)
             return link
@@ -1258,9 +1197,13 @@ def _link_or_copy(target: Path, folder: Path, name: str, mode: int) -> Path:
             continue
         except OSError:  # no hard links on this file system: copy instead
             break
-    fd, copy = _create_exclusive(folder, name, ".bak.tmp")
+    copy = temporary_path(target, "bak")
+    fd = os.open(copy, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), mode)
     try:
-        _write_fsynced(fd, target.read_bytes(), mode)
+        with os.fdopen(fd, "wb") as f:
+            f.write(target.read_bytes())
+            f.flush()
+            os.fsync(f.fileno())
     except BaseException:
         os.unlink(copy)
         raise
@@ -1270,25 +1213,39 @@ def _link_or_copy(target: Path, folder: Path, name: str, mode: int) -> Path:
 def save_session(session: Session, path: str | os.PathLike[str]) -> None:
     """Save atomically; the previous content (if different) becomes ``NAME.bak``.
 
-    The new text goes to a temporary file beside the target (flushed and fsynced); the current
-    file is hard-linked (or copied) to a temporary name and renamed to ``NAME.bak``; the temporary
-    file is renamed over the target and the folder is fsynced. A crash at any moment leaves the
-    target either old or new, never partial. A killed save may leave its temporary files
-    (``.NAME.<pid>-<hex>[.bak].tmp``); the next save removes those of dead processes. A symlink
-    target is followed (the file it points to is replaced). Saving identical content again
-    changes nothing.
+    The writer is :func:`marble_core.fileutil.atomic_path`: the new text goes to a temporary
+    file beside the target (flushed and fsynced); just before it is renamed over the target,
+    the current file is hard-linked (or copied) to a temporary name and renamed to
+    ``NAME.bak``; then the folder is fsynced. A crash at any moment leaves the target either
+    old or new, never partial. A killed save may leave its temporary files
+    (``.NAME.<pid>-<hex>[.bak].tmp.json``); the next save removes those of dead processes. A
+    symlink target is followed (the file it points to is replaced, the link stays), a
+    read-only target is refused and a replaced file keeps its mode. Saving identical content
+    again changes nothing.
 
     Raises
     ------
     OSError
-        If the file cannot be written; the message names the target and no temporary file is
-        left behind.
+        If the file cannot be written or is read-only; the message names the target and no
+        temporary file is left behind.
     """
-    target = Path(os.path.realpath(path))
-    folder, name = target.parent, target.name
+    target = output_target(path)
     data = dumps_session(session).encode("utf-8")
-    tmp: Path | None = None
-    bak_tmp: Path | None = None
+    bak_tmp: list[Path] = []
+
+    def backup(target: Path, st: os.stat_result | None) -> None:
+        if st is None:
+            return
+        bak = target.with_name(f"{target.name}.bak")
+        remove_stale_temporaries(bak)
+        link = _link_or_copy(target, stat.S_IMODE(st.st_mode))
+        bak_tmp.append(link)
+        os.replace(link, bak)
+        # rename() does nothing when both names are links to one file (a save killed after
+        # its backup step left the backup and the target as one file): drop the extra name.
+        if not os.path.lexists(link):
+            bak_tmp.clear()
+
     try:
         try:
             st: os.stat_result | None = os.stat(target)
@@ -1300,28 +1257,15 @@ def save_session(session: Session, path: str | os.PathLike[str]) -> None:
                     return
             except OSError:
                 pass
-        _remove_stale_temps(folder, name)
-        fd, tmp = _create_exclusive(folder, name)
-        _write_fsynced(fd, data, stat.S_IMODE(st.st_mode) if st is not None else None)
-        if st is not None and stat.S_ISREG(st.st_mode):
-            bak = folder / f"{name}.bak"
-            bak_tmp = _link_or_copy(target, folder, name, stat.S_IMODE(st.st_mode))
-            os.replace(bak_tmp, bak)
-            # rename() does nothing when both names are links to one file (a save killed after
-            # its backup step left the backup and the target as one file): drop the extra name.
-            if not os.path.lexists(bak_tmp):
-                bak_tmp = None
-        os.replace(tmp, target)
-        tmp = None
-        _fsync_dir(folder)
+        atomic_write_bytes(path, data, before_replace=backup)
     except OSError as err:
         if err.errno is None:
             raise OSError(f"cannot save {str(path)!r}: {err}") from err
-        raise OSError(err.errno, f"cannot save {str(path)!r}: {err.strerror}") from err
+        reason = err.strerror or str(err)
+        raise OSError(err.errno, f"cannot save {str(path)!r}: {reason}") from err
     finally:
-        for leftover in (tmp, bak_tmp):
-            if leftover is not None:
-                try:
-                    os.unlink(leftover)
-                except OSError:
-                    pass
+        for leftover in bak_tmp:
+            try:
+                os.unlink(leftover)
+            except OSError:
+                pass
