@@ -43,6 +43,7 @@ import numpy as np
 
 from marble_core.fileutil import atomic_path as atomic_output
 from marble_core.fileutil import temporary_glob as temporary_output_glob
+from marble_core.text import printable
 
 from .cli import (
     EXIT_FAILURE,
@@ -50,6 +51,7 @@ from .cli import (
     EXIT_OK,
     CliError,
     _add_backend_options,
+    add_allow_outside_option,
     parse_size,
     positive_float,
 )
@@ -539,6 +541,7 @@ def add_animate_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     p.add_argument("session", type=Path)
     p.add_argument("-o", "--output", type=Path, required=True, help="output .mp4 or .gif")
+    add_allow_outside_option(p)
     p.add_argument("--size", type=parse_size, default=(640, 480),
                    help="WxH (default 640x480; MP4 needs even sizes)")
     p.add_argument("--fps", type=_fps, default=24.0, help="frames per second (default 24)")
@@ -614,7 +617,7 @@ def cmd_animate(args: argparse.Namespace) -> int:
     if not folder.is_dir():
         raise CliError(f"{out}: folder {str(folder)!r} does not exist", EXIT_FAILURE)
 
-    session = load_session(args.session)
+    session = load_session(args.session, allow_outside=args.allow_outside)
     try:
         scene = Scene.from_session(session, max_edge=args.max_edge)
     except ValueError as exc:  # e.g. a max_edge that would need too many faces
@@ -654,7 +657,7 @@ def cmd_animate(args: argparse.Namespace) -> int:
         progress.event("done", path=str(out), frames=count, size=[width, height],
                        seconds=plan.duration)
     else:
-        print(f"wrote {out} ({count} frames, {width}x{height}, {plan.duration:.3g} s at "
+        print(f"wrote {printable(out)} ({count} frames, {width}x{height}, {plan.duration:.3g} s at "
               f"{args.fps:g} fps, {len(plan.segments)} steps)")
     return EXIT_OK
 
@@ -675,7 +678,7 @@ def run_subcommand(
     """
     from marble_core.mesh_io import MeshError
     from marble_core.render import RenderError
-    from marble_core.session import SessionError
+    from marble_core.session import MeshPathError, SessionError
     from marble_core.tools import ToolError
 
     from .cli import _Parser
@@ -690,10 +693,10 @@ def run_subcommand(
             return EXIT_INVALID
         return handler(args)
     except CliError as exc:
-        print(f"marble: {exc}", file=sys.stderr)
+        print(f"marble: {printable(exc)}", file=sys.stderr)
         return exc.code
-    except (SessionError, MeshError, ToolError) as exc:
-        print(f"marble: {exc}", file=sys.stderr)
+    except (SessionError, MeshError, ToolError, MeshPathError) as exc:
+        print(f"marble: {printable(exc)}", file=sys.stderr)
         return EXIT_INVALID
     except KeyboardInterrupt:
         print("marble: interrupted", file=sys.stderr)
@@ -701,7 +704,8 @@ def run_subcommand(
     except (RenderError, OSError) as exc:
         name = getattr(exc, "filename", None)
         prefix = f"{name}: " if name else ""
-        print(f"marble: {prefix}{getattr(exc, 'strerror', None) or exc}", file=sys.stderr)
+        text = f"{prefix}{getattr(exc, 'strerror', None) or exc}"
+        print(f"marble: {printable(text)}", file=sys.stderr)
         return EXIT_FAILURE
 
 

@@ -18,6 +18,7 @@ from typing import Any, NoReturn
 import numpy as np
 
 from marble_core import __version__
+from marble_core.text import printable
 
 EXIT_OK, EXIT_FAILURE, EXIT_INVALID = 0, 1, 2
 EXPORT_SUFFIXES = (".vtp", ".ply", ".obj", ".stl", ".glb")
@@ -87,7 +88,7 @@ def _scene_mesh(args: argparse.Namespace, scene: Any, backend: Any) -> tuple[Any
     try:
         return scene.remeshed(backend, cancel=lambda: time.monotonic() > deadline)
     except RemeshCancelled:
-        print(f"marble: remeshing {args.session.name} stopped after "
+        print(f"marble: remeshing {printable(args.session.name)} stopped after "
               f"{args.remesh_timeout:g} s (--remesh-timeout); using the tessellation",
               file=sys.stderr)
         return scene.evaluate(backend), None
@@ -101,6 +102,14 @@ def _add_backend_options(p: argparse.ArgumentParser) -> None:
                         "(default $MARBLE_OPENCL, else the first GPU, else the first device)")
 
 
+def add_allow_outside_option(p: argparse.ArgumentParser) -> None:
+    """``--allow-outside``: the session may name mesh files outside its own folder."""
+    p.add_argument("--allow-outside", action="store_true",
+                   help="let the session read mesh files outside its folder (absolute paths, "
+                        "'..', symlinks); refused by default so that a shared session cannot "
+                        "read your other files")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``marble``."""
     parser = _Parser(prog="marble", description="Marbling-based creative 3D modelling.")
@@ -112,6 +121,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", type=Path, required=True, help="output .png")
     p.add_argument("--size", type=parse_size, default=(1024, 768), help="WxH (default 1024x768)")
     p.add_argument("--transparent", action="store_true", help="transparent background")
+    add_allow_outside_option(p)
     _add_remesh_option(p)
     _add_backend_options(p)
 
@@ -119,17 +129,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("session", type=Path)
     p.add_argument("-o", "--output", type=Path, required=True,
                    help="output file: " + ", ".join(EXPORT_SUFFIXES))
+    add_allow_outside_option(p)
     _add_remesh_option(p)
     _add_backend_options(p)
 
     p = sub.add_parser("info", help="per-object statistics of a session")
     p.add_argument("session", type=Path)
     p.add_argument("--json", action="store_true", help="machine-readable output")
+    add_allow_outside_option(p)
     _add_remesh_option(p)
     _add_backend_options(p)
 
     p = sub.add_parser("validate", help="load a session and report its errors")
     p.add_argument("session", type=Path)
+    add_allow_outside_option(p)
 
     p = sub.add_parser("bench", help="measure deformation throughput")
     p.add_argument("--json", action="store_true", help="print the JSON document only")
@@ -142,6 +155,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("gui", help="open the desktop application (default: the rose demo)")
     p.add_argument("session", type=Path, nargs="?")
+    p.add_argument("--allow-outside", action="store_true",
+                   help="open a session that names mesh files outside its folder without "
+                        "asking first")
 
     from .animate_cmd import add_animate_parser
     from .section_cmd import add_section_parser
@@ -164,15 +180,15 @@ def _backend(args: argparse.Namespace):
     except BackendError as exc:
         raise CliError(str(exc), EXIT_INVALID) from None
     if notice:
-        print(f"marble: {notice}", file=sys.stderr)
+        print(f"marble: {printable(notice)}", file=sys.stderr)
     return backend
 
 
-def _load_scene(path: Path):
+def _load_scene(path: Path, allow_outside: bool = False):
     from marble_core.scene import Scene
     from marble_core.session import load_session
 
-    session = load_session(path)
+    session = load_session(path, allow_outside=allow_outside)
     return session, Scene.from_session(session)
 
 
@@ -181,11 +197,12 @@ def cmd_render(args: argparse.Namespace) -> int:
 
     if args.output.suffix.lower() != ".png":
         raise CliError(f"{args.output}: output must be a .png file")
-    session, scene = _load_scene(args.session)
+    session, scene = _load_scene(args.session, args.allow_outside)
     mesh, _ = _scene_mesh(args, scene, _backend(args))
     render_png(mesh, args.output, size=args.size, view=session.view,
                transparent=args.transparent)
-    print(f"wrote {args.output} ({args.size[0]}x{args.size[1]}, {len(mesh.faces)} triangles)")
+    print(f"wrote {printable(args.output)} ({args.size[0]}x{args.size[1]}, "
+          f"{len(mesh.faces)} triangles)")
     return EXIT_OK
 
 
@@ -197,7 +214,7 @@ def cmd_export(args: argparse.Namespace) -> int:
             f"{args.output}: unsupported format {args.output.suffix!r}; "
             f"use one of {', '.join(EXPORT_SUFFIXES)}"
         )
-    _, scene = _load_scene(args.session)
+    _, scene = _load_scene(args.session, args.allow_outside)
     mesh, _ = _scene_mesh(args, scene, _backend(args))
     from marble_core.mesh_io import MeshError
 
@@ -205,7 +222,8 @@ def cmd_export(args: argparse.Namespace) -> int:
         export_scene_mesh(mesh, args.output)
     except MeshError as exc:  # the input was fine: writing failed
         raise CliError(str(exc), EXIT_FAILURE) from exc
-    print(f"wrote {args.output} ({len(mesh.points)} vertices, {len(mesh.faces)} faces, "
+    print(f"wrote {printable(args.output)} ({len(mesh.points)} vertices, {len(mesh.faces)} "
+          f"faces, "
           f"{len(scene.objects)} objects)")
     return EXIT_OK
 
@@ -284,7 +302,7 @@ def remesh_info(scene: Any, mesh: Any, result: Any) -> dict[str, Any]:
 
 def cmd_info(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
-    _, scene = _load_scene(args.session)
+    _, scene = _load_scene(args.session, args.allow_outside)
     build_s = time.perf_counter() - t0
     backend = _backend(args)
     mesh, result = _scene_mesh(args, scene, backend)
@@ -297,10 +315,11 @@ def cmd_info(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(info, indent=2))
         return EXIT_OK
-    title = info["title"] or args.session.name
+    # Titles and names come from the session file: escaped, they cannot drive the terminal.
+    title = printable(info["title"] or args.session.name)
     print(f"{title}: {info['steps']} steps ({info['tools']} tools), {len(info['objects'])} "
           f"objects, {info['vertices']} vertices, {info['faces']} faces")
-    device = f" on {info['device']}" if info["device"] else ""
+    device = f" on {printable(info['device'])}" if info["device"] else ""
     print(f"tessellation max_edge {info['max_edge']:.4g}, build {build_s * 1e3:.1f} ms, "
           f"evaluation {mesh.seconds * 1e3:.1f} ms ({info['backend']}{device})")
     rm = info["remesh"]
@@ -324,16 +343,16 @@ def cmd_info(args: argparse.Namespace) -> int:
         else:
             vol = "open (volume undefined)"
         lo, hi = np.round(o["bounds"][0], 4).tolist(), np.round(o["bounds"][1], 4).tolist()
-        print(f"  [{o['id']}] {o['name']} ({o['kind']}, step {o['step']}): {o['vertices']} "
-              f"vertices, {o['faces']} faces, {vol}, bounds {lo} .. {hi}")
+        print(f"  [{o['id']}] {printable(o['name'])} ({o['kind']}, step {o['step']}): "
+              f"{o['vertices']} vertices, {o['faces']} faces, {vol}, bounds {lo} .. {hi}")
     return EXIT_OK
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
     from marble_core.session import load_session
 
-    session = load_session(args.session)
-    print(f"{args.session.name}: valid ({len(session.steps)} steps)")
+    session = load_session(args.session, allow_outside=args.allow_outside)
+    print(f"{printable(args.session.name)}: valid ({len(session.steps)} steps)")
     return EXIT_OK
 
 
@@ -382,7 +401,7 @@ def cmd_devices(args: argparse.Namespace) -> int:
     if not devices:
         print("no OpenCL device (the numpy backend is used)")
     for device in devices:
-        print(device)
+        print(printable(device))
     return EXIT_OK
 
 
@@ -401,7 +420,7 @@ def cmd_vary(args: argparse.Namespace) -> int:
 def cmd_gui(args: argparse.Namespace) -> int:
     from app.gui import run_gui
 
-    return run_gui(args.session, demo=args.session is None)
+    return run_gui(args.session, demo=args.session is None, allow_outside=args.allow_outside)
 
 
 def cmd_section(args: argparse.Namespace) -> int:
@@ -426,10 +445,10 @@ COMMANDS = {
 
 def _user_errors() -> tuple[type[BaseException], ...]:
     from marble_core.mesh_io import MeshError
-    from marble_core.session import SessionError
+    from marble_core.session import MeshPathError, SessionError
     from marble_core.tools import ToolError
 
-    return (SessionError, MeshError, ToolError)
+    return (SessionError, MeshError, ToolError, MeshPathError)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -443,10 +462,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return run_gui(None, demo=True)
         return COMMANDS[args.command](args)
     except CliError as exc:
-        print(f"marble: {exc}", file=sys.stderr)
+        print(f"marble: {printable(exc)}", file=sys.stderr)
         return exc.code
     except _user_errors() as exc:
-        print(f"marble: {exc}", file=sys.stderr)
+        print(f"marble: {printable(exc)}", file=sys.stderr)
         return EXIT_INVALID
     except KeyboardInterrupt:
         print("marble: interrupted", file=sys.stderr)
@@ -457,7 +476,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if isinstance(exc, RenderError | OSError):
             name = getattr(exc, "filename", None)
             prefix = f"{name}: " if name else ""
-            print(f"marble: {prefix}{getattr(exc, 'strerror', None) or exc}", file=sys.stderr)
+            text = f"{prefix}{getattr(exc, 'strerror', None) or exc}"
+            print(f"marble: {printable(text)}", file=sys.stderr)
             return EXIT_FAILURE
         raise
 

@@ -29,7 +29,9 @@ from typing import Any
 
 import numpy as np
 
-from .cli import parse_size, positive_float
+from marble_core.text import printable
+
+from .cli import add_allow_outside_option, parse_size, positive_float
 
 __all__ = [
     "add_section_parser",
@@ -86,6 +88,7 @@ def add_section_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="plane point (the image centre) and normal; write --plane=-1,... when "
                         "the first value is negative")
     p.add_argument("-o", "--output", type=Path, required=True, help="output .png")
+    add_allow_outside_option(p)
     p.add_argument("--size", type=parse_size, default=(1024, 768),
                    help="WxH (default 1024x768)")
     p.add_argument("--extent", type=positive_float, default=None, metavar="L",
@@ -162,14 +165,14 @@ def cmd_section(args: argparse.Namespace) -> int:
 
     if args.output.suffix.lower() != ".png":
         raise CliError(f"{args.output}: output must be a .png file", EXIT_INVALID)
-    session = load_session(args.session)
+    session = load_session(args.session, allow_outside=args.allow_outside)
     history = SectionHistory.from_session(session)
     try:
         walker, notice = section_walker(args.backend, args.device)
     except BackendError as exc:
         raise CliError(str(exc), EXIT_INVALID) from None
     if notice:
-        print(f"marble: {notice}", file=sys.stderr)
+        print(f"marble: {printable(notice)}", file=sys.stderr)
     point, normal = args.plane
     t0 = time.perf_counter()
     image = section_image(history, point, normal, args.size, extent=args.extent,
@@ -180,7 +183,7 @@ def cmd_section(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise CliError(f"{args.output}: {exc.strerror or exc}", EXIT_FAILURE) from None
     w, h = args.size
-    print(f"wrote {args.output} ({w}x{h} section of {len(history.objects)} objects, "
+    print(f"wrote {printable(args.output)} ({w}x{h} section of {len(history.objects)} objects, "
           f"{seconds:.2f} s, {walker.name})")
     return EXIT_OK
 

@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import io
 import math
-import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -21,12 +20,15 @@ from typing import Any
 
 import numpy as np
 
+from marble_core.text import printable
+
 from .animate_cmd import OffscreenRenderer, ProgressBar, run_subcommand
 from .cli import (
     EXIT_FAILURE,
     EXIT_OK,
     CliError,
     _add_backend_options,
+    add_allow_outside_option,
     parse_size,
     positive_float,
 )
@@ -147,14 +149,15 @@ def render_thumbnail(
 
 def thumbnail_process_main(
     texts: Sequence[str], base_dir: str | None, size: tuple[int, int],
-    max_edge: float | None, conn: Any,
+    max_edge: float | None, allow_outside: bool, conn: Any,
 ) -> None:
     """Child-process entry: render session JSON ``texts`` and send them through ``conn``.
 
     Sends ``("thumb", i, image)`` per session (``("error", i, message)`` for one that fails,
     the others are still rendered), then ``("done", n)``; ``("fatal", message)`` when the
-    renderer cannot start. Used by the desktop application's Variations panel, so that VTK's
-    off-screen rendering never runs in the GUI process.
+    renderer cannot start. ``allow_outside``: the sessions' mesh paths may leave ``base_dir``
+    (the parent's session allowed it). Used by the desktop application's Variations panel,
+    so that VTK's off-screen rendering never runs in the GUI process.
     """
     from marble_core.session import loads_session
 
@@ -163,7 +166,8 @@ def thumbnail_process_main(
             for i, text in enumerate(texts):
                 try:
                     session = loads_session(text, source=f"variant {i + 1}",
-                                            base_dir=Path(base_dir) if base_dir else None)
+                                            base_dir=Path(base_dir) if base_dir else None,
+                                            allow_outside=allow_outside)
                     conn.send(("thumb", i, render_thumbnail(renderer, session,
                                                             max_edge=max_edge)))
                 except Exception as exc:  # noqa: BLE001 - reported per variant
@@ -176,23 +180,11 @@ def thumbnail_process_main(
 
 
 def rebase_mesh_paths(session: Any, out_dir: Path) -> Any:
-    """Rewrite relative mesh paths of ``session`` so they resolve from ``out_dir``."""
-    from marble_core.session import MeshShape, ObjectStep
+    """Rewrite mesh paths of ``session`` so they resolve from ``out_dir``
+    (:func:`marble_core.session.rebase_mesh_paths`)."""
+    from marble_core.session import rebase_mesh_paths as rebase
 
-    base = session.base_dir
-    if base is None:
-        return session
-    steps = list(session.steps)
-    changed = False
-    for i, step in enumerate(steps):
-        if isinstance(step, ObjectStep) and isinstance(step.shape, MeshShape):
-            if Path(step.shape.path).is_absolute():
-                continue
-            target = os.path.relpath(step.shape.resolve(base).absolute(), out_dir.absolute())
-            shape = MeshShape(kind="mesh", path=Path(target).as_posix())
-            steps[i] = step.model_copy(update={"shape": shape})
-            changed = True
-    return session.with_steps(steps) if changed else session
+    return rebase(session, out_dir)
 
 
 def _strength(text: str) -> float:
@@ -238,6 +230,7 @@ def add_vary_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="number of variants")
     p.add_argument("-o", "--output", type=Path, required=True, metavar="DIR",
                    help="output folder (created if missing; its parent must exist)")
+    add_allow_outside_option(p)
     p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     p.add_argument("--strength", type=_strength, default=0.5,
                    help="perturbation strength in (0, 1] (default 0.5)")
@@ -272,7 +265,7 @@ def cmd_vary(args: argparse.Namespace) -> int:
     if not parent.is_dir():
         raise CliError(f"{out_dir}: folder {str(parent)!r} does not exist", EXIT_FAILURE)
 
-    session = load_session(args.session)
+    session = load_session(args.session, allow_outside=args.allow_outside)
     try:  # refuse a resolution that cannot be tessellated before writing anything
         Scene.from_session(session, max_edge=args.max_edge)
     except ValueError as exc:
@@ -292,7 +285,9 @@ def cmd_vary(args: argparse.Namespace) -> int:
     progress = ProgressBar(len(paths), unit="variant")
     with OffscreenRenderer(thumb) as renderer:
         for i, path in enumerate(paths):
-            loaded = load_session(path)  # every variant must load and replay
+            # Every variant must load and replay. Its mesh paths point back at the meshes the
+            # source session named (inside its folder, or allowed), out of the output folder.
+            loaded = load_session(path, allow_outside=True)
             try:
                 images.append(render_thumbnail(renderer, loaded, backend,
                                                max_edge=args.max_edge))
@@ -308,7 +303,8 @@ def cmd_vary(args: argparse.Namespace) -> int:
     sheet.save(buf, format="PNG")  # no timestamp: the same variants give the same bytes
     atomic_write_bytes(out_dir / CONTACT_SHEET, buf.getvalue())
     cols, rows, size = sheet_layout(len(paths), thumb)
-    print(f"wrote {len(paths)} variants of {args.session.name} to {out_dir} and "
+    print(f"wrote {len(paths)} variants of {printable(args.session.name)} to "
+          f"{printable(out_dir)} and "
           f"{CONTACT_SHEET} ({cols}x{rows}, {size[0]}x{size[1]})")
     return EXIT_OK
 

@@ -32,7 +32,15 @@ from . import primitives
 from .evaluate import DeformBackend, NumpyBackend
 from .meshutil import is_closed, signed_volume
 from .pattern import MARBLING_PALETTE, pattern_colors
-from .session import MeshShape, ObjectStep, Session, SphereShape, SphereStep
+from .session import (
+    MeshPathError,
+    MeshShape,
+    ObjectStep,
+    Session,
+    SessionError,
+    SphereShape,
+    SphereStep,
+)
 from .tools import Tool
 
 __all__ = ["SceneObject", "Scene", "SceneMesh", "DEFAULT_MAX_EDGE", "object_births",
@@ -118,6 +126,23 @@ class SceneMesh:
         return self.points[idx], faces
 
 
+def _check_mesh_paths(
+    session: Session, steps: Sequence[Any], base_dir: Path | None, allow_outside: bool
+) -> None:
+    """Refuse, before any file is read, mesh paths that leave ``base_dir`` (SessionError)."""
+    if allow_outside or base_dir is None:
+        return
+    errors = []
+    for index, step in enumerate(steps):
+        if isinstance(step, ObjectStep) and isinstance(step.shape, MeshShape):
+            try:
+                step.shape.resolve(base_dir)
+            except MeshPathError as err:
+                errors.append((f"steps[{index}].shape.path", str(err)))
+    if errors:
+        raise SessionError(session.source_name, errors)
+
+
 def _rest_bounds(steps: Sequence[Any], base_dir: Path | None, mesh_cache: dict) -> np.ndarray:
     """``(2, 3)`` bounds of the enabled objects of ``steps`` at rest (zeros when none)."""
     shapes = []
@@ -146,6 +171,7 @@ def resolved_max_edge(session: Session, base_dir: Path | None = None) -> float:
     if session.remesh.max_edge is not None:
         return float(session.remesh.max_edge)
     base_dir = base_dir if base_dir is not None else getattr(session, "base_dir", None)
+    _check_mesh_paths(session, session.steps, base_dir, session.allow_outside)
     return _auto_max_edge(_rest_bounds(session.steps, base_dir, {}))
 
 
@@ -204,7 +230,8 @@ def _shape_bounds(shape: Any, base_dir: Path | None, mesh_cache: dict) -> np.nda
 def _load_mesh(shape: Any, base_dir: Path | None, cache: dict) -> tuple[np.ndarray, np.ndarray]:
     from .mesh_io import read_mesh
 
-    path = shape.resolve(base_dir)
+    # Callers refuse paths that leave base_dir first (_check_mesh_paths), with JSON paths.
+    path = shape.resolve(base_dir, allow_outside=True)
     key = str(path)
     if key not in cache:
         mesh = read_mesh(path)
@@ -261,6 +288,7 @@ class Scene:
         base_dir: Path | None = None,
         max_edge: float | None = None,
         upto: int | None = None,
+        allow_outside: bool | None = None,
         tessellations: MutableMapping[Any, tuple[np.ndarray, np.ndarray]] | None = None,
     ) -> Scene:
         """Build the scene of ``session``.
@@ -276,6 +304,10 @@ class Scene:
             the rest scene's bounding-box diagonal).
         upto
             Only the first ``upto`` steps (the model "after step upto - 1").
+        allow_outside
+            Accept mesh paths that leave ``base_dir`` (default: the session's
+            :attr:`~marble_core.session.Session.allow_outside`); otherwise they raise
+            :class:`~marble_core.session.SessionError` before any mesh is read.
         tessellations
             A mapping the caller keeps between calls: tessellations are looked up in it (by
             shape, resolution and folder) and added to it, so an unchanged object is not
@@ -284,6 +316,9 @@ class Scene:
         """
         base_dir = base_dir if base_dir is not None else getattr(session, "base_dir", None)
         steps = list(session.steps if upto is None else session.steps[:upto])
+        if allow_outside is None:
+            allow_outside = bool(getattr(session, "allow_outside", False))
+        _check_mesh_paths(session, steps, base_dir, allow_outside)
         mesh_cache: dict = {}
         bounds = _rest_bounds(steps, base_dir, mesh_cache)
         if max_edge is None:

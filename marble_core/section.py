@@ -194,7 +194,7 @@ class SectionHistory:
                 continue
             mesh = None
             if isinstance(shape, MeshShape):
-                key = str(shape.resolve(base_dir))
+                key = str(shape.resolve(base_dir, allow_outside=session.allow_outside))
                 if key not in meshes:
                     m = read_mesh(key)
                     meshes[key] = (np.asarray(m.vertices, np.float64),

@@ -54,6 +54,7 @@ from marble_core.fileutil import (
     remove_stale_temporaries,
     temporary_path,
 )
+from marble_core.text import printable
 from marble_core.tools import Tool, ToolError, tool_from_dict
 
 __all__ = [
@@ -83,9 +84,13 @@ __all__ = [
     "VortexStep",
     "WaveStep",
     "WeldStep",
+    "MeshPathError",
+    "OUTSIDE_HINT",
     "dumps_session",
     "load_session",
     "loads_session",
+    "outside_mesh_paths",
+    "rebase_mesh_paths",
     "save_session",
 ]
 
@@ -134,14 +139,9 @@ class SessionError(ValueError):
         return _one_line(f"{self.source}: " + ("; ".join(shown) or "invalid session"))
 
 
-_LINE_BREAKS = {c: f"\\x{ord(c):02x}" for c in "\n\r\x0b\x0c\x1c\x1d\x1e\x85"}
-_LINE_BREAKS.update({"\u2028": "\\u2028", "\u2029": "\\u2029"})
-_LINE_BREAK_TABLE = str.maketrans(_LINE_BREAKS)
-
-
 def _one_line(text: str) -> str:
-    """Escape every character that :meth:`str.splitlines` would split on."""
-    return text.translate(_LINE_BREAK_TABLE)
+    """Escape line breaks and terminal controls (:func:`marble_core.text.printable`)."""
+    return printable(text)
 
 
 class _BadNumber:
@@ -414,12 +414,22 @@ class MeshShape(_Model):
     kind: Literal["mesh"] = "mesh"
     path: Annotated[str, PlainValidator(_nonempty_text)]
 
-    def resolve(self, base_dir: Path | None) -> Path:
-        """The mesh file's path: ``path`` if absolute, else relative to ``base_dir`` (or cwd)."""
+    def resolve(self, base_dir: Path | None, *, allow_outside: bool = False) -> Path:
+        """The mesh file's path: ``path`` relative to ``base_dir`` (the session's folder).
+
+        A path that leaves ``base_dir`` (absolute, or whose real path after ``..`` and
+        symlinks lies outside it) raises :class:`MeshPathError` unless ``allow_outside``; the
+        check reads no file, so it never tells whether an outside path exists. Without a
+        ``base_dir`` (a session built in code) there is no folder to leave and ``path`` is
+        returned as it is.
+        """
         p = Path(self.path)
-        if p.is_absolute() or base_dir is None:
+        if base_dir is None:
             return p
-        return Path(base_dir) / p
+        full = p if p.is_absolute() else Path(base_dir) / p
+        if not allow_outside and (p.is_absolute() or not _inside(full, Path(base_dir))):
+            raise MeshPathError(self.path)
+        return full
 
     @field_validator("path")
     @classmethod
@@ -427,14 +437,83 @@ class MeshShape(_Model):
         context = info.context if isinstance(info.context, dict) else {}
         base_dir = context.get("base_dir")
         if base_dir is not None:
-            path = MeshShape(kind="mesh", path=value).resolve(base_dir)
             try:
-                found = path.is_file()
+                path = MeshShape(kind="mesh", path=value).resolve(
+                    base_dir, allow_outside=bool(context.get("allow_outside")))
+            except MeshPathError as err:
+                _fail(str(err))
+            except ValueError:  # e.g. a NUL character: no such file can exist
+                path = None
+            try:
+                found = path is not None and path.is_file()
             except (OSError, ValueError):
                 found = False
             if not found:
-                _fail(f"mesh file not found: {str(path)!r}")
+                _fail(f"mesh file not found: {_quoted(value)}")
         return value
+
+
+#: The end of the message of a mesh path that leaves the session's folder.
+OUTSIDE_HINT = "leaves the session's folder (use --allow-outside)"
+
+
+class MeshPathError(ValueError):
+    """A mesh path that leaves the session's folder; ``str()`` shows it as written."""
+
+    def __init__(self, path: str) -> None:
+        super().__init__(f"{_quoted(path)} {OUTSIDE_HINT}")
+        self.path = path
+
+
+def _quoted(text: str) -> str:
+    """``text`` in double quotes, JSON-escaped (a path as the session file spells it)."""
+    return json.dumps(text if len(text) <= 200 else text[:197] + "...", ensure_ascii=False)
+
+
+def _inside(path: Path, folder: Path) -> bool:
+    """Whether ``path``'s real location (``..`` and symlinks resolved) lies in ``folder``."""
+    root = os.path.realpath(folder)
+    real = os.path.realpath(path)
+    return real == root or real.startswith(root.rstrip(os.sep) + os.sep)
+
+
+def outside_mesh_paths(session: Session) -> list[str]:
+    """The mesh paths of ``session`` (as written) that leave its folder (none without one)."""
+    out: list[str] = []
+    for step in session.steps:
+        shape = getattr(step, "shape", None)
+        if isinstance(shape, MeshShape) and shape.path not in out:
+            try:
+                shape.resolve(session.base_dir)
+            except MeshPathError:
+                out.append(shape.path)
+            except ValueError:
+                pass
+    return out
+
+
+def rebase_mesh_paths(session: Session, folder: Path) -> Session:
+    """``session`` with its mesh paths rewritten to resolve from ``folder`` (e.g. Save As).
+
+    A mesh inside ``folder`` gets a relative path; one outside keeps an absolute path if it had
+    one, else a relative path that leaves ``folder`` (loading it then needs allow_outside). The
+    copy's :attr:`Session.base_dir` is ``folder``; a session without a folder is returned as is.
+    """
+    base = session.base_dir
+    if base is None:
+        return session
+    folder = Path(folder).absolute()
+    steps = list(session.steps)
+    for i, step in enumerate(steps):
+        if isinstance(step, ObjectStep) and isinstance(step.shape, MeshShape):
+            full = step.shape.resolve(base, allow_outside=True).absolute()
+            if Path(step.shape.path).is_absolute() and not _inside(full, folder):
+                continue
+            rel = Path(os.path.relpath(full, folder)).as_posix()
+            steps[i] = step.model_copy(update={"shape": MeshShape(kind="mesh", path=rel)})
+    out = session.with_steps(steps)
+    out._base_dir = folder
+    return out
 
 
 Shape = Annotated[
@@ -655,11 +734,26 @@ class Session(_Model):
 
     _base_dir: Path | None = PrivateAttr(None)
     _source_name: str = PrivateAttr("<session>")
+    _allow_outside: bool = PrivateAttr(False)
 
     @property
     def base_dir(self) -> Path | None:
         """Folder that relative mesh paths are resolved against (the loaded file's folder)."""
         return self._base_dir
+
+    @property
+    def allow_outside(self) -> bool:
+        """Whether mesh paths may leave :attr:`base_dir` (``--allow-outside``, the app's
+        "Open anyway"); kept by edits of this session."""
+        return self._allow_outside
+
+    def located(self, base_dir: Path | None, *, allow_outside: bool | None = None) -> Session:
+        """A copy whose mesh paths resolve against ``base_dir`` (``allow_outside``: default
+        this session's); the content is unchanged."""
+        copy = self.model_copy()
+        copy._base_dir = Path(base_dir) if base_dir is not None else None
+        copy._allow_outside = self._allow_outside if allow_outside is None else allow_outside
+        return copy
 
     @property
     def source_name(self) -> str:
@@ -955,7 +1049,11 @@ class _Refused(Exception):
 
 
 def loads_session(
-    text: str | bytes, *, source: str = "<string>", base_dir: Path | None = None
+    text: str | bytes,
+    *,
+    source: str = "<string>",
+    base_dir: Path | None = None,
+    allow_outside: bool = False,
 ) -> Session:
     """Parse and validate a session document.
 
@@ -966,7 +1064,10 @@ def loads_session(
     source : str
         Name used in error messages (the file name).
     base_dir : Path, optional
-        Folder that relative mesh paths are resolved against; when given, mesh files must exist.
+        Folder that relative mesh paths are resolved against; when given, mesh files must exist
+        and lie inside it (absolute paths, ``..`` or symlinks out of it are refused).
+    allow_outside : bool
+        Accept mesh paths that leave ``base_dir`` (the command line's ``--allow-outside``).
 
     Returns
     -------
@@ -979,14 +1080,16 @@ def loads_session(
         For anything that is not a valid session: every problem found, in one message.
     """
     try:
-        return _loads(text, source, base_dir)
+        return _loads(text, source, base_dir, allow_outside)
     except _Refused as err:
         raise SessionError(source, [(_ROOT, str(err))]) from None
     except RecursionError:
         raise SessionError(source, [(_ROOT, "nested too deeply to be a session file")]) from None
 
 
-def _loads(text: str | bytes, source: str, base_dir: Path | None) -> Session:
+def _loads(
+    text: str | bytes, source: str, base_dir: Path | None, allow_outside: bool = False
+) -> Session:
     if isinstance(text, bytes | bytearray | memoryview):
         raw = bytes(text)
         if len(raw) > MAX_SESSION_BYTES:
@@ -1012,13 +1115,15 @@ def _loads(text: str | bytes, source: str, base_dir: Path | None) -> Session:
     if header:  # a file of another kind or version: its other keys mean nothing to us
         raise SessionError(source, errors + header)
     data = _migrate(data)
-    context = {"base_dir": Path(base_dir) if base_dir is not None else None}
+    context = {"base_dir": Path(base_dir) if base_dir is not None else None,
+               "allow_outside": bool(allow_outside)}
     try:
         session = _validate(data, context, errors)
     except SessionError as err:
         raise SessionError(source, err.errors) from None
     session._base_dir = context["base_dir"]
     session._source_name = source
+    session._allow_outside = bool(allow_outside)
     return session
 
 
@@ -1078,8 +1183,10 @@ def _too_large(size: int) -> str:
     )
 
 
-def load_session(path: str | os.PathLike[str]) -> Session:
+def load_session(path: str | os.PathLike[str], *, allow_outside: bool = False) -> Session:
     """Load and validate a session file; relative mesh paths resolve against its folder.
+
+    Mesh paths must stay inside that folder unless ``allow_outside`` (see :func:`loads_session`).
 
     Raises
     ------
@@ -1113,7 +1220,8 @@ def load_session(path: str | os.PathLike[str]) -> Session:
         raise refuse(f"is not a regular file: {str(p)!r}")
     if st.st_size > MAX_SESSION_BYTES or len(raw) > MAX_SESSION_BYTES:  # (or it grew)
         raise refuse(_too_large(max(st.st_size, len(raw))))
-    return loads_session(raw, source=source, base_dir=p.absolute().parent)
+    return loads_session(raw, source=source, base_dir=p.absolute().parent,
+                         allow_outside=allow_outside)
 
 
 # ---------------------------------------------------------------------------------------------

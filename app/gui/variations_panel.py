@@ -426,7 +426,8 @@ class VariationsPanel(QWidget):
                 raise RuntimeError(str(rest[0]))
             return False
 
-        run_child_process(thumbnail_process_main, (texts, base, size, max_edge), cancel,
+        run_child_process(thumbnail_process_main,
+                          (texts, base, size, max_edge, session.allow_outside), cancel,
                           on_message, what="thumbnail")
 
     def _render_here(self, number: int, variants: list[Session], size: tuple[int, int],
