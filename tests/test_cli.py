@@ -168,7 +168,7 @@ def test_info_text_reports_open_meshes(tmp_path, capsys):
         {"type": "object", "shape": {"kind": "mesh", "path": str(MODELS / "stanford-bunny.obj")}}]}
     path = tmp_path / "open.marble.json"
     path.write_text(json.dumps(doc))
-    assert main(["info", str(path)]) == 0
+    assert main(["info", str(path), "--allow-outside"]) == 0  # the mesh is in tests/data
     out = capsys.readouterr().out
     assert "open (volume undefined)" in out
 

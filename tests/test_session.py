@@ -201,7 +201,8 @@ def test_mesh_paths_resolve_against_the_session_folder(tmp_path: Path) -> None:
     shape = load_session(path).steps[0].shape
     assert isinstance(shape, MeshShape)
     assert shape.resolve(tmp_path) == tmp_path / "meshes" / "vase.obj"
-    assert MeshShape(path="/abs/x.stl").resolve(tmp_path) == Path("/abs/x.stl")
+    assert MeshShape(path="/abs/x.stl").resolve(tmp_path, allow_outside=True) == Path(
+        "/abs/x.stl")
     # Without a folder (a string, no base_dir) the file is not looked for.
     loads_session(json.dumps(doc))
     with pytest.raises(SessionError, match=r"steps\[0\]\.shape\.path: mesh file not found"):

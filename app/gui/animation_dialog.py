@@ -128,8 +128,10 @@ class AnimationSettings:
                 "--size", f"{int(w)}x{int(h)}", "--fps", repr(float(self.fps)),
                 "--seconds-per-step", repr(float(self.seconds_per_step)),
                 "--turntable", repr(float(self.turntable)), "--easing", self.easing,
-                "--backend", "numpy", "--progress-json"] + ([] if self.remesh
-                                                             else ["--no-remesh"])
+                "--backend", "numpy", "--progress-json",
+                # The temporary session lies in its own folder: its mesh paths (the open
+                # session's, which the user opened or imported) always leave it.
+                "--allow-outside"] + ([] if self.remesh else ["--no-remesh"])
 
 
 def expected_frames(session: Session, fps: float, seconds_per_step: float,
@@ -207,8 +209,7 @@ class AnimationJob(QObject):
         ValueError
             The settings cannot be rendered (:meth:`AnimationSettings.problem`).
         """
-        from app.vary_cmd import rebase_mesh_paths
-        from marble_core.session import dumps_session
+        from marble_core.session import dumps_session, rebase_mesh_paths
 
         if self.running:
             raise RuntimeError("an animation is already being rendered")

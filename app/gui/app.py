@@ -25,7 +25,8 @@ def no_display_message() -> str | None:
 
 
 def run_gui(session_path: str | Path | None = None, *, demo: bool = True,
-            backend: str = "auto", device: str | None = None) -> int:
+            backend: str = "auto", device: str | None = None,
+            allow_outside: bool = False) -> int:
     """Open the main window and run the event loop; returns the exit status.
 
     Parameters
@@ -34,6 +35,8 @@ def run_gui(session_path: str | Path | None = None, *, demo: bool = True,
         A session to open; without one the rose demo is opened (``demo=True``) or an empty one.
     backend, device
         Deformation backend (``auto``: OpenCL when a device works) and OpenCL device selector.
+    allow_outside
+        Open ``session_path`` without asking even if it names meshes outside its folder.
     """
     problem = no_display_message()
     if problem:
@@ -75,6 +78,6 @@ def run_gui(session_path: str | Path | None = None, *, demo: bool = True,
         path = Path(session_path) if session_path is not None else (DEMO_SESSION if demo
                                                                      else None)
         if path is not None:
-            window.open_file(path, ask=False)
+            window.open_file(path, ask=False, allow_outside=allow_outside)
     window.show()
     return int(app.exec())

@@ -20,6 +20,8 @@ from marble_core.session import (
     Step,
     View,
     load_session,
+    outside_mesh_paths,
+    rebase_mesh_paths,
     save_session,
 )
 
@@ -123,7 +125,10 @@ class Document:
         """Save atomically to ``path`` (default: the current file); the document is clean after.
 
         ``view`` (the camera) is stored in the file when given, without making the content
-        dirty or creating an undo step.
+        dirty or creating an undo step. Saved into another folder, mesh paths are rewritten to
+        resolve from there: a mesh inside the new folder gets a relative path (the file then
+        opens without a question), one outside keeps pointing out of it (opening the file
+        asks first, as for any such session).
         """
         target = Path(path) if path is not None else self.path
         if target is None:
@@ -131,6 +136,16 @@ class Document:
         session = self.session
         if view is not None and view != session.view:
             session = session.model_copy(update={"view": view})
+        folder = target.absolute().parent
+        if session.base_dir != folder and any(
+            isinstance(s, ObjectStep) and s.shape.kind == "mesh" for s in session.steps
+        ):
+            # A new session has no folder: its (imported, absolute) paths resolve from the cwd.
+            src = session if session.base_dir is not None else session.located(Path.cwd())
+            rebased = rebase_mesh_paths(src, folder)
+            # Meshes this app already shows stay allowed; the saved file asks when reopened.
+            session = rebased.located(folder, allow_outside=session.allow_outside
+                                      or bool(outside_mesh_paths(rebased)))
         save_session(session, target)
         self.session = session
         self._saved = session

@@ -13,6 +13,7 @@ from PySide6.QtGui import QKeyEvent
 from PySide6.QtWidgets import QAbstractItemView, QListWidget, QListWidgetItem
 
 from marble_core.session import Session
+from marble_core.text import printable
 
 from .gestures import step_dict, step_title
 from .icons import tool_icon
@@ -63,7 +64,9 @@ class HistoryPanel(QListWidget):
             self.clear()
             for i, step in enumerate(session.steps):
                 label = f"  — {step.label}" if step.label else ""
-                item = QListWidgetItem(tool_icon(step.type), f"{i + 1}. {step_title(step)}{label}")
+                # Labels and names come from the file: one line, no control characters.
+                text = printable(f"{i + 1}. {step_title(step)}{label}")
+                item = QListWidgetItem(tool_icon(step.type), text)
                 item.setData(_INDEX, i)
                 item.setFlags(item.flags() | Qt.ItemFlag.ItemIsUserCheckable
                               | Qt.ItemFlag.ItemIsDragEnabled)

@@ -50,7 +50,9 @@ from marble_core.session import (
     SessionError,
     View,
     load_session,
+    outside_mesh_paths,
 )
+from marble_core.text import printable
 
 from .commands import SessionCommand
 from .document import (
@@ -492,7 +494,7 @@ class MainWindow(QMainWindow):
         self.view.set_mesh(e.points, e.faces, e.colors, e.normals, visible)
 
     def _update_title(self) -> None:
-        self.setWindowTitle(f"Marble — {self.document.title}[*]")
+        self.setWindowTitle(f"Marble — {printable(self.document.title)}[*]")
         self.setWindowModified(self.document.dirty)
 
     def _update_status(self, force: bool = False) -> None:
@@ -863,13 +865,23 @@ class MainWindow(QMainWindow):
         if path:
             self.open_file(path, ask=False)
 
-    def open_file(self, path: str | Path, ask: bool = True) -> bool:
-        """Open a session file; a bad file shows a message and changes nothing."""
+    def open_file(self, path: str | Path, ask: bool = True, allow_outside: bool = False) -> bool:
+        """Open a session file; a bad file shows a message and changes nothing.
+
+        A session that names mesh files outside its folder opens only after
+        :meth:`confirm_outside_meshes` (or with ``allow_outside``, ``marble gui
+        --allow-outside``); no mesh is read before that.
+        """
         if ask and not self._maybe_save():
             return False
         p = Path(path)
         try:
-            session = load_session(p)
+            session = load_session(p, allow_outside=True)
+            outside = outside_mesh_paths(session)
+            if not outside:  # later edits are held to the folder again
+                session = session.located(session.base_dir, allow_outside=False)
+            elif not (allow_outside or self.confirm_outside_meshes(p, outside)):
+                return False
             Scene.from_session(session)  # reads and validates the meshes before switching
         except Exception as exc:  # noqa: BLE001 - SessionError, MeshError, OSError...
             self.report_error("Cannot open session", _one_line(exc))
@@ -879,6 +891,27 @@ class MainWindow(QMainWindow):
         self.document.reset(session, p)
         self._add_recent(p)
         return True
+
+    def confirm_outside_meshes(self, path: Path, outside: list[str]) -> bool:
+        """Ask before opening a session that reads mesh files outside its folder.
+
+        A shared session could otherwise read any mesh on this computer into an export (as
+        Blender asks before running a file's scripts). Returns True for "Open anyway".
+        """
+        shown = "\n".join(f"  {printable(p)}" for p in outside[:10])
+        more = f"\n  ... and {len(outside) - 10} more" if len(outside) > 10 else ""
+        box = QMessageBox(
+            QMessageBox.Icon.Warning, "Open session?",
+            f"{printable(path.name)} reads mesh files outside its folder:\n{shown}{more}\n\n"
+            "Open it only if you trust where it came from.", QMessageBox.StandardButton.NoButton,
+            self)
+        box.setTextFormat(Qt.TextFormat.PlainText)  # the paths are the file's text
+        open_button = box.addButton("Open anyway", QMessageBox.ButtonRole.AcceptRole)
+        box.addButton(QMessageBox.StandardButton.Cancel)
+        box.setDefaultButton(QMessageBox.StandardButton.Cancel)
+        self._message_box = box
+        box.exec()
+        return box.clickedButton() is open_button
 
     def save(self) -> bool:
         """File → Save (Save As when the document has no file)."""
@@ -958,10 +991,18 @@ class MainWindow(QMainWindow):
         from marble_core.mesh_io import read_mesh
 
         p = Path(path).resolve()
+        session = self.document.session
         try:
             read_mesh(p)
-            step = ObjectStep(shape=MeshShape(path=str(p)))
-            after = append_step(self.document.session, step)
+            base = session.base_dir
+            rel = Path(os.path.relpath(p, os.path.realpath(base))) if base is not None else None
+            if rel is not None and not rel.as_posix().startswith("../"):
+                step = ObjectStep(shape=MeshShape(path=rel.as_posix()))
+            else:  # the user chose this file: it may lie outside the session's folder
+                step = ObjectStep(shape=MeshShape(path=str(p)))
+                if base is not None:
+                    session = session.located(base, allow_outside=True)
+            after = append_step(session, step)
         except Exception as exc:  # noqa: BLE001 - MeshError, OSError, validation
             self.report_error("Cannot import mesh", _one_line(exc))
             return False
@@ -1129,6 +1170,7 @@ class MainWindow(QMainWindow):
         self.errors.append(f"{title}: {text}")
         box = QMessageBox(QMessageBox.Icon.Warning, title, text, QMessageBox.StandardButton.Ok,
                           self)
+        box.setTextFormat(Qt.TextFormat.PlainText)  # messages quote names from files
         box.setWindowModality(Qt.WindowModality.WindowModal)
         box.setAttribute(Qt.WidgetAttribute.WA_DeleteOnClose)
         box.open()

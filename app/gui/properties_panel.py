@@ -110,6 +110,7 @@ class PropertiesPanel(QWidget):
         self.form.setFieldGrowthPolicy(QFormLayout.FieldGrowthPolicy.AllNonFixedFieldsGrow)
         layout.addWidget(self.form_host)
         self.message = QLabel("")
+        self.message.setTextFormat(Qt.TextFormat.PlainText)  # messages quote the file's text
         self.message.setWordWrap(True)
         self.message.setStyleSheet("color: #b00020;")
         layout.addWidget(self.message)

@@ -63,8 +63,10 @@ class RecoveryEntry:
     def load(self) -> Session:
         """The recovered session (raises :class:`SessionError` if the file is damaged)."""
         base = self.meta.get("base_dir")
+        # This app wrote the file from a session the user had open (any outside mesh was
+        # confirmed then), so its mesh paths may leave the folder.
         return loads_session(self.path.read_bytes(), source=self.path.name,
-                             base_dir=Path(str(base)) if base else None)
+                             base_dir=Path(str(base)) if base else None, allow_outside=True)
 
 
 class RecoveryStore:
