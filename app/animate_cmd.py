@@ -616,6 +616,9 @@ def cmd_animate(args: argparse.Namespace) -> int:
     folder = out.parent if str(out.parent) else Path(".")
     if not folder.is_dir():
         raise CliError(f"{out}: folder {str(folder)!r} does not exist", EXIT_FAILURE)
+    from .cli import _check_output
+
+    _check_output(out)
 
     session = load_session(args.session, allow_outside=args.allow_outside)
     try:

@@ -192,11 +192,22 @@ def _load_scene(path: Path, allow_outside: bool = False):
     return session, Scene.from_session(session)
 
 
+def _check_output(path: Path) -> None:
+    """Refuse a read-only (or non-file) output before any work, as the writer would after."""
+    from marble_core.fileutil import OutputRefused, check_output
+
+    try:
+        check_output(path)
+    except OutputRefused as exc:
+        raise CliError(f"{path}: {exc.strerror}", EXIT_FAILURE) from None
+
+
 def cmd_render(args: argparse.Namespace) -> int:
     from marble_core.render import render_png
 
     if args.output.suffix.lower() != ".png":
         raise CliError(f"{args.output}: output must be a .png file")
+    _check_output(args.output)
     session, scene = _load_scene(args.session, args.allow_outside)
     mesh, _ = _scene_mesh(args, scene, _backend(args))
     render_png(mesh, args.output, size=args.size, view=session.view,
@@ -214,6 +225,7 @@ def cmd_export(args: argparse.Namespace) -> int:
             f"{args.output}: unsupported format {args.output.suffix!r}; "
             f"use one of {', '.join(EXPORT_SUFFIXES)}"
         )
+    _check_output(args.output)
     _, scene = _load_scene(args.session, args.allow_outside)
     mesh, _ = _scene_mesh(args, scene, _backend(args))
     from marble_core.mesh_io import MeshError

@@ -165,6 +165,9 @@ def cmd_section(args: argparse.Namespace) -> int:
 
     if args.output.suffix.lower() != ".png":
         raise CliError(f"{args.output}: output must be a .png file", EXIT_INVALID)
+    from .cli import _check_output
+
+    _check_output(args.output)
     session = load_session(args.session, allow_outside=args.allow_outside)
     history = SectionHistory.from_session(session)
     try:

@@ -29,6 +29,7 @@ __all__ = [
     "OutputRefused",
     "atomic_path",
     "atomic_write_bytes",
+    "check_output",
     "fsync_dir",
     "output_target",
     "pid_alive",
@@ -119,6 +120,12 @@ def _existing(target: Path, shown: str) -> os.stat_result | None:
     if not st.st_mode & 0o222 or not os.access(target, os.W_OK):
         raise OutputRefused(errno.EACCES, "is read-only (refusing to replace it)", shown)
     return st
+
+
+def check_output(path: str | os.PathLike[str]) -> None:
+    """Raise :class:`OutputRefused` now if :func:`atomic_path` would refuse ``path``
+    (commands call it before long work, so that a read-only target fails fast)."""
+    _existing(output_target(path), os.fspath(path))
 
 
 def _named(exc: OSError, shown: str) -> OSError:
