@@ -16,7 +16,13 @@ from PIL import Image
 from app import vary_cmd
 from app.vary_cmd import CONTACT_SHEET, LABEL_HEIGHT, sheet_layout, variant_names
 from marble_core.scene import Scene
-from marble_core.session import Session, dumps_session, load_session, loads_session
+from marble_core.session import (
+    Session,
+    SessionError,
+    dumps_session,
+    load_session,
+    loads_session,
+)
 from marble_core.variations import APPENDED_LABEL, make_variations, scene_extent
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -253,7 +259,11 @@ def test_relative_mesh_paths_still_resolve(tmp_path: Path) -> None:
     session.write_text(json.dumps(doc))
     out = tmp_path / "out"
     assert _cli([str(session), "-n", "2", "-o", str(out), *THUMB]) == 0
-    variant = load_session(out / "tet-var01.marble.json")
+    # The variant points back at the source's mesh, out of its own folder: loading it again
+    # needs the flag, as for any such session.
+    with pytest.raises(SessionError, match="leaves the session's folder"):
+        load_session(out / "tet-var01.marble.json")
+    variant = load_session(out / "tet-var01.marble.json", allow_outside=True)
     assert variant.steps[0].shape.path == "../src/meshes/tet.obj"
     assert len(Scene.from_session(variant).objects[0].rest_vertices) == 4
 
