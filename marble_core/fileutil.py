@@ -22,6 +22,7 @@ import os
 import re
 import secrets
 import stat
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -67,39 +68,56 @@ def temporary_glob(path: str | os.PathLike[str], pid: int | str = "*") -> str:
     return f".{glob.escape(path.name)}.{pid}-*.tmp{glob.escape(path.suffix)}"
 
 
-def _stale_pattern(target: Path) -> re.Pattern[str]:
-    # The suffix is optional: earlier session saves left ``.NAME.<pid>-<hex>[.bak].tmp``.
-    tail = f"(?:{re.escape(target.suffix)})?" if target.suffix else ""
-    return re.compile(
-        re.escape(f".{target.name}.") + r"(\d+)-[0-9a-f]{8}(?:\.[a-z]+)?\.tmp" + tail
-    )
+#: A pid-less temporary of an earlier mesh writer older than this is surely abandoned.
+LEGACY_TEMPORARY_AGE_S = 24 * 3600
+
+
+def _stale_patterns(target: Path) -> tuple[re.Pattern[str], re.Pattern[str] | None]:
+    """Patterns of the temporaries of ``target`` that carry their writer's pid (group 1), and
+    of the pid-less ones of earlier mesh writers (``.NAME.tmp-<hex>.EXT``)."""
+    name, suffix, stem = (re.escape(x) for x in (target.name, target.suffix, target.stem))
+    hexa = r"[0-9a-f]{8}"
+    # This writer; earlier session saves (``.NAME.<pid>-<hex>[.bak].tmp``); earlier films and
+    # images (``.STEM.<pid>-<hex>.tmp.EXT``).
+    forms = [rf"\.{name}\.(\d+)-{hexa}(?:\.[a-z]+)?\.tmp(?:{suffix})?"]
+    if target.suffix:
+        forms.append(rf"\.{stem}\.(\d+)-{hexa}\.tmp{suffix}")
+    with_pid = re.compile("|".join(f"(?:{f})" for f in forms))
+    legacy = re.compile(rf"\.{name}\.tmp-{hexa}{suffix}") if target.suffix else None
+    return with_pid, legacy
 
 
 def remove_stale_temporaries(target: str | os.PathLike[str]) -> list[Path]:
     """Delete the temporary files of ``target`` whose writer process is gone; return them.
 
-    A temporary file of a live process (another writer right now) is kept. POSIX only (the pid
-    check); elsewhere nothing is removed.
+    A temporary file of a live process (another writer right now) is kept. A pid-less one of an
+    earlier version's mesh writer is removed once older than :data:`LEGACY_TEMPORARY_AGE_S`.
+    POSIX only (the pid check); elsewhere nothing is removed.
     """
     target = Path(target)
     if os.name != "posix":
         return []
-    pattern = _stale_pattern(target)
-    prefix = f".{target.name}."
+    with_pid, legacy = _stale_patterns(target)
     removed: list[Path] = []
     try:
-        entries = list(os.scandir(target.parent))
+        entries = [e for e in os.scandir(target.parent) if e.name.startswith(".")]
     except OSError:
         return removed
+    now = time.time()
     for entry in entries:
-        if not entry.name.startswith(prefix):
+        match = with_pid.fullmatch(entry.name)
+        if match is not None:
+            pid = int(next(g for g in match.groups() if g is not None))
+            if pid == os.getpid() or pid_alive(pid):
+                continue
+        elif legacy is None or legacy.fullmatch(entry.name) is None:
             continue
-        match = pattern.fullmatch(entry.name)
-        if match is None:
-            continue
-        pid = int(match.group(1))
-        if pid == os.getpid() or pid_alive(pid):
-            continue
+        else:
+            try:
+                if now - entry.stat(follow_symlinks=False).st_mtime < LEGACY_TEMPORARY_AGE_S:
+                    continue
+            except OSError:
+                continue
         with contextlib.suppress(OSError):
             os.unlink(entry.path)
             removed.append(Path(entry.path))

@@ -347,6 +347,21 @@ def write_output(kind: str, target: Path) -> None:
         write_frames([np.zeros((16, 16, 3), np.uint8)] * 2, target, fps=10, size=(16, 16))
 
 
+def test_temporaries_of_earlier_versions_are_removed_too(tmp_path: Path, live_pid: int) -> None:
+    target = tmp_path / "out.obj"
+    old_mesh = tmp_path / ".out.obj.tmp-0123abcd.obj"  # pid-less: judged by its age
+    fresh_mesh = tmp_path / ".out.obj.tmp-4567abcd.obj"
+    old_style = tmp_path / f".out.{dead_pid()}-0123abcd.tmp.obj"  # films and images
+    busy_style = tmp_path / f".out.{live_pid}-0123abcd.tmp.obj"
+    for p in (old_mesh, fresh_mesh, old_style, busy_style):
+        p.write_bytes(b"x")
+    two_days_ago = time.time() - 2 * 86400
+    os.utime(old_mesh, (two_days_ago, two_days_ago))
+    write_mesh(target, V, F)
+    assert not old_mesh.exists() and not old_style.exists()
+    assert fresh_mesh.exists() and busy_style.exists()
+
+
 @pytest.mark.parametrize("kind", ["mesh", "png", "session", "film"])
 def test_read_only_targets_are_refused(kind: str, tmp_path: Path) -> None:
     target = tmp_path / {"mesh": "out.obj", "png": "out.png", "session": "s.marble.json",
