@@ -101,32 +101,46 @@ def _add_backend_options(p: argparse.ArgumentParser) -> None:
                         "(default $MARBLE_OPENCL, else the first GPU, else the first device)")
 
 
+_SESSIONS_HELP = ("a session; several, a quoted glob or a folder run as a Dask batch "
+                  "(see --workers, --scheduler)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``marble``."""
+    from .batch import add_batch_options
+
     parser = _Parser(prog="marble", description="Marbling-based creative 3D modelling.")
     parser.add_argument("--version", action="version", version=f"marble {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
     p = sub.add_parser("render", help="render a session to a PNG image (headless)")
-    p.add_argument("session", type=Path)
-    p.add_argument("-o", "--output", type=Path, required=True, help="output .png")
+    p.add_argument("session", type=Path, nargs="+", help=_SESSIONS_HELP)
+    p.add_argument("-o", "--output", type=Path, required=True,
+                   help="output .png (a folder DIR for several sessions: DIR/NAME.png)")
     p.add_argument("--size", type=parse_size, default=(1024, 768), help="WxH (default 1024x768)")
     p.add_argument("--transparent", action="store_true", help="transparent background")
     _add_remesh_option(p)
     _add_backend_options(p)
+    add_batch_options(p)
 
     p = sub.add_parser("export", help="export all objects of a session into one mesh file")
-    p.add_argument("session", type=Path)
+    p.add_argument("session", type=Path, nargs="+", help=_SESSIONS_HELP)
     p.add_argument("-o", "--output", type=Path, required=True,
-                   help="output file: " + ", ".join(EXPORT_SUFFIXES))
+                   help="output file: " + ", ".join(EXPORT_SUFFIXES)
+                   + " (a folder DIR for several sessions: DIR/NAME.FORMAT)")
     _add_remesh_option(p)
     _add_backend_options(p)
+    add_batch_options(p, format_flag=True)
 
     p = sub.add_parser("info", help="per-object statistics of a session")
-    p.add_argument("session", type=Path)
-    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.add_argument("session", type=Path, nargs="+", help=_SESSIONS_HELP)
+    p.add_argument("--json", action="store_true",
+                   help="machine-readable output (several sessions: one result per line)")
+    p.add_argument("-o", "--output", type=Path, default=None, metavar="DIR",
+                   help="several sessions: write DIR/NAME.info.json for each")
     _add_remesh_option(p)
     _add_backend_options(p)
+    add_batch_options(p, json_flag=False)
 
     p = sub.add_parser("validate", help="load a session and report its errors")
     p.add_argument("session", type=Path)
@@ -410,6 +424,9 @@ def cmd_section(args: argparse.Namespace) -> int:
     return run(args)
 
 
+#: The commands whose session argument may be several sessions (see :mod:`app.batch`).
+BATCH_COMMANDS = ("render", "export", "info")
+
 COMMANDS = {
     "render": cmd_render,
     "export": cmd_export,
@@ -441,6 +458,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             from app.gui import run_gui
 
             return run_gui(None, demo=True)
+        if args.command in BATCH_COMMANDS:
+            from .batch import batch_dispatch
+
+            code = batch_dispatch(args)
+            if code is not None:
+                return code
         return COMMANDS[args.command](args)
     except CliError as exc:
         print(f"marble: {exc}", file=sys.stderr)
