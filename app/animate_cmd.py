@@ -44,6 +44,7 @@ import numpy as np
 from marble_core.fileutil import atomic_path as atomic_output
 from marble_core.fileutil import temporary_glob as temporary_output_glob
 
+from .batch import add_cluster_options
 from .cli import (
     EXIT_FAILURE,
     EXIT_INVALID,
@@ -62,6 +63,8 @@ __all__ = [
     "add_animate_parser",
     "atomic_output",
     "cmd_animate",
+    "film_range_task",
+    "frame_name",
     "main",
     "run_subcommand",
     "temporary_output_glob",
@@ -431,6 +434,64 @@ def write_frames(
     return count
 
 
+class _RendererState:
+    """What the frame loop has sent to the renderer, kept without rendering.
+
+    Frames before a range's first are evaluated (and remeshed) but not drawn; at the range's
+    first frame :meth:`apply` hands the renderer the mesh, colours and camera that the whole
+    film's loop would have left in it, so the range's frames are those of the whole film.
+    """
+
+    def __init__(self) -> None:
+        self.points: np.ndarray | None = None
+        self.faces: np.ndarray | None = None
+        self.rgba: np.ndarray | None = None
+        self.camera: Mapping[str, Any] | None = None
+
+    def set_mesh(self, points: np.ndarray, faces: np.ndarray, rgba: np.ndarray) -> None:
+        self.points, self.faces, self.rgba = points, faces, rgba
+
+    def set_points(self, points: np.ndarray) -> None:
+        if self.faces is not None and len(self.faces):  # as the renderer: no mesh, no-op
+            self.points = points
+
+    def set_colors(self, rgba: np.ndarray) -> None:
+        if self.faces is not None and len(self.faces):
+            self.rgba = rgba
+
+    def set_camera(self, camera: Mapping[str, Any]) -> None:
+        self.camera = camera
+
+    def apply(self, renderer: OffscreenRenderer) -> None:
+        """Put this state into ``renderer``."""
+        if self.faces is not None:
+            renderer.set_mesh(self.points, self.faces, self.rgba)
+        if self.camera is not None:
+            renderer.set_camera(self.camera)
+
+
+def _announced(states: Any, on_frame: Callable[[int], None] | None) -> Any:
+    """``states``, calling ``on_frame(i)`` before frame ``i`` is made (evaluated, remeshed)."""
+    if on_frame is None:
+        yield from states
+        return
+    iterator = iter(states)
+    try:
+        i = 0
+        while True:
+            on_frame(i)
+            try:
+                state = next(iterator)
+            except StopIteration:
+                return
+            yield state
+            i += 1
+    finally:
+        close = getattr(iterator, "close", None)
+        if close is not None:
+            close()
+
+
 def render_animation(
     scene: Any,
     plan: Any,
@@ -440,6 +501,8 @@ def render_animation(
     view: Any = None,
     remesh: bool = False,
     cancel: Callable[[], bool] | None = None,
+    frame_range: tuple[int, int] | None = None,
+    on_frame: Callable[[int], None] | None = None,
 ) -> Any:
     """Yield the rendered frames of ``plan`` (uint8 images), framing the union of all frames.
 
@@ -448,6 +511,11 @@ def render_animation(
     ``remesh`` every frame is adaptively remeshed (:func:`~marble_core.animation.
     remeshed_frames`; ``cancel`` is polled by the remesher); the framing uses the fixed
     tessellation, whose vertices lie on the same surfaces.
+
+    ``frame_range=(start, stop)`` yields only those frames, identical to the whole film's: the
+    frames before ``start`` are still evaluated and, with ``remesh``, remeshed (each frame's
+    remesh starts from the previous one), but not drawn. ``on_frame(i)`` is called before
+    frame ``i`` is made.
     """
     from marble_core.animation import (
         evaluate_frames,
@@ -464,12 +532,15 @@ def render_animation(
     camera = framing_camera(bounds, view, aspect=size[0] / size[1], radius=radius)
     offsets = np.cumsum([0] + [len(o.rest_vertices) for o in scene.objects])
     base_rgba = _opaque(mesh.colors)
-    states = (remeshed_frames(scene, plan, backend, cancel=cancel) if remesh
-              else evaluate_frames(scene, plan, backend, mesh=mesh))
-    with OffscreenRenderer(size) as renderer:
+    start, stop = frame_range if frame_range is not None else (0, plan.n_frames)
+    frames = plan.frames[:stop]
+    states = (remeshed_frames(scene, plan, backend, cancel=cancel, frames=frames) if remesh
+              else evaluate_frames(scene, plan, backend, mesh=mesh, frames=frames))
+    with OffscreenRenderer(size) as real:
+        renderer: Any = real if start == 0 else _RendererState()
         renderer.set_camera(camera)
         alpha_dirty = False
-        for state in states:
+        for index, state in enumerate(_announced(states, on_frame)):
             n = state.n_points
             if state.faces is not None:  # a remeshed frame: its own triangles and colours
                 faces, rgba = state.faces, _opaque(state.colors)
@@ -491,6 +562,12 @@ def render_animation(
             alpha_dirty = state.appearing is not None
             if state.frame.segment is None:
                 renderer.set_camera(orbit_camera(camera, state.frame.azimuth))
+            if index < start:
+                continue
+            if renderer is not real:  # the range's first frame: draw from here on
+                real.set_camera(camera)
+                renderer.apply(real)
+                renderer = real
             yield renderer.snapshot()
 
 
@@ -527,6 +604,16 @@ def _seconds(*, allow_zero: bool) -> Callable[[str], float]:
     return parse
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
+    return value
+
+
 def add_animate_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Add the ``animate`` subcommand to ``subparsers`` (of ``marble``'s parser)."""
     from marble_core.animation import EASINGS
@@ -560,6 +647,10 @@ def add_animate_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="report progress on stdout as JSON lines (for programs); SIGTERM "
                         "then stops cleanly")
     _add_backend_options(p)
+    add_cluster_options(p)
+    p.add_argument("--frames-per-task", type=_positive_int, default=None, metavar="K",
+                   help="with --workers/--scheduler: frames per Dask task (default: the "
+                        "frames split evenly over the workers)")
     p.set_defaults(handler=cmd_animate)
     return p
 
@@ -594,12 +685,14 @@ class _FrameDeadline:
 
 
 def cmd_animate(args: argparse.Namespace) -> int:
-    """Run ``marble animate`` (see :func:`add_animate_parser`)."""
-    from marble_core.animation import plan_animation
-    from marble_core.remesh import RemeshCancelled
-    from marble_core.scene import Scene
-    from marble_core.session import load_session
+    """Run ``marble animate`` (see :func:`add_animate_parser`).
 
+    With ``--workers``/``--scheduler``/``--shared-dir`` the frames are rendered as Dask tasks,
+    one frame range each (:func:`film_range_task`), and encoded here in order.
+    """
+    from marble_core.remesh import RemeshCancelled
+
+    from .batch import uses_dask
     from .cli import REMESH_BY_DEFAULT, _backend
 
     out: Path = args.output
@@ -613,6 +706,49 @@ def cmd_animate(args: argparse.Namespace) -> int:
     folder = out.parent if str(out.parent) else Path(".")
     if not folder.is_dir():
         raise CliError(f"{out}: folder {str(folder)!r} does not exist", EXIT_FAILURE)
+    session, scene, plan = _film_plan(args)
+    backend = _backend(args)
+    as_json = bool(getattr(args, "progress_json", False))
+    progress: ProgressBar | JsonProgress
+    if as_json:
+        progress = JsonProgress(plan.n_frames)
+        progress.event("start", frames=plan.n_frames, size=[width, height], fps=args.fps,
+                       steps=len(plan.segments), pid=os.getpid())
+    else:
+        progress = ProgressBar(plan.n_frames)
+    remesh = REMESH_BY_DEFAULT and not args.no_remesh and session.remesh.enabled
+    deadline = _FrameDeadline(args.remesh_timeout)
+    with _sigterm_interrupts(as_json):
+        if uses_dask(args):
+            count = _film_on_dask(args, plan, progress)
+        else:
+            frames = render_animation(scene, plan, backend, (width, height),
+                                      view=session.view, remesh=remesh, cancel=deadline)
+            try:
+                count = write_frames(deadline.frames(frames), out, fps=args.fps,
+                                     size=(width, height), progress=progress)
+            except RemeshCancelled:
+                raise CliError(_timeout_message(args, deadline.frame), EXIT_FAILURE) from None
+    if isinstance(progress, JsonProgress):
+        progress.event("done", path=str(out), frames=count, size=[width, height],
+                       seconds=plan.duration)
+    else:
+        print(f"wrote {out} ({count} frames, {width}x{height}, {plan.duration:.3g} s at "
+              f"{args.fps:g} fps, {len(plan.segments)} steps)")
+    return EXIT_OK
+
+
+def _timeout_message(args: argparse.Namespace, frame: int) -> str:
+    return (f"{args.session.name}: remeshing frame {frame + 1} took longer than "
+            f"{args.remesh_timeout:g} s (--remesh-timeout); nothing written (--no-remesh "
+            f"renders the fixed tessellation)")
+
+
+def _film_plan(args: argparse.Namespace) -> tuple[Any, Any, Any]:
+    """``(session, scene, plan)`` of ``animate``'s arguments (the same on every worker)."""
+    from marble_core.animation import plan_animation
+    from marble_core.scene import Scene
+    from marble_core.session import load_session
 
     session = load_session(args.session)
     try:
@@ -628,35 +764,119 @@ def cmd_animate(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
     if plan.n_frames == 0:
         raise CliError(f"{args.session.name}: nothing to animate (no enabled steps)")
-    backend = _backend(args)
-    as_json = bool(getattr(args, "progress_json", False))
-    progress: ProgressBar | JsonProgress
-    if as_json:
-        progress = JsonProgress(plan.n_frames)
-        progress.event("start", frames=plan.n_frames, size=[width, height], fps=args.fps,
-                       steps=len(plan.segments), pid=os.getpid())
-    else:
-        progress = ProgressBar(plan.n_frames)
-    remesh = REMESH_BY_DEFAULT and not args.no_remesh and session.remesh.enabled
+    return session, scene, plan
+
+
+def frame_name(index: int) -> str:
+    """File name of frame ``index`` (from 0) in a distributed film's work folder."""
+    return f"frame-{index:06d}.png"
+
+
+def film_range_task(options: dict[str, Any], start: int, stop: int, folder: str
+                    ) -> dict[str, Any]:
+    """Dask task: render frames ``start`` to ``stop - 1`` of the film to PNGs in ``folder``.
+
+    ``options`` are ``animate``'s arguments. The range re-runs the film from frame 0 without
+    drawing the frames before ``start`` (with remeshing, each frame's remesh starts from the
+    previous one's), so its frames are byte-identical to the whole film's. Returns
+    ``{"frames", "seconds", "error", "code"}``.
+    """
+    from marble_core.fileutil import atomic_write_bytes
+    from marble_core.remesh import RemeshCancelled
+    from marble_core.render import RenderError
+
+    from .backends import BackendError, resolve_backend
+    from .cli import REMESH_BY_DEFAULT
+
+    t0 = time.perf_counter()
+    args = argparse.Namespace(**options)
     deadline = _FrameDeadline(args.remesh_timeout)
-    with _sigterm_interrupts(as_json):
-        frames = render_animation(scene, plan, backend, (width, height), view=session.view,
-                                  remesh=remesh, cancel=deadline)
+
+    def restart(i: int) -> None:
+        deadline.frame, deadline.start = i, time.monotonic()
+
+    count = 0
+    try:
+        session, scene, plan = _film_plan(args)
+        backend, _ = resolve_backend(args.backend, args.device)
+        remesh = REMESH_BY_DEFAULT and not args.no_remesh and session.remesh.enabled
+        frames = render_animation(scene, plan, backend, tuple(args.size), view=session.view,
+                                  remesh=remesh, cancel=deadline, frame_range=(start, stop),
+                                  on_frame=restart)
+        for i, image in enumerate(frames, start):
+            atomic_write_bytes(Path(folder) / frame_name(i), _png_bytes(image))
+            count += 1
+    except RemeshCancelled:
+        return _range_error(_timeout_message(args, deadline.frame), EXIT_FAILURE, t0)
+    except (CliError, BackendError) as exc:
+        return _range_error(str(exc), getattr(exc, "code", EXIT_INVALID), t0)
+    except (RenderError, OSError) as exc:
+        return _range_error(" ".join(str(exc).split()), EXIT_FAILURE, t0)
+    except ValueError as exc:  # SessionError, MeshError, ToolError
+        return _range_error(str(exc), EXIT_INVALID, t0)
+    return {"frames": count, "seconds": round(time.perf_counter() - t0, 3), "error": None}
+
+
+def _range_error(message: str, code: int, t0: float) -> dict[str, Any]:
+    return {"frames": 0, "seconds": round(time.perf_counter() - t0, 3), "error": message,
+            "code": code}
+
+
+def _png_bytes(image: np.ndarray) -> bytes:
+    import io
+
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(image).save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def _film_on_dask(args: argparse.Namespace, plan: Any,
+                  progress: ProgressBar | JsonProgress) -> int:
+    """Render ``plan``'s frames as Dask tasks (one frame range each) and encode them in order.
+
+    Ranges hold ``--frames-per-task`` frames (default: the frames split evenly over the
+    cluster's worker threads). Frames go through a hidden work folder beside the output (or
+    in ``--shared-dir``), removed at the end.
+    """
+    import shutil
+
+    from PIL import Image
+
+    from .batch import BatchProgress, dask_client, run_calls, stage_session, work_folder
+
+    out: Path = args.output
+    n = plan.n_frames
+    options = {k: v for k, v in vars(args).items() if k != "handler"}
+    with dask_client(args.scheduler, args.workers) as client:
+        threads = max(1, sum(client.nthreads().values()))
+        per_task = args.frames_per_task or max(1, math.ceil(n / threads))
+        ranges = [(a, min(a + per_task, n)) for a in range(0, n, per_task)]
+        folder = work_folder(out.absolute().parent, args.shared_dir, "frames")
         try:
-            count = write_frames(deadline.frames(frames), out, fps=args.fps,
-                                 size=(width, height), progress=progress)
-        except RemeshCancelled:
-            raise CliError(f"{args.session.name}: remeshing frame {deadline.frame + 1} took "
-                           f"longer than {args.remesh_timeout:g} s (--remesh-timeout); nothing "
-                           f"written (--no-remesh renders the fixed tessellation)",
-                           EXIT_FAILURE) from None
-    if isinstance(progress, JsonProgress):
-        progress.event("done", path=str(out), frames=count, size=[width, height],
-                       seconds=plan.duration)
-    else:
-        print(f"wrote {out} ({count} frames, {width}x{height}, {plan.duration:.3g} s at "
-              f"{args.fps:g} fps, {len(plan.segments)} steps)")
-    return EXIT_OK
+            if args.shared_dir is not None:
+                options["session"] = stage_session(args.session, folder)
+            bar = BatchProgress(len(ranges), enabled=False if isinstance(progress, JsonProgress)
+                                else None, unit="ranges")
+            with bar:
+                results = run_calls(
+                    client, film_range_task,
+                    [(options, a, b, str(folder)) for a, b in ranges],
+                    lambda _i, r: bar.result(failed=r.get("error") is not None))
+            for result in results:  # the first range that failed, as the whole film would
+                if result.get("error") is not None:
+                    raise CliError(result["error"], result.get("code", EXIT_FAILURE))
+            size = tuple(args.size)
+
+            def frames() -> Any:
+                for i in range(n):
+                    with Image.open(folder / frame_name(i)) as image:
+                        yield np.asarray(image.convert("RGB"))
+
+            return write_frames(frames(), out, fps=args.fps, size=size, progress=progress)
+        finally:
+            shutil.rmtree(folder, ignore_errors=True)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -251,16 +251,18 @@ def stage_session(path: Path, folder: Path) -> Path:
 
     session = load_session(path)
     steps = list(session.steps)
+    folder = folder / secrets.token_hex(4)  # its own folder: the file keeps its name
+    folder.mkdir()
     meshes = folder / "meshes"
     for i, step in enumerate(steps):
         if isinstance(step, ObjectStep) and isinstance(step.shape, MeshShape):
             source = step.shape.resolve(session.base_dir)
             meshes.mkdir(exist_ok=True)
-            target = meshes / f"{secrets.token_hex(4)}-{source.name}"
+            target = meshes / f"{i}-{source.name}"
             shutil.copyfile(source, target)
             shape = MeshShape(kind="mesh", path=target.relative_to(folder).as_posix())
             steps[i] = step.model_copy(update={"shape": shape})
-    staged = folder / f"{secrets.token_hex(4)}-{Path(path).name}"
+    staged = folder / Path(path).name
     from marble_core.fileutil import atomic_write_bytes
 
     atomic_write_bytes(staged, dumps_session(session.with_steps(steps)).encode("utf-8"))

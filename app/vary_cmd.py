@@ -22,8 +22,10 @@ from typing import Any
 import numpy as np
 
 from .animate_cmd import OffscreenRenderer, ProgressBar, run_subcommand
+from .batch import add_cluster_options, uses_dask
 from .cli import (
     EXIT_FAILURE,
+    EXIT_INVALID,
     EXIT_OK,
     CliError,
     _add_backend_options,
@@ -43,6 +45,7 @@ __all__ = [
     "render_thumbnail",
     "sheet_layout",
     "thumbnail_process_main",
+    "thumbnail_task",
     "variant_names",
 ]
 
@@ -250,6 +253,7 @@ def add_vary_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--max-edge", type=positive_float, default=None, metavar="L",
                    help="tessellation edge length of the renders (default the session's)")
     _add_backend_options(p)
+    add_cluster_options(p)
     p.set_defaults(handler=cmd_vary)
     return p
 
@@ -290,18 +294,20 @@ def cmd_vary(args: argparse.Namespace) -> int:
     thumb = args.thumb_size
     images = []
     progress = ProgressBar(len(paths), unit="variant")
-    with OffscreenRenderer(thumb) as renderer:
-        for i, path in enumerate(paths):
-            loaded = load_session(path)  # every variant must load and replay
-            try:
-                images.append(render_thumbnail(renderer, loaded, backend,
-                                               max_edge=args.max_edge))
-            except NotFinite:
-                raise CliError(f"{path.name}: the variant does not replay to finite points",
-                               EXIT_FAILURE) from None
-            except ValueError as exc:  # e.g. a max_edge that would need too many faces
-                raise CliError(f"{path.name}: {exc}") from None
-            progress.update(i + 1)
+    if uses_dask(args):
+        images = _thumbnails_on_dask(args, paths, progress)
+    else:
+        with OffscreenRenderer(thumb) as renderer:
+            for i, path in enumerate(paths):
+                loaded = load_session(path)  # every variant must load and replay
+                try:
+                    images.append(render_thumbnail(renderer, loaded, backend,
+                                                   max_edge=args.max_edge))
+                except NotFinite:
+                    raise CliError(f"{path.name}: {_NOT_FINITE}", EXIT_FAILURE) from None
+                except ValueError as exc:  # e.g. a max_edge that would need too many faces
+                    raise CliError(f"{path.name}: {exc}") from None
+                progress.update(i + 1)
     progress.close()
     sheet = contact_sheet(images, names, thumb)
     buf = io.BytesIO()
@@ -311,6 +317,93 @@ def cmd_vary(args: argparse.Namespace) -> int:
     print(f"wrote {len(paths)} variants of {args.session.name} to {out_dir} and "
           f"{CONTACT_SHEET} ({cols}x{rows}, {size[0]}x{size[1]})")
     return EXIT_OK
+
+
+_NOT_FINITE = "the variant does not replay to finite points"
+
+
+def thumbnail_task(session: str, png: str, thumb: tuple[int, int], max_edge: float | None,
+                   backend: str, device: str | None) -> dict[str, Any]:
+    """Dask task: load variant ``session``, render its thumbnail and write it to ``png``.
+
+    The same steps as ``vary`` in one process (a fresh renderer per task), so the contact sheet
+    is byte-identical. Returns ``{"seconds", "error", "code"}``.
+    """
+    import time
+
+    from marble_core.fileutil import atomic_write_bytes
+    from marble_core.render import RenderError
+    from marble_core.session import load_session
+
+    from .animate_cmd import _png_bytes
+    from .backends import BackendError, resolve_backend
+
+    t0 = time.perf_counter()
+    name = Path(session).name
+    error: tuple[str, int] | None = None
+    try:
+        loaded = load_session(Path(session))
+    except ValueError as exc:  # SessionError, MeshError: as the command
+        error = (str(exc), EXIT_INVALID)
+    else:
+        try:
+            chosen, _ = resolve_backend(backend, device)
+            with OffscreenRenderer(tuple(thumb)) as renderer:
+                image = render_thumbnail(renderer, loaded, chosen, max_edge=max_edge)
+            atomic_write_bytes(png, _png_bytes(image))
+        except NotFinite:
+            error = (f"{name}: {_NOT_FINITE}", EXIT_FAILURE)
+        except BackendError as exc:
+            error = (str(exc), EXIT_INVALID)
+        except (RenderError, OSError) as exc:
+            error = (" ".join(str(exc).split()), EXIT_FAILURE)
+        except ValueError as exc:
+            error = (f"{name}: {exc}", EXIT_INVALID)
+    return {"seconds": round(time.perf_counter() - t0, 3),
+            "error": None if error is None else error[0],
+            "code": None if error is None else error[1]}
+
+
+def _thumbnails_on_dask(args: argparse.Namespace, paths: Sequence[Path],
+                        progress: ProgressBar) -> list[np.ndarray]:
+    """The variants' thumbnails, one Dask task each, in ``paths``' order.
+
+    Thumbnails come back as PNG files (lossless) through a hidden work folder in the output
+    folder (or ``--shared-dir``), removed at the end. The first variant that failed, in order,
+    raises the error the one-process command would have raised.
+    """
+    import shutil
+
+    from PIL import Image
+
+    from .batch import dask_client, run_calls, stage_session, work_folder
+
+    out_dir: Path = args.output
+    done = [0]
+
+    def advance(_i: int, _result: dict[str, Any]) -> None:
+        done[0] += 1
+        progress.update(done[0])
+
+    with dask_client(args.scheduler, args.workers) as client:
+        folder = work_folder(out_dir.absolute(), args.shared_dir, "thumbs")
+        try:
+            sources = ([stage_session(p, folder) for p in paths] if args.shared_dir is not None
+                       else list(paths))
+            pngs = [folder / f"{i:04d}.png" for i in range(len(paths))]
+            calls = [(str(src), str(png), tuple(args.thumb_size), args.max_edge, args.backend,
+                      args.device) for src, png in zip(sources, pngs, strict=True)]
+            results = run_calls(client, thumbnail_task, calls, advance)
+            for result in results:
+                if result.get("error") is not None:
+                    raise CliError(result["error"], result.get("code") or EXIT_FAILURE)
+            images = []
+            for png in pngs:
+                with Image.open(png) as image:
+                    images.append(np.asarray(image.convert("RGB")))
+            return images
+        finally:
+            shutil.rmtree(folder, ignore_errors=True)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
