@@ -39,6 +39,7 @@ from typing import IO, Any
 
 __all__ = [
     "BATCH_COMMANDS",
+    "LOCAL_CLUSTER_QUIET",
     "MAX_RETRIES",
     "BatchProgress",
     "add_batch_options",
@@ -64,6 +65,9 @@ BATCH_COMMANDS = {"render": ".png", "export": None, "info": ".info.json"}
 #: The command line's options that only steer the batch (not passed to a task).
 _BATCH_ONLY = ("workers", "scheduler", "shared_dir", "force", "format", "batch_json")
 _GLOB_CHARS = frozenset("*?[")
+#: No dashboard, and the scheduler's health-check HTTP server on a free port (its default
+#: 8787 is often taken by another cluster, which makes Dask warn).
+LOCAL_CLUSTER_QUIET: dict[str, Any] = {"scheduler_kwargs": {"dashboard_address": ":0"}}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -216,7 +220,8 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
                           # an item can take minutes; never spill or pause a worker for it
                           "distributed.worker.memory.spill": False}):
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=logging.CRITICAL)
+                               dashboard_address=None, silence_logs=logging.CRITICAL,
+                               **LOCAL_CLUSTER_QUIET)
         try:
             client = Client(cluster)
             try:

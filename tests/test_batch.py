@@ -1,0 +1,283 @@
+"""Batch work on Dask: render/export/info batches, vary and animate split into tasks, faults.
+
+One module-scoped LocalCluster of 2 worker processes (the scheduler gives up on a task after 2
+worker deaths, as ``marble``'s own local cluster does); the commands reach it with
+``--scheduler``. Tiny sessions with ``--no-remesh`` or small sizes where the point is the
+plumbing, real demos where remeshing matters.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+dask = pytest.importorskip("dask")
+distributed = pytest.importorskip("distributed")
+
+from app import batch  # noqa: E402
+from app.cli import main  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+SESSIONS = ROOT / "assets" / "sessions"
+ROSE = SESSIONS / "fig8-rose.marble.json"
+WELD = SESSIONS / "fig5-weld.marble.json"
+TINY = ["--size", "64x48", "--no-remesh", "--backend", "numpy"]
+
+
+def _tiny_doc(twist: float) -> dict:
+    return {
+        "format": "marble-session", "version": 1, "remesh": {"max_edge": 0.3},
+        "steps": [
+            {"type": "object", "shape": {"kind": "sphere", "center": [0, 0, 0], "radius": 1.0}},
+            {"type": "weld", "point": [0.3, 0, 0], "direction": [0, 1, 0], "twist": twist},
+        ],
+    }
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """2 worker processes importing this checkout's code."""
+    old = os.environ.get("PYTHONPATH")
+    os.environ["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), old) if p)
+    with dask.config.set({"distributed.scheduler.allowed-failures": batch.MAX_RETRIES}):
+        local = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                         dashboard_address=None, silence_logs=50,
+                                         **batch.LOCAL_CLUSTER_QUIET)
+    client = distributed.Client(local)
+    try:
+        yield local, client
+    finally:
+        client.close()
+        local.close()
+        if old is None:
+            os.environ.pop("PYTHONPATH", None)
+        else:
+            os.environ["PYTHONPATH"] = old
+
+
+@pytest.fixture(scope="module")
+def address(cluster) -> str:
+    return cluster[0].scheduler_address
+
+
+@pytest.fixture
+def tiny(tmp_path: Path) -> list[Path]:
+    folder = tmp_path / "in"
+    folder.mkdir()
+    paths = []
+    for i, twist in enumerate((0.5, 1.5)):
+        path = folder / f"tiny{i}.marble.json"
+        path.write_text(json.dumps(_tiny_doc(twist)))
+        paths.append(path)
+    return paths
+
+
+def _results(out: str) -> list[dict]:
+    return [json.loads(line) for line in out.splitlines() if line.startswith("{")]
+
+
+def test_workers_import_this_checkout(cluster) -> None:
+    _, client = cluster
+
+    def where() -> str:
+        import app
+
+        return app.__file__
+
+    files = client.run(where)
+    assert len(files) == 2
+    assert all(Path(f).resolve() == ROOT / "app" / "__init__.py" for f in files.values())
+
+
+def test_render_batch_is_byte_identical_skips_complete_outputs_and_force_redoes(
+    tmp_path: Path, tiny: list[Path], address: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "out"
+    argv = ["render", str(tiny[0].parent), str(ROSE), "-o", f"{out}/", "--size", "96x64",
+            "--backend", "numpy", "--scheduler", address, "--json"]
+    assert main(argv) == 0  # a folder of two tiny sessions and a remeshed demo
+    results = _results(capsys.readouterr().out)
+    assert sorted(Path(r["output"]).name for r in results) == [
+        "fig8-rose.png", "tiny0.png", "tiny1.png"]
+    assert all(r["error"] is None and not r["skipped"] and r["seconds"] > 0 for r in results)
+    assert sorted(p.name for p in out.iterdir()) == ["fig8-rose.png", "tiny0.png", "tiny1.png"]
+    for session in (*tiny, ROSE):  # each alone, no Dask: the same bytes
+        alone = tmp_path / f"alone-{batch.session_stem(session)}.png"
+        assert main(["render", str(session), "-o", str(alone), "--size", "96x64",
+                     "--backend", "numpy"]) == 0
+        assert alone.read_bytes() == (out / f"{batch.session_stem(session)}.png").read_bytes()
+    capsys.readouterr()
+
+    before = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}
+    assert main(argv) == 0
+    assert all(r["skipped"] for r in _results(capsys.readouterr().out))
+    assert {p.name: p.stat().st_mtime_ns for p in out.iterdir()} == before
+
+    later = time.time() + 5  # the session edited after its output: redone, the others skipped
+    os.utime(tiny[1], (later, later))
+    assert main(argv) == 0
+    redone = {Path(r["output"]).name for r in _results(capsys.readouterr().out)
+              if not r["skipped"]}
+    assert redone == {"tiny1.png"}
+    assert main([*argv, "--force"]) == 0
+    assert not any(r["skipped"] for r in _results(capsys.readouterr().out))
+
+
+def test_a_bad_session_among_good_ones_fails_alone(
+    tmp_path: Path, tiny: list[Path], address: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bad = tiny[0].parent / "bad.marble.json"
+    bad.write_text('{"format": "marble-session", "version": 1, "steps": [{"type": "line"}]}')
+    missing = tiny[0].parent / "missing.marble.json"
+    out = tmp_path / "out"
+    code = main(["export", str(tiny[0]), str(bad), str(missing), str(tiny[1]), "-o", str(out),
+                 "--format", "ply", "--no-remesh", "--backend", "numpy",
+                 "--scheduler", address])
+    assert code == 1
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 3, lines  # one line per failure and a summary, no traceback
+    assert any(line.startswith("marble: bad.marble.json: steps[0]") for line in lines)
+    assert any("missing.marble.json" in line for line in lines)
+    assert lines[-1].startswith("marble: export: 4 sessions to ")
+    assert "2 written, 0 skipped, 2 failed" in lines[-1]
+    assert sorted(p.name for p in out.iterdir()) == ["tiny0.ply", "tiny1.ply"]
+    alone = tmp_path / "alone.ply"
+    assert main(["export", str(tiny[1]), "-o", str(alone), "--no-remesh",
+                 "--backend", "numpy"]) == 0
+    assert alone.read_bytes() == (out / "tiny1.ply").read_bytes()
+
+
+def test_info_batch_writes_one_json_document_per_session(
+    tmp_path: Path, tiny: list[Path], address: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    pattern = str(tiny[0].parent / "tiny*.marble.json")  # a quoted glob
+    out = tmp_path / "info"
+    assert main(["info", pattern, "-o", str(out), "--no-remesh", "--backend", "numpy",
+                 "--scheduler", address]) == 0
+    docs = {p.name: json.loads(p.read_text()) for p in out.iterdir()}
+    assert sorted(docs) == ["tiny0.info.json", "tiny1.info.json"]
+    assert all(d["steps"] == 2 and d["remesh"] is None for d in docs.values())
+    assert "2 written, 0 skipped, 0 failed" in capsys.readouterr().out
+
+
+def test_batch_usage_errors_are_one_line(tmp_path: Path, tiny: list[Path],
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    afile = tmp_path / "file.png"
+    afile.write_bytes(b"x")
+    assert main(["render", str(tiny[0]), str(tiny[1]), "-o", str(afile)]) == 2
+    assert main(["render", str(tmp_path / "none*.marble.json"), "-o", str(tmp_path)]) == 2
+    assert main(["info", str(tiny[0]), str(tiny[1])]) == 2
+    same = tmp_path / "other"
+    same.mkdir()
+    (same / tiny[0].name).write_text(tiny[0].read_text())
+    assert main(["render", str(tiny[0]), str(same / tiny[0].name), "-o", str(tmp_path / "o")]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 4 and all(line.startswith("marble: ") for line in lines)
+    assert "no file matches" in lines[1] and "need -o DIR" in lines[2]
+    assert "same output name" in lines[3]
+
+
+def test_vary_is_byte_identical_whatever_the_number_of_workers(
+    tmp_path: Path, address: str
+) -> None:
+    args = ["vary", str(ROSE), "-n", "3", "--seed", "7", "--thumb-size", "64x48",
+            "--max-edge", "0.15", "--backend", "numpy"]
+    assert main([*args, "-o", str(tmp_path / "alone")]) == 0  # one process, no Dask
+    assert main([*args, "-o", str(tmp_path / "two"), "--scheduler", address]) == 0
+    assert main([*args, "-o", str(tmp_path / "one"), "--workers", "1"]) == 0
+
+    def files(name: str) -> dict[str, bytes]:
+        return {p.name: p.read_bytes() for p in sorted((tmp_path / name).iterdir())}
+
+    alone = files("alone")
+    assert len(alone) == 4 and "contact-sheet.png" in alone  # no work folder left
+    assert files("two") == alone
+    assert files("one") == alone
+
+
+def test_animate_frame_ranges_give_the_whole_films_frames(
+    tmp_path: Path, address: str
+) -> None:
+    # Remeshed frames: each range replays the incremental remesh from frame 0 undrawn.
+    args = ["animate", str(ROSE), "--size", "96x64", "--fps", "2", "--seconds-per-step",
+            "0.5", "--max-edge", "0.3", "--turntable", "1", "--backend", "numpy"]
+    alone = tmp_path / "alone.gif"
+    assert main([*args, "-o", str(alone)]) == 0
+    split = tmp_path / "split.gif"
+    assert main([*args, "-o", str(split), "--scheduler", address,
+                 "--frames-per-task", "2"]) == 0  # 7 frames: 4 ranges, the last one short
+    assert split.read_bytes() == alone.read_bytes()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["alone.gif", "split.gif"]
+
+
+def _kill_first_worker_with_a_task(client, killed: list[int], stop: threading.Event) -> None:
+    """Poll the scheduler; SIGKILL the first worker that holds a task (once)."""
+    while not stop.is_set():
+        busy = [w for w, keys in client.processing().items() if keys]
+        if busy:
+            pid = client.run(os.getpid, workers=busy[:1])[busy[0]]
+            os.kill(pid, signal.SIGKILL)
+            killed.append(pid)
+            return
+        time.sleep(0.01)
+
+
+def test_a_worker_killed_while_it_holds_a_task_is_replaced_and_the_batch_completes(
+    tmp_path: Path, cluster, address: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    _, client = cluster
+    out = tmp_path / "out"
+    killed: list[int] = []
+    stop = threading.Event()
+    killer = threading.Thread(target=_kill_first_worker_with_a_task,
+                              args=(client, killed, stop))
+    killer.start()
+    try:  # fig5-weld remeshes for seconds: the kill lands while it runs
+        code = main(["render", str(WELD), str(ROSE), "-o", str(out), "--size", "64x48",
+                     "--backend", "numpy", "--scheduler", address, "--json"])
+    finally:
+        stop.set()
+        killer.join()
+    assert code == 0
+    assert len(killed) == 1
+    results = _results(capsys.readouterr().out)
+    assert all(r["error"] is None for r in results)
+    alone = tmp_path / "alone.png"
+    assert main(["render", str(WELD), "-o", str(alone), "--size", "64x48",
+                 "--backend", "numpy"]) == 0
+    assert (out / "fig5-weld.png").read_bytes() == alone.read_bytes()
+    client.wait_for_workers(2, timeout=60)
+
+
+def test_a_task_that_keeps_killing_workers_is_reported_failed(cluster) -> None:
+    _, client = cluster
+
+    def crash(_x: int) -> dict:
+        os.kill(os.getpid(), signal.SIGKILL)
+        return {"error": None}
+
+    def fine(x: int) -> dict:
+        return {"error": None, "value": x}
+
+    results = batch.run_calls(client, crash, [(1,)])
+    assert "died 3 times" in results[0]["error"] and "\n" not in results[0]["error"]
+    assert batch.run_calls(client, fine, [(2,), (3,)]) == [
+        {"error": None, "value": 2}, {"error": None, "value": 3}]
+    client.wait_for_workers(2, timeout=60)
+
+
+def test_progress_line_counts_and_rate() -> None:
+    bar = batch.BatchProgress(4, enabled=False)
+    bar.result()
+    bar.result(failed=True)
+    bar.result(skipped=True)
+    text = bar.text(running=1)
+    assert text.startswith("[" + "#" * 18 + "......] 3/4 done, 1 failed, 1 running, 1 skipped")
+    assert text.endswith("items/min")
