@@ -13,7 +13,7 @@ from marble_core.evaluate import DeformBackend, NumpyBackend
 from marble_core.tools import Comb, Line, Shell, SphereInsertion, Tool, Vortex, Wave, Weld
 
 __all__ = ["BUNNY_CASES", "bunny_case", "mixed_tools", "bench_deform", "bench_resident",
-           "run_bench", "run_remesh_bench"]
+           "run_batch_bench", "run_bench", "run_remesh_bench"]
 
 
 def mixed_tools(k: int, seed: int = 0) -> list[Tool]:
@@ -380,4 +380,68 @@ def _remesh_row(case: str, faces_in: np.ndarray, res: Any, ref: float | None,
         "cores": int(res.cores),
         "tangled": int(res.tangled),
         "max_poll_gap_ms": round(clock.max_gap * 1e3, 1),
+    }
+
+
+def _warm_worker() -> str:
+    """Import what a render task needs and load the remesher's compiled kernels (untimed)."""
+    import pyvista  # noqa: F401
+
+    import app.cli  # noqa: F401
+    from marble_core.remesh import warm_up
+
+    warm_up()
+    return "ok"
+
+
+def run_batch_bench(workers: Sequence[int] = (1, 2), *, copies: int = 4,
+                    extra: Sequence[str] = (), quick: bool = False) -> dict[str, Any]:
+    """``marble render`` of every bundled demo ``copies`` times, as a Dask batch on a local
+    cluster of each worker count in ``workers``; items per second and the speed-up.
+
+    ``extra`` are more ``render`` options (e.g. ``--backend numpy``); ``quick``: one copy of
+    each demo, ``--no-remesh`` at 160x120 (a smoke test). Each cluster's workers import and
+    load the remesher's kernels before the clock starts; the time is from the first
+    submission to the last result. Returns ``{"items", "options", "rows": [{"workers",
+    "seconds", "items_per_s", "failed"}], "speedup", "load_average"}``.
+    """
+    import glob
+    import os
+    import tempfile
+
+    from app.batch import dask_client, output_name, run_calls, run_item
+    from app.cli import build_parser
+
+    if quick:
+        copies, extra = 1, [*extra, "--no-remesh", "--size", "160x120"]
+    folder = Path(__file__).resolve().parents[1] / "assets" / "sessions"
+    demos = sorted(glob.glob(str(folder / "*.marble.json")))
+    # the options exactly as `marble render` parses them (every default included)
+    options = vars(build_parser().parse_args(["render", demos[0], "-o", "x.png", *extra]))
+    options = {k: v for k, v in options.items()
+               if k not in ("session", "output", "workers", "scheduler", "shared_dir",
+                            "force", "batch_json")}
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="marble-batch-bench-") as tmp:
+        for n in workers:
+            out = Path(tmp) / f"w{n}"
+            out.mkdir()
+            calls = [("render", options, demo,
+                      str(out / f"{k}-{output_name('render', Path(demo))}"), None)
+                     for k in range(copies) for demo in demos]
+            with dask_client(None, n) as client:
+                client.run(_warm_worker)
+                t0 = time.perf_counter()
+                results = run_calls(client, run_item, calls)
+                seconds = time.perf_counter() - t0
+            failed = [r["error"] for r in results if r.get("error") is not None]
+            rows.append({"workers": n, "seconds": round(seconds, 2),
+                         "items_per_s": round(len(calls) / seconds, 3), "failed": failed})
+    base = rows[0]["items_per_s"]
+    return {
+        "items": len(demos) * copies,
+        "options": list(extra),
+        "rows": rows,
+        "speedup": {str(r["workers"]): round(r["items_per_s"] / base, 2) for r in rows},
+        "load_average": [round(x, 2) for x in os.getloadavg()],
     }

@@ -152,6 +152,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="interactive drag frame times in an off-screen window")
     p.add_argument("--no-remesh", action="store_true",
                    help="skip the remeshing rows (adaptive remesh vs one pymeshlab iteration)")
+    p.add_argument("--batch", action="store_true",
+                   help="render the demos x4 as a Dask batch with 1 and 2 workers: items/s "
+                        "and the speed-up, as JSON")
     _add_backend_options(p)
 
     p = sub.add_parser("gui", help="open the desktop application (default: the rose demo)")
@@ -360,6 +363,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from app.gui.gui_bench import run_gui_bench
 
         run_gui_bench()
+        return EXIT_OK
+    if args.batch:
+        from .bench import run_batch_bench
+
+        extra = ["--backend", args.backend] + (["--device", args.device] if args.device else [])
+        print(json.dumps({"batch": run_batch_bench(extra=extra, quick=args.quick)}, indent=2))
         return EXIT_OK
     backend = _backend(args)
     backends = [NumpyBackend(), backend] if backend.name != "numpy" else [backend]

@@ -96,7 +96,8 @@ def test_workers_import_this_checkout(cluster) -> None:
 
 
 def test_render_batch_is_byte_identical_skips_complete_outputs_and_force_redoes(
-    tmp_path: Path, tiny: list[Path], address: str, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, tiny: list[Path], cluster, address: str,
+    capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "out"
     argv = ["render", str(tiny[0].parent), str(ROSE), "-o", f"{out}/", "--size", "96x64",
@@ -113,6 +114,13 @@ def test_render_batch_is_byte_identical_skips_complete_outputs_and_force_redoes(
                      "--backend", "numpy"]) == 0
         assert alone.read_bytes() == (out / f"{batch.session_stem(session)}.png").read_bytes()
     capsys.readouterr()
+
+    def qt_loaded() -> bool:
+        import sys
+
+        return any(name.split(".")[0] in ("PySide6", "pyvistaqt") for name in sys.modules)
+
+    assert not any(cluster[1].run(qt_loaded).values())  # tasks never import Qt
 
     before = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}
     assert main(argv) == 0
