@@ -299,30 +299,35 @@ class BatchProgress:
         self.width = width
         self.running = running
         self._start = time.monotonic()
+        self._end: float | None = None
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._shown = False
 
     def text(self, running: int) -> str:
-        """The bar's line for the counts so far."""
+        """The bar's line for the counts so far (``done`` includes skipped items; the rate
+        counts the items done, not skipped, per minute since the start)."""
         finished = self.done + self.failed
         frac = finished / self.total if self.total else 1.0
         filled = min(self.width, int(frac * self.width))
-        minutes = max(time.monotonic() - self._start, 1e-9) / 60.0
+        end = self._end if self._end is not None else time.monotonic()
+        minutes = max(end - self._start, 1e-9) / 60.0
         rate = (self.done - self.skipped) / minutes
         skipped = f", {self.skipped} skipped" if self.skipped else ""
-        return (f"[{'#' * filled}{'.' * (self.width - filled)}] {finished}/{self.total} "
+        return (f"[{'#' * filled}{'.' * (self.width - filled)}] {self.done}/{self.total} "
                 f"done, {self.failed} failed, {running} running{skipped}, "
                 f"{rate:.1f} {self.unit}/min")
 
     def _draw(self) -> None:
         if not self.enabled:
             return
-        try:
-            running = self.running() if self.running is not None else 0
-        except Exception:  # noqa: BLE001 - a bar must never stop the batch
-            running = 0
+        running = 0
+        if self.running is not None and self._end is None:
+            try:
+                running = self.running()
+            except Exception:  # noqa: BLE001 - a bar must never stop the batch
+                running = 0
         with self._lock:
             self.stream.write("\r" + self.text(running) + "\x1b[K")
             self.stream.flush()
@@ -346,6 +351,9 @@ class BatchProgress:
         else:
             self.done += 1
             self.skipped += bool(skipped)
+        if self.done + self.failed >= self.total:
+            self._end = time.monotonic()
+            self._stop.set()  # nothing more to tick (closing the cluster takes seconds)
         self._draw()
 
     def message(self, line: str) -> None:
@@ -368,8 +376,10 @@ class BatchProgress:
 
 
 def _running_count(client: Any) -> Callable[[], int]:
-    def count() -> int:
-        return sum(len(keys) for keys in client.processing().values())
+    def count() -> int:  # a worker's queued tasks count as processing: cap at its threads
+        nthreads = client.nthreads()
+        return sum(min(len(keys), nthreads.get(worker, 1))
+                   for worker, keys in client.processing().items())
 
     return count
 

@@ -287,5 +287,5 @@ def test_progress_line_counts_and_rate() -> None:
     bar.result(failed=True)
     bar.result(skipped=True)
     text = bar.text(running=1)
-    assert text.startswith("[" + "#" * 18 + "......] 3/4 done, 1 failed, 1 running, 1 skipped")
+    assert text.startswith("[" + "#" * 18 + "......] 2/4 done, 1 failed, 1 running, 1 skipped")
     assert text.endswith("items/min")
