@@ -175,6 +175,28 @@ def test_info_batch_writes_one_json_document_per_session(
     assert "2 written, 0 skipped, 0 failed" in capsys.readouterr().out
 
 
+def test_shared_dir_stages_sessions_and_their_meshes_and_brings_outputs_back(
+    tmp_path: Path, tiny: list[Path], address: str
+) -> None:
+    mesh = tmp_path / "spot.obj"  # named by a relative path that leaves the session's folder
+    mesh.write_bytes((ROOT / "tests" / "data" / "models" / "spot.obj").read_bytes())
+    spot = tiny[0].parent / "spot.marble.json"
+    spot.write_text(json.dumps({
+        "format": "marble-session", "version": 1,
+        "steps": [{"type": "object", "shape": {"kind": "mesh", "path": "../spot.obj"}},
+                  {"type": "weld", "point": [0, 0, 0], "direction": [0, 1, 0], "twist": 1.0}],
+    }))
+    shared, out = tmp_path / "shared", tmp_path / "out"
+    shared.mkdir()
+    assert main(["render", str(spot), str(tiny[0]), "-o", str(out), *TINY,
+                 "--scheduler", address, "--shared-dir", str(shared)]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["spot.png", "tiny0.png"]
+    assert list(shared.iterdir()) == []  # the staging folder is removed
+    alone = tmp_path / "alone.png"
+    assert main(["render", str(spot), "-o", str(alone), *TINY]) == 0
+    assert alone.read_bytes() == (out / "spot.png").read_bytes()
+
+
 def test_batch_usage_errors_are_one_line(tmp_path: Path, tiny: list[Path],
                                          capsys: pytest.CaptureFixture[str]) -> None:
     afile = tmp_path / "file.png"
