@@ -54,6 +54,7 @@ __all__ = [
     "run_item",
     "session_stem",
     "stage_session",
+    "sweep_temporaries",
     "uses_dask",
     "work_folder",
 ]
@@ -65,6 +66,8 @@ BATCH_COMMANDS = {"render": ".png", "export": None, "info": ".info.json"}
 #: The command line's options that only steer the batch (not passed to a task).
 _BATCH_ONLY = ("workers", "scheduler", "shared_dir", "force", "format", "batch_json")
 _GLOB_CHARS = frozenset("*?[")
+#: Suffixes that make a missing ``-o`` look like a file, not a batch's folder.
+_FILE_SUFFIXES = (".png", ".vtp", ".ply", ".obj", ".stl", ".glb", ".json")
 #: No dashboard, and the scheduler's health-check HTTP server on a free port (its default
 #: 8787 is often taken by another cluster, which makes Dask warn).
 LOCAL_CLUSTER_QUIET: dict[str, Any] = {"scheduler_kwargs": {"dashboard_address": ":0"}}
@@ -495,6 +498,23 @@ def run_item(command: str, options: dict[str, Any], session: str, output: str,
             "worker_pid": os.getpid()}
 
 
+def sweep_temporaries(outputs: Sequence[Path]) -> int:
+    """Remove the temporary files of ``outputs`` left by processes of this machine that are
+    gone (a worker killed while it wrote); returns how many."""
+    from marble_core.fileutil import pid_alive, temporary_glob
+
+    removed = 0
+    for out in outputs:
+        prefix = f".{out.stem}."
+        for tmp in out.parent.glob(temporary_glob(out)):
+            pid = tmp.name[len(prefix):].split("-", 1)[0]
+            if pid.isdigit() and not pid_alive(int(pid)):
+                with contextlib.suppress(OSError):
+                    tmp.unlink()
+                    removed += 1
+    return removed
+
+
 def _up_to_date(output: Path, session: Path) -> bool:
     try:
         return output.stat().st_mtime > session.stat().st_mtime
@@ -537,6 +557,9 @@ def run_batch(command: str, args: argparse.Namespace, *,
         raise CliError(f"{command}: several sessions need -o DIR (the output folder)")
     if out_dir.exists() and not out_dir.is_dir():
         raise CliError(f"{out_dir}: several sessions need -o DIR, a folder; this is a file")
+    if not out_dir.exists() and out_dir.suffix.lower() in _FILE_SUFFIXES:
+        raise CliError(f"{out_dir}: several sessions need -o DIR, a folder; this names a "
+                       f"{out_dir.suffix} file")
     if not out_dir.absolute().parent.is_dir():
         raise CliError(f"{out_dir}: folder {str(out_dir.absolute().parent)!r} does not exist",
                        EXIT_FAILURE)
@@ -615,6 +638,8 @@ def run_batch(command: str, args: argparse.Namespace, *,
                 report(result, progress)
 
             run_calls(client, run_item, [calls[k] for k in live], done)
+    if args.scheduler is None:  # workers of this machine: a dead one's pid is gone here
+        sweep_temporaries(outputs)
     seconds = time.perf_counter() - t0
     summary = (f"{command}: {len(sessions)} sessions to {out_dir}: {counts['written']} "
                f"written, {counts['skipped']} skipped, {counts['failed']} failed "

@@ -208,8 +208,11 @@ def test_batch_usage_errors_are_one_line(tmp_path: Path, tiny: list[Path],
     same.mkdir()
     (same / tiny[0].name).write_text(tiny[0].read_text())
     assert main(["render", str(tiny[0]), str(same / tiny[0].name), "-o", str(tmp_path / "o")]) == 2
+    assert main(["render", str(tiny[0]), str(tiny[1]), "-o", str(tmp_path / "new.png")]) == 2
     lines = capsys.readouterr().err.strip().splitlines()
-    assert len(lines) == 4 and all(line.startswith("marble: ") for line in lines)
+    assert len(lines) == 5 and all(line.startswith("marble: ") for line in lines)
+    assert "names a .png file" in lines[4]
+    assert not (tmp_path / "o").exists() and not (tmp_path / "new.png").exists()
     assert "no file matches" in lines[1] and "need -o DIR" in lines[2]
     assert "same output name" in lines[3]
 
@@ -301,6 +304,19 @@ def test_a_task_that_keeps_killing_workers_is_reported_failed(cluster) -> None:
     assert batch.run_calls(client, fine, [(2,), (3,)]) == [
         {"error": None, "value": 2}, {"error": None, "value": 3}]
     client.wait_for_workers(2, timeout=60)
+
+
+def test_temporaries_of_dead_writers_are_swept_and_live_ones_kept(tmp_path: Path) -> None:
+    from marble_core.fileutil import temporary_glob
+
+    out = tmp_path / "a.png"
+    dead = tmp_path / temporary_glob(out, 2**22 + 12345).replace("*", "beef")  # no such pid
+    live = tmp_path / temporary_glob(out, os.getpid()).replace("*", "cafe")
+    other = tmp_path / temporary_glob(tmp_path / "b.png", 2**22 + 12345).replace("*", "beef")
+    for path in (dead, live, other):
+        path.write_bytes(b"partial")
+    assert batch.sweep_temporaries([out]) == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([live.name, other.name])
 
 
 def test_progress_line_counts_and_rate() -> None:
