@@ -774,7 +774,16 @@ def frame_name(index: int) -> str:
 
 def film_range_task(options: dict[str, Any], start: int, stop: int, folder: str
                     ) -> dict[str, Any]:
-    """Dask task: render frames ``start`` to ``stop - 1`` of the film to PNGs in ``folder``.
+    """Dask task: :func:`_film_range` while holding :data:`app.batch.TASK_LOCK` (VTK)."""
+    from .batch import TASK_LOCK
+
+    with TASK_LOCK:
+        return _film_range(options, start, stop, folder)
+
+
+def _film_range(options: dict[str, Any], start: int, stop: int, folder: str
+                ) -> dict[str, Any]:
+    """Render frames ``start`` to ``stop - 1`` of the film to PNGs in ``folder``.
 
     ``options`` are ``animate``'s arguments. The range re-runs the film from frame 0 without
     drawing the frames before ``start`` (with remeshing, each frame's remesh starts from the

@@ -41,6 +41,7 @@ __all__ = [
     "BATCH_COMMANDS",
     "LOCAL_CLUSTER_QUIET",
     "MAX_RETRIES",
+    "TASK_LOCK",
     "BatchProgress",
     "add_batch_options",
     "add_cluster_options",
@@ -66,6 +67,10 @@ BATCH_COMMANDS = {"render": ".png", "export": None, "info": ".info.json"}
 #: The command line's options that only steer the batch (not passed to a task).
 _BATCH_ONLY = ("workers", "scheduler", "shared_dir", "force", "format", "batch_json")
 _GLOB_CHARS = frozenset("*?[")
+#: Held by a task while it runs a command, renders or captures output: VTK's off-screen
+#: rendering is not thread-safe and redirecting stdout is process-wide, so a worker started
+#: with several threads still runs one item at a time (start workers with ``--nthreads 1``).
+TASK_LOCK = threading.Lock()
 #: Suffixes that make a missing ``-o`` look like a file, not a batch's folder.
 _FILE_SUFFIXES = (".png", ".vtp", ".ply", ".obj", ".stl", ".glb", ".json")
 #: No dashboard, and the scheduler's health-check HTTP server on a free port (its default
@@ -454,7 +459,7 @@ def _call_command(command: str, ns: argparse.Namespace) -> tuple[str | None, str
 
     out, err = io.StringIO(), io.StringIO()
     error: str | None = None
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+    with TASK_LOCK, contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         try:
             COMMANDS[command](ns)
         except CliError as exc:

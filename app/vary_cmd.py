@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from .animate_cmd import OffscreenRenderer, ProgressBar, run_subcommand
-from .batch import add_cluster_options, uses_dask
+from .batch import TASK_LOCK, add_cluster_options, uses_dask
 from .cli import (
     EXIT_FAILURE,
     EXIT_INVALID,
@@ -348,7 +348,7 @@ def thumbnail_task(session: str, png: str, thumb: tuple[int, int], max_edge: flo
     else:
         try:
             chosen, _ = resolve_backend(backend, device)
-            with OffscreenRenderer(tuple(thumb)) as renderer:
+            with TASK_LOCK, OffscreenRenderer(tuple(thumb)) as renderer:
                 image = render_thumbnail(renderer, loaded, chosen, max_edge=max_edge)
             atomic_write_bytes(png, _png_bytes(image))
         except NotFinite:
