@@ -116,7 +116,7 @@ def add_batch_options(p: argparse.ArgumentParser, *, json_flag: bool = True,
     if format_flag:
         from .cli import EXPORT_SUFFIXES
 
-        p.add_argument("--format", choices=[s[1:] for s in EXPORT_SUFFIXES], default="vtp",
+        p.add_argument("--format", choices=[s[1:] for s in EXPORT_SUFFIXES], default=None,
                        help="batch: the format of DIR/NAME.FORMAT (default vtp)")
 
 
@@ -545,6 +545,14 @@ def batch_dispatch(args: argparse.Namespace) -> int | None:
     sessions: list[Path] = list(args.session)
     output = getattr(args, "output", None)
     if not (is_batch_form(sessions, output) or (args.command == "info" and output is not None)):
+        given = [f"--{name.replace('_', '-').removeprefix('batch-')}" for name in _BATCH_ONLY
+                 if getattr(args, name, None) not in (None, False)]
+        if given:
+            from .cli import CliError
+
+            verb = "is" if len(given) == 1 else "are"
+            raise CliError(f"{args.command}: {', '.join(given)} {verb} only for several "
+                           f"sessions, a glob or a folder with -o DIR")
         args.session = sessions[0]
         return None
     return run_batch(args.command, args)

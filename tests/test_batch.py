@@ -209,10 +209,13 @@ def test_batch_usage_errors_are_one_line(tmp_path: Path, tiny: list[Path],
     (same / tiny[0].name).write_text(tiny[0].read_text())
     assert main(["render", str(tiny[0]), str(same / tiny[0].name), "-o", str(tmp_path / "o")]) == 2
     assert main(["render", str(tiny[0]), str(tiny[1]), "-o", str(tmp_path / "new.png")]) == 2
+    assert main(["export", str(tiny[0]), "-o", str(tmp_path / "x.ply"), "--format", "stl"]) == 2
     lines = capsys.readouterr().err.strip().splitlines()
-    assert len(lines) == 5 and all(line.startswith("marble: ") for line in lines)
+    assert len(lines) == 6 and all(line.startswith("marble: ") for line in lines)
     assert "names a .png file" in lines[4]
-    assert not (tmp_path / "o").exists() and not (tmp_path / "new.png").exists()
+    assert lines[5] == ("marble: export: --format is only for several sessions, a glob or "
+                        "a folder with -o DIR")
+    assert not any((tmp_path / name).exists() for name in ("o", "new.png", "x.ply"))
     assert "no file matches" in lines[1] and "need -o DIR" in lines[2]
     assert "same output name" in lines[3]
 
