@@ -39,6 +39,7 @@ from typing import IO, Any
 
 __all__ = [
     "BATCH_COMMANDS",
+    "BATCH_ONLY_OPTIONS",
     "LOCAL_CLUSTER_QUIET",
     "MAX_RETRIES",
     "TASK_LOCK",
@@ -65,7 +66,7 @@ MAX_RETRIES = 2
 #: The commands with a batch form and the suffix of their outputs (export: ``--format``).
 BATCH_COMMANDS = {"render": ".png", "export": None, "info": ".info.json"}
 #: The command line's options that only steer the batch (not passed to a task).
-_BATCH_ONLY = ("workers", "scheduler", "shared_dir", "force", "format", "batch_json")
+BATCH_ONLY_OPTIONS = ("workers", "scheduler", "shared_dir", "force", "format", "batch_json")
 _GLOB_CHARS = frozenset("*?[")
 #: Held by a task while it runs a command, renders or captures output: VTK's off-screen
 #: rendering is not thread-safe and redirecting stdout is process-wide, so a worker started
@@ -545,7 +546,7 @@ def batch_dispatch(args: argparse.Namespace) -> int | None:
     sessions: list[Path] = list(args.session)
     output = getattr(args, "output", None)
     if not (is_batch_form(sessions, output) or (args.command == "info" and output is not None)):
-        given = [f"--{name.replace('_', '-').removeprefix('batch-')}" for name in _BATCH_ONLY
+        given = [f"--{name.replace('_', '-').removeprefix('batch-')}" for name in BATCH_ONLY_OPTIONS
                  if getattr(args, name, None) not in (None, False)]
         if given:
             from .cli import CliError
@@ -589,7 +590,7 @@ def run_batch(command: str, args: argparse.Namespace, *,
         by_name[out.name] = session
     out_dir.mkdir(exist_ok=True)
     options = {k: v for k, v in vars(args).items()
-               if k not in _BATCH_ONLY and k not in ("session", "output")}
+               if k not in BATCH_ONLY_OPTIONS and k not in ("session", "output")}
     as_json = bool(getattr(args, "batch_json", False)
                    or (command == "info" and getattr(args, "json", False)))
     force = bool(getattr(args, "force", False))

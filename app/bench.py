@@ -409,7 +409,7 @@ def run_batch_bench(workers: Sequence[int] = (1, 2), *, copies: int = 4,
     import os
     import tempfile
 
-    from app.batch import dask_client, output_name, run_calls, run_item
+    from app.batch import BATCH_ONLY_OPTIONS, dask_client, output_name, run_calls, run_item
     from app.cli import build_parser
 
     if quick:
@@ -419,8 +419,7 @@ def run_batch_bench(workers: Sequence[int] = (1, 2), *, copies: int = 4,
     # the options exactly as `marble render` parses them (every default included)
     options = vars(build_parser().parse_args(["render", demos[0], "-o", "x.png", *extra]))
     options = {k: v for k, v in options.items()
-               if k not in ("session", "output", "workers", "scheduler", "shared_dir",
-                            "force", "batch_json")}
+               if k not in ("session", "output", *BATCH_ONLY_OPTIONS)}
     rows = []
     with tempfile.TemporaryDirectory(prefix="marble-batch-bench-") as tmp:
         for n in workers:
