@@ -15,13 +15,12 @@ import threading
 import time
 from pathlib import Path
 
+import dask
+import distributed
 import pytest
 
-dask = pytest.importorskip("dask")
-distributed = pytest.importorskip("distributed")
-
-from app import batch  # noqa: E402
-from app.cli import main  # noqa: E402
+from app import batch
+from app.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 SESSIONS = ROOT / "assets" / "sessions"
