@@ -9,6 +9,7 @@ background (:class:`~app.gui.worker.RemeshService`) and autosaved for crash reco
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 from typing import Any
