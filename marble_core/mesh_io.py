@@ -14,10 +14,11 @@ import contextlib
 import os
 import re
 import secrets
-from collections.abc import Callable, Iterator, Mapping
+import stat
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 
@@ -31,6 +32,8 @@ __all__ = [
     "READ_SUFFIXES",
     "TriMesh",
     "WRITE_SUFFIXES",
+    "check_regular_file",
+    "mesh_path_problem",
     "read_mesh",
     "read_vtp_arrays",
     "validate_mesh_arrays",
@@ -43,6 +46,8 @@ MAX_FILE_BYTES = 2 * 1024**3
 READ_SUFFIXES = (".obj", ".ply", ".stl", ".vtp", ".vtk")
 WRITE_SUFFIXES = (".vtp", ".ply", ".obj", ".stl", ".glb")
 _MAX_COMPONENTS = 256
+_TEXT_BLOCK = 1 << 20  # bytes of text parsed at a time
+_MAX_TEXT_LINE = 1 << 24
 
 
 class MeshError(ValueError):
@@ -235,23 +240,45 @@ _OBJ_COMMENT = re.compile(rb"#[^\n]*")
 _OBJ_SLASH = re.compile(rb"(?<=[^\s/])/[^\s]*")
 
 
-def _parse_obj(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    # cheap upper bounds before tokenising (each f line is at least one triangle)
-    n_f = data.count(b"\nf ") + data.count(b"\nf\t") + data.startswith(b"f ")
-    if n_f > MAX_FACES:
-        raise _err(source, f"too many faces (at least {n_f}; the limit is {MAX_FACES})")
-    n_v = data.count(b"\nv ") + data.count(b"\nv\t") + data.startswith(b"v ")
-    if n_v > MAX_VERTICES:
-        raise _err(source, f"too many vertices ({n_v}; the limit is {MAX_VERTICES})")
+def _text_blocks(fh: BinaryIO, source: str, head: bytes = b"") -> Iterator[bytes]:
+    """The rest of a text file in blocks of whole lines (about ``_TEXT_BLOCK`` bytes each).
+
+    Parsing block by block keeps the parser's temporary token arrays (several times the text
+    they come from) to one block instead of the whole file.
+    """
+    rest = head
+    while True:
+        try:
+            chunk = fh.read(_TEXT_BLOCK)
+        except OSError as exc:
+            raise _err(source, f"cannot read file ({exc.strerror or exc})") from None
+        if not chunk:
+            if rest:
+                yield rest
+            return
+        buf = rest + chunk
+        cut = buf.rfind(b"\n") + 1
+        if cut == 0:
+            if len(buf) > _MAX_TEXT_LINE:
+                raise _err(source, f"a line is longer than {_MAX_TEXT_LINE} bytes")
+            rest = buf
+            continue
+        yield buf[:cut]
+        rest = buf[cut:]
+
+
+def _obj_block(
+    data: bytes, source: str, line0: int, nv0: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Parse one block of whole OBJ lines starting at line ``line0 + 1``, after ``nv0``
+    vertices: coordinates, 0-based face indices (negative ones resolved), vertex counts and
+    line numbers of the faces. Indices past the end are checked by the caller."""
     text = _OBJ_SLASH.sub(b"", _OBJ_COMMENT.sub(b"", data))
     tok, starts, counts, lineno = _line_tokens(text)
-    if starts.size == 0:
-        raise _err(source, "the file has no vertices or faces")
+    lineno = lineno + line0
     kw = tok[starts]
     is_v = kw == b"v"
     is_f = kw == b"f"
-    if not is_v.any():
-        raise _err(source, "the file has no vertices ('v' lines)")
     short = np.flatnonzero(is_v & (counts < 4))
     if short.size:
         raise _err(source, f"line {int(lineno[short[0]])}: a vertex needs 3 coordinates")
@@ -264,12 +291,9 @@ def _parse_obj(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray, np.nda
         bad = coords[i][~np.isfinite(coords[i])][0]
         raise _err(
             source,
-            f"coordinates must be finite (vertex {i + 1} on line {int(lineno[is_v][i])} "
-            f"has {_describe(bad)})",
+            f"coordinates must be finite (vertex {nv0 + i + 1} on line "
+            f"{int(lineno[is_v][i])} has {_describe(bad)})",
         )
-    nv = coords.shape[0]
-    if not is_f.any():
-        raise _err(source, "the file has no faces ('f' lines)")
     fc = counts[is_f] - 1
     flines = lineno[is_f]
     small = np.flatnonzero(fc < 3)
@@ -279,20 +303,60 @@ def _parse_obj(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray, np.nda
             source, f"line {int(flines[i])}: a face needs at least 3 vertices, found {fc[i]}"
         )
     raw = _to_numbers(tok[_csr_positions(starts[is_f] + 1, fc)], np.int64, source, "face index")
-    before = np.repeat(np.cumsum(is_v)[is_f], fc)  # vertices defined before each face line
+    before = nv0 + np.repeat(np.cumsum(is_v)[is_f], fc)  # vertices defined before each face
     idx = np.where(raw > 0, raw - 1, before + raw)
-    bad = np.flatnonzero((raw == 0) | (idx < 0) | (idx >= nv))
+    bad = np.flatnonzero((raw == 0) | (idx < 0))
     if bad.size:
         k = int(bad[0])
         line = int(flines[np.searchsorted(np.cumsum(fc), k, side="right")])
         r = int(raw[k])
         if r == 0:
             problem = "face index 0 is invalid (OBJ indices start at 1)"
-        elif r < 0:
-            problem = f"face refers to vertex {r}, but only {int(before[k])} vertices precede it"
         else:
-            problem = f"face refers to vertex {r}, but the file has {nv} vertices"
+            problem = f"face refers to vertex {r}, but only {int(before[k])} vertices precede it"
         raise _err(source, f"line {line}: {problem}")
+    return coords, idx, fc, flines
+
+
+def _parse_obj(blocks: Iterable[bytes], source: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Parse OBJ text given as blocks of whole lines; the vertex and face limits are checked
+    after every block, so a huge file is refused once its accepted part passes them."""
+    parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+    nv = ntri = line0 = 0
+    for data in blocks:
+        part = _obj_block(data, source, line0, nv)
+        line0 += data.count(b"\n")
+        nv += part[0].shape[0]
+        ntri += int((part[2] - 2).sum())
+        if nv > MAX_VERTICES:
+            raise _err(
+                source, f"too many vertices (more than {MAX_VERTICES} by line {line0})"
+            )
+        if ntri > MAX_FACES:
+            raise _err(
+                source,
+                f"too many faces (at least {ntri} triangles by line {line0}; "
+                f"the limit is {MAX_FACES})",
+            )
+        parts.append(part)
+    if nv == 0:
+        if not any(p[2].size for p in parts):
+            raise _err(source, "the file has no vertices or faces")
+        raise _err(source, "the file has no vertices ('v' lines)")
+    coords = np.concatenate([p[0] for p in parts])
+    idx = np.concatenate([p[1] for p in parts])
+    fc = np.concatenate([p[2] for p in parts])
+    if fc.size == 0:
+        raise _err(source, "the file has no faces ('f' lines)")
+    bad = np.flatnonzero(idx >= nv)
+    if bad.size:
+        k = int(bad[0])
+        flines = np.concatenate([p[3] for p in parts])
+        line = int(flines[np.searchsorted(np.cumsum(fc), k, side="right")])
+        raise _err(
+            source, f"line {line}: face refers to vertex {int(idx[k]) + 1}, "
+            f"but the file has {nv} vertices"
+        )
     return coords, idx, fc
 
 
@@ -580,42 +644,72 @@ def _ply_binary(
 # STL
 
 _STL_VERTEX = re.compile(rb"vertex\s+(\S+)\s+(\S+)\s+(\S+)")
+_STL_LOOP = re.compile(rb"outer\s+loop")
 _STL_DTYPE = np.dtype([("n", "<f4", (3,)), ("v", "<f4", (3, 3)), ("attr", "<u2")])
 
 
-def _parse_stl(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    size = len(data)
-    n = int(np.frombuffer(data, dtype="<u4", count=1, offset=80)[0]) if size >= 84 else -1
-    looks_ascii = data.lstrip()[:5].lower() == b"solid"
+def _parse_stl(fh: BinaryIO, size: int, source: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    try:
+        head = fh.read(min(size, 1 << 16))
+    except OSError as exc:
+        raise _err(source, f"cannot read file ({exc.strerror or exc})") from None
+    n = int(np.frombuffer(head, dtype="<u4", count=1, offset=80)[0]) if size >= 84 else -1
     if n >= 0 and 84 + 50 * n == size:
-        return _stl_binary(data, n, source)
-    if looks_ascii:
-        found = _STL_VERTEX.findall(data)
-        if found:
-            loops = len(re.findall(rb"outer\s+loop", data))
-            if len(found) != 3 * loops:
-                raise _err(source, "ASCII STL facets must have exactly 3 vertices each")
-            v = _to_numbers(np.array(found, dtype=object).ravel(), np.float64, source,
-                            "vertex coordinate").reshape(-1, 3)
+        return _stl_binary(head, fh, size, n, source)
+    if head.lstrip()[:5].lower() == b"solid":
+        v = _stl_ascii(_text_blocks(fh, source, head), source)
+        if v is not None:
             return _stl_finish(v, source)
-        if b"facet" not in data and n < 0:
-            raise _err(source, "the file has no faces")
-    if n > 0 and size > 84 + 50 * n:
-        return _stl_binary(data, n, source)
+        if n < 0:
+            raise _err(source, "the file has no faces (no ASCII facets)")
     if n >= 0:
+        what = "is truncated" if size < 84 + 50 * n else "does not match its size"
         raise _err(
             source,
-            f"binary STL is truncated: the header announces {n} triangles "
+            f"binary STL {what}: the header announces {n} triangles "
             f"({84 + 50 * n} bytes) but the file has {size} bytes",
         )
     raise _err(source, f"not an STL file (only {size} bytes, no ASCII facets)")
 
 
-def _stl_binary(data: bytes, n: int, source: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _stl_ascii(blocks: Iterable[bytes], source: str) -> np.ndarray | None:
+    """Corner coordinates of ASCII STL text (blocks of whole lines); None without facets.
+
+    The face limit is checked after every block, so memory stays in proportion to the
+    accepted triangles, not to the file.
+    """
+    parts: list[np.ndarray] = []
+    nvert = loops = 0
+    line0 = 0
+    for data in blocks:
+        found = _STL_VERTEX.findall(data)
+        loops += len(_STL_LOOP.findall(data))
+        line0 += data.count(b"\n")
+        if found:
+            parts.append(_to_numbers(np.array(found, dtype=object).ravel(), np.float64, source,
+                                     "vertex coordinate").reshape(-1, 3))
+            nvert += len(found)
+            if nvert // 3 > MAX_FACES:
+                raise _err(
+                    source,
+                    f"too many faces (at least {nvert // 3} by line {line0}; "
+                    f"the limit is {MAX_FACES})",
+                )
+    if not parts:
+        return None
+    if nvert != 3 * loops:
+        raise _err(source, "ASCII STL facets must have exactly 3 vertices each")
+    return np.concatenate(parts)
+
+
+def _stl_binary(
+    head: bytes, fh: BinaryIO, size: int, n: int, source: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if n == 0:
         raise _err(source, "the file has no faces")
     if n > MAX_FACES:
         raise _err(source, f"too many faces ({n}; the limit is {MAX_FACES})")
+    data = head + _read_all(fh, size - len(head), source)
     tri = np.frombuffer(data, dtype=_STL_DTYPE, count=n, offset=84)
     return _stl_finish(tri["v"].reshape(-1, 3).astype(np.float64), source)
 
@@ -1035,7 +1129,59 @@ def _read_vtp_raw(
 # reading entry points
 
 
-def _load_bytes(path: str | os.PathLike[str], source: str) -> tuple[Path, str, bytes]:
+_PATH_KINDS = (
+    (stat.S_ISDIR, "is a directory, not a mesh file"),
+    (stat.S_ISFIFO, "is a FIFO (named pipe), not a regular file"),
+    (stat.S_ISCHR, "is a character device, not a regular file"),
+    (stat.S_ISBLK, "is a block device, not a regular file"),
+    (stat.S_ISSOCK, "is a socket, not a regular file"),
+)
+
+
+def mesh_path_problem(path: str | os.PathLike[str]) -> str | None:
+    """Why ``path`` cannot be read as a mesh file, or None for an existing regular file.
+
+    Uses ``stat`` only: a FIFO or device is never opened (opening a FIFO blocks).
+
+    Returns
+    -------
+    str or None
+        A phrase such as ``"file not found"`` or ``"is a FIFO (named pipe), not a regular
+        file"``, meant to follow the file's name.
+    """
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        with contextlib.suppress(OSError, ValueError):
+            if os.path.islink(path):
+                return "is a broken symbolic link (its target does not exist)"
+        return "file not found"
+    except NotADirectoryError:
+        return "file not found (a folder on its path is a file)"
+    except PermissionError:
+        return "permission denied"
+    except OSError as exc:
+        return f"cannot access file ({exc.strerror or exc})"
+    except ValueError as exc:  # an embedded NUL character
+        return f"invalid file name ({exc})"
+    for test, phrase in _PATH_KINDS:
+        if test(st.st_mode):
+            return phrase
+    if not stat.S_ISREG(st.st_mode):
+        return "is not a regular file"
+    return None
+
+
+def check_regular_file(path: str | os.PathLike[str], shown: str) -> None:
+    """Raise a one-line :class:`MeshError` (``shown: problem``) unless ``path`` is a regular
+    file; see :func:`mesh_path_problem`."""
+    problem = mesh_path_problem(path)
+    if problem is not None:
+        raise _err(shown, problem)
+
+
+def _open_mesh(path: str | os.PathLike[str], source: str) -> tuple[Path, str, BinaryIO, int]:
+    """Check suffix, kind and size, then open: (path, lower-case suffix, binary file, size)."""
     p = Path(path)
     suffix = p.suffix.lower()
     if suffix not in READ_SUFFIXES:
@@ -1043,32 +1189,53 @@ def _load_bytes(path: str | os.PathLike[str], source: str) -> tuple[Path, str, b
         raise _err(
             source, f"unsupported file type {shown!r} (supported: {', '.join(READ_SUFFIXES)})"
         )
+    check_regular_file(p, source)
     try:
-        st = p.stat()
-    except FileNotFoundError:
-        raise _err(source, "file not found") from None
-    except OSError as exc:
-        raise _err(source, f"cannot access file ({exc.strerror or exc})") from None
-    if p.is_dir():
-        raise _err(source, "is a directory, not a mesh file")
-    if st.st_size > MAX_FILE_BYTES:
-        raise _err(
-            source, f"file is too large ({st.st_size} bytes; the limit is {MAX_FILE_BYTES})"
-        )
-    if st.st_size == 0:
-        raise _err(source, "the file is empty")
-    try:
-        data = p.read_bytes()
+        # O_NONBLOCK: if the path was swapped for a FIFO since the check, open must not hang
+        fd = os.open(p, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
     except OSError as exc:
         raise _err(source, f"cannot read file ({exc.strerror or exc})") from None
-    return p, suffix, data
+    fh = os.fdopen(fd, "rb")
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise _err(source, "is not a regular file")
+        if st.st_size > MAX_FILE_BYTES:
+            raise _err(
+                source, f"file is too large ({st.st_size} bytes; the limit is {MAX_FILE_BYTES})"
+            )
+        if st.st_size == 0:
+            raise _err(source, "the file is empty")
+    except BaseException:
+        fh.close()
+        raise
+    return p, suffix, fh, st.st_size
 
 
-_PARSERS: dict[str, Callable[[bytes, str], tuple[np.ndarray, np.ndarray, np.ndarray]]] = {
-    ".obj": _parse_obj,
-    ".ply": _parse_ply,
+def _read_all(fh: BinaryIO, size: int, source: str) -> bytes:
+    try:
+        data = fh.read(size + 1)
+    except OSError as exc:
+        raise _err(source, f"cannot read file ({exc.strerror or exc})") from None
+    if len(data) != size:
+        raise _err(source, f"the file changed while it was read ({size} bytes expected)")
+    return data
+
+
+def _whole(
+    parse: Callable[[bytes, str], tuple[np.ndarray, np.ndarray, np.ndarray]],
+) -> Callable[[BinaryIO, int, str], tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    def read(fh: BinaryIO, size: int, source: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return parse(_read_all(fh, size, source), source)
+
+    return read
+
+
+_PARSERS: dict[str, Callable[[BinaryIO, int, str], tuple[np.ndarray, np.ndarray, np.ndarray]]] = {
+    ".obj": lambda fh, size, source: _parse_obj(_text_blocks(fh, source), source),
+    ".ply": _whole(_parse_ply),
     ".stl": _parse_stl,
-    ".vtk": _parse_vtk_legacy,
+    ".vtk": _whole(_parse_vtk_legacy),
 }
 
 
@@ -1097,13 +1264,15 @@ def read_mesh(path: str | os.PathLike[str]) -> TriMesh:
     source = _display_name(path)
 
     def run() -> TriMesh:
-        p, suffix, data = _load_bytes(path, source)
-        if suffix == ".vtp":
-            v, faces, _, _, _ = _read_vtp_raw(p, data, source, with_arrays=False)
-        else:
-            v, flat, counts = _PARSERS[suffix](data, source)
-            _check_polygons(v.shape[0], flat, counts, source)
-            faces, _ = _polygons_to_triangles(flat, counts)
+        p, suffix, fh, size = _open_mesh(path, source)
+        with fh:
+            if suffix == ".vtp":
+                data = _read_all(fh, size, source)
+                v, faces, _, _, _ = _read_vtp_raw(p, data, source, with_arrays=False)
+            else:
+                v, flat, counts = _PARSERS[suffix](fh, size, source)
+                _check_polygons(v.shape[0], flat, counts, source)
+                faces, _ = _polygons_to_triangles(flat, counts)
         mesh = _validate(v, faces, source=source, where="the file has")
         wv, wf = meshutil.weld_vertices(mesh.vertices, mesh.faces)
         if wf.shape[0] == 0:
@@ -1130,9 +1299,11 @@ def read_vtp_arrays(
     source = _display_name(path)
 
     def run() -> tuple[TriMesh, dict[str, np.ndarray], dict[str, np.ndarray]]:
-        p, suffix, data = _load_bytes(path, source)
-        if suffix != ".vtp":
-            raise _err(source, "read_vtp_arrays needs a .vtp file")
+        p, suffix, fh, size = _open_mesh(path, source)
+        with fh:
+            if suffix != ".vtp":
+                raise _err(source, "read_vtp_arrays needs a .vtp file")
+            data = _read_all(fh, size, source)
         v, faces, _, pa, ca = _read_vtp_raw(p, data, source, with_arrays=True)
         return _validate(v, faces, source=source, where="the file has"), pa, ca
 
