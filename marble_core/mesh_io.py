@@ -1159,11 +1159,11 @@ def mesh_path_problem(path: str | os.PathLike[str]) -> str | None:
     except NotADirectoryError:
         return "file not found (a folder on its path is a file)"
     except PermissionError:
-        return "permission denied"
+        return "cannot be accessed (permission denied)"
     except OSError as exc:
-        return f"cannot access file ({exc.strerror or exc})"
+        return f"cannot be accessed ({exc.strerror or exc})"
     except ValueError as exc:  # an embedded NUL character
-        return f"invalid file name ({exc})"
+        return f"has an invalid name ({exc})"
     for test, phrase in _PATH_KINDS:
         if test(st.st_mode):
             return phrase

@@ -424,13 +424,14 @@ class MeshShape(_Model):
         context = info.context if isinstance(info.context, dict) else {}
         base_dir = context.get("base_dir")
         if base_dir is not None:
+            from marble_core.mesh_io import mesh_path_problem  # light: numpy only
+
             path = MeshShape(kind="mesh", path=value).resolve(base_dir)
-            try:
-                found = path.is_file()
-            except (OSError, ValueError):
-                found = False
-            if not found:
-                _fail(f"mesh file not found: {str(path)!r}")
+            problem = mesh_path_problem(path)
+            if problem is not None and problem.startswith("file not found"):
+                _fail(f"mesh {problem}: {str(path)!r}")
+            if problem is not None:
+                _fail(f"mesh file {str(path)!r} {problem}")
         return value
 
 
