@@ -520,6 +520,7 @@ def _parse_ply(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray, np.nda
         raise _err(source, f"too many faces ({fel.count}; the limit is {MAX_FACES})")
     if fel.count == 0:
         raise _err(source, "the file has no faces")
+    _ply_check_sizes(elements, fmt, len(data) - body, source)
     if fmt == "ascii":
         v, flat, counts = _ply_ascii(data[body:], elements, vel, fel, fp, source)
     else:
@@ -530,6 +531,31 @@ def _parse_ply(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray, np.nda
         bad = v[i][~np.isfinite(v[i])][0]
         raise _err(source, f"coordinates must be finite (vertex {i} has {_describe(bad)})")
     return v, flat, counts
+
+
+def _ply_check_sizes(elements: list[_PlyElement], fmt: str, avail: int, source: str) -> None:
+    """Refuse element counts the data after the header cannot hold, before any allocation.
+
+    A binary row takes at least its scalars and its lists' count fields; an ASCII row at least
+    one character and one separator (or the line end) per value.
+    """
+    need = 0
+    for el in elements:  # a handful of header elements
+        if el.count and not el.props:
+            raise _err(source, f"PLY element {el.name[:30]!r} has {el.count} rows but no "
+                               "properties")
+        if fmt == "ascii":
+            row = 2 * len(el.props)
+        else:
+            row = sum((p.count_dtype or p.dtype).itemsize for p in el.props)
+        need += el.count * row
+        if need > avail + (fmt == "ascii"):  # the last ASCII line may lack its newline
+            raise _err(
+                source,
+                f"PLY data is truncated: the header promises {el.count} rows of element "
+                f"{el.name[:30]!r} (at least {row} bytes each, {need} bytes up to its end), "
+                f"but only {avail} bytes follow the header",
+            )
 
 
 def _ply_ascii(
@@ -574,6 +600,12 @@ def _ply_ascii(
                                    "face index")
                 fcounts = cnt
             q = q + 1 + cnt
+    if line != starts.size:
+        raise _err(
+            source,
+            f"PLY data has {starts.size - line} more lines than the header's element counts "
+            f"({line})",
+        )
     if v is None or flat is None or fcounts is None:
         raise _err(source, "PLY vertex or face data is missing")
     return v, flat, fcounts
@@ -635,6 +667,12 @@ def _ply_binary(
                 flat = _gather(buf, ipos, pr.dtype.newbyteorder(endian)).astype(np.int64)
                 fcounts = cnt
             q = items + cnt * pr.dtype.itemsize
+    if pos != len(data):
+        raise _err(
+            source,
+            f"PLY data has {len(data) - pos} bytes after the last element's rows (the "
+            f"header's counts cover {pos - body} of the {len(data) - body} data bytes)",
+        )
     if v is None or flat is None or fcounts is None:
         raise _err(source, "PLY vertex or face data is missing")
     return v, flat, fcounts

@@ -110,3 +110,75 @@ def test_binary_stl_count_must_match_the_file_size(tmp_path: Path) -> None:
         "file has 184 bytes" in read_error(path)
     path.write_bytes(b"solid binary header".ljust(80) + stl(2, 2)[80:])
     assert mio.read_mesh(path).faces.shape == (2, 3)  # 'solid' header, exact size: binary
+
+
+def ply(fmt: str, nf: int, faces: int, extra_header: str = "", extra_body: bytes = b"") -> bytes:
+    """A PLY triangle (3 vertices) with ``faces`` copies of face (0 1 2), ``nf`` declared."""
+    head = (f"ply\nformat {fmt} 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+            f"property float z\nelement face {nf}\nproperty list uchar int vertex_indices\n"
+            f"{extra_header}end_header\n").encode()
+    if fmt == "ascii":
+        return head + b"0 0 0\n1 0 0\n0 1 0\n" + b"3 0 1 2\n" * faces + extra_body
+    body = TRI.astype("<f4").tobytes() + struct.pack("<B3i", 3, 0, 1, 2) * faces
+    return head + body + extra_body
+
+
+@pytest.mark.parametrize("fmt", ["ascii", "binary_little_endian"])
+def test_ply_counts_must_match_the_data(tmp_path: Path, fmt: str) -> None:
+    path = tmp_path / "more.ply"
+    path.write_bytes(ply(fmt, 2, 4))
+    msg = read_error(path)
+    if fmt == "ascii":
+        assert msg == "more.ply: PLY data has 2 more lines than the header's element counts (5)"
+    else:
+        assert msg == ("more.ply: PLY data has 26 bytes after the last element's rows (the "
+                       "header's counts cover 62 of the 88 data bytes)")
+    path.write_bytes(ply(fmt, 4, 4))
+    assert mio.read_mesh(path).faces.shape == (1, 3)  # duplicates dropped, but all were read
+    path.write_bytes(ply(fmt, 1, 1, "element nothing 5\n"))
+    assert read_error(path) == "more.ply: PLY element 'nothing' has 5 rows but no properties"
+
+
+MEMORY_SCRIPT = r"""
+import resource, sys, tracemalloc
+resource.setrlimit(resource.RLIMIT_AS, (int(sys.argv[2]), int(sys.argv[2])))
+from marble_core.mesh_io import MeshError, read_mesh
+tracemalloc.start()
+try:
+    read_mesh(sys.argv[1])
+    print("NO ERROR")
+except MeshError as exc:
+    print(exc)
+print(tracemalloc.get_traced_memory()[1])
+"""
+
+
+def read_capped(path: Path, limit: int = 1 << 30) -> tuple[str, int]:
+    """Read ``path`` in a process limited to ``limit`` bytes of address space:
+    (error message, peak bytes traced by tracemalloc)."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1",
+           "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    res = subprocess.run([sys.executable, "-c", MEMORY_SCRIPT, str(path), str(limit)],
+                         cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr[-2000:]
+    msg, peak = res.stdout.strip().splitlines()
+    return msg, int(peak)
+
+
+@pytest.mark.parametrize("fmt", ["binary_little_endian", "ascii"])
+@pytest.mark.parametrize("rows", [100_000_000, 300_000_000])
+def test_ply_header_cannot_promise_more_rows_than_the_file_holds(
+    tmp_path: Path, fmt: str, rows: int
+) -> None:
+    """The 1.3 KB file of the issue: an extra element of list properties with 1e8 / 3e8 rows
+    allocated 2.1 / 8.4 GB; it must be refused from the header, allocating nothing."""
+    extra = f"element edge {rows}\nproperty list uchar int vertex_indices\n"
+    filler = "".join(f"comment padding line {i}\n" for i in range(50))
+    path = tmp_path / "edges.ply"
+    path.write_bytes(ply(fmt, 1, 1, filler + extra, extra_body=b"\x02\x00\x00\x00\x00" * 3))
+    assert 1000 < path.stat().st_size < 2000
+    msg, peak = read_capped(path)
+    row = 1 if fmt != "ascii" else 2
+    assert msg.startswith(f"edges.ply: PLY data is truncated: the header promises {rows} rows "
+                          f"of element 'edge' (at least {row} bytes each"), msg
+    assert peak < 4 << 20, peak
