@@ -953,7 +953,7 @@ def _parse_vtk_legacy(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray,
 _VTP_ATTR = re.compile(rb'\b(NumberOf\w+|header_type)\s*=\s*"([^"]*)"')
 
 
-def _check_vtp_header(data: bytes, source: str) -> None:
+def _check_vtp_header(data: bytes, source: str) -> dict[bytes, int]:
     cut = data.find(b"<AppendedData")
     head = data if cut < 0 else data[:cut]
     if b"<VTKFile" not in head[:4096]:
@@ -977,7 +977,7 @@ def _check_vtp_header(data: bytes, source: str) -> None:
         limit = limits.get(key, MAX_FACES)
         if total > limit:
             raise _err(source, f"{key.decode()} is too large ({total}; the limit is {limit})")
-    _check_vtp_blocks(data, head, source)
+    return _check_vtp_blocks(data, head, source)
 
 
 def _xml_attrs(tag: bytes) -> dict[bytes, bytes]:
@@ -997,8 +997,40 @@ def _b64_prefix(text: bytes, n: int) -> bytes | None:
     return out[:n] if len(out) >= n else None
 
 
-def _check_vtp_blocks(data: bytes, head: bytes, source: str) -> None:
-    """Check the size headers of binary data arrays; VTK aborts on absurd ones."""
+_VTP_ITEM_BYTES = {
+    b"Int8": 1, b"UInt8": 1, b"Int16": 2, b"UInt16": 2, b"Int32": 4, b"UInt32": 4,
+    b"Int64": 8, b"UInt64": 8, b"Float32": 4, b"Float64": 8,
+}  # fmt: skip
+_VTP_CELLS = (b"Verts", b"Lines", b"Strips", b"Polys")
+_VTP_TAG = re.compile(
+    rb"<(/?)(Piece|Points|PointData|CellData|FieldData|Verts|Lines|Strips|Polys|DataArray)\b"
+    rb"([^>]*)>"
+)
+_WS_BYTES = np.zeros(256, dtype=bool)
+_WS_BYTES[list(b" \t\n\r\f\v")] = True
+
+
+def _count_tokens(data: bytes, start: int, end: int) -> int:
+    """Number of whitespace-separated tokens in ``data[start:end]``, counted in chunks."""
+    n = 0
+    prev_ws = True
+    step = 1 << 24
+    for a in range(start, end, step):  # chunks of 16 MB, not a loop over the text
+        ws = _WS_BYTES[np.frombuffer(data, np.uint8, min(step, end - a), a)]
+        n += int(np.count_nonzero(ws[:-1] & ~ws[1:])) + (prev_ws and not ws[0])
+        prev_ws = bool(ws[-1])
+    return n
+
+
+def _check_vtp_blocks(data: bytes, head: bytes, source: str) -> dict[bytes, int]:
+    """Check every data array against its piece's counts before VTK reads the file.
+
+    Binary size headers are checked first (VTK aborts on absurd ones); then each array's
+    length (tokens of ASCII arrays, decoded size of binary ones) must be what the piece's
+    ``NumberOf...`` attributes imply: VTK itself reads only that many values and silently
+    drops the rest. Returns the connectivity lengths of each cell kind, summed over pieces,
+    for the caller to compare with what VTK read.
+    """
     root = re.search(rb"<VTKFile\b[^>]*>", head)
     attrs = _xml_attrs(root.group(0)) if root else {}
     hdt = np.dtype("<u8" if attrs.get(b"header_type") == b"UInt64" else "<u4")
@@ -1010,40 +1042,114 @@ def _check_vtp_blocks(data: bytes, head: bytes, source: str) -> None:
     app_start = appended.end() if appended else -1
     app_b64 = bool(appended) and _xml_attrs(appended.group(1)).get(b"encoding") == b"base64"
     bad = _err(source, "corrupt binary data header in a VTP data array")
-    for m in re.finditer(rb"<DataArray\b[^>]*>", head):  # one per data array
-        a = _xml_attrs(m.group(0))
+    conn_totals = dict.fromkeys(_VTP_CELLS, 0)
+    piece: dict[bytes, int] = {}
+    npiece = 0
+    section: bytes | None = None
+    for m in _VTP_TAG.finditer(head):  # one per XML element, not per value
+        closing, name, rest = m.group(1), m.group(2), m.group(3)
+        if name == b"Piece":
+            if not closing:
+                a = _xml_attrs(rest)
+                piece = {k: int(v) for k, v in a.items() if k.startswith(b"NumberOf")
+                         and v.isdigit() and len(v) <= 12}
+                npiece += 1
+            section = None
+            continue
+        if name != b"DataArray":
+            section = None if closing else name
+            continue
+        if closing or section is None:
+            continue
+        a = _xml_attrs(rest)
         fmt = a.get(b"format", b"ascii")
         if fmt == b"ascii":
-            continue
-        if fmt == b"appended":
-            off = a.get(b"offset", b"")
-            if app_start < 0 or not off.isdigit() or app_start + int(off) >= size:
-                raise bad
-            pos, b64 = app_start + int(off), app_b64
-        elif fmt == b"binary":
-            pos, b64 = m.end(), True
+            if rest.endswith(b"/"):
+                values = 0
+            else:
+                close = head.find(b"<", m.end())  # values end at the next tag
+                values = _count_tokens(head, m.end(), len(head) if close < 0 else close)
         else:
-            raise _err(source, f"unknown DataArray format {fmt[:20].decode('latin-1')!r}")
+            if fmt == b"appended":
+                off = a.get(b"offset", b"")
+                if app_start < 0 or not off.isdigit() or app_start + int(off) >= size:
+                    raise bad
+                pos, b64 = app_start + int(off), app_b64
+            elif fmt == b"binary":
+                pos, b64 = m.end(), True
+            else:
+                raise _err(source, f"unknown DataArray format {fmt[:20].decode('latin-1')!r}")
 
-        def read(n_items: int, pos: int = pos, b64: bool = b64) -> np.ndarray:
-            n = n_items * hdt.itemsize
-            raw = _b64_prefix(data[pos:], n) if b64 else data[pos:pos + n]
-            if raw is None or len(raw) < n:
-                raise bad
-            return np.frombuffer(raw, dtype=hdt).astype(np.int64)
+            def read(n_items: int, pos: int = pos, b64: bool = b64) -> np.ndarray:
+                n = n_items * hdt.itemsize
+                raw = _b64_prefix(data[pos:], n) if b64 else data[pos:pos + n]
+                if raw is None or len(raw) < n:
+                    raise bad
+                return np.frombuffer(raw, dtype=hdt).astype(np.int64)
 
-        if not compressed:
-            if read(1)[0] > size:
+            if not compressed:
+                nbytes = int(read(1)[0])
+                if nbytes > size:
+                    raise bad
+            else:
+                nblocks, blocksize, last = (int(x) for x in read(3))
+                if nblocks > size or blocksize > (1 << 30) or last > blocksize or (
+                    nblocks and blocksize == 0
+                ):
+                    raise bad
+                sizes = read(3 + nblocks)[3:]
+                if int(sizes.sum()) > size:
+                    raise bad
+                nbytes = nblocks * blocksize - (blocksize - last if nblocks and last else 0)
+            item = _VTP_ITEM_BYTES.get(a.get(b"type", b""))
+            if item is None:
+                continue
+            if nbytes % item:
                 raise bad
-            continue
-        nblocks, blocksize, last = (int(x) for x in read(3))
-        if nblocks > size or blocksize > (1 << 30) or last > blocksize or (
-            nblocks and blocksize == 0
-        ):
-            raise bad
-        sizes = read(3 + nblocks)[3:]
-        if int(sizes.sum()) > size:
-            raise bad
+            values = nbytes // item
+        _check_vtp_length(source, npiece, section, a, piece, values, conn_totals)
+    return conn_totals
+
+
+def _check_vtp_length(
+    source: str,
+    npiece: int,
+    section: bytes,
+    attrs: dict[bytes, bytes],
+    piece: dict[bytes, int],
+    values: int,
+    conn_totals: dict[bytes, int],
+) -> None:
+    """One data array's length against its piece's ``NumberOf...`` counts."""
+    comps_text = attrs.get(b"NumberOfComponents", b"1")
+    comps = int(comps_text) if comps_text.isdigit() else 1
+    name = attrs.get(b"Name", b"").decode("latin-1")[:40]
+    npts = piece.get(b"NumberOfPoints", 0)
+    if section == b"Points":
+        key, rows = "NumberOfPoints", npts
+    elif section == b"PointData":
+        key, rows = "NumberOfPoints", npts
+    elif section == b"CellData":
+        key = "NumberOfVerts+Lines+Strips+Polys"
+        rows = sum(piece.get(b"NumberOf" + k, 0) for k in _VTP_CELLS)
+    elif section in _VTP_CELLS:
+        if name == "connectivity":
+            conn_totals[section] += values
+            return
+        if name != "offsets":
+            return
+        key, rows, comps = f"NumberOf{section.decode()}", piece.get(b"NumberOf" + section, 0), 1
+    else:
+        return
+    if values != rows * comps:
+        where = f"piece {npiece} {section.decode()} array {name!r}" if name else \
+            f"piece {npiece} {section.decode()} array"
+        per = f" ({comps} components each)" if comps != 1 else ""
+        raise _err(
+            source,
+            f"{where} has {values} values, but {key}={rows} needs {rows * comps}{per} "
+            f"(the counts must match the data)",
+        )
 
 
 @contextlib.contextmanager
@@ -1105,7 +1211,7 @@ def _read_vtp_raw(
     """Vertices, triangles, origin cell per triangle, point arrays and cell arrays of a VTP."""
     from vtkmodules.vtkIOXML import vtkXMLPolyDataReader
 
-    _check_vtp_header(data, source)
+    conn_totals = _check_vtp_header(data, source)
     reader = vtkXMLPolyDataReader()
     with _vtk_capture(reader) as messages:
         reader.SetFileName(str(path))
@@ -1123,6 +1229,16 @@ def _read_vtp_raw(
         i = int(np.flatnonzero(~finite)[0])
         bad = v[i][~np.isfinite(v[i])][0]
         raise _err(source, f"coordinates must be finite (vertex {i} has {_describe(bad)})")
+    for kind, cells in zip(
+        _VTP_CELLS, (out.GetVerts(), out.GetLines(), out.GetStrips(), out.GetPolys()), strict=True
+    ):
+        used = int(cells.GetNumberOfConnectivityIds())
+        if used != conn_totals[kind]:  # VTK reads only what the offsets use
+            raise _err(
+                source,
+                f"{kind.decode()} connectivity has {conn_totals[kind]} values, but the "
+                f"offsets use {used} (the counts must match the data)",
+            )
     base = out.GetNumberOfVerts() + out.GetNumberOfLines()
     tris, origins = [], []
     for cells, strips in ((out.GetPolys(), False), (out.GetStrips(), True)):

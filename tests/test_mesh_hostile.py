@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import socket
 import struct
 import subprocess
@@ -182,3 +183,81 @@ def test_ply_header_cannot_promise_more_rows_than_the_file_holds(
     assert msg.startswith(f"edges.ply: PLY data is truncated: the header promises {rows} rows "
                           f"of element 'edge' (at least {row} bytes each"), msg
     assert peak < 4 << 20, peak
+
+
+def vtk_polydata_file(path: Path, mode: str, compress: bool, arrays: bool = True) -> None:
+    """Four triangles (with a point and a cell array), written by VTK's own XML writer."""
+    from vtkmodules.util import numpy_support
+    from vtkmodules.vtkCommonCore import vtkPoints
+    from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkPolyData
+    from vtkmodules.vtkIOXML import vtkXMLPolyDataWriter
+
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=float)
+    f = np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]])
+    poly = vtkPolyData()
+    pts = vtkPoints()
+    pts.SetData(numpy_support.numpy_to_vtk(v, deep=True))
+    poly.SetPoints(pts)
+    cells = vtkCellArray()
+    cells.SetData(numpy_support.numpy_to_vtkIdTypeArray(np.arange(0, 13, 3), deep=True),
+                  numpy_support.numpy_to_vtkIdTypeArray(f.ravel(), deep=True))
+    poly.SetPolys(cells)
+    for store, n in ((poly.GetPointData(), 4), (poly.GetCellData(), 4)) if arrays else ():
+        arr = numpy_support.numpy_to_vtk(np.arange(n, dtype=np.float32), deep=True)
+        arr.SetName("w")
+        store.AddArray(arr)
+    w = vtkXMLPolyDataWriter()
+    w.SetFileName(str(path))
+    w.SetInputData(poly)
+    {"ascii": w.SetDataModeToAscii, "binary": w.SetDataModeToBinary,
+     "appended": w.SetDataModeToAppended}[mode]()
+    if compress:
+        w.SetCompressorTypeToZLib()
+    else:
+        w.SetCompressorTypeToNone()
+    assert w.Write() == 1
+
+
+VTP_MODES = [("ascii", False), ("binary", False), ("binary", True), ("appended", False),
+             ("appended", True)]
+
+
+@pytest.mark.parametrize(("mode", "compress"), VTP_MODES)
+def test_vtp_counts_must_match_the_arrays(tmp_path: Path, mode: str, compress: bool) -> None:
+    path = tmp_path / "t.vtp"
+    vtk_polydata_file(path, mode, compress)
+    good = path.read_bytes()
+    assert mio.read_mesh(path).faces.shape == (4, 3)
+    path.write_bytes(good.replace(b'NumberOfPolys="4"', b'NumberOfPolys="2"'))
+    msg = read_error(path)  # before: read as 2 faces without notice
+    # the cell array 'w' comes first in the file; either way the message names the mismatch
+    assert re.fullmatch(r"t\.vtp: piece 1 \w+ array '\w+' has 4 values, but NumberOf\S*Polys=2 "
+                        r"needs 2 \(the counts must match the data\)", msg), msg
+    path.write_bytes(good.replace(b'NumberOfPoints="4"', b'NumberOfPoints="3"'))
+    assert read_error(path) == ("t.vtp: piece 1 PointData array 'w' has 4 values, but "
+                                "NumberOfPoints=3 needs 3 (the counts must match the data)")
+    vtk_polydata_file(path, mode, compress, arrays=False)
+    good = path.read_bytes()
+    path.write_bytes(good.replace(b'NumberOfPoints="4"', b'NumberOfPoints="3"'))
+    assert read_error(path) == ("t.vtp: piece 1 Points array 'Points' has 12 values, but "
+                                "NumberOfPoints=3 needs 9 (3 components each) (the counts "
+                                "must match the data)")
+    path.write_bytes(good.replace(b'NumberOfPolys="4"', b'NumberOfPolys="5"'))
+    assert read_error(path) == ("t.vtp: piece 1 Polys array 'offsets' has 4 values, but "
+                                "NumberOfPolys=5 needs 5 (the counts must match the data)")
+
+
+def test_vtp_connectivity_must_match_the_offsets(tmp_path: Path) -> None:
+    path = tmp_path / "t.vtp"
+    vtk_polydata_file(path, "ascii", False)
+    good = path.read_bytes()
+    conn = good.rindex(b'Name="connectivity"')  # the Polys section comes last
+    close = good.index(b"</DataArray>", conn)
+    path.write_bytes(good[:close] + b" 0 1 2" + good[close:])  # a 5th triangle, not in offsets
+    assert read_error(path) == ("t.vtp: Polys connectivity has 15 values, but the offsets use "
+                                "12 (the counts must match the data)")
+    conn = good.index(b'Name="connectivity"')  # the Verts section comes first
+    close = good.index(b"</DataArray>", conn)
+    path.write_bytes(good[:close] + b" 0 1 2" + good[close:])
+    assert read_error(path) == ("t.vtp: Verts connectivity has 3 values, but the offsets use "
+                                "0 (the counts must match the data)")
