@@ -157,6 +157,8 @@ def validate_mesh_arrays(vertices: Any, faces: Any, *, source: str) -> TriMesh:
 # shared parsing helpers
 
 _WS_TABLE = bytes.maketrans(b"\t\r\f\v", b"    ")
+_WS_BYTES = np.zeros(256, dtype=bool)
+_WS_BYTES[list(b" \t\n\r\f\v")] = True
 
 
 def _line_tokens(data: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -238,6 +240,7 @@ def _polygons_to_triangles(
 
 _OBJ_COMMENT = re.compile(rb"#[^\n]*")
 _OBJ_SLASH = re.compile(rb"(?<=[^\s/])/[^\s]*")
+_OBJ_SLASH_FAST = re.compile(rb"/\S*")  # the same where no token starts with '/'
 
 
 def _text_blocks(fh: BinaryIO, source: str, head: bytes = b"") -> Iterator[bytes]:
@@ -267,15 +270,40 @@ def _text_blocks(fh: BinaryIO, source: str, head: bytes = b"") -> Iterator[bytes
         rest = buf[cut:]
 
 
+def _obj_vf_lines(data: bytes) -> tuple[bytes, np.ndarray]:
+    """The lines of ``data`` that can matter to the OBJ reader ('v' and 'f' lines, and lines
+    that start with blanks), and their 1-based line numbers in ``data``.
+
+    Comments, blank lines and other keywords ('vn', 'vt', 'g', ...) are dropped here with a
+    few array operations, so that a file made mostly of them is not tokenised.
+    """
+    buf = np.frombuffer(data, dtype=np.uint8)
+    nl = np.flatnonzero(buf == 10)
+    starts = np.r_[0, nl + 1]
+    ends = np.r_[nl + 1, buf.size]
+    padded = np.r_[buf, np.uint8(10), np.uint8(10)]  # a first and second byte for every line
+    c0, c1 = padded[starts], padded[starts + 1]
+    keep = (((c0 == ord("v")) | (c0 == ord("f"))) & _WS_BYTES[c1]) | (_WS_BYTES[c0] & (c0 != 10))
+    kept = np.flatnonzero(keep)
+    if kept.size == starts.size:
+        return data, kept + 1
+    return buf[np.repeat(keep, ends - starts)].tobytes(), kept + 1
+
+
 def _obj_block(
     data: bytes, source: str, line0: int, nv0: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Parse one block of whole OBJ lines starting at line ``line0 + 1``, after ``nv0``
     vertices: coordinates, 0-based face indices (negative ones resolved), vertex counts and
     line numbers of the faces. Indices past the end are checked by the caller."""
-    text = _OBJ_SLASH.sub(b"", _OBJ_COMMENT.sub(b"", data))
+    text, kept = _obj_vf_lines(data)
+    if b"#" in text:
+        text = _OBJ_COMMENT.sub(b"", text)
+    if b"/" in text:  # "1/2/3" -> "1"; a token that starts with '/' is kept (and refused)
+        starts_with_slash = b" /" in text or b"\t/" in text or b"\n/" in text or text[:1] == b"/"
+        text = (_OBJ_SLASH if starts_with_slash else _OBJ_SLASH_FAST).sub(b"", text)
     tok, starts, counts, lineno = _line_tokens(text)
-    lineno = lineno + line0
+    lineno = kept[lineno - 1] + line0
     kw = tok[starts]
     is_v = kw == b"v"
     is_f = kw == b"f"
@@ -497,8 +525,12 @@ def _ply_binary_rows(
     return rows + start, int(step[rows[-1]]) + start
 
 
-def _parse_ply(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    fmt, elements, body = _ply_header(data, source)
+def _parse_ply(fh: BinaryIO, size: int, source: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    try:
+        head = fh.read(min(size, 1 << 20))
+    except OSError as exc:
+        raise _err(source, f"cannot read file ({exc.strerror or exc})") from None
+    fmt, elements, body = _ply_header(head, source)
     names = [e.name for e in elements]
     if "vertex" not in names:
         raise _err(source, "PLY file has no 'vertex' element")
@@ -520,10 +552,12 @@ def _parse_ply(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray, np.nda
         raise _err(source, f"too many faces ({fel.count}; the limit is {MAX_FACES})")
     if fel.count == 0:
         raise _err(source, "the file has no faces")
-    _ply_check_sizes(elements, fmt, len(data) - body, source)
+    _ply_check_sizes(elements, fmt, size - body, source)
     if fmt == "ascii":
-        v, flat, counts = _ply_ascii(data[body:], elements, vel, fel, fp, source)
+        blocks = _text_blocks(fh, source, head[body:])
+        v, flat, counts = _ply_ascii(blocks, elements, vel, fel, fp, source)
     else:
+        data = head + _read_all(fh, size - len(head), source)
         v, flat, counts = _ply_binary(data, body, fmt, elements, vel, fel, fp, source)
     finite = np.isfinite(v).all(axis=1)
     if not finite.all():
@@ -559,56 +593,87 @@ def _ply_check_sizes(elements: list[_PlyElement], fmt: str, avail: int, source: 
 
 
 def _ply_ascii(
-    body: bytes,
+    blocks: Iterable[bytes],
     elements: list[_PlyElement],
     vel: _PlyElement,
     fel: _PlyElement,
     fp: _PlyProp,
     source: str,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    tok, starts, counts, _ = _line_tokens(body)
-    line = 0
-    v = flat = fcounts = None
-    for el in elements:  # a handful of elements; rows are handled vectorised
-        if line + el.count > starts.size:
-            raise _err(
-                source,
-                f"PLY data is truncated: element {el.name!r} needs {el.count} lines, "
-                f"only {starts.size - line} remain",
-            )
-        rs = starts[line:line + el.count]
-        re_ = rs + counts[line:line + el.count]
-        line += el.count
-        if el is not vel and el is not fel:
-            continue
-        q = rs.copy()
-        for pr in el.props:
-            if np.any(q >= re_):
-                raise _err(source, f"PLY element {el.name!r} has a row with too few values")
-            if pr.count_dtype is None:
-                if el is vel and pr.name in "xyz" and len(pr.name) == 1:
-                    col = _to_numbers(tok[q], np.float64, source, "vertex coordinate")
-                    v = np.zeros((el.count, 3)) if v is None else v
-                    v[:, "xyz".index(pr.name)] = col
-                q = q + 1
-                continue
-            cnt = _to_numbers(tok[q], np.int64, source, f"{el.name} list length")
-            if np.any(cnt < 0) or np.any(q + 1 + cnt > re_):
-                raise _err(source, f"PLY element {el.name!r} has a row with too few values")
-            if pr is fp:
-                flat = _to_numbers(tok[_csr_positions(q + 1, cnt)], np.int64, source,
-                                   "face index")
-                fcounts = cnt
-            q = q + 1 + cnt
-    if line != starts.size:
+    """Parse ASCII PLY data given as blocks of whole lines: one row per non-blank line."""
+    vparts: list[np.ndarray] = []
+    fparts: list[tuple[np.ndarray, np.ndarray]] = []
+    cur, done, total = 0, 0, 0  # element index, its rows read so far, all rows read
+    for data in blocks:
+        tok, starts, counts, _ = _line_tokens(data)
+        line = 0
+        while line < starts.size:  # once per element that has rows in this block
+            while cur < len(elements) and done == elements[cur].count:
+                cur, done = cur + 1, 0
+            if cur == len(elements):
+                raise _err(
+                    source,
+                    f"PLY data has more lines than the header's element counts ({total})",
+                )
+            el = elements[cur]
+            k = min(el.count - done, starts.size - line)
+            if el is vel or el is fel:
+                rs = starts[line:line + k]
+                vpart, fpart = _ply_ascii_rows(tok, rs, rs + counts[line:line + k], el, vel,
+                                               fp, source)
+                if vpart is not None:
+                    vparts.append(vpart)
+                if fpart is not None:
+                    fparts.append(fpart)
+            line += k
+            done += k
+            total += k
+    while cur < len(elements) and done == elements[cur].count:
+        cur, done = cur + 1, 0
+    if cur < len(elements):
+        el = elements[cur]
         raise _err(
             source,
-            f"PLY data has {starts.size - line} more lines than the header's element counts "
-            f"({line})",
+            f"PLY data is truncated: element {el.name!r} needs {el.count} lines, "
+            f"only {done} remain",
         )
-    if v is None or flat is None or fcounts is None:
+    if not vparts or not fparts:
         raise _err(source, "PLY vertex or face data is missing")
-    return v, flat, fcounts
+    v = np.concatenate(vparts)
+    flat = np.concatenate([f for f, _ in fparts])
+    return v, flat, np.concatenate([c for _, c in fparts])
+
+
+def _ply_ascii_rows(
+    tok: np.ndarray,
+    rs: np.ndarray,
+    re_: np.ndarray,
+    el: _PlyElement,
+    vel: _PlyElement,
+    fp: _PlyProp,
+    source: str,
+) -> tuple[np.ndarray | None, tuple[np.ndarray, np.ndarray] | None]:
+    """Vertex coordinates or face lists of some ASCII rows (token ranges ``rs``..``re_``)."""
+    v = face = None
+    q = rs.copy()
+    for pr in el.props:  # a handful of properties; rows are handled vectorised
+        if np.any(q >= re_):
+            raise _err(source, f"PLY element {el.name!r} has a row with too few values")
+        if pr.count_dtype is None:
+            if el is vel and pr.name in "xyz" and len(pr.name) == 1:
+                col = _to_numbers(tok[q], np.float64, source, "vertex coordinate")
+                v = np.zeros((rs.size, 3)) if v is None else v
+                v[:, "xyz".index(pr.name)] = col
+            q = q + 1
+            continue
+        cnt = _to_numbers(tok[q], np.int64, source, f"{el.name} list length")
+        if np.any(cnt < 0) or np.any(q + 1 + cnt > re_):
+            raise _err(source, f"PLY element {el.name!r} has a row with too few values")
+        if pr is fp:
+            flat = _to_numbers(tok[_csr_positions(q + 1, cnt)], np.int64, source, "face index")
+            face = (flat, cnt)
+        q = q + 1 + cnt
+    return v, face
 
 
 def _ply_binary(
@@ -1006,8 +1071,6 @@ _VTP_TAG = re.compile(
     rb"<(/?)(Piece|Points|PointData|CellData|FieldData|Verts|Lines|Strips|Polys|DataArray)\b"
     rb"([^>]*)>"
 )
-_WS_BYTES = np.zeros(256, dtype=bool)
-_WS_BYTES[list(b" \t\n\r\f\v")] = True
 
 
 def _count_tokens(data: bytes, start: int, end: int) -> int:
@@ -1387,7 +1450,7 @@ def _whole(
 
 _PARSERS: dict[str, Callable[[BinaryIO, int, str], tuple[np.ndarray, np.ndarray, np.ndarray]]] = {
     ".obj": lambda fh, size, source: _parse_obj(_text_blocks(fh, source), source),
-    ".ply": _whole(_parse_ply),
+    ".ply": _parse_ply,
     ".stl": _parse_stl,
     ".vtk": _whole(_parse_vtk_legacy),
 }

@@ -130,12 +130,16 @@ def test_ply_counts_must_match_the_data(tmp_path: Path, fmt: str) -> None:
     path.write_bytes(ply(fmt, 2, 4))
     msg = read_error(path)
     if fmt == "ascii":
-        assert msg == "more.ply: PLY data has 2 more lines than the header's element counts (5)"
+        assert msg == "more.ply: PLY data has more lines than the header's element counts (5)"
     else:
         assert msg == ("more.ply: PLY data has 26 bytes after the last element's rows (the "
                        "header's counts cover 62 of the 88 data bytes)")
     path.write_bytes(ply(fmt, 4, 4))
     assert mio.read_mesh(path).faces.shape == (1, 3)  # duplicates dropped, but all were read
+    if fmt == "ascii":  # enough bytes for the header's counts, too few lines
+        path.write_bytes(ply(fmt, 3, 1, extra_body=b" " * 40 + b"\n"))
+        assert read_error(path) == ("more.ply: PLY data is truncated: element 'face' needs 3 "
+                                    "lines, only 1 remain")
     path.write_bytes(ply(fmt, 1, 1, "element nothing 5\n"))
     assert read_error(path) == "more.ply: PLY element 'nothing' has 5 rows but no properties"
 
