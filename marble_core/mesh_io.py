@@ -167,10 +167,14 @@ def _line_tokens(data: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nd
     Returns ``tokens`` (object array of bytes), and per non-blank line its first token index,
     its token count and its 1-based line number.
     """
-    text = data.translate(_WS_TABLE).replace(b"\n", b" \n ")
-    tok = np.array(text.split(b" "), dtype=object)
-    tok = tok[tok != b""]
-    nl = tok == b"\n"
+    if b"\x01" in data:  # garbage, but \x01 marks the line ends below
+        text = data.translate(_WS_TABLE).replace(b"\n", b" \n ")
+        tok = np.array(text.split(b" "), dtype=object)
+        tok = tok[tok != b""]
+        nl = tok == b"\n"
+    else:  # split() drops runs of blanks without making an empty token for each
+        tok = np.array(data.replace(b"\n", b" \x01 ").split(), dtype=object)
+        nl = tok == b"\x01"
     line = np.cumsum(nl)
     tok, line = tok[~nl], line[~nl]
     if tok.size == 0:
@@ -244,30 +248,42 @@ _OBJ_SLASH_FAST = re.compile(rb"/\S*")  # the same where no token starts with '/
 
 
 def _text_blocks(fh: BinaryIO, source: str, head: bytes = b"") -> Iterator[bytes]:
-    """The rest of a text file in blocks of whole lines (about ``_TEXT_BLOCK`` bytes each).
+    """``head`` and the rest of a text file in blocks of whole lines, each of about
+    ``_TEXT_BLOCK`` bytes (or one longer line).
 
     Parsing block by block keeps the parser's temporary token arrays (several times the text
     they come from) to one block instead of the whole file.
     """
-    rest = head
+    buf, eof, block = head, False, _TEXT_BLOCK
     while True:
-        try:
-            chunk = fh.read(_TEXT_BLOCK)
-        except OSError as exc:
-            raise _err(source, f"cannot read file ({exc.strerror or exc})") from None
-        if not chunk:
-            if rest:
-                yield rest
+        if not eof and len(buf) <= block:
+            try:
+                chunk = fh.read(block)
+            except OSError as exc:
+                raise _err(source, f"cannot read file ({exc.strerror or exc})") from None
+            eof = not chunk
+            buf += chunk
+            continue
+        if eof and len(buf) <= block:
+            if buf:
+                yield buf
             return
-        buf = rest + chunk
-        cut = buf.rfind(b"\n") + 1
-        if cut == 0:
+        cut = buf.rfind(b"\n", 0, block) + 1 or buf.find(b"\n", block) + 1
+        if cut == 0 and not eof:  # a line longer than a block: read on
             if len(buf) > _MAX_TEXT_LINE:
                 raise _err(source, f"a line is longer than {_MAX_TEXT_LINE} bytes")
-            rest = buf
+            try:
+                chunk = fh.read(block)
+            except OSError as exc:
+                raise _err(source, f"cannot read file ({exc.strerror or exc})") from None
+            eof = not chunk
+            buf += chunk
             continue
+        cut = cut or len(buf)
+        if cut > _MAX_TEXT_LINE and buf.rfind(b"\n", 0, cut - 1) < 0:
+            raise _err(source, f"a line is longer than {_MAX_TEXT_LINE} bytes")
         yield buf[:cut]
-        rest = buf[cut:]
+        buf = buf[cut:]
 
 
 def _obj_vf_lines(data: bytes) -> tuple[bytes, np.ndarray]:
@@ -413,10 +429,13 @@ class _PlyElement:
     props: list[_PlyProp]
 
 
+_PLY_END = re.compile(rb"\nend_header[ \t]*\r?\n")
+
+
 def _ply_header(data: bytes, source: str) -> tuple[str, list[_PlyElement], int]:
     if not re.match(rb"ply[ \t]*\r?\n", data):
         raise _err(source, "not a PLY file (it must start with 'ply')")
-    m = re.search(rb"\nend_header[ \t]*\r?\n", data[: 1 << 20])
+    m = _PLY_END.search(data[: 1 << 20])
     if not m:
         raise _err(source, "PLY header has no 'end_header' line")
     lines = data[: m.start()].decode("ascii", "replace").splitlines()[1:]
@@ -526,8 +545,13 @@ def _ply_binary_rows(
 
 
 def _parse_ply(fh: BinaryIO, size: int, source: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    try:
-        head = fh.read(min(size, 1 << 20))
+    head, limit = b"", min(size, 1 << 20)
+    try:  # the header (at most 1 MB), a block at a time: an ASCII body is parsed in blocks
+        while len(head) < limit and not _PLY_END.search(head):
+            chunk = fh.read(min(_TEXT_BLOCK, limit - len(head)))
+            if not chunk:
+                break
+            head += chunk
     except OSError as exc:
         raise _err(source, f"cannot read file ({exc.strerror or exc})") from None
     fmt, elements, body = _ply_header(head, source)

@@ -147,24 +147,28 @@ def test_ply_counts_must_match_the_data(tmp_path: Path, fmt: str) -> None:
 MEMORY_SCRIPT = r"""
 import resource, sys, tracemalloc
 resource.setrlimit(resource.RLIMIT_AS, (int(sys.argv[2]), int(sys.argv[2])))
-from marble_core.mesh_io import MeshError, read_mesh
+from marble_core import mesh_io
+for item in sys.argv[3:]:  # NAME=INT: module settings for this run
+    name, value = item.split("=")
+    setattr(mesh_io, name, int(value))
 tracemalloc.start()
 try:
-    read_mesh(sys.argv[1])
-    print("NO ERROR")
-except MeshError as exc:
+    mesh = mesh_io.read_mesh(sys.argv[1])
+    print(f"{mesh.faces.shape[0]} faces")
+except mesh_io.MeshError as exc:
     print(exc)
 print(tracemalloc.get_traced_memory()[1])
 """
 
 
-def read_capped(path: Path, limit: int = 1 << 30) -> tuple[str, int]:
-    """Read ``path`` in a process limited to ``limit`` bytes of address space:
-    (error message, peak bytes traced by tracemalloc)."""
+def read_capped(path: Path, *settings: str, limit: int = 1 << 30) -> tuple[str, int]:
+    """Read ``path`` in a process limited to ``limit`` bytes of address space, with mesh_io
+    settings ``NAME=INT``: (result line, peak bytes traced by tracemalloc)."""
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1",
            "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-    res = subprocess.run([sys.executable, "-c", MEMORY_SCRIPT, str(path), str(limit)],
-                         cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    res = subprocess.run([sys.executable, "-c", MEMORY_SCRIPT, str(path), str(limit),
+                          *settings], cwd=ROOT, env=env, capture_output=True, text=True,
+                         timeout=120)
     assert res.returncode == 0, res.stderr[-2000:]
     msg, peak = res.stdout.strip().splitlines()
     return msg, int(peak)
@@ -265,3 +269,61 @@ def test_vtp_connectivity_must_match_the_offsets(tmp_path: Path) -> None:
     path.write_bytes(good[:close] + b" 0 1 2" + good[close:])
     assert read_error(path) == ("t.vtp: Verts connectivity has 3 values, but the offsets use "
                                 "0 (the counts must match the data)")
+
+
+# =========================================================================== text formats
+
+
+TEXT_BYTES = 8 << 20
+SMALL_BLOCK = "_TEXT_BLOCK=65536"
+
+
+def many_faces(suffix: str) -> bytes:
+    """About TEXT_BYTES of faces (a few vertices) in OBJ or ASCII STL."""
+    if suffix == ".obj":
+        return b"v 0 0 0\nv 1 0 0\nv 0 1 0\n" + b"f 1 2 3\n" * (TEXT_BYTES // 8)
+    facet = (b"facet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 1 0\n"
+             b"endloop\nendfacet\n")
+    return b"solid s\n" + facet * (TEXT_BYTES // len(facet)) + b"endsolid s\n"
+
+
+@pytest.mark.parametrize("suffix", [".obj", ".stl"])
+def test_text_face_limit_is_checked_while_reading(tmp_path: Path, suffix: str) -> None:
+    """Before: the whole text was read and tokenised (about 5x its size) before the limit
+    was looked at; now the limit stops the read a block after it is passed."""
+    path = tmp_path / f"big{suffix}"
+    path.write_bytes(many_faces(suffix))
+    msg, peak = read_capped(path, SMALL_BLOCK, "MAX_FACES=1000")
+    assert re.fullmatch(rf"big\{suffix}: too many faces \(at least \d+ (triangles )?by line \d+; "
+                        r"the limit is 1000\)", msg), msg
+    assert peak < TEXT_BYTES // 4, peak
+
+
+@pytest.mark.parametrize("filler", [b"\n", b"# a comment line, as exporters write them\n",
+                                    b"vn 0 0 1\n"])
+def test_sparse_obj_takes_memory_for_its_elements_not_its_size(
+    tmp_path: Path, filler: bytes
+) -> None:
+    path = tmp_path / "sparse.obj"
+    path.write_bytes(b"v 0 0 0\nv 1 0 0\n" + filler * (TEXT_BYTES // len(filler)) +
+                     b"v 0 1 0\nf 1 2 -1\n")
+    msg, peak = read_capped(path, SMALL_BLOCK)
+    assert msg == "1 faces"
+    assert peak < TEXT_BYTES // 2, peak  # before: at least the whole file, then its tokens
+
+
+def test_ascii_ply_takes_memory_for_its_elements(tmp_path: Path) -> None:
+    """An ASCII PLY whose rows are padded with blanks: memory follows the rows, not the
+    bytes (before: every token and blank of the whole body was held at once)."""
+    n = 4000
+    rows = b"".join(b"%d 0 0%s\n" % (i, b" " * 2000) for i in range(n))
+    faces = b"".join(b"3 0 %d %d\n" % (i, i + 1) for i in range(1, n - 1))
+    head = (f"ply\nformat ascii 1.0\nelement vertex {n}\nproperty float x\nproperty float y\n"
+            f"property float z\nelement face {n - 2}\nproperty list uchar int vertex_indices\n"
+            "end_header\n").encode()
+    path = tmp_path / "padded.ply"
+    path.write_bytes(head + rows + faces)
+    assert path.stat().st_size > TEXT_BYTES * 0.95
+    msg, peak = read_capped(path, SMALL_BLOCK)
+    assert msg == f"{n - 2} faces"
+    assert peak < TEXT_BYTES // 4, peak
