@@ -327,3 +327,67 @@ def test_ascii_ply_takes_memory_for_its_elements(tmp_path: Path) -> None:
     msg, peak = read_capped(path, SMALL_BLOCK)
     assert msg == f"{n - 2} faces"
     assert peak < TEXT_BYTES // 4, peak
+
+
+MODELS = Path(__file__).resolve().parent / "data" / "models"
+
+
+def test_small_blocks_read_the_same_meshes(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Block boundaries fall inside every kind of line; the result must not depend on them."""
+    src = mio.read_mesh(MODELS / "spot.obj")
+    mio.write_mesh(tmp_path / "spot.stl", src.vertices, src.faces)
+    stl_text = ["solid s"]
+    for t in src.vertices[src.faces]:  # test data, written once
+        stl_text += ["facet normal 0 0 0", "outer loop", *(f"vertex {a} {b} {c}"
+                     for a, b, c in t.tolist()), "endloop", "endfacet"]
+    (tmp_path / "spot_ascii.stl").write_text("\n".join([*stl_text, "endsolid s"]) + "\n")
+    n, m = src.vertices.shape[0], src.faces.shape[0]
+    ply = [f"ply\nformat ascii 1.0\nelement vertex {n}\nproperty double x\nproperty double y\n"
+           f"property double z\nelement face {m}\nproperty list uchar int vertex_indices\n"
+           "end_header"]
+    ply += [f"{a} {b} {c}" for a, b, c in src.vertices.tolist()]
+    ply += [f"3 {a} {b} {c}" for a, b, c in src.faces]
+    (tmp_path / "spot.ply").write_text("\n".join(ply) + "\n")
+    paths = [MODELS / "spot.obj", tmp_path / "spot_ascii.stl", tmp_path / "spot.ply"]
+    whole = [mio.read_mesh(p) for p in paths]
+    monkeypatch.setattr(mio, "_TEXT_BLOCK", 997)
+    for p, ref in zip(paths, whole, strict=True):
+        got = mio.read_mesh(p)
+        np.testing.assert_array_equal(got.vertices, ref.vertices, err_msg=p.name)
+        np.testing.assert_array_equal(got.faces, ref.faces, err_msg=p.name)
+    assert whole[0].faces.shape == whole[1].faces.shape == whole[2].faces.shape
+
+
+def test_obj_across_blocks_keeps_line_numbers_and_relative_indices(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(mio, "_TEXT_BLOCK", 64)
+    lines = ["# header comment", "v 0 0 0", "vn 0 0 1", "", "v 1 0 0", "v 0 1 0"]
+    lines += ["# padding"] * 40 + ["f -3 -2 -1", "v 0 0 1", "f 1/1/1 2//2 4", "g part"]
+    path = tmp_path / "m.obj"
+    path.write_text("\n".join(lines) + "\n")
+    mesh = mio.read_mesh(path)
+    assert mesh.faces.shape == (2, 3)
+    path.write_text("\n".join([*lines[:-1], "f 1 2 9", "v 2 2 2"]) + "\n")
+    assert read_error(path) == ("m.obj: line 50: face refers to vertex 9, but the file has 5 "
+                                "vertices")
+    path.write_text("\n".join([*lines[:-1], "f -9 1 2", "f 1 2 3"]) + "\n")
+    assert read_error(path) == ("m.obj: line 50: face refers to vertex -9, but only 4 vertices "
+                                "precede it")
+    path.write_text("\n".join([*lines, "v 1 nan 1", "f 1 2 3"]) + "\n")
+    assert read_error(path) == ("m.obj: coordinates must be finite (vertex 5 on line 51 has "
+                                "nan)")
+    path.write_text("\n".join([*lines, "f /1 2 3"]) + "\n")
+    assert read_error(path) == "m.obj: face index: '/1' is not a valid number"
+
+
+def test_a_line_longer_than_the_limit_is_refused(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(mio, "_TEXT_BLOCK", 64)
+    monkeypatch.setattr(mio, "_MAX_TEXT_LINE", 1000)
+    path = tmp_path / "long.obj"
+    path.write_bytes(b"v 0 0 0\nv 1 0 0\nv 0 1 0\n# " + b"x" * 2000 + b"\nf 1 2 3\n")
+    assert read_error(path) == "long.obj: a line is longer than 1000 bytes"
+    path.write_bytes(b"v 0 0 0\nv 1 0 0\nv 0 1 0\n# " + b"x" * 900 + b"\nf 1 2 3")
+    assert mio.read_mesh(path).faces.shape == (1, 3)  # long, within the limit, no last newline
