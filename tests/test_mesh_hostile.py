@@ -54,8 +54,10 @@ def not_regular(tmp_path: Path) -> dict[str, tuple[Path, str]]:
 
 
 def test_paths_that_are_not_regular_files_say_what_they_are(tmp_path: Path) -> None:
-    for path, expected in not_regular(tmp_path).values():
+    cases = not_regular(tmp_path)
+    for path, expected in cases.values():  # before: a FIFO or device was "empty"
         assert read_error(path) == f"{path.name}: {expected}"
+    for path, expected in cases.values():
         assert mio.mesh_path_problem(path) == expected
     with pytest.raises(mio.MeshError, match=r"^x: is a FIFO"):
         mio.check_regular_file(tmp_path / "pipe.obj", "x")
@@ -294,9 +296,9 @@ def test_text_face_limit_is_checked_while_reading(tmp_path: Path, suffix: str) -
     path = tmp_path / f"big{suffix}"
     path.write_bytes(many_faces(suffix))
     msg, peak = read_capped(path, SMALL_BLOCK, "MAX_FACES=1000")
+    assert peak < TEXT_BYTES // 4, peak
     assert re.fullmatch(rf"big\{suffix}: too many faces \(at least \d+ (triangles )?by line \d+; "
                         r"the limit is 1000\)", msg), msg
-    assert peak < TEXT_BYTES // 4, peak
 
 
 @pytest.mark.parametrize("filler", [b"\n", b"# a comment line, as exporters write them\n",
