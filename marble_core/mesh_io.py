@@ -533,11 +533,17 @@ def _ply_binary_rows(
         ends, ok = walk(rows)
         if ok.all() and np.array_equal(ends, rows + rowsize):
             return rows, start + n * rowsize
-    domain = np.arange(start, size, dtype=np.int64)
-    q, ok = walk(domain)
+    # rows of different sizes: the row that would start at every byte, then pointer doubling
     rel = size - start
-    step = np.append(np.where(ok, q - start, rel), rel)
-    valid = np.append(ok, False)
+    step = np.empty(rel + 1, dtype=np.int32 if rel < 2**31 - 1 else np.int64)
+    valid = np.zeros(rel + 1, dtype=bool)
+    chunk = 1 << 20
+    for a in range(0, rel, chunk):  # 1 MB chunks keep the walk's int64 temporaries small
+        b = min(a + chunk, rel)
+        q, ok = walk(np.arange(start + a, start + b, dtype=np.int64))
+        step[a:b] = np.where(ok, q - start, rel)
+        valid[a:b] = ok
+    step[rel] = rel
     rows = _chain(step, valid, n)
     if rows is None:
         return None
