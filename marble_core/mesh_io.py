@@ -48,6 +48,7 @@ WRITE_SUFFIXES = (".vtp", ".ply", ".obj", ".stl", ".glb")
 _MAX_COMPONENTS = 256
 _TEXT_BLOCK = 1 << 20  # bytes of text parsed at a time
 _MAX_TEXT_LINE = 1 << 24
+_WALK_CHUNK = 1 << 20  # byte positions walked at a time in binary PLY rows of mixed sizes
 
 
 class MeshError(ValueError):
@@ -537,9 +538,8 @@ def _ply_binary_rows(
     rel = size - start
     step = np.empty(rel + 1, dtype=np.int32 if rel < 2**31 - 1 else np.int64)
     valid = np.zeros(rel + 1, dtype=bool)
-    chunk = 1 << 20
-    for a in range(0, rel, chunk):  # 1 MB chunks keep the walk's int64 temporaries small
-        b = min(a + chunk, rel)
+    for a in range(0, rel, _WALK_CHUNK):  # chunks keep the walk's int64 temporaries small
+        b = min(a + _WALK_CHUNK, rel)
         q, ok = walk(np.arange(start + a, start + b, dtype=np.int64))
         step[a:b] = np.where(ok, q - start, rel)
         valid[a:b] = ok

@@ -393,3 +393,26 @@ def test_a_line_longer_than_the_limit_is_refused(
     assert read_error(path) == "long.obj: a line is longer than 1000 bytes"
     path.write_bytes(b"v 0 0 0\nv 1 0 0\nv 0 1 0\n# " + b"x" * 900 + b"\nf 1 2 3")
     assert mio.read_mesh(path).faces.shape == (1, 3)  # long, within the limit, no last newline
+
+
+def test_binary_ply_rows_of_mixed_sizes_in_chunks(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Triangles and quads mixed (rows of 13 and 17 bytes), walked a few bytes at a time."""
+    rng = np.random.default_rng(3)
+    v = rng.random((50, 3)).astype("<f4")
+    polys = [list(rng.choice(50, size=int(k), replace=False)) for k in rng.integers(3, 5, 200)]
+    head = (b"ply\nformat binary_little_endian 1.0\nelement vertex 50\nproperty float x\n"
+            b"property float y\nproperty float z\nelement face 200\n"
+            b"property list uchar int vertex_indices\nend_header\n")
+    body = b"".join(struct.pack(f"<B{len(p)}i", len(p), *p) for p in polys)
+    path = tmp_path / "mixed.ply"
+    path.write_bytes(head + v.tobytes() + body)
+    ref = mio.read_mesh(path)
+    assert 0.9 * sum(len(p) - 2 for p in polys) < ref.faces.shape[0]  # few repeats dropped
+    monkeypatch.setattr(mio, "_WALK_CHUNK", 7)
+    got = mio.read_mesh(path)
+    np.testing.assert_array_equal(got.vertices, ref.vertices)
+    np.testing.assert_array_equal(got.faces, ref.faces)
+    path.write_bytes(head + v.tobytes() + body[:-3])
+    assert "truncated or corrupt in element 'face'" in read_error(path)
