@@ -6,6 +6,13 @@ header counts have been checked. Every problem becomes a one-line :class:`MeshEr
 starts with the file name; face indices are checked in numpy before any VTK object sees them
 (VTK crashes on out-of-range indices). Writers (``write_mesh``) validate the arrays first and
 replace the target atomically.
+
+Hostile files: a path must be a regular file (checked with ``stat`` before it is opened, so a
+FIFO never blocks); counts must match the data (binary STL size, VTP array lengths, PLY rows);
+every count a header promises is checked against the bytes that follow before anything is
+allocated; text formats (OBJ, ASCII STL, ASCII PLY) are parsed in blocks of about
+``_TEXT_BLOCK`` bytes with the limits checked after each, so memory follows the accepted mesh
+rather than the file.
 """
 
 from __future__ import annotations
@@ -1156,7 +1163,10 @@ def _check_vtp_blocks(data: bytes, head: bytes, source: str) -> dict[bytes, int]
             continue
         a = _xml_attrs(rest)
         fmt = a.get(b"format", b"ascii")
+        item = _VTP_ITEM_BYTES.get(a.get(b"type", b""))  # None: strings, bits (not counted)
         if fmt == b"ascii":
+            if item is None:
+                continue
             if rest.endswith(b"/"):
                 values = 0
             else:
@@ -1194,7 +1204,6 @@ def _check_vtp_blocks(data: bytes, head: bytes, source: str) -> dict[bytes, int]
                 if int(sizes.sum()) > size:
                     raise bad
                 nbytes = nblocks * blocksize - (blocksize - last if nblocks and last else 0)
-            item = _VTP_ITEM_BYTES.get(a.get(b"type", b""))
             if item is None:
                 continue
             if nbytes % item:
