@@ -996,6 +996,7 @@ def _parse_vtk_legacy(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray,
     points = None
     polys: list[tuple[np.ndarray, np.ndarray, bool]] = []
     other_cells = 0
+    prev = None  # the section before, for a message about data its counts leave over
     while True:  # one iteration per section keyword
         text = cur.line()
         if text is None:
@@ -1022,8 +1023,15 @@ def _parse_vtk_legacy(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray,
                     cur.line()
             elif key in ("POINT_DATA", "CELL_DATA", "FIELD"):
                 break
+            elif prev is not None and not parts[0][:1].isalpha():
+                raise _err(
+                    source,
+                    f"legacy VTK {prev} section has more data than its counts declare "
+                    f"(then {parts[0][:30]!r})",
+                )
             else:
                 raise _err(source, f"unexpected legacy VTK section {parts[0][:30]!r}")
+            prev = key
         except (IndexError, ValueError) as exc:
             if isinstance(exc, MeshError):
                 raise

@@ -416,3 +416,29 @@ def test_binary_ply_rows_of_mixed_sizes_in_chunks(
     np.testing.assert_array_equal(got.faces, ref.faces)
     path.write_bytes(head + v.tobytes() + body[:-3])
     assert "truncated or corrupt in element 'face'" in read_error(path)
+
+
+def legacy_vtk(mode: str, npts: int, npolys: int, points: np.ndarray, cells: list[int]) -> bytes:
+    head = f"# vtk DataFile Version 3.0\nx\n{mode}\nDATASET POLYDATA\nPOINTS {npts} float\n"
+    size = npolys * 4
+    if mode == "ASCII":
+        pts = " ".join(map(str, points.ravel().tolist()))
+        return (head + pts + f"\nPOLYGONS {npolys} {size}\n" + " ".join(map(str, cells)) +
+                "\n").encode()
+    return (head.encode() + points.astype(">f4").tobytes() + f"\nPOLYGONS {npolys} {size}\n"
+            .encode() + np.array(cells, ">i4").tobytes() + b"\n")
+
+
+@pytest.mark.parametrize("mode", ["ASCII", "BINARY"])
+def test_legacy_vtk_counts_must_match_the_data(tmp_path: Path, mode: str) -> None:
+    pts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], dtype=float)
+    two = [3, 0, 1, 2, 3, 1, 3, 2]
+    path = tmp_path / "m.vtk"
+    path.write_bytes(legacy_vtk(mode, 4, 2, pts, two))
+    assert mio.read_mesh(path).faces.shape == (2, 3)
+    path.write_bytes(legacy_vtk(mode, 4, 1, pts, two))
+    assert read_error(path).startswith(
+        "m.vtk: legacy VTK POLYGONS section has more data than its counts declare (then ")
+    path.write_bytes(legacy_vtk(mode, 3, 2, pts, two))
+    assert read_error(path).startswith(
+        "m.vtk: legacy VTK POINTS section has more data than its counts declare (then ")
