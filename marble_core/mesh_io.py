@@ -1447,13 +1447,13 @@ def check_regular_file(path: str | os.PathLike[str], shown: str) -> None:
 def _open_mesh(path: str | os.PathLike[str], source: str) -> tuple[Path, str, BinaryIO, int]:
     """Check suffix, kind and size, then open: (path, lower-case suffix, binary file, size)."""
     p = Path(path)
+    check_regular_file(p, source)  # first: "/dev/zero is a device" says more than its suffix
     suffix = p.suffix.lower()
     if suffix not in READ_SUFFIXES:
         shown = suffix or "(none)"
         raise _err(
             source, f"unsupported file type {shown!r} (supported: {', '.join(READ_SUFFIXES)})"
         )
-    check_regular_file(p, source)
     try:
         # O_NONBLOCK: if the path was swapped for a FIFO since the check, open must not hang
         fd = os.open(p, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))

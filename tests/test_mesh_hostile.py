@@ -59,6 +59,7 @@ def test_paths_that_are_not_regular_files_say_what_they_are(tmp_path: Path) -> N
         assert read_error(path) == f"{path.name}: {expected}"
     for path, expected in cases.values():
         assert mio.mesh_path_problem(path) == expected
+    assert read_error(Path("/dev/zero")) == "zero: is a character device, not a regular file"
     with pytest.raises(mio.MeshError, match=r"^x: is a FIFO"):
         mio.check_regular_file(tmp_path / "pipe.obj", "x")
     assert mio.mesh_path_problem(EXAMPLE) is None
