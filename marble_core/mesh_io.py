@@ -6,6 +6,13 @@ header counts have been checked. Every problem becomes a one-line :class:`MeshEr
 starts with the file name; face indices are checked in numpy before any VTK object sees them
 (VTK crashes on out-of-range indices). Writers (``write_mesh``) validate the arrays first and
 replace the target atomically.
+
+Hostile files: a path must be a regular file (checked with ``stat`` before it is opened, so a
+FIFO never blocks); counts must match the data (binary STL size, VTP array lengths, PLY rows);
+every count a header promises is checked against the bytes that follow before anything is
+allocated; text formats (OBJ, ASCII STL, ASCII PLY) are parsed in blocks of about
+``_TEXT_BLOCK`` bytes with the limits checked after each, so memory follows the accepted mesh
+rather than the file.
 """
 
 from __future__ import annotations
@@ -13,10 +20,11 @@ from __future__ import annotations
 import contextlib
 import os
 import re
-from collections.abc import Callable, Iterator, Mapping
+import stat
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 
@@ -31,6 +39,8 @@ __all__ = [
     "READ_SUFFIXES",
     "TriMesh",
     "WRITE_SUFFIXES",
+    "check_regular_file",
+    "mesh_path_problem",
     "read_mesh",
     "read_vtp_arrays",
     "validate_mesh_arrays",
@@ -43,6 +53,9 @@ MAX_FILE_BYTES = 2 * 1024**3
 READ_SUFFIXES = (".obj", ".ply", ".stl", ".vtp", ".vtk")
 WRITE_SUFFIXES = (".vtp", ".ply", ".obj", ".stl", ".glb")
 _MAX_COMPONENTS = 256
+_TEXT_BLOCK = 1 << 20  # bytes of text parsed at a time
+_MAX_TEXT_LINE = 1 << 24
+_WALK_CHUNK = 1 << 20  # byte positions walked at a time in binary PLY rows of mixed sizes
 
 
 class MeshError(ValueError):
@@ -152,6 +165,8 @@ def validate_mesh_arrays(vertices: Any, faces: Any, *, source: str) -> TriMesh:
 # shared parsing helpers
 
 _WS_TABLE = bytes.maketrans(b"\t\r\f\v", b"    ")
+_WS_BYTES = np.zeros(256, dtype=bool)
+_WS_BYTES[list(b" \t\n\r\f\v")] = True
 
 
 def _line_tokens(data: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -160,10 +175,14 @@ def _line_tokens(data: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nd
     Returns ``tokens`` (object array of bytes), and per non-blank line its first token index,
     its token count and its 1-based line number.
     """
-    text = data.translate(_WS_TABLE).replace(b"\n", b" \n ")
-    tok = np.array(text.split(b" "), dtype=object)
-    tok = tok[tok != b""]
-    nl = tok == b"\n"
+    if b"\x01" in data:  # garbage, but \x01 marks the line ends below
+        text = data.translate(_WS_TABLE).replace(b"\n", b" \n ")
+        tok = np.array(text.split(b" "), dtype=object)
+        tok = tok[tok != b""]
+        nl = tok == b"\n"
+    else:  # split() drops runs of blanks without making an empty token for each
+        tok = np.array(data.replace(b"\n", b" \x01 ").split(), dtype=object)
+        nl = tok == b"\x01"
     line = np.cumsum(nl)
     tok, line = tok[~nl], line[~nl]
     if tok.size == 0:
@@ -233,25 +252,85 @@ def _polygons_to_triangles(
 
 _OBJ_COMMENT = re.compile(rb"#[^\n]*")
 _OBJ_SLASH = re.compile(rb"(?<=[^\s/])/[^\s]*")
+_OBJ_SLASH_FAST = re.compile(rb"/\S*")  # the same where no token starts with '/'
 
 
-def _parse_obj(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    # cheap upper bounds before tokenising (each f line is at least one triangle)
-    n_f = data.count(b"\nf ") + data.count(b"\nf\t") + data.startswith(b"f ")
-    if n_f > MAX_FACES:
-        raise _err(source, f"too many faces (at least {n_f}; the limit is {MAX_FACES})")
-    n_v = data.count(b"\nv ") + data.count(b"\nv\t") + data.startswith(b"v ")
-    if n_v > MAX_VERTICES:
-        raise _err(source, f"too many vertices ({n_v}; the limit is {MAX_VERTICES})")
-    text = _OBJ_SLASH.sub(b"", _OBJ_COMMENT.sub(b"", data))
+def _text_blocks(fh: BinaryIO, source: str, head: bytes = b"") -> Iterator[bytes]:
+    """``head`` and the rest of a text file in blocks of whole lines, each of about
+    ``_TEXT_BLOCK`` bytes (or one longer line).
+
+    Parsing block by block keeps the parser's temporary token arrays (several times the text
+    they come from) to one block instead of the whole file.
+    """
+    buf, eof, block = head, False, _TEXT_BLOCK
+    while True:
+        if not eof and len(buf) <= block:
+            try:
+                chunk = fh.read(block)
+            except OSError as exc:
+                raise _err(source, f"cannot read file ({exc.strerror or exc})") from None
+            eof = not chunk
+            buf += chunk
+            continue
+        if eof and len(buf) <= block:
+            if buf:
+                yield buf
+            return
+        cut = buf.rfind(b"\n", 0, block) + 1 or buf.find(b"\n", block) + 1
+        if cut == 0 and not eof:  # a line longer than a block: read on
+            if len(buf) > _MAX_TEXT_LINE:
+                raise _err(source, f"a line is longer than {_MAX_TEXT_LINE} bytes")
+            try:
+                chunk = fh.read(block)
+            except OSError as exc:
+                raise _err(source, f"cannot read file ({exc.strerror or exc})") from None
+            eof = not chunk
+            buf += chunk
+            continue
+        cut = cut or len(buf)
+        if cut > _MAX_TEXT_LINE and buf.rfind(b"\n", 0, cut - 1) < 0:
+            raise _err(source, f"a line is longer than {_MAX_TEXT_LINE} bytes")
+        yield buf[:cut]
+        buf = buf[cut:]
+
+
+def _obj_vf_lines(data: bytes) -> tuple[bytes, np.ndarray]:
+    """The lines of ``data`` that can matter to the OBJ reader ('v' and 'f' lines, and lines
+    that start with blanks), and their 1-based line numbers in ``data``.
+
+    Comments, blank lines and other keywords ('vn', 'vt', 'g', ...) are dropped here with a
+    few array operations, so that a file made mostly of them is not tokenised.
+    """
+    buf = np.frombuffer(data, dtype=np.uint8)
+    nl = np.flatnonzero(buf == 10)
+    starts = np.r_[0, nl + 1]
+    ends = np.r_[nl + 1, buf.size]
+    padded = np.r_[buf, np.uint8(10), np.uint8(10)]  # a first and second byte for every line
+    c0, c1 = padded[starts], padded[starts + 1]
+    keep = (((c0 == ord("v")) | (c0 == ord("f"))) & _WS_BYTES[c1]) | (_WS_BYTES[c0] & (c0 != 10))
+    kept = np.flatnonzero(keep)
+    if kept.size == starts.size:
+        return data, kept + 1
+    return buf[np.repeat(keep, ends - starts)].tobytes(), kept + 1
+
+
+def _obj_block(
+    data: bytes, source: str, line0: int, nv0: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Parse one block of whole OBJ lines starting at line ``line0 + 1``, after ``nv0``
+    vertices: coordinates, 0-based face indices (negative ones resolved), vertex counts and
+    line numbers of the faces. Indices past the end are checked by the caller."""
+    text, kept = _obj_vf_lines(data)
+    if b"#" in text:
+        text = _OBJ_COMMENT.sub(b"", text)
+    if b"/" in text:  # "1/2/3" -> "1"; a token that starts with '/' is kept (and refused)
+        starts_with_slash = b" /" in text or b"\t/" in text or b"\n/" in text or text[:1] == b"/"
+        text = (_OBJ_SLASH if starts_with_slash else _OBJ_SLASH_FAST).sub(b"", text)
     tok, starts, counts, lineno = _line_tokens(text)
-    if starts.size == 0:
-        raise _err(source, "the file has no vertices or faces")
+    lineno = kept[lineno - 1] + line0
     kw = tok[starts]
     is_v = kw == b"v"
     is_f = kw == b"f"
-    if not is_v.any():
-        raise _err(source, "the file has no vertices ('v' lines)")
     short = np.flatnonzero(is_v & (counts < 4))
     if short.size:
         raise _err(source, f"line {int(lineno[short[0]])}: a vertex needs 3 coordinates")
@@ -264,12 +343,9 @@ def _parse_obj(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray, np.nda
         bad = coords[i][~np.isfinite(coords[i])][0]
         raise _err(
             source,
-            f"coordinates must be finite (vertex {i + 1} on line {int(lineno[is_v][i])} "
-            f"has {_describe(bad)})",
+            f"coordinates must be finite (vertex {nv0 + i + 1} on line "
+            f"{int(lineno[is_v][i])} has {_describe(bad)})",
         )
-    nv = coords.shape[0]
-    if not is_f.any():
-        raise _err(source, "the file has no faces ('f' lines)")
     fc = counts[is_f] - 1
     flines = lineno[is_f]
     small = np.flatnonzero(fc < 3)
@@ -279,20 +355,60 @@ def _parse_obj(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray, np.nda
             source, f"line {int(flines[i])}: a face needs at least 3 vertices, found {fc[i]}"
         )
     raw = _to_numbers(tok[_csr_positions(starts[is_f] + 1, fc)], np.int64, source, "face index")
-    before = np.repeat(np.cumsum(is_v)[is_f], fc)  # vertices defined before each face line
+    before = nv0 + np.repeat(np.cumsum(is_v)[is_f], fc)  # vertices defined before each face
     idx = np.where(raw > 0, raw - 1, before + raw)
-    bad = np.flatnonzero((raw == 0) | (idx < 0) | (idx >= nv))
+    bad = np.flatnonzero((raw == 0) | (idx < 0))
     if bad.size:
         k = int(bad[0])
         line = int(flines[np.searchsorted(np.cumsum(fc), k, side="right")])
         r = int(raw[k])
         if r == 0:
             problem = "face index 0 is invalid (OBJ indices start at 1)"
-        elif r < 0:
-            problem = f"face refers to vertex {r}, but only {int(before[k])} vertices precede it"
         else:
-            problem = f"face refers to vertex {r}, but the file has {nv} vertices"
+            problem = f"face refers to vertex {r}, but only {int(before[k])} vertices precede it"
         raise _err(source, f"line {line}: {problem}")
+    return coords, idx, fc, flines
+
+
+def _parse_obj(blocks: Iterable[bytes], source: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Parse OBJ text given as blocks of whole lines; the vertex and face limits are checked
+    after every block, so a huge file is refused once its accepted part passes them."""
+    parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+    nv = ntri = line0 = 0
+    for data in blocks:
+        part = _obj_block(data, source, line0, nv)
+        line0 += data.count(b"\n")
+        nv += part[0].shape[0]
+        ntri += int((part[2] - 2).sum())
+        if nv > MAX_VERTICES:
+            raise _err(
+                source, f"too many vertices (more than {MAX_VERTICES} by line {line0})"
+            )
+        if ntri > MAX_FACES:
+            raise _err(
+                source,
+                f"too many faces (at least {ntri} triangles by line {line0}; "
+                f"the limit is {MAX_FACES})",
+            )
+        parts.append(part)
+    if nv == 0:
+        if not any(p[2].size for p in parts):
+            raise _err(source, "the file has no vertices or faces")
+        raise _err(source, "the file has no vertices ('v' lines)")
+    coords = np.concatenate([p[0] for p in parts])
+    idx = np.concatenate([p[1] for p in parts])
+    fc = np.concatenate([p[2] for p in parts])
+    if fc.size == 0:
+        raise _err(source, "the file has no faces ('f' lines)")
+    bad = np.flatnonzero(idx >= nv)
+    if bad.size:
+        k = int(bad[0])
+        flines = np.concatenate([p[3] for p in parts])
+        line = int(flines[np.searchsorted(np.cumsum(fc), k, side="right")])
+        raise _err(
+            source, f"line {line}: face refers to vertex {int(idx[k]) + 1}, "
+            f"but the file has {nv} vertices"
+        )
     return coords, idx, fc
 
 
@@ -321,10 +437,13 @@ class _PlyElement:
     props: list[_PlyProp]
 
 
+_PLY_END = re.compile(rb"\nend_header[ \t]*\r?\n")
+
+
 def _ply_header(data: bytes, source: str) -> tuple[str, list[_PlyElement], int]:
     if not re.match(rb"ply[ \t]*\r?\n", data):
         raise _err(source, "not a PLY file (it must start with 'ply')")
-    m = re.search(rb"\nend_header[ \t]*\r?\n", data[: 1 << 20])
+    m = _PLY_END.search(data[: 1 << 20])
     if not m:
         raise _err(source, "PLY header has no 'end_header' line")
     lines = data[: m.start()].decode("ascii", "replace").splitlines()[1:]
@@ -422,19 +541,33 @@ def _ply_binary_rows(
         ends, ok = walk(rows)
         if ok.all() and np.array_equal(ends, rows + rowsize):
             return rows, start + n * rowsize
-    domain = np.arange(start, size, dtype=np.int64)
-    q, ok = walk(domain)
+    # rows of different sizes: the row that would start at every byte, then pointer doubling
     rel = size - start
-    step = np.append(np.where(ok, q - start, rel), rel)
-    valid = np.append(ok, False)
+    step = np.empty(rel + 1, dtype=np.int32 if rel < 2**31 - 1 else np.int64)
+    valid = np.zeros(rel + 1, dtype=bool)
+    for a in range(0, rel, _WALK_CHUNK):  # chunks keep the walk's int64 temporaries small
+        b = min(a + _WALK_CHUNK, rel)
+        q, ok = walk(np.arange(start + a, start + b, dtype=np.int64))
+        step[a:b] = np.where(ok, q - start, rel)
+        valid[a:b] = ok
+    step[rel] = rel
     rows = _chain(step, valid, n)
     if rows is None:
         return None
     return rows + start, int(step[rows[-1]]) + start
 
 
-def _parse_ply(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    fmt, elements, body = _ply_header(data, source)
+def _parse_ply(fh: BinaryIO, size: int, source: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    head, limit = b"", min(size, 1 << 20)
+    try:  # the header (at most 1 MB), a block at a time: an ASCII body is parsed in blocks
+        while len(head) < limit and not _PLY_END.search(head):
+            chunk = fh.read(min(_TEXT_BLOCK, limit - len(head)))
+            if not chunk:
+                break
+            head += chunk
+    except OSError as exc:
+        raise _err(source, f"cannot read file ({exc.strerror or exc})") from None
+    fmt, elements, body = _ply_header(head, source)
     names = [e.name for e in elements]
     if "vertex" not in names:
         raise _err(source, "PLY file has no 'vertex' element")
@@ -456,9 +589,12 @@ def _parse_ply(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray, np.nda
         raise _err(source, f"too many faces ({fel.count}; the limit is {MAX_FACES})")
     if fel.count == 0:
         raise _err(source, "the file has no faces")
+    _ply_check_sizes(elements, fmt, size - body, source)
     if fmt == "ascii":
-        v, flat, counts = _ply_ascii(data[body:], elements, vel, fel, fp, source)
+        blocks = _text_blocks(fh, source, head[body:])
+        v, flat, counts = _ply_ascii(blocks, elements, vel, fel, fp, source)
     else:
+        data = head + _read_all(fh, size - len(head), source)
         v, flat, counts = _ply_binary(data, body, fmt, elements, vel, fel, fp, source)
     finite = np.isfinite(v).all(axis=1)
     if not finite.all():
@@ -468,51 +604,113 @@ def _parse_ply(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray, np.nda
     return v, flat, counts
 
 
+def _ply_check_sizes(elements: list[_PlyElement], fmt: str, avail: int, source: str) -> None:
+    """Refuse element counts the data after the header cannot hold, before any allocation.
+
+    A binary row takes at least its scalars and its lists' count fields; an ASCII row at least
+    one character and one separator (or the line end) per value.
+    """
+    need = 0
+    for el in elements:  # a handful of header elements
+        if el.count and not el.props:
+            raise _err(source, f"PLY element {el.name[:30]!r} has {el.count} rows but no "
+                               "properties")
+        if fmt == "ascii":
+            row = 2 * len(el.props)
+        else:
+            row = sum((p.count_dtype or p.dtype).itemsize for p in el.props)
+        need += el.count * row
+        if need > avail + (fmt == "ascii"):  # the last ASCII line may lack its newline
+            raise _err(
+                source,
+                f"PLY data is truncated: the header promises {el.count} rows of element "
+                f"{el.name[:30]!r} (at least {row} bytes each, {need} bytes up to its end), "
+                f"but only {avail} bytes follow the header",
+            )
+
+
 def _ply_ascii(
-    body: bytes,
+    blocks: Iterable[bytes],
     elements: list[_PlyElement],
     vel: _PlyElement,
     fel: _PlyElement,
     fp: _PlyProp,
     source: str,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    tok, starts, counts, _ = _line_tokens(body)
-    line = 0
-    v = flat = fcounts = None
-    for el in elements:  # a handful of elements; rows are handled vectorised
-        if line + el.count > starts.size:
-            raise _err(
-                source,
-                f"PLY data is truncated: element {el.name!r} needs {el.count} lines, "
-                f"only {starts.size - line} remain",
-            )
-        rs = starts[line:line + el.count]
-        re_ = rs + counts[line:line + el.count]
-        line += el.count
-        if el is not vel and el is not fel:
-            continue
-        q = rs.copy()
-        for pr in el.props:
-            if np.any(q >= re_):
-                raise _err(source, f"PLY element {el.name!r} has a row with too few values")
-            if pr.count_dtype is None:
-                if el is vel and pr.name in "xyz" and len(pr.name) == 1:
-                    col = _to_numbers(tok[q], np.float64, source, "vertex coordinate")
-                    v = np.zeros((el.count, 3)) if v is None else v
-                    v[:, "xyz".index(pr.name)] = col
-                q = q + 1
-                continue
-            cnt = _to_numbers(tok[q], np.int64, source, f"{el.name} list length")
-            if np.any(cnt < 0) or np.any(q + 1 + cnt > re_):
-                raise _err(source, f"PLY element {el.name!r} has a row with too few values")
-            if pr is fp:
-                flat = _to_numbers(tok[_csr_positions(q + 1, cnt)], np.int64, source,
-                                   "face index")
-                fcounts = cnt
-            q = q + 1 + cnt
-    if v is None or flat is None or fcounts is None:
+    """Parse ASCII PLY data given as blocks of whole lines: one row per non-blank line."""
+    vparts: list[np.ndarray] = []
+    fparts: list[tuple[np.ndarray, np.ndarray]] = []
+    cur, done, total = 0, 0, 0  # element index, its rows read so far, all rows read
+    for data in blocks:
+        tok, starts, counts, _ = _line_tokens(data)
+        line = 0
+        while line < starts.size:  # once per element that has rows in this block
+            while cur < len(elements) and done == elements[cur].count:
+                cur, done = cur + 1, 0
+            if cur == len(elements):
+                raise _err(
+                    source,
+                    f"PLY data has more lines than the header's element counts ({total})",
+                )
+            el = elements[cur]
+            k = min(el.count - done, starts.size - line)
+            if el is vel or el is fel:
+                rs = starts[line:line + k]
+                vpart, fpart = _ply_ascii_rows(tok, rs, rs + counts[line:line + k], el, vel,
+                                               fp, source)
+                if vpart is not None:
+                    vparts.append(vpart)
+                if fpart is not None:
+                    fparts.append(fpart)
+            line += k
+            done += k
+            total += k
+    while cur < len(elements) and done == elements[cur].count:
+        cur, done = cur + 1, 0
+    if cur < len(elements):
+        el = elements[cur]
+        raise _err(
+            source,
+            f"PLY data is truncated: element {el.name!r} needs {el.count} lines, "
+            f"only {done} remain",
+        )
+    if not vparts or not fparts:
         raise _err(source, "PLY vertex or face data is missing")
-    return v, flat, fcounts
+    v = np.concatenate(vparts)
+    flat = np.concatenate([f for f, _ in fparts])
+    return v, flat, np.concatenate([c for _, c in fparts])
+
+
+def _ply_ascii_rows(
+    tok: np.ndarray,
+    rs: np.ndarray,
+    re_: np.ndarray,
+    el: _PlyElement,
+    vel: _PlyElement,
+    fp: _PlyProp,
+    source: str,
+) -> tuple[np.ndarray | None, tuple[np.ndarray, np.ndarray] | None]:
+    """Vertex coordinates or face lists of some ASCII rows (token ranges ``rs``..``re_``)."""
+    v = face = None
+    q = rs.copy()
+    for pr in el.props:  # a handful of properties; rows are handled vectorised
+        if np.any(q >= re_):
+            raise _err(source, f"PLY element {el.name!r} has a row with too few values")
+        if pr.count_dtype is None:
+            if el is vel and pr.name in "xyz" and len(pr.name) == 1:
+                col = _to_numbers(tok[q], np.float64, source, "vertex coordinate")
+                v = np.zeros((rs.size, 3)) if v is None else v
+                v[:, "xyz".index(pr.name)] = col
+            q = q + 1
+            continue
+        cnt = _to_numbers(tok[q], np.int64, source, f"{el.name} list length")
+        if np.any(cnt < 0) or np.any(q + 1 + cnt > re_):
+            raise _err(source, f"PLY element {el.name!r} has a row with too few values")
+        if pr is fp:
+            flat = _to_numbers(tok[_csr_positions(q + 1, cnt)], np.int64, source, "face index")
+            face = (flat, cnt)
+        q = q + 1 + cnt
+    return v, face
 
 
 def _ply_binary(
@@ -571,6 +769,12 @@ def _ply_binary(
                 flat = _gather(buf, ipos, pr.dtype.newbyteorder(endian)).astype(np.int64)
                 fcounts = cnt
             q = items + cnt * pr.dtype.itemsize
+    if pos != len(data):
+        raise _err(
+            source,
+            f"PLY data has {len(data) - pos} bytes after the last element's rows (the "
+            f"header's counts cover {pos - body} of the {len(data) - body} data bytes)",
+        )
     if v is None or flat is None or fcounts is None:
         raise _err(source, "PLY vertex or face data is missing")
     return v, flat, fcounts
@@ -580,42 +784,72 @@ def _ply_binary(
 # STL
 
 _STL_VERTEX = re.compile(rb"vertex\s+(\S+)\s+(\S+)\s+(\S+)")
+_STL_LOOP = re.compile(rb"outer\s+loop")
 _STL_DTYPE = np.dtype([("n", "<f4", (3,)), ("v", "<f4", (3, 3)), ("attr", "<u2")])
 
 
-def _parse_stl(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    size = len(data)
-    n = int(np.frombuffer(data, dtype="<u4", count=1, offset=80)[0]) if size >= 84 else -1
-    looks_ascii = data.lstrip()[:5].lower() == b"solid"
+def _parse_stl(fh: BinaryIO, size: int, source: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    try:
+        head = fh.read(min(size, 1 << 16))
+    except OSError as exc:
+        raise _err(source, f"cannot read file ({exc.strerror or exc})") from None
+    n = int(np.frombuffer(head, dtype="<u4", count=1, offset=80)[0]) if size >= 84 else -1
     if n >= 0 and 84 + 50 * n == size:
-        return _stl_binary(data, n, source)
-    if looks_ascii:
-        found = _STL_VERTEX.findall(data)
-        if found:
-            loops = len(re.findall(rb"outer\s+loop", data))
-            if len(found) != 3 * loops:
-                raise _err(source, "ASCII STL facets must have exactly 3 vertices each")
-            v = _to_numbers(np.array(found, dtype=object).ravel(), np.float64, source,
-                            "vertex coordinate").reshape(-1, 3)
+        return _stl_binary(head, fh, size, n, source)
+    if head.lstrip()[:5].lower() == b"solid":
+        v = _stl_ascii(_text_blocks(fh, source, head), source)
+        if v is not None:
             return _stl_finish(v, source)
-        if b"facet" not in data and n < 0:
-            raise _err(source, "the file has no faces")
-    if n > 0 and size > 84 + 50 * n:
-        return _stl_binary(data, n, source)
+        if n < 0:
+            raise _err(source, "the file has no faces (no ASCII facets)")
     if n >= 0:
+        what = "is truncated" if size < 84 + 50 * n else "does not match its size"
         raise _err(
             source,
-            f"binary STL is truncated: the header announces {n} triangles "
+            f"binary STL {what}: the header announces {n} triangles "
             f"({84 + 50 * n} bytes) but the file has {size} bytes",
         )
     raise _err(source, f"not an STL file (only {size} bytes, no ASCII facets)")
 
 
-def _stl_binary(data: bytes, n: int, source: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _stl_ascii(blocks: Iterable[bytes], source: str) -> np.ndarray | None:
+    """Corner coordinates of ASCII STL text (blocks of whole lines); None without facets.
+
+    The face limit is checked after every block, so memory stays in proportion to the
+    accepted triangles, not to the file.
+    """
+    parts: list[np.ndarray] = []
+    nvert = loops = 0
+    line0 = 0
+    for data in blocks:
+        found = _STL_VERTEX.findall(data)
+        loops += len(_STL_LOOP.findall(data))
+        line0 += data.count(b"\n")
+        if found:
+            parts.append(_to_numbers(np.array(found, dtype=object).ravel(), np.float64, source,
+                                     "vertex coordinate").reshape(-1, 3))
+            nvert += len(found)
+            if nvert // 3 > MAX_FACES:
+                raise _err(
+                    source,
+                    f"too many faces (at least {nvert // 3} by line {line0}; "
+                    f"the limit is {MAX_FACES})",
+                )
+    if not parts:
+        return None
+    if nvert != 3 * loops:
+        raise _err(source, "ASCII STL facets must have exactly 3 vertices each")
+    return np.concatenate(parts)
+
+
+def _stl_binary(
+    head: bytes, fh: BinaryIO, size: int, n: int, source: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if n == 0:
         raise _err(source, "the file has no faces")
     if n > MAX_FACES:
         raise _err(source, f"too many faces ({n}; the limit is {MAX_FACES})")
+    data = head + _read_all(fh, size - len(head), source)
     tri = np.frombuffer(data, dtype=_STL_DTYPE, count=n, offset=84)
     return _stl_finish(tri["v"].reshape(-1, 3).astype(np.float64), source)
 
@@ -762,6 +996,7 @@ def _parse_vtk_legacy(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray,
     points = None
     polys: list[tuple[np.ndarray, np.ndarray, bool]] = []
     other_cells = 0
+    prev = None  # the section before, for a message about data its counts leave over
     while True:  # one iteration per section keyword
         text = cur.line()
         if text is None:
@@ -788,8 +1023,15 @@ def _parse_vtk_legacy(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray,
                     cur.line()
             elif key in ("POINT_DATA", "CELL_DATA", "FIELD"):
                 break
+            elif prev is not None and not parts[0][:1].isalpha():
+                raise _err(
+                    source,
+                    f"legacy VTK {prev} section has more data than its counts declare "
+                    f"(then {parts[0][:30]!r})",
+                )
             else:
                 raise _err(source, f"unexpected legacy VTK section {parts[0][:30]!r}")
+            prev = key
         except (IndexError, ValueError) as exc:
             if isinstance(exc, MeshError):
                 raise
@@ -821,7 +1063,7 @@ def _parse_vtk_legacy(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray,
 _VTP_ATTR = re.compile(rb'\b(NumberOf\w+|header_type)\s*=\s*"([^"]*)"')
 
 
-def _check_vtp_header(data: bytes, source: str) -> None:
+def _check_vtp_header(data: bytes, source: str) -> dict[bytes, int]:
     cut = data.find(b"<AppendedData")
     head = data if cut < 0 else data[:cut]
     if b"<VTKFile" not in head[:4096]:
@@ -845,7 +1087,7 @@ def _check_vtp_header(data: bytes, source: str) -> None:
         limit = limits.get(key, MAX_FACES)
         if total > limit:
             raise _err(source, f"{key.decode()} is too large ({total}; the limit is {limit})")
-    _check_vtp_blocks(data, head, source)
+    return _check_vtp_blocks(data, head, source)
 
 
 def _xml_attrs(tag: bytes) -> dict[bytes, bytes]:
@@ -865,8 +1107,38 @@ def _b64_prefix(text: bytes, n: int) -> bytes | None:
     return out[:n] if len(out) >= n else None
 
 
-def _check_vtp_blocks(data: bytes, head: bytes, source: str) -> None:
-    """Check the size headers of binary data arrays; VTK aborts on absurd ones."""
+_VTP_ITEM_BYTES = {
+    b"Int8": 1, b"UInt8": 1, b"Int16": 2, b"UInt16": 2, b"Int32": 4, b"UInt32": 4,
+    b"Int64": 8, b"UInt64": 8, b"Float32": 4, b"Float64": 8,
+}  # fmt: skip
+_VTP_CELLS = (b"Verts", b"Lines", b"Strips", b"Polys")
+_VTP_TAG = re.compile(
+    rb"<(/?)(Piece|Points|PointData|CellData|FieldData|Verts|Lines|Strips|Polys|DataArray)\b"
+    rb"([^>]*)>"
+)
+
+
+def _count_tokens(data: bytes, start: int, end: int) -> int:
+    """Number of whitespace-separated tokens in ``data[start:end]``, counted in chunks."""
+    n = 0
+    prev_ws = True
+    step = 1 << 24
+    for a in range(start, end, step):  # chunks of 16 MB, not a loop over the text
+        ws = _WS_BYTES[np.frombuffer(data, np.uint8, min(step, end - a), a)]
+        n += int(np.count_nonzero(ws[:-1] & ~ws[1:])) + (prev_ws and not ws[0])
+        prev_ws = bool(ws[-1])
+    return n
+
+
+def _check_vtp_blocks(data: bytes, head: bytes, source: str) -> dict[bytes, int]:
+    """Check every data array against its piece's counts before VTK reads the file.
+
+    Binary size headers are checked first (VTK aborts on absurd ones); then each array's
+    length (tokens of ASCII arrays, decoded size of binary ones) must be what the piece's
+    ``NumberOf...`` attributes imply: VTK itself reads only that many values and silently
+    drops the rest. Returns the connectivity lengths of each cell kind, summed over pieces,
+    for the caller to compare with what VTK read.
+    """
     root = re.search(rb"<VTKFile\b[^>]*>", head)
     attrs = _xml_attrs(root.group(0)) if root else {}
     hdt = np.dtype("<u8" if attrs.get(b"header_type") == b"UInt64" else "<u4")
@@ -878,40 +1150,116 @@ def _check_vtp_blocks(data: bytes, head: bytes, source: str) -> None:
     app_start = appended.end() if appended else -1
     app_b64 = bool(appended) and _xml_attrs(appended.group(1)).get(b"encoding") == b"base64"
     bad = _err(source, "corrupt binary data header in a VTP data array")
-    for m in re.finditer(rb"<DataArray\b[^>]*>", head):  # one per data array
-        a = _xml_attrs(m.group(0))
+    conn_totals = dict.fromkeys(_VTP_CELLS, 0)
+    piece: dict[bytes, int] = {}
+    npiece = 0
+    section: bytes | None = None
+    for m in _VTP_TAG.finditer(head):  # one per XML element, not per value
+        closing, name, rest = m.group(1), m.group(2), m.group(3)
+        if name == b"Piece":
+            if not closing:
+                a = _xml_attrs(rest)
+                piece = {k: int(v) for k, v in a.items() if k.startswith(b"NumberOf")
+                         and v.isdigit() and len(v) <= 12}
+                npiece += 1
+            section = None
+            continue
+        if name != b"DataArray":
+            section = None if closing else name
+            continue
+        if closing or section is None:
+            continue
+        a = _xml_attrs(rest)
         fmt = a.get(b"format", b"ascii")
+        item = _VTP_ITEM_BYTES.get(a.get(b"type", b""))  # None: strings, bits (not counted)
         if fmt == b"ascii":
-            continue
-        if fmt == b"appended":
-            off = a.get(b"offset", b"")
-            if app_start < 0 or not off.isdigit() or app_start + int(off) >= size:
-                raise bad
-            pos, b64 = app_start + int(off), app_b64
-        elif fmt == b"binary":
-            pos, b64 = m.end(), True
+            if item is None:
+                continue
+            if rest.endswith(b"/"):
+                values = 0
+            else:
+                close = head.find(b"<", m.end())  # values end at the next tag
+                values = _count_tokens(head, m.end(), len(head) if close < 0 else close)
         else:
-            raise _err(source, f"unknown DataArray format {fmt[:20].decode('latin-1')!r}")
+            if fmt == b"appended":
+                off = a.get(b"offset", b"")
+                if app_start < 0 or not off.isdigit() or app_start + int(off) >= size:
+                    raise bad
+                pos, b64 = app_start + int(off), app_b64
+            elif fmt == b"binary":
+                pos, b64 = m.end(), True
+            else:
+                raise _err(source, f"unknown DataArray format {fmt[:20].decode('latin-1')!r}")
 
-        def read(n_items: int, pos: int = pos, b64: bool = b64) -> np.ndarray:
-            n = n_items * hdt.itemsize
-            raw = _b64_prefix(data[pos:], n) if b64 else data[pos:pos + n]
-            if raw is None or len(raw) < n:
-                raise bad
-            return np.frombuffer(raw, dtype=hdt).astype(np.int64)
+            def read(n_items: int, pos: int = pos, b64: bool = b64) -> np.ndarray:
+                n = n_items * hdt.itemsize
+                raw = _b64_prefix(data[pos:], n) if b64 else data[pos:pos + n]
+                if raw is None or len(raw) < n:
+                    raise bad
+                return np.frombuffer(raw, dtype=hdt).astype(np.int64)
 
-        if not compressed:
-            if read(1)[0] > size:
+            if not compressed:
+                nbytes = int(read(1)[0])
+                if nbytes > size:
+                    raise bad
+            else:
+                nblocks, blocksize, last = (int(x) for x in read(3))
+                if nblocks > size or blocksize > (1 << 30) or last > blocksize or (
+                    nblocks and blocksize == 0
+                ):
+                    raise bad
+                sizes = read(3 + nblocks)[3:]
+                if int(sizes.sum()) > size:
+                    raise bad
+                nbytes = nblocks * blocksize - (blocksize - last if nblocks and last else 0)
+            if item is None:
+                continue
+            if nbytes % item:
                 raise bad
-            continue
-        nblocks, blocksize, last = (int(x) for x in read(3))
-        if nblocks > size or blocksize > (1 << 30) or last > blocksize or (
-            nblocks and blocksize == 0
-        ):
-            raise bad
-        sizes = read(3 + nblocks)[3:]
-        if int(sizes.sum()) > size:
-            raise bad
+            values = nbytes // item
+        _check_vtp_length(source, npiece, section, a, piece, values, conn_totals)
+    return conn_totals
+
+
+def _check_vtp_length(
+    source: str,
+    npiece: int,
+    section: bytes,
+    attrs: dict[bytes, bytes],
+    piece: dict[bytes, int],
+    values: int,
+    conn_totals: dict[bytes, int],
+) -> None:
+    """One data array's length against its piece's ``NumberOf...`` counts."""
+    comps_text = attrs.get(b"NumberOfComponents", b"1")
+    comps = int(comps_text) if comps_text.isdigit() else 1
+    name = attrs.get(b"Name", b"").decode("latin-1")[:40]
+    npts = piece.get(b"NumberOfPoints", 0)
+    if section == b"Points":
+        key, rows = "NumberOfPoints", npts
+    elif section == b"PointData":
+        key, rows = "NumberOfPoints", npts
+    elif section == b"CellData":
+        key = "NumberOfVerts+Lines+Strips+Polys"
+        rows = sum(piece.get(b"NumberOf" + k, 0) for k in _VTP_CELLS)
+    elif section in _VTP_CELLS:
+        if name == "connectivity":
+            conn_totals[section] += values
+            return
+        if name != "offsets":
+            return
+        key, rows, comps = f"NumberOf{section.decode()}", piece.get(b"NumberOf" + section, 0), 1
+    else:
+        return
+    if values != rows * comps:
+        where = f"piece {npiece} {section.decode()} array {name!r}" if name else \
+            f"piece {npiece} {section.decode()} array"
+        per = f" ({comps} components each)" if comps != 1 else ""
+        raise _err(
+            source,
+            f"{where} has {values} values, but {key}={rows} needs {rows * comps}{per} "
+            f"(the counts must match the data)",
+        )
 
 
 @contextlib.contextmanager
@@ -973,7 +1321,7 @@ def _read_vtp_raw(
     """Vertices, triangles, origin cell per triangle, point arrays and cell arrays of a VTP."""
     from vtkmodules.vtkIOXML import vtkXMLPolyDataReader
 
-    _check_vtp_header(data, source)
+    conn_totals = _check_vtp_header(data, source)
     reader = vtkXMLPolyDataReader()
     with _vtk_capture(reader) as messages:
         reader.SetFileName(str(path))
@@ -991,6 +1339,16 @@ def _read_vtp_raw(
         i = int(np.flatnonzero(~finite)[0])
         bad = v[i][~np.isfinite(v[i])][0]
         raise _err(source, f"coordinates must be finite (vertex {i} has {_describe(bad)})")
+    for kind, cells in zip(
+        _VTP_CELLS, (out.GetVerts(), out.GetLines(), out.GetStrips(), out.GetPolys()), strict=True
+    ):
+        used = int(cells.GetNumberOfConnectivityIds())
+        if used != conn_totals[kind]:  # VTK reads only what the offsets use
+            raise _err(
+                source,
+                f"{kind.decode()} connectivity has {conn_totals[kind]} values, but the "
+                f"offsets use {used} (the counts must match the data)",
+            )
     base = out.GetNumberOfVerts() + out.GetNumberOfLines()
     tris, origins = [], []
     for cells, strips in ((out.GetPolys(), False), (out.GetStrips(), True)):
@@ -1035,8 +1393,61 @@ def _read_vtp_raw(
 # reading entry points
 
 
-def _load_bytes(path: str | os.PathLike[str], source: str) -> tuple[Path, str, bytes]:
+_PATH_KINDS = (
+    (stat.S_ISDIR, "is a directory, not a mesh file"),
+    (stat.S_ISFIFO, "is a FIFO (named pipe), not a regular file"),
+    (stat.S_ISCHR, "is a character device, not a regular file"),
+    (stat.S_ISBLK, "is a block device, not a regular file"),
+    (stat.S_ISSOCK, "is a socket, not a regular file"),
+)
+
+
+def mesh_path_problem(path: str | os.PathLike[str]) -> str | None:
+    """Why ``path`` cannot be read as a mesh file, or None for an existing regular file.
+
+    Uses ``stat`` only: a FIFO or device is never opened (opening a FIFO blocks).
+
+    Returns
+    -------
+    str or None
+        A phrase such as ``"file not found"`` or ``"is a FIFO (named pipe), not a regular
+        file"``, meant to follow the file's name.
+    """
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        with contextlib.suppress(OSError, ValueError):
+            if os.path.islink(path):
+                return "is a broken symbolic link (its target does not exist)"
+        return "file not found"
+    except NotADirectoryError:
+        return "file not found (a folder on its path is a file)"
+    except PermissionError:
+        return "cannot be accessed (permission denied)"
+    except OSError as exc:
+        return f"cannot be accessed ({exc.strerror or exc})"
+    except ValueError as exc:  # an embedded NUL character
+        return f"has an invalid name ({exc})"
+    for test, phrase in _PATH_KINDS:
+        if test(st.st_mode):
+            return phrase
+    if not stat.S_ISREG(st.st_mode):
+        return "is not a regular file"
+    return None
+
+
+def check_regular_file(path: str | os.PathLike[str], shown: str) -> None:
+    """Raise a one-line :class:`MeshError` (``shown: problem``) unless ``path`` is a regular
+    file; see :func:`mesh_path_problem`."""
+    problem = mesh_path_problem(path)
+    if problem is not None:
+        raise _err(shown, problem)
+
+
+def _open_mesh(path: str | os.PathLike[str], source: str) -> tuple[Path, str, BinaryIO, int]:
+    """Check suffix, kind and size, then open: (path, lower-case suffix, binary file, size)."""
     p = Path(path)
+    check_regular_file(p, source)  # first: "/dev/zero is a device" says more than its suffix
     suffix = p.suffix.lower()
     if suffix not in READ_SUFFIXES:
         shown = suffix or "(none)"
@@ -1044,31 +1455,51 @@ def _load_bytes(path: str | os.PathLike[str], source: str) -> tuple[Path, str, b
             source, f"unsupported file type {shown!r} (supported: {', '.join(READ_SUFFIXES)})"
         )
     try:
-        st = p.stat()
-    except FileNotFoundError:
-        raise _err(source, "file not found") from None
-    except OSError as exc:
-        raise _err(source, f"cannot access file ({exc.strerror or exc})") from None
-    if p.is_dir():
-        raise _err(source, "is a directory, not a mesh file")
-    if st.st_size > MAX_FILE_BYTES:
-        raise _err(
-            source, f"file is too large ({st.st_size} bytes; the limit is {MAX_FILE_BYTES})"
-        )
-    if st.st_size == 0:
-        raise _err(source, "the file is empty")
-    try:
-        data = p.read_bytes()
+        # O_NONBLOCK: if the path was swapped for a FIFO since the check, open must not hang
+        fd = os.open(p, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
     except OSError as exc:
         raise _err(source, f"cannot read file ({exc.strerror or exc})") from None
-    return p, suffix, data
+    fh = os.fdopen(fd, "rb")
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise _err(source, "is not a regular file")
+        if st.st_size > MAX_FILE_BYTES:
+            raise _err(
+                source, f"file is too large ({st.st_size} bytes; the limit is {MAX_FILE_BYTES})"
+            )
+        if st.st_size == 0:
+            raise _err(source, "the file is empty")
+    except BaseException:
+        fh.close()
+        raise
+    return p, suffix, fh, st.st_size
 
 
-_PARSERS: dict[str, Callable[[bytes, str], tuple[np.ndarray, np.ndarray, np.ndarray]]] = {
-    ".obj": _parse_obj,
+def _read_all(fh: BinaryIO, size: int, source: str) -> bytes:
+    try:
+        data = fh.read(size + 1)
+    except OSError as exc:
+        raise _err(source, f"cannot read file ({exc.strerror or exc})") from None
+    if len(data) != size:
+        raise _err(source, f"the file changed while it was read ({size} bytes expected)")
+    return data
+
+
+def _whole(
+    parse: Callable[[bytes, str], tuple[np.ndarray, np.ndarray, np.ndarray]],
+) -> Callable[[BinaryIO, int, str], tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    def read(fh: BinaryIO, size: int, source: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return parse(_read_all(fh, size, source), source)
+
+    return read
+
+
+_PARSERS: dict[str, Callable[[BinaryIO, int, str], tuple[np.ndarray, np.ndarray, np.ndarray]]] = {
+    ".obj": lambda fh, size, source: _parse_obj(_text_blocks(fh, source), source),
     ".ply": _parse_ply,
     ".stl": _parse_stl,
-    ".vtk": _parse_vtk_legacy,
+    ".vtk": _whole(_parse_vtk_legacy),
 }
 
 
@@ -1097,13 +1528,15 @@ def read_mesh(path: str | os.PathLike[str]) -> TriMesh:
     source = _display_name(path)
 
     def run() -> TriMesh:
-        p, suffix, data = _load_bytes(path, source)
-        if suffix == ".vtp":
-            v, faces, _, _, _ = _read_vtp_raw(p, data, source, with_arrays=False)
-        else:
-            v, flat, counts = _PARSERS[suffix](data, source)
-            _check_polygons(v.shape[0], flat, counts, source)
-            faces, _ = _polygons_to_triangles(flat, counts)
+        p, suffix, fh, size = _open_mesh(path, source)
+        with fh:
+            if suffix == ".vtp":
+                data = _read_all(fh, size, source)
+                v, faces, _, _, _ = _read_vtp_raw(p, data, source, with_arrays=False)
+            else:
+                v, flat, counts = _PARSERS[suffix](fh, size, source)
+                _check_polygons(v.shape[0], flat, counts, source)
+                faces, _ = _polygons_to_triangles(flat, counts)
         mesh = _validate(v, faces, source=source, where="the file has")
         wv, wf = meshutil.weld_vertices(mesh.vertices, mesh.faces)
         if wf.shape[0] == 0:
@@ -1130,9 +1563,11 @@ def read_vtp_arrays(
     source = _display_name(path)
 
     def run() -> tuple[TriMesh, dict[str, np.ndarray], dict[str, np.ndarray]]:
-        p, suffix, data = _load_bytes(path, source)
-        if suffix != ".vtp":
-            raise _err(source, "read_vtp_arrays needs a .vtp file")
+        p, suffix, fh, size = _open_mesh(path, source)
+        with fh:
+            if suffix != ".vtp":
+                raise _err(source, "read_vtp_arrays needs a .vtp file")
+            data = _read_all(fh, size, source)
         v, faces, _, pa, ca = _read_vtp_raw(p, data, source, with_arrays=True)
         return _validate(v, faces, source=source, where="the file has"), pa, ca
 

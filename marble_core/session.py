@@ -437,19 +437,21 @@ class MeshShape(_Model):
         context = info.context if isinstance(info.context, dict) else {}
         base_dir = context.get("base_dir")
         if base_dir is not None:
+            from marble_core.mesh_io import mesh_path_problem  # light: numpy only
+
             try:
                 path = MeshShape(kind="mesh", path=value).resolve(
                     base_dir, allow_outside=bool(context.get("allow_outside")))
             except MeshPathError as err:
                 _fail(str(err))
             except ValueError:  # e.g. a NUL character: no such file can exist
-                path = None
-            try:
-                found = path is not None and path.is_file()
-            except (OSError, ValueError):
-                found = False
-            if not found:
                 _fail(f"mesh file not found: {_quoted(value)}")
+            problem = mesh_path_problem(path)
+            # The path as the session spells it, never the resolved one (issue 16).
+            if problem is not None and problem.startswith("file not found"):
+                _fail(f"mesh {problem}: {_quoted(value)}")
+            if problem is not None:
+                _fail(f"mesh file {_quoted(value)} {problem}")
         return value
 
 
