@@ -83,7 +83,9 @@ def test_session_mesh_path_says_what_it_is(tmp_path: Path) -> None:
         doc = json.loads(EXAMPLE.read_text(encoding="utf-8"))
         doc["steps"] = [{"type": "object", "shape": {"kind": "mesh", "path": path.name}}]
         with pytest.raises(SessionError) as exc:
-            loads_session(json.dumps(doc), source="s.marble.json", base_dir=tmp_path)
+            # allowed outside: a link to /dev/zero leaves the folder (tested on its own)
+            loads_session(json.dumps(doc), source="s.marble.json", base_dir=tmp_path,
+                          allow_outside=True)
         text = str(exc.value)
         assert "steps[0].shape.path" in text, name
         # the path as the session spells it, never the resolved one
