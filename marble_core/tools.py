@@ -28,7 +28,14 @@ import numpy as np
 
 __all__ = [
     "Comb",
+    "LIMITS",
     "Line",
+    "MAX_COORDINATE",
+    "MAX_LENGTH",
+    "MAX_PHASE",
+    "MAX_RATE",
+    "MAX_STRENGTH",
+    "MIN_LENGTH",
     "Shell",
     "SphereInsertion",
     "Tool",
@@ -45,6 +52,68 @@ __all__ = [
 
 Decay = Literal["exponential", "hyperbolic"]
 ArrayF = np.ndarray
+
+# ---------------------------------------------------------------------------------------------
+# value ranges
+#
+# The OpenCL kernels compute in float32 (about 7 significant digits, largest value 3.4e38);
+# the numpy reference in float64. Every parameter is bounded to a range in which both agree
+# (tests/test_limits.py checks each bound on both backends) and in which no derived value
+# (r**3, 1/spacing, alpha * lambda, a bounding-box diagonal, a volume) can overflow.
+
+#: Largest magnitude of a coordinate (tool points, centres, mesh vertices): float32 keeps
+#: about 1e-3 absolute precision there.
+MAX_COORDINATE = 1e4
+#: Smallest and largest length (radii, sizes, spacing, periods, hyperbolic lambda, edges).
+MIN_LENGTH = 1e-4
+MAX_LENGTH = 1e4
+#: Largest magnitude of a strength (line/comb/shell/vortex ``alpha``, wave ``amplitude``).
+MAX_STRENGTH = 1e4
+#: Largest magnitude of an angular rate, radians per unit length (weld ``twist``, wave
+#: ``frequency``): a float32 angle of rate x distance keeps 1e-5 of a turn up to about 100.
+MAX_RATE = 100.0
+#: Largest magnitude of a wave ``phase`` (radians; the kernels get it reduced modulo 2 pi).
+MAX_PHASE = 1e3
+
+#: The bounds above by name, for documentation and messages.
+LIMITS: dict[str, float] = {
+    "MAX_COORDINATE": MAX_COORDINATE,
+    "MIN_LENGTH": MIN_LENGTH,
+    "MAX_LENGTH": MAX_LENGTH,
+    "MAX_STRENGTH": MAX_STRENGTH,
+    "MAX_RATE": MAX_RATE,
+    "MAX_PHASE": MAX_PHASE,
+}
+
+_WHY = "(float32 kernels)"
+
+
+def _g(x: float) -> str:
+    """A bound as the message shows it (``1e+04`` reads worse than ``1e4``)."""
+    text = f"{x:g}" if 1e-3 <= abs(x) < 1e4 else f"{x:.0e}"
+    return text.replace("e+0", "e").replace("e+", "e").replace("e-0", "e-")
+
+
+def check_magnitude(x: float, bound: float) -> str | None:
+    """The complaint about a finite ``x`` whose magnitude exceeds ``bound`` (else ``None``)."""
+    if abs(x) <= bound:
+        return None
+    return f"must be at most {_g(bound)} in magnitude {_WHY}, got {x!r}"
+
+
+def check_length(x: float, *, zero: bool = False) -> str | None:
+    """The complaint about a finite length outside [MIN_LENGTH, MAX_LENGTH] (else ``None``).
+
+    With ``zero``, 0 is allowed too (a shell of radius 0).
+    """
+    if zero and x == 0:
+        return None
+    if x < MIN_LENGTH:
+        low = f"0 or at least {_g(MIN_LENGTH)}" if zero else f"at least {_g(MIN_LENGTH)}"
+        return f"must be {low} {_WHY}, got {x!r}"
+    if x > MAX_LENGTH:
+        return f"must be at most {_g(MAX_LENGTH)} {_WHY}, got {x!r}"
+    return None
 
 
 class ToolError(ValueError):
@@ -80,6 +149,34 @@ def _vec3(value: Any, name: str) -> tuple[float, float, float]:
     return (float(arr[0]), float(arr[1]), float(arr[2]))
 
 
+def _coord(value: Any, name: str) -> tuple[float, float, float]:
+    """A point: three finite numbers, each within :data:`MAX_COORDINATE`."""
+    v = _vec3(value, name)
+    for i, x in enumerate(v):
+        problem = check_magnitude(x, MAX_COORDINATE)
+        if problem:
+            raise ToolError(f"{name}[{i}]", problem)
+    return v
+
+
+def _bounded(value: Any, name: str, bound: float) -> float:
+    x = _finite(value, name)
+    problem = check_magnitude(x, bound)
+    if problem:
+        raise ToolError(name, problem)
+    return x
+
+
+def _length(value: Any, name: str, *, zero: bool = False) -> float:
+    x = _finite(value, name)
+    if not (x > 0 or (zero and x == 0)):
+        raise ToolError(name, f"must be {'>= 0' if zero else '> 0'}, got {value!r}")
+    problem = check_length(x, zero=zero)
+    if problem:
+        raise ToolError(name, problem)
+    return x
+
+
 def _unit(value: Any, name: str) -> tuple[float, float, float]:
     v = np.asarray(_vec3(value, name))
     scale = float(np.max(np.abs(v)))
@@ -104,14 +201,8 @@ def _finite(value: Any, name: str) -> float:
     return x
 
 
-def _positive(value: Any, name: str) -> float:
-    x = _finite(value, name)
-    if not x > 0:
-        raise ToolError(name, f"must be > 0, got {value!r}")
-    return x
-
-
 def _check_decay(decay: str, lam: float, *, signed: bool) -> None:
+    """Check ``lambda`` for the decay (exponential: (0, 1); hyperbolic: a length)."""
     if decay == "exponential":
         if not 0.0 < lam < 1.0:
             raise ToolError("lambda", f"must be in (0, 1) for exponential decay, got {lam!r}")
@@ -122,6 +213,9 @@ def _check_decay(decay: str, lam: float, *, signed: bool) -> None:
             )
         if not lam > 0.0:
             raise ToolError("lambda", f"must be > 0 for hyperbolic decay, got {lam!r}")
+        problem = check_length(lam)
+        if problem:
+            raise ToolError("lambda", problem)
     else:
         raise ToolError("decay", f"must be 'exponential' or 'hyperbolic', got {decay!r}")
 
@@ -241,8 +335,8 @@ class SphereInsertion(Tool):
     JITTER: ClassVar[float] = 1e-9
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "center", _vec3(self.center, "center"))
-        object.__setattr__(self, "radius", _positive(self.radius, "radius"))
+        object.__setattr__(self, "center", _coord(self.center, "center"))
+        object.__setattr__(self, "radius", _length(self.radius, "radius"))
 
     def forward(self, points: ArrayF) -> ArrayF:
         q = _points(points) - np.asarray(self.center)
@@ -258,7 +352,13 @@ class SphereInsertion(Tool):
 
     def at_strength(self, t: float) -> Tool:
         """The drop grown to ``t`` of its volume (``t = 0``: a vanishing drop)."""
-        return replace(self, radius=max(float(t), 1e-9) ** (1.0 / 3.0) * self.radius)
+        radius = max(float(t), 1e-9) ** (1.0 / 3.0) * self.radius
+        # A growing drop passes below MIN_LENGTH (a session value's bound): no new validation,
+        # r**3 of a smaller radius cannot overflow.
+        grown = object.__new__(SphereInsertion)
+        object.__setattr__(grown, "center", self.center)
+        object.__setattr__(grown, "radius", radius)
+        return grown
 
     def inside(self, points: ArrayF) -> np.ndarray:
         """True where a deformed point lies inside the inserted sphere (no preimage)."""
@@ -305,9 +405,9 @@ class Line(_Translational):
     _strength_fields: ClassVar[tuple[str, ...]] = ("alpha",)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "point", _vec3(self.point, "point"))
+        object.__setattr__(self, "point", _coord(self.point, "point"))
         object.__setattr__(self, "direction", _unit(self.direction, "direction"))
-        object.__setattr__(self, "alpha", _finite(self.alpha, "alpha"))
+        object.__setattr__(self, "alpha", _bounded(self.alpha, "alpha", MAX_STRENGTH))
         object.__setattr__(self, "lam", _finite(self.lam, "lambda"))
         _check_decay(self.decay, self.lam, signed=False)
 
@@ -331,7 +431,7 @@ class Comb(Line):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        object.__setattr__(self, "spacing", _positive(self.spacing, "spacing"))
+        object.__setattr__(self, "spacing", _length(self.spacing, "spacing"))
         if self.layout not in ("concentric", "rake"):
             raise ToolError("layout", f"must be 'concentric' or 'rake', got {self.layout!r}")
         if self.spine is not None:
@@ -376,12 +476,10 @@ class Shell(Tool):
     def __post_init__(self) -> None:
         if self.shape not in ("spherical", "cylindrical"):
             raise ToolError("shape", f"must be 'spherical' or 'cylindrical', got {self.shape!r}")
-        object.__setattr__(self, "point", _vec3(self.point, "point"))
+        object.__setattr__(self, "point", _coord(self.point, "point"))
         object.__setattr__(self, "direction", _unit(self.direction, "direction"))
-        object.__setattr__(self, "radius", _finite(self.radius, "radius"))
-        if self.radius < 0:
-            raise ToolError("radius", f"must be >= 0, got {self.radius!r}")
-        object.__setattr__(self, "alpha", _finite(self.alpha, "alpha"))
+        object.__setattr__(self, "radius", _length(self.radius, "radius", zero=True))
+        object.__setattr__(self, "alpha", _bounded(self.alpha, "alpha", MAX_STRENGTH))
         object.__setattr__(self, "lam", _finite(self.lam, "lambda"))
         _check_decay(self.decay, self.lam, signed=self._signed)
 
@@ -436,13 +534,13 @@ class Wave(_Translational):
         if self.pattern not in ("eggcrate", "rings"):
             raise ToolError("pattern", f"must be 'eggcrate' or 'rings', got {self.pattern!r}")
         count = 2 if self.pattern == "eggcrate" else 1
-        object.__setattr__(self, "point", _vec3(self.point, "point"))
+        object.__setattr__(self, "point", _coord(self.point, "point"))
         object.__setattr__(self, "direction", _unit(self.direction, "direction"))
         phase = self.phase if self.phase is not None else [0.0] * count
-        for name, value in (
-            ("amplitude", self.amplitude),
-            ("frequency", self.frequency),
-            ("phase", phase),
+        for name, value, bound in (
+            ("amplitude", self.amplitude, MAX_STRENGTH),
+            ("frequency", self.frequency, MAX_RATE),
+            ("phase", phase, MAX_PHASE),
         ):
             if isinstance(value, str) or not isinstance(value, Sequence | np.ndarray):
                 raise ToolError(name, f"must be a list of {count} numbers, got {value!r}")
@@ -453,7 +551,9 @@ class Wave(_Translational):
                     f"{self.pattern!r}, got {len(value)}",
                 )
             object.__setattr__(
-                self, name, tuple(_finite(x, f"{name}[{i}]") for i, x in enumerate(value))
+                self,
+                name,
+                tuple(_bounded(x, f"{name}[{i}]", bound) for i, x in enumerate(value)),
             )
         if self.axis is not None:
             a = np.asarray(_vec3(self.axis, "axis"))
@@ -495,9 +595,9 @@ class Weld(Tool):
     _strength_fields: ClassVar[tuple[str, ...]] = ("twist",)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "point", _vec3(self.point, "point"))
+        object.__setattr__(self, "point", _coord(self.point, "point"))
         object.__setattr__(self, "direction", _unit(self.direction, "direction"))
-        object.__setattr__(self, "twist", _finite(self.twist, "twist"))
+        object.__setattr__(self, "twist", _bounded(self.twist, "twist", MAX_RATE))
 
     def _apply(self, points: ArrayF, twist: float) -> ArrayF:
         a = np.asarray(self.point)
