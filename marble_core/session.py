@@ -51,7 +51,14 @@ from pydantic import (
 from pydantic_core import PydanticCustomError
 
 from marble_core.fileutil import pid_alive
-from marble_core.tools import Tool, ToolError, tool_from_dict
+from marble_core.tools import (
+    MAX_COORDINATE,
+    Tool,
+    ToolError,
+    check_length,
+    check_magnitude,
+    tool_from_dict,
+)
 
 __all__ = [
     "BoxShape",
@@ -59,6 +66,10 @@ __all__ = [
     "CylinderShape",
     "LineStep",
     "MAX_SESSION_BYTES",
+    "MAX_STEPS",
+    "MAX_VERTICES_LIMIT",
+    "MAX_VIEW_COORDINATE",
+    "MIN_VIEW_DISTANCE",
     "MIGRATIONS",
     "MeshShape",
     "ObjectStep",
@@ -88,6 +99,14 @@ __all__ = [
 
 #: Files larger than this are refused before they are read.
 MAX_SESSION_BYTES = 16 * 1024 * 1024
+#: Most steps a session holds (a history longer than this is refused as a whole).
+MAX_STEPS = 10_000
+#: Largest ``remesh.max_vertices`` the format accepts (the commands' budget is lower).
+MAX_VERTICES_LIMIT = 100_000_000
+#: Largest magnitude of a view coordinate (the camera may stand further out than any object).
+MAX_VIEW_COORDINATE = 1e6
+#: Smallest distance between a view's position and its focal point.
+MIN_VIEW_DISTANCE = 1e-6
 #: The session format version this module reads and writes.
 SESSION_VERSION = 1
 #: The value of the top-level ``format`` key.
@@ -259,8 +278,41 @@ def _vector(value: Any, *, positive: bool = False) -> tuple[float, float, float]
 
 def _direction(value: Any) -> tuple[float, float, float]:
     v = _vector(value)
-    if not math.hypot(*v) > 1e-12:
+    length = math.hypot(*v)
+    if not length > 1e-12:
         _fail(f"must be a nonzero vector, got {_show(value)}")
+    if not math.isfinite(length):  # normalising it would give zeros or NaN
+        _fail(f"must have a finite length, got {_show(value)}")
+    return v
+
+
+def _coordinates(
+    value: Any, bound: float = MAX_COORDINATE, why: str = "(float32 kernels)"
+) -> tuple[float, float, float]:
+    v = _vector(value)
+    for i, x in enumerate(v):
+        problem = check_magnitude(x, bound, why)
+        if problem:
+            _fail_at(f"[{i}]", problem)
+    return v
+
+
+def _length(value: Any) -> float:
+    x = _number(value)
+    if not x > 0:
+        _fail(f"must be > 0, got {_show(value)}")
+    problem = check_length(x)
+    if problem:
+        _fail(problem)
+    return x
+
+
+def _size(value: Any) -> tuple[float, float, float]:
+    v = _vector(value, positive=True)
+    for i, x in enumerate(v):
+        problem = check_length(x)
+        if problem:
+            _fail_at(f"[{i}]", problem)
     return v
 
 
@@ -305,8 +357,8 @@ def _integer(value: Any) -> int:
 
 def _max_vertices(value: Any) -> int:
     n = _integer(value)
-    if n < 4:
-        _fail(f"must be an integer >= 4, got {_show(value)}")
+    if not 4 <= n <= MAX_VERTICES_LIMIT:
+        _fail(f"must be an integer in [4, {MAX_VERTICES_LIMIT:,}], got {_show(value)}")
     return n
 
 
@@ -318,10 +370,16 @@ def _version(value: Any) -> int:
 
 
 Number = Annotated[float, PlainValidator(_number)]
-Positive = Annotated[float, PlainValidator(_ranged(gt=0.0))]
 Vec3 = Annotated[tuple[float, float, float], PlainValidator(_vector)]
 Direction = Annotated[tuple[float, float, float], PlainValidator(_direction)]
-Size3 = Annotated[tuple[float, float, float], PlainValidator(lambda v: _vector(v, positive=True))]
+Size3 = Annotated[tuple[float, float, float], PlainValidator(_size)]
+#: A point in space: three numbers within ``MAX_COORDINATE`` (tools.py's bound).
+Coord = Annotated[tuple[float, float, float], PlainValidator(_coordinates)]
+#: A length in [MIN_LENGTH, MAX_LENGTH].
+Length = Annotated[float, PlainValidator(_length)]
+ViewCoord = Annotated[
+    tuple[float, float, float], PlainValidator(lambda v: _coordinates(v, MAX_VIEW_COORDINATE, "(rendering)"))
+]
 Text = Annotated[str, PlainValidator(_text)]
 Color = Annotated[str, PlainValidator(_color)]
 Flag = Annotated[bool, PlainValidator(_flag)]
@@ -356,8 +414,8 @@ class Pattern(_Model):
 
     kind: Literal["stripes", "rings", "shells", "checker"]
     axis: Direction = _Z
-    center: Vec3 = _ORIGIN
-    period: Positive
+    center: Coord = _ORIGIN
+    period: Length
     colors: Annotated[list[Color], Field(min_length=1)]
 
 
@@ -365,18 +423,18 @@ class SphereShape(_Model):
     """A sphere of ``radius`` around ``center``."""
 
     kind: Literal["sphere"] = "sphere"
-    center: Vec3
-    radius: Positive
+    center: Coord
+    radius: Length
 
 
 class TorusShape(_Model):
     """A torus around ``axis`` through ``center``; ``minor_radius < major_radius``."""
 
     kind: Literal["torus"] = "torus"
-    center: Vec3
+    center: Coord
     axis: Direction
-    major_radius: Positive
-    minor_radius: Positive
+    major_radius: Length
+    minor_radius: Length
 
     @field_validator("minor_radius")
     @classmethod
@@ -391,7 +449,7 @@ class BoxShape(_Model):
     """An axis-aligned box of ``size`` [sx, sy, sz] around ``center``."""
 
     kind: Literal["box"] = "box"
-    center: Vec3
+    center: Coord
     size: Size3
 
 
@@ -399,10 +457,10 @@ class CylinderShape(_Model):
     """A closed, capped cylinder along ``axis`` centred at ``center``."""
 
     kind: Literal["cylinder"] = "cylinder"
-    center: Vec3
+    center: Coord
     axis: Direction
-    radius: Positive
-    height: Positive
+    radius: Length
+    height: Length
 
 
 class MeshShape(_Model):
@@ -594,8 +652,8 @@ class Remesh(_Model):
     """Adaptive remeshing settings; unset edge lengths are computed by the scene."""
 
     enabled: Flag = True
-    max_edge: Positive | None = None
-    min_edge: Positive | None = None
+    max_edge: Length | None = None
+    min_edge: Length | None = None
     max_angle: Annotated[float, PlainValidator(_ranged(gt=0.0, lt=180.0))] = 15.0
     min_angle: Annotated[float, PlainValidator(_ranged(ge=0.0, lt=180.0))] = 2.0
     max_vertices: Annotated[int, PlainValidator(_max_vertices)] = 2_000_000
@@ -621,8 +679,8 @@ class Remesh(_Model):
 class View(_Model):
     """The camera: ``position`` looking at ``focal_point`` with ``up``; angle in degrees."""
 
-    position: Vec3
-    focal_point: Vec3
+    position: ViewCoord
+    focal_point: ViewCoord
     up: Direction
     view_angle: Annotated[float, PlainValidator(_ranged(gt=0.0, lt=180.0))] | None = None
     parallel: Flag = False
@@ -632,9 +690,25 @@ class View(_Model):
     def _not_at_position(
         cls, value: tuple[float, float, float], info: ValidationInfo
     ) -> tuple[float, float, float]:
-        if info.data.get("position") == value:
+        position = info.data.get("position")
+        if position == value:
             _fail(f"must differ from position, got {_show(value)} for both")
+        if position is not None and not math.dist(position, value) >= MIN_VIEW_DISTANCE:
+            _fail(f"must be at least {MIN_VIEW_DISTANCE:g} from position, got {_show(value)} "
+                  f"and position {_show(position)}")
         return value
+
+    @model_validator(mode="after")
+    def _up_across_the_view(self) -> View:
+        # VTK builds no view matrix from an up vector along the view direction: a blank image.
+        d = np.subtract(self.focal_point, self.position)
+        up = np.asarray(self.up, dtype=np.float64)
+        d /= np.linalg.norm(d)
+        up /= np.linalg.norm(up)
+        if not np.linalg.norm(np.cross(d, up)) > 1e-6:
+            _fail_at("up", f"must not be parallel to the view direction (focal_point - "
+                           f"position), got {_show(self.up)}")
+        return self
 
 
 class Session(_Model):
@@ -1037,6 +1111,11 @@ def _validate(
                 errors.append(entry)
 
     steps = data.get("steps")
+    if isinstance(steps, list) and len(steps) > MAX_STEPS:
+        # Refused before any step is validated: the cap bounds the time validation takes.
+        errors.append(("steps", f"has {len(steps):,} steps; a session holds at most "
+                                f"{MAX_STEPS:,}"))
+        raise SessionError("", errors)
     head = {**data, "steps": []} if isinstance(steps, list) else data
     try:
         Session.model_validate(head, by_alias=True, by_name=False, context=context)

@@ -94,11 +94,11 @@ def _g(x: float) -> str:
     return text.replace("e+0", "e").replace("e+", "e").replace("e-0", "e-")
 
 
-def check_magnitude(x: float, bound: float) -> str | None:
+def check_magnitude(x: float, bound: float, why: str = _WHY) -> str | None:
     """The complaint about a finite ``x`` whose magnitude exceeds ``bound`` (else ``None``)."""
     if abs(x) <= bound:
         return None
-    return f"must be at most {_g(bound)} in magnitude {_WHY}, got {x!r}"
+    return f"must be at most {_g(bound)} in magnitude {why}, got {x!r}"
 
 
 def check_length(x: float, *, zero: bool = False) -> str | None:

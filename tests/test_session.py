@@ -116,12 +116,16 @@ def test_round_trip_is_exact_and_saving_is_deterministic(tmp_path: Path) -> None
     "value", [0.1, 1e-17, 123456.789, 1 / 3, 5e-324, 1.7976931348623157e308, -0.0, 2.0**-1074]
 )
 def test_floats_round_trip_bit_exactly(value: float) -> None:
-    step = LineStep(point=(value, 0, 0), direction=(0, 0, 1), alpha=value, lam=0.5)
+    # A direction is normalised by the tool, so it takes any finite value; a point and alpha
+    # are bounded (MAX_COORDINATE, MAX_STRENGTH) and get the value scaled into their range.
+    inside = value if abs(value) <= 1e4 else value * 1e-305
+    step = LineStep(point=(inside, 0, 0), direction=(value, 0, 1), alpha=inside, lam=0.5)
     s = Session.new([step])
     back = loads_session(dumps_session(s)).steps[0]
     assert isinstance(back, LineStep)
-    assert struct.pack("<d", back.alpha) == struct.pack("<d", value)
-    assert struct.pack("<d", back.point[0]) == struct.pack("<d", value)
+    assert struct.pack("<d", back.alpha) == struct.pack("<d", inside)
+    assert struct.pack("<d", back.point[0]) == struct.pack("<d", inside)
+    assert struct.pack("<d", back.direction[0]) == struct.pack("<d", value)
 
 
 def test_dumps_orders_keys_and_omits_unset_optionals() -> None:
