@@ -35,6 +35,7 @@ __all__ = [
     "MAX_PHASE",
     "MAX_RATE",
     "MAX_STRENGTH",
+    "MAX_SWIRL",
     "MIN_LENGTH",
     "Shell",
     "SphereInsertion",
@@ -67,11 +68,14 @@ MAX_COORDINATE = 1e4
 #: Smallest and largest length (radii, sizes, spacing, periods, hyperbolic lambda, edges).
 MIN_LENGTH = 1e-4
 MAX_LENGTH = 1e4
-#: Largest magnitude of a strength (line/comb/shell/vortex ``alpha``, wave ``amplitude``).
+#: Largest magnitude of a displacement strength (line/comb ``alpha``, wave ``amplitude``).
 MAX_STRENGTH = 1e4
 #: Largest magnitude of an angular rate, radians per unit length (weld ``twist``, wave
 #: ``frequency``): a float32 angle of rate x distance keeps 1e-5 of a turn up to about 100.
 MAX_RATE = 100.0
+#: Largest magnitude of a shell or vortex ``alpha`` (an angle times a length): the float32
+#: rotation angle keeps 1e-5 of the scene's diagonal while alpha / diagonal stays below ~100.
+MAX_SWIRL = 100.0
 #: Largest magnitude of a wave ``phase`` (radians; the kernels get it reduced modulo 2 pi).
 MAX_PHASE = 1e3
 
@@ -81,6 +85,7 @@ LIMITS: dict[str, float] = {
     "MIN_LENGTH": MIN_LENGTH,
     "MAX_LENGTH": MAX_LENGTH,
     "MAX_STRENGTH": MAX_STRENGTH,
+    "MAX_SWIRL": MAX_SWIRL,
     "MAX_RATE": MAX_RATE,
     "MAX_PHASE": MAX_PHASE,
 }
@@ -479,7 +484,7 @@ class Shell(Tool):
         object.__setattr__(self, "point", _coord(self.point, "point"))
         object.__setattr__(self, "direction", _unit(self.direction, "direction"))
         object.__setattr__(self, "radius", _length(self.radius, "radius", zero=True))
-        object.__setattr__(self, "alpha", _bounded(self.alpha, "alpha", MAX_STRENGTH))
+        object.__setattr__(self, "alpha", _bounded(self.alpha, "alpha", MAX_SWIRL))
         object.__setattr__(self, "lam", _finite(self.lam, "lambda"))
         _check_decay(self.decay, self.lam, signed=self._signed)
 

@@ -110,13 +110,26 @@ def _set(row: np.ndarray, name: str, values: Sequence[float] | np.ndarray) -> No
     row[start:start + len(values)] = values
 
 
-def _proj(row: np.ndarray, name: str, f: np.ndarray, a: np.ndarray, extra: float = 0.0) -> None:
+def _proj(
+    row: np.ndarray,
+    name: str,
+    f: np.ndarray,
+    a: np.ndarray,
+    extra: float = 0.0,
+    period: float | None = None,
+) -> None:
     """Set ``F`` and ``F_O = extra - a . F``.
 
-    The kernel's ``p . F + F_O`` is then ``(p - a) . F + extra``.
+    The kernel's ``p . F + F_O`` is then ``(p - a) . F + extra``. Where the kernel uses the
+    projection only through a function of ``period`` (a sine, the rake's tines), ``F_O`` is
+    reduced modulo ``period`` here in float64: a far tool point or a large phase would
+    otherwise leave float32 no digits for the point's own part.
     """
     _set(row, name + "X", f)
-    row[FIELDS[name + "O"]] = extra - float(a @ f)
+    offset = extra - float(a @ f)
+    if period is not None:
+        offset = math.remainder(offset, period)
+    row[FIELDS[name + "O"]] = offset
 
 
 def _decay(row: np.ndarray, tool: Line | Shell, scale: float) -> float:
@@ -133,11 +146,11 @@ def _decay(row: np.ndarray, tool: Line | Shell, scale: float) -> float:
 
 
 def _frame(row: np.ndarray, a: np.ndarray, m: np.ndarray, u: np.ndarray, v: np.ndarray,
-           scale: float = 1.0) -> None:
+           scale: float = 1.0, u_period: float | None = None) -> None:
     _set(row, "MX", m)
     _set(row, "UX", u)
     _set(row, "VX", v)
-    _proj(row, "FU", u / scale, a)
+    _proj(row, "FU", u / scale, a, period=u_period)
     _proj(row, "FV", v / scale, a)
 
 
@@ -182,13 +195,15 @@ def pack_tool(
     m = np.asarray(tool.direction, dtype=np.float64)
     if isinstance(tool, Line):  # Line and Comb
         k = 1.0
+        u_period = None
         _, u, v = frame_from_normal(m)
         if isinstance(tool, Comb):
             k = float(tool.spacing)
             if tool.layout == "rake":
                 row[FIELDS["VARIANT"]] = 1.0
                 u, v = tool.rake_frame()
-        _frame(row, a, m, u, v, k)
+                u_period = 1.0  # the kernel's tri(s1) = s1 - rint(s1)
+        _frame(row, a, m, u, v, k, u_period)
         row[FIELDS["COEF"]] = _decay(row, tool, k)
     elif isinstance(tool, (Shell, Weld)):  # Shell, Vortex and Weld: rotations about (A, m)
         _, u, v = frame_from_normal(m)
@@ -212,14 +227,15 @@ def pack_tool(
         f = list(tool.frequency) + [0.0, 0.0]
         ph = list(tool.phase) + [0.0, 0.0]
         row[FIELDS["AMP0"]], row[FIELDS["AMP1"]] = amp[0], amp[1]
+        # sinpi has period 2: phases and planar offsets are reduced modulo 2
         if tool.pattern == "rings":
             row[FIELDS["VARIANT"]] = 1.0
             _proj(row, "FU", u * (f[0] / math.pi), a)
             _proj(row, "FV", v * (f[0] / math.pi), a)
-            row[FIELDS["PHI"]] = ph[0] / math.pi
+            row[FIELDS["PHI"]] = math.remainder(ph[0] / math.pi, 2.0)
         else:
-            _proj(row, "FU", u * (f[0] / math.pi), a, ph[0] / math.pi)
-            _proj(row, "FV", v * (f[1] / math.pi), a, ph[1] / math.pi)
+            _proj(row, "FU", u * (f[0] / math.pi), a, ph[0] / math.pi, period=2.0)
+            _proj(row, "FV", v * (f[1] / math.pi), a, ph[1] / math.pi, period=2.0)
     else:  # pragma: no cover - TYPE_CODES covers every tool class
         raise TypeError(f"cannot pack {tool!r}")
     return row
