@@ -50,6 +50,8 @@ from .cli import (
     EXIT_OK,
     CliError,
     _add_backend_options,
+    add_budget_options,
+    budget_of,
     parse_size,
     positive_float,
 )
@@ -556,6 +558,7 @@ def add_animate_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--remesh-timeout", type=positive_float, default=300.0, metavar="SECONDS",
                    help="stop with an error when one frame's remesh takes longer "
                         "(default 300)")
+    add_budget_options(p)
     p.add_argument("--progress-json", action="store_true",
                    help="report progress on stdout as JSON lines (for programs); SIGTERM "
                         "then stops cleanly")
@@ -597,7 +600,7 @@ def cmd_animate(args: argparse.Namespace) -> int:
     """Run ``marble animate`` (see :func:`add_animate_parser`)."""
     from marble_core.animation import plan_animation
     from marble_core.remesh import RemeshCancelled
-    from marble_core.scene import Scene
+    from marble_core.scene import Scene, check_scene
     from marble_core.session import load_session
 
     from .cli import REMESH_BY_DEFAULT, _backend
@@ -615,8 +618,10 @@ def cmd_animate(args: argparse.Namespace) -> int:
         raise CliError(f"{out}: folder {str(folder)!r} does not exist", EXIT_FAILURE)
 
     session = load_session(args.session)
+    checked = check_scene(session, budget=budget_of(args), max_edge=args.max_edge,
+                          remesh=REMESH_BY_DEFAULT and not args.no_remesh)
     try:
-        scene = Scene.from_session(session, max_edge=args.max_edge)
+        scene = Scene.from_session(session, max_edge=args.max_edge, mesh_cache=checked.meshes)
     except ValueError as exc:  # e.g. a max_edge that would need too many faces
         raise CliError(f"{args.session.name}: {exc}") from None
     if not scene.objects:

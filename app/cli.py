@@ -64,6 +64,38 @@ def positive_float(text: str) -> float:
 _size = parse_size  # the private name other subcommand modules used
 
 
+def positive_int(text: str) -> int:
+    """An integer >= 1 (``--max-faces``, ``--max-remesh-vertices``)."""
+    try:
+        value = int(text.replace("_", ""))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {text!r}")
+    return value
+
+
+def add_budget_options(p: argparse.ArgumentParser) -> None:
+    """``--max-faces`` and ``--max-remesh-vertices``: the scene-wide budget checked (by
+    :func:`marble_core.scene.check_scene`) before any work starts."""
+    from marble_core.scene import DEFAULT_MAX_FACES, DEFAULT_MAX_REMESH_VERTICES
+
+    p.add_argument("--max-faces", type=positive_int, default=DEFAULT_MAX_FACES, metavar="N",
+                   help="refuse a scene whose objects would have more faces in all "
+                        f"(default {DEFAULT_MAX_FACES:,})")
+    p.add_argument("--max-remesh-vertices", type=positive_int,
+                   default=DEFAULT_MAX_REMESH_VERTICES, metavar="N",
+                   help="refuse a session whose remesh.max_vertices is larger "
+                        f"(default {DEFAULT_MAX_REMESH_VERTICES:,})")
+
+
+def budget_of(args: argparse.Namespace) -> Any:
+    """The :class:`~marble_core.scene.Budget` of parsed budget options."""
+    from marble_core.scene import Budget
+
+    return Budget(max_faces=args.max_faces, max_remesh_vertices=args.max_remesh_vertices)
+
+
 def _add_remesh_option(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-remesh", action="store_true",
                    help="use the tessellation as deformed (no adaptive remeshing)")
@@ -113,6 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--size", type=parse_size, default=(1024, 768), help="WxH (default 1024x768)")
     p.add_argument("--transparent", action="store_true", help="transparent background")
     _add_remesh_option(p)
+    add_budget_options(p)
     _add_backend_options(p)
 
     p = sub.add_parser("export", help="export all objects of a session into one mesh file")
@@ -120,16 +153,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", type=Path, required=True,
                    help="output file: " + ", ".join(EXPORT_SUFFIXES))
     _add_remesh_option(p)
+    add_budget_options(p)
     _add_backend_options(p)
 
     p = sub.add_parser("info", help="per-object statistics of a session")
     p.add_argument("session", type=Path)
     p.add_argument("--json", action="store_true", help="machine-readable output")
     _add_remesh_option(p)
+    add_budget_options(p)
     _add_backend_options(p)
 
-    p = sub.add_parser("validate", help="load a session and report its errors")
+    p = sub.add_parser("validate", help="load a session and report its errors (every check "
+                                        "render, export and info make before their work)")
     p.add_argument("session", type=Path)
+    add_budget_options(p)
 
     p = sub.add_parser("bench", help="measure deformation throughput")
     p.add_argument("--json", action="store_true", help="print the JSON document only")
@@ -168,12 +205,25 @@ def _backend(args: argparse.Namespace):
     return backend
 
 
-def _load_scene(path: Path):
-    from marble_core.scene import Scene
+def _load_scene(args: argparse.Namespace):
+    """Load, check (:func:`~marble_core.scene.check_scene`, as ``validate`` does) and build
+    the scene of ``args.session``."""
+    from marble_core.scene import Scene, check_scene
     from marble_core.session import load_session
 
-    session = load_session(path)
-    return session, Scene.from_session(session)
+    session = load_session(args.session)
+    remesh = REMESH_BY_DEFAULT and not args.no_remesh and session.remesh.enabled
+    checked = check_scene(session, budget=budget_of(args), remesh=remesh)
+    return session, Scene.from_session(session, mesh_cache=checked.meshes)
+
+
+def _deformed(args: argparse.Namespace, scene: Any, backend: Any) -> tuple[Any, Any]:
+    """:func:`_scene_mesh`, refused unless its points and volumes are finite."""
+    from marble_core.scene import check_deformed
+
+    mesh, result = _scene_mesh(args, scene, backend)
+    check_deformed(scene, mesh)
+    return mesh, result
 
 
 def cmd_render(args: argparse.Namespace) -> int:
@@ -181,8 +231,8 @@ def cmd_render(args: argparse.Namespace) -> int:
 
     if args.output.suffix.lower() != ".png":
         raise CliError(f"{args.output}: output must be a .png file")
-    session, scene = _load_scene(args.session)
-    mesh, _ = _scene_mesh(args, scene, _backend(args))
+    session, scene = _load_scene(args)
+    mesh, _ = _deformed(args, scene, _backend(args))
     render_png(mesh, args.output, size=args.size, view=session.view,
                transparent=args.transparent)
     print(f"wrote {args.output} ({args.size[0]}x{args.size[1]}, {len(mesh.faces)} triangles)")
@@ -197,8 +247,8 @@ def cmd_export(args: argparse.Namespace) -> int:
             f"{args.output}: unsupported format {args.output.suffix!r}; "
             f"use one of {', '.join(EXPORT_SUFFIXES)}"
         )
-    _, scene = _load_scene(args.session)
-    mesh, _ = _scene_mesh(args, scene, _backend(args))
+    _, scene = _load_scene(args)
+    mesh, _ = _deformed(args, scene, _backend(args))
     from marble_core.mesh_io import MeshError
 
     try:
@@ -284,10 +334,10 @@ def remesh_info(scene: Any, mesh: Any, result: Any) -> dict[str, Any]:
 
 def cmd_info(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
-    _, scene = _load_scene(args.session)
+    _, scene = _load_scene(args)
     build_s = time.perf_counter() - t0
     backend = _backend(args)
-    mesh, result = _scene_mesh(args, scene, backend)
+    mesh, result = _deformed(args, scene, backend)
     info = scene_info(scene, mesh)
     info["remesh"] = remesh_info(scene, mesh, result) if result is not None else None
     info["build_seconds"] = build_s
@@ -330,10 +380,13 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
+    from marble_core.scene import check_scene
     from marble_core.session import load_session
 
     session = load_session(args.session)
-    print(f"{args.session.name}: valid ({len(session.steps)} steps)")
+    checked = check_scene(session, budget=budget_of(args))
+    print(f"{args.session.name}: valid ({len(session.steps)} steps, about {checked.faces:,} "
+          f"faces at max_edge {checked.max_edge:.4g})")
     return EXIT_OK
 
 

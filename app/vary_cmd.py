@@ -27,6 +27,8 @@ from .cli import (
     EXIT_OK,
     CliError,
     _add_backend_options,
+    add_budget_options,
+    budget_of,
     parse_size,
     positive_float,
 )
@@ -249,6 +251,7 @@ def add_vary_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="thumbnail size (default 256x192)")
     p.add_argument("--max-edge", type=positive_float, default=None, metavar="L",
                    help="tessellation edge length of the renders (default the session's)")
+    add_budget_options(p)
     _add_backend_options(p)
     p.set_defaults(handler=cmd_vary)
     return p
@@ -257,7 +260,7 @@ def add_vary_parser(subparsers: Any) -> argparse.ArgumentParser:
 def cmd_vary(args: argparse.Namespace) -> int:
     """Run ``marble vary`` (see :func:`add_vary_parser`)."""
     from marble_core.fileutil import atomic_write_bytes
-    from marble_core.scene import Scene
+    from marble_core.scene import Scene, check_scene
     from marble_core.session import dumps_session, load_session
     from marble_core.variations import make_variations
 
@@ -273,8 +276,10 @@ def cmd_vary(args: argparse.Namespace) -> int:
         raise CliError(f"{out_dir}: folder {str(parent)!r} does not exist", EXIT_FAILURE)
 
     session = load_session(args.session)
+    # the thumbnails are not remeshed; variants keep the session's objects, so one check holds
+    checked = check_scene(session, budget=budget_of(args), max_edge=args.max_edge, remesh=False)
     try:  # refuse a resolution that cannot be tessellated before writing anything
-        Scene.from_session(session, max_edge=args.max_edge)
+        Scene.from_session(session, max_edge=args.max_edge, mesh_cache=checked.meshes)
     except ValueError as exc:
         raise CliError(f"{args.session.name}: {exc}") from None
     variants = make_variations(session, args.count, args.seed, args.strength,

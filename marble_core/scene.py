@@ -20,6 +20,7 @@ True
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import MutableMapping, Sequence
 from dataclasses import dataclass, field
@@ -32,14 +33,20 @@ from . import primitives
 from .evaluate import DeformBackend, NumpyBackend
 from .meshutil import is_closed, signed_volume
 from .pattern import MARBLING_PALETTE, pattern_colors
-from .session import MeshShape, ObjectStep, Session, SphereShape, SphereStep
-from .tools import Tool
+from .session import MeshShape, ObjectStep, Session, SessionError, SphereShape, SphereStep
+from .tools import MAX_COORDINATE, Tool
 
-__all__ = ["SceneObject", "Scene", "SceneMesh", "DEFAULT_MAX_EDGE", "object_births",
-           "resolved_max_edge"]
+__all__ = ["Budget", "DEFAULT_MAX_EDGE", "DEFAULT_MAX_FACES", "DEFAULT_MAX_REMESH_VERTICES",
+           "SceneCheck", "SceneObject", "Scene", "SceneMesh", "check_deformed", "check_scene",
+           "estimate_faces", "object_births", "resolved_max_edge"]
 
 #: max_edge of an empty scene (nothing to take 2% of).
 DEFAULT_MAX_EDGE = 0.04
+#: Default scene-wide budget: faces of all tessellated and imported objects together
+#: (about 1.3 GB through evaluation and rendering at the ~130 bytes a face measured).
+DEFAULT_MAX_FACES = 10_000_000
+#: Default scene-wide budget: the remesher's ``max_vertices`` (what refinement may reach).
+DEFAULT_MAX_REMESH_VERTICES = 4_000_000
 
 
 @dataclass
@@ -262,6 +269,7 @@ class Scene:
         max_edge: float | None = None,
         upto: int | None = None,
         tessellations: MutableMapping[Any, tuple[np.ndarray, np.ndarray]] | None = None,
+        mesh_cache: dict | None = None,
     ) -> Scene:
         """Build the scene of ``session``.
 
@@ -281,10 +289,12 @@ class Scene:
             shape, resolution and folder) and added to it, so an unchanged object is not
             tessellated again (the app's undo and redo across an added object). The caller
             bounds it.
+        mesh_cache
+            Mesh files already loaded (:attr:`SceneCheck.meshes`), so they are not read again.
         """
         base_dir = base_dir if base_dir is not None else getattr(session, "base_dir", None)
         steps = list(session.steps if upto is None else session.steps[:upto])
-        mesh_cache: dict = {}
+        mesh_cache = mesh_cache if mesh_cache is not None else {}
         bounds = _rest_bounds(steps, base_dir, mesh_cache)
         if max_edge is None:
             max_edge = session.remesh.max_edge
@@ -414,3 +424,218 @@ class Scene:
         mesh.points = backend.deform(self.tools, mesh.rest, mesh.birth)
         mesh.seconds = time.perf_counter() - start
         return mesh
+
+
+# ---------------------------------------------------------------------------------------------
+# checks before the work
+
+
+@dataclass(frozen=True)
+class Budget:
+    """Scene-wide limits checked before any tessellation (the commands' ``--max-faces`` and
+    ``--max-remesh-vertices``); the defaults suit a desktop with 8 GB of memory."""
+
+    max_faces: int = DEFAULT_MAX_FACES
+    max_remesh_vertices: int = DEFAULT_MAX_REMESH_VERTICES
+
+
+@dataclass
+class SceneCheck:
+    """What :func:`check_scene` found: the resolution, the estimated size, the rest bounds.
+
+    ``meshes`` holds the mesh files it loaded; pass it to :meth:`Scene.from_session` as
+    ``mesh_cache`` so that they are not read twice.
+    """
+
+    max_edge: float
+    faces: int
+    bounds: np.ndarray
+    meshes: dict = field(default_factory=dict)
+
+
+#: A tessellation may come out this much larger than :func:`estimate_faces` (measured: at most
+#: 1.09 for tori and cylinders; spheres are exact up to one frequency step).
+_ESTIMATE_MARGIN = 1.15
+_SQRT3_4 = math.sqrt(3.0) / 4.0
+
+
+def _ico_constant() -> float:
+    from .primitives import _ico_unit_max_edge
+
+    return 64 * _ico_unit_max_edge(64)
+
+
+_ICO_C: list[float] = []
+
+
+def estimate_faces(shape: Any, max_edge: float) -> float:
+    """Faces the tessellation of an analytic ``shape`` at ``max_edge`` would have (within
+    about 10%), computed from the formulas of :mod:`marble_core.primitives` without
+    tessellating; ``nan`` for a mesh shape (its file decides)."""
+    h = float(max_edge)
+    kind = shape.kind
+    if kind == "sphere":
+        if not _ICO_C:
+            _ICO_C.append(_ico_constant())
+        n = max(1.0, math.ceil(_ICO_C[0] * shape.radius / h))
+        return 20.0 * n * n
+    if kind == "torus":
+        return 2.0 * (4.0 * math.pi**2 * shape.major_radius * shape.minor_radius) / (
+            _SQRT3_4 * h * h)
+    if kind == "cylinder":
+        r = shape.radius
+        n = max(3.0, math.ceil(2.0 * math.pi * r / h))
+        m = max(1.0, math.ceil(shape.height / (math.sqrt(3.0) / 2.0 * 2.0 * math.pi * r / n)))
+        return 2.0 * n * m + 2.0 * (2.0 * math.pi * r * r) / (_SQRT3_4 * h * h)
+    if kind == "box":
+        nx, ny, nz = (max(1.0, math.ceil(math.sqrt(2.0) * x / h)) for x in shape.size)
+        return 4.0 * (nx * ny + ny * nz + nz * nx)
+    return math.nan
+
+
+def _object_shapes(steps: Sequence[Any]) -> list[tuple[str, Any]]:
+    """``(json path, shape)`` of every enabled object of ``steps``, in creation order."""
+    out = []
+    for index, step in enumerate(steps):
+        if not step.enabled:
+            continue
+        if isinstance(step, ObjectStep):
+            out.append((f"steps[{index}].shape", step.shape))
+        elif isinstance(step, SphereStep):
+            out.append((f"steps[{index}]",
+                        SphereShape(kind="sphere", center=step.center, radius=step.radius)))
+    return out
+
+
+def check_scene(
+    session: Session,
+    *,
+    budget: Budget | None = None,
+    base_dir: Path | None = None,
+    max_edge: float | None = None,
+    remesh: bool | None = None,
+) -> SceneCheck:
+    """Every check the commands make before the work, without doing it.
+
+    ``marble validate`` runs it as well as ``render``, ``info``, ``export``, ``animate`` and
+    ``vary``, so they agree on what is valid. It loads the referenced mesh files (through
+    :func:`marble_core.mesh_io.read_mesh`) and checks their coordinates, resolves
+    ``max_edge`` as :meth:`Scene.from_session` will (and refuses a ``min_edge`` that does not
+    fit it), checks the rest bounds and diagonal are finite, estimates each object's
+    tessellation (:func:`estimate_faces`) against the per-object limit and the scene's total
+    against ``budget.max_faces``, and the remesher's ``max_vertices`` against
+    ``budget.max_remesh_vertices``.
+
+    Parameters
+    ----------
+    session
+        A validated session.
+    budget
+        Scene-wide limits (default :class:`Budget`).
+    base_dir
+        Folder relative mesh paths resolve against (default: the session's).
+    max_edge
+        A resolution override (``--max-edge``), as given to :meth:`Scene.from_session`.
+    remesh
+        Whether the caller remeshes (default ``session.remesh.enabled``).
+
+    Raises
+    ------
+    SessionError
+        Naming the session file and the JSON path of each problem.
+    """
+    from .mesh_io import MeshError
+    from .primitives import MAX_FACES
+
+    budget = budget or Budget()
+    base_dir = base_dir if base_dir is not None else session.base_dir
+    remesh = session.remesh.enabled if remesh is None else bool(remesh)
+    errors: list[tuple[str, str]] = []
+
+    def refuse() -> SessionError:
+        return SessionError(session.source_name, errors)
+
+    meshes: dict = {}
+    shapes = _object_shapes(session.steps)
+    for path, shape in shapes:
+        if not isinstance(shape, MeshShape):
+            continue
+        try:
+            verts = _load_mesh(shape, base_dir, meshes)[0]
+        except MeshError as exc:
+            errors.append((f"{path}.path", str(exc)))
+            continue
+        worst = float(np.abs(verts).max()) if len(verts) else 0.0
+        if not worst <= MAX_COORDINATE:
+            errors.append((f"{path}.path", f"the mesh has a coordinate of magnitude {worst:.3g}; "
+                                           f"at most {MAX_COORDINATE:.0e} (float32 kernels)"))
+    if errors:
+        raise refuse()
+
+    bounds = _rest_bounds(session.steps, base_dir, meshes)
+    diagonal = float(np.linalg.norm(bounds[1] - bounds[0]))
+    if not (np.all(np.isfinite(bounds)) and math.isfinite(diagonal)):
+        errors.append(("steps", "the objects' bounding box is not finite"))
+        raise refuse()
+
+    if max_edge is not None:
+        edge, origin = float(max_edge), f"--max-edge {float(max_edge):g}"
+    elif session.remesh.max_edge is not None:
+        edge, origin = float(session.remesh.max_edge), "remesh.max_edge"
+    else:
+        edge = _auto_max_edge(bounds)
+        origin = f"remesh.max_edge is not set: 2% of the scene's diagonal, {edge:.4g}"
+    min_edge = session.remesh.min_edge
+    if min_edge is not None and not min_edge < edge / 2:
+        errors.append(("remesh.min_edge",
+                       f"must be less than max_edge / 2 ({edge / 2:.4g}; {origin}), "
+                       f"got {min_edge!r}"))
+
+    total = 0.0
+    for path, shape in shapes:
+        if isinstance(shape, MeshShape):
+            faces = float(len(_load_mesh(shape, base_dir, meshes)[1]))
+        else:
+            faces = estimate_faces(shape, edge)
+            if faces * _ESTIMATE_MARGIN > MAX_FACES:
+                errors.append((path, f"a {shape.kind} this size at max_edge {edge:.4g} would "
+                                     f"need about {faces:,.0f} faces (at most {MAX_FACES:,} "
+                                     f"an object); increase max_edge ({origin})"))
+        total += faces
+    if total > budget.max_faces:
+        errors.append(("steps", f"the scene would need about {total:,.0f} faces in all, over "
+                                f"the budget of {budget.max_faces:,} (--max-faces)"))
+    if remesh and session.remesh.max_vertices > budget.max_remesh_vertices:
+        errors.append(("remesh.max_vertices",
+                       f"{session.remesh.max_vertices:,} is over the budget of "
+                       f"{budget.max_remesh_vertices:,} remeshed vertices "
+                       f"(--max-remesh-vertices)"))
+    if errors:
+        raise refuse()
+    return SceneCheck(max_edge=edge, faces=int(total), bounds=bounds, meshes=meshes)
+
+
+def check_deformed(scene: Scene, mesh: SceneMesh) -> None:
+    """Refuse a deformed scene whose points or closed objects' volumes are not finite.
+
+    The parameter bounds keep every session within float range; this is the last check
+    before anything is written (an image, a mesh file, the ``info`` numbers).
+
+    Raises
+    ------
+    SessionError
+        At ``<root>`` of the session file.
+    """
+    problem = None
+    if not np.all(np.isfinite(mesh.points)):
+        problem = "the deformed scene has non-finite coordinates (a value overflows)"
+    else:
+        for obj in scene.objects:
+            if not obj.closed:
+                continue
+            pts, faces = mesh.object_slice(obj.id)
+            if not math.isfinite(float(signed_volume(pts, faces))):
+                problem = f"the volume of object {obj.id} is not finite (a value overflows)"
+                break
+    if problem is not None:
+        raise SessionError(scene.session.source_name, [("<root>", problem)])

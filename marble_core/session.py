@@ -378,7 +378,8 @@ Coord = Annotated[tuple[float, float, float], PlainValidator(_coordinates)]
 #: A length in [MIN_LENGTH, MAX_LENGTH].
 Length = Annotated[float, PlainValidator(_length)]
 ViewCoord = Annotated[
-    tuple[float, float, float], PlainValidator(lambda v: _coordinates(v, MAX_VIEW_COORDINATE, "(rendering)"))
+    tuple[float, float, float],
+    PlainValidator(lambda v: _coordinates(v, MAX_VIEW_COORDINATE, "(rendering)")),
 ]
 Text = Annotated[str, PlainValidator(_text)]
 Color = Annotated[str, PlainValidator(_color)]
