@@ -634,7 +634,9 @@ def check_deformed(scene: Scene, mesh: SceneMesh) -> None:
             if not obj.closed:
                 continue
             pts, faces = mesh.object_slice(obj.id)
-            if not math.isfinite(float(signed_volume(pts, faces))):
+            with np.errstate(over="ignore", invalid="ignore"):  # an overflow is the finding
+                volume = float(signed_volume(pts, faces))
+            if not math.isfinite(volume):
                 problem = f"the volume of object {obj.id} is not finite (a value overflows)"
                 break
     if problem is not None:

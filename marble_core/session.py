@@ -281,8 +281,8 @@ def _direction(value: Any) -> tuple[float, float, float]:
     length = math.hypot(*v)
     if not length > 1e-12:
         _fail(f"must be a nonzero vector, got {_show(value)}")
-    if not math.isfinite(length):  # normalising it would give zeros or NaN
-        _fail(f"must have a finite length, got {_show(value)}")
+    if not length <= 1e150:  # numpy's norm squares the entries: zeros or NaN past this
+        _fail(f"must have a length of at most 1e150, got {_show(value)}")
     return v
 
 
