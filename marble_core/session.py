@@ -1118,8 +1118,9 @@ def _validate(
                                 f"{MAX_STEPS:,}"))
         raise SessionError("", errors)
     head = {**data, "steps": []} if isinstance(steps, list) else data
+    session: Session | None = None
     try:
-        Session.model_validate(head, by_alias=True, by_name=False, context=context)
+        session = Session.model_validate(head, by_alias=True, by_name=False, context=context)
     except ValidationError as err:
         add(err.errors(include_url=False))
     validated: list[Any] = []
@@ -1138,10 +1139,11 @@ def _validate(
                     {**item, "loc": ("steps", start + item["loc"][0], *item["loc"][1:])}
                     for item in err.errors(include_url=False)[:_MAX_ERRORS]
                 )
-    if errors:
+    if errors or session is None:
         raise SessionError("", errors)
-    # The steps are validated model instances now; pydantic does not validate them again.
-    return Session.model_validate({**data, "steps": validated}, by_alias=True, by_name=False)
+    # The head and every step are validated: put them together without validating the steps a
+    # second time (model_validate would build every step's tool again, doubling the time).
+    return BaseModel.model_copy(session, update={"steps": validated})
 
 
 _STEPS: TypeAdapter[list[Step]] = TypeAdapter(list[Step])

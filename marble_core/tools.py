@@ -143,6 +143,11 @@ class ToolError(ValueError):
 
 
 def _vec3(value: Any, name: str) -> tuple[float, float, float]:
+    if type(value) is tuple and len(value) == 3 and all(type(x) is float for x in value):
+        # what sessions hand over: skip numpy, which costs more than the check on 3 numbers
+        if not all(math.isfinite(x) for x in value):
+            raise ToolError(name, f"must be finite, got {value!r}")
+        return value
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
