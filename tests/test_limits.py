@@ -451,3 +451,20 @@ def test_check_scene_budget_object_is_explicit() -> None:
     with pytest.raises(SessionError, match="over the budget of 100 "):
         check_scene(session, budget=Budget(max_faces=100))
     assert check_scene(session, budget=Budget(max_faces=faces)).faces == faces
+
+
+def test_the_smallest_sphere_at_the_coordinate_bound_renders_visibly(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # the issue: a radius of 1e-300 rendered a blank PNG with exit 0; the smallest radius now
+    # accepted, as far out as a centre may be, fills the default camera's frame
+    step = {"type": "object", "color": "#ff0000", "shape": {
+        "kind": "sphere", "center": [MAX_COORDINATE] * 3, "radius": MIN_LENGTH}}
+    path = write(tmp_path, "tiny", doc([step], remesh={"max_edge": MIN_LENGTH}))
+    out = tmp_path / "tiny.png"
+    assert main(["render", str(path), "-o", str(out), "--size", "64x48", "--backend", "numpy",
+                 "--no-remesh"]) == 0, capsys.readouterr().err
+    from PIL import Image
+
+    image = np.asarray(Image.open(out).convert("RGB")).astype(int)
+    red = (image[..., 0] > 120) & (image[..., 1] < 90) & (image[..., 2] < 90)
+    assert red.mean() > 0.05
