@@ -668,13 +668,14 @@ class Remesh(_Model):
             _fail(f"must be less than max_edge / 2 ({max_edge / 2!r}), got {value!r}")
         return value
 
-    @field_validator("min_angle")
-    @classmethod
-    def _below_max_angle(cls, value: float, info: ValidationInfo) -> float:
-        max_angle = info.data.get("max_angle")
-        if max_angle is not None and not value < max_angle:
-            _fail(f"must be less than max_angle ({max_angle!r}), got {value!r}")
-        return value
+    @model_validator(mode="after")
+    def _min_angle_below_max_angle(self) -> Remesh:
+        # a model validator, so that the default min_angle is compared too
+        if not self.min_angle < self.max_angle:
+            given = "" if "min_angle" in self.model_fields_set else " (the default)"
+            _fail_at("min_angle", f"must be less than max_angle ({self.max_angle!r}), got "
+                                  f"{self.min_angle!r}{given}")
+        return self
 
 
 class View(_Model):

@@ -132,6 +132,8 @@ def bad_sessions(folder: Path | None) -> dict[str, dict[str, Any]]:
         "radius 1e-300": doc([{"type": "object", "shape": {
             "kind": "sphere", "center": [0, 0, 0], "radius": 1e-300}}]),
         "min_edge without max_edge": doc([SPHERE], remesh={"min_edge": 5.0}),
+        "max_angle under the default min_angle": doc([SPHERE], remesh={**COARSE,
+                                                                       "max_angle": 0.5}),
         "8 spheres under the object limit": doc([big] * 8, remesh={"max_edge": 0.0029}),
         "max_vertices 1e12": doc([SPHERE], remesh={**COARSE, "max_vertices": 10**12}),
         "max_vertices over the budget": doc([SPHERE], remesh={**COARSE, "max_vertices": 10**7}),
