@@ -45,7 +45,8 @@ DEFAULT_MAX_EDGE = 0.04
 #: Default scene-wide budget: faces of all tessellated and imported objects together
 #: (about 1.3 GB through evaluation and rendering at the ~130 bytes a face measured).
 DEFAULT_MAX_FACES = 10_000_000
-#: Default scene-wide budget: the remesher's ``max_vertices`` (what refinement may reach).
+#: Default scene-wide budget: the remesher's ``max_vertices`` (what refinement may reach)
+#: and the vertices it starts from (measured: about 1 KB of memory a remeshed vertex).
 DEFAULT_MAX_REMESH_VERTICES = 4_000_000
 
 
@@ -523,8 +524,8 @@ def check_scene(
     ``max_edge`` as :meth:`Scene.from_session` will (and refuses a ``min_edge`` that does not
     fit it), checks the rest bounds and diagonal are finite, estimates each object's
     tessellation (:func:`estimate_faces`) against the per-object limit and the scene's total
-    against ``budget.max_faces``, and the remesher's ``max_vertices`` against
-    ``budget.max_remesh_vertices``.
+    against ``budget.max_faces``, and, when remeshing, the remesher's ``max_vertices`` and
+    the vertices it would start from against ``budget.max_remesh_vertices``.
 
     Parameters
     ----------
@@ -605,6 +606,10 @@ def check_scene(
     if total > budget.max_faces:
         errors.append(("steps", f"the scene would need about {total:,.0f} faces in all, over "
                                 f"the budget of {budget.max_faces:,} (--max-faces)"))
+    elif remesh and total / 2 > budget.max_remesh_vertices:  # a closed mesh: V ~ F / 2
+        errors.append(("steps", f"the remesher would start from about {total / 2:,.0f} "
+                                f"vertices, over the budget of {budget.max_remesh_vertices:,} "
+                                f"remeshed vertices (--max-remesh-vertices, or --no-remesh)"))
     if remesh and session.remesh.max_vertices > budget.max_remesh_vertices:
         errors.append(("remesh.max_vertices",
                        f"{session.remesh.max_vertices:,} is over the budget of "

@@ -200,7 +200,10 @@ def test_budget_flags_override_the_defaults(tmp_path: Path,
     path = str(write(tmp_path, "big", spheres))
     code, err = run(["validate", path], capsys)
     assert code == 2 and "--max-faces" in err and f"{DEFAULT_MAX_FACES:,}" in err
-    assert run(["validate", path, "--max-faces", "20000000"], capsys)[0] == 0
+    code, err = run(["validate", path, "--max-faces", "20000000"], capsys)
+    assert code == 2 and "the remesher would start from" in err  # the other budget, next
+    assert run(["validate", path, "--max-faces", "20000000",
+                "--max-remesh-vertices", "7000000"], capsys)[0] == 0
     vertices = doc([SPHERE], remesh={**COARSE, "max_vertices": 10**7})
     path = str(write(tmp_path, "vertices", vertices))
     assert run(["validate", path], capsys)[0] == 2
@@ -445,6 +448,15 @@ def test_the_largest_accepted_history_validates(tmp_path: Path,
     assert path.stat().st_size > 3_000_000
     code, err = run(["validate", str(path)], capsys)
     assert code == 0, err
+
+
+def test_the_remesher_budget_also_bounds_the_mesh_it_starts_from() -> None:
+    # 2 x 4.2M faces: under the face budget, but 4.2M vertices for the remesher
+    session = loads_session(json.dumps(doc([SPHERE] * 2, remesh={"max_edge": 0.0029})))
+    with pytest.raises(SessionError, match=r"steps: the remesher would start from about"):
+        check_scene(session)
+    assert check_scene(session, remesh=False).faces > 8_000_000
+    assert check_scene(session, budget=Budget(max_remesh_vertices=5_000_000)).faces > 8_000_000
 
 
 def test_check_scene_budget_object_is_explicit() -> None:
