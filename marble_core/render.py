@@ -23,6 +23,7 @@ __all__ = [
     "render_png",
     "sharp_colors",
     "to_polydata",
+    "usable_up",
 ]
 
 BACKGROUND_TOP = (0.96, 0.95, 0.93)
@@ -63,6 +64,22 @@ def default_camera(bounds: np.ndarray) -> dict[str, Any]:
     }
 
 
+def usable_up(position: Any, focal_point: Any, up: Any) -> tuple[float, float, float]:
+    """``up``, or when it is (nearly) parallel to the view direction, the world axis least
+    aligned with that direction: VTK builds no view matrix from a parallel up (a blank image).
+
+    Session views are refused at load in that case (``View``); this guards views made in code.
+    """
+    d = np.asarray(focal_point, dtype=np.float64) - np.asarray(position, dtype=np.float64)
+    u = np.asarray(up, dtype=np.float64)
+    scale = float(np.linalg.norm(d) * np.linalg.norm(u))
+    if scale > 0 and float(np.linalg.norm(np.cross(d, u))) > 1e-6 * scale:
+        return (float(u[0]), float(u[1]), float(u[2]))
+    axis = np.zeros(3)
+    axis[int(np.argmin(np.abs(d))) if np.any(d) else 1] = 1.0
+    return (float(axis[0]), float(axis[1]), float(axis[2]))
+
+
 def apply_camera(plotter: Any, bounds: np.ndarray, view: Any | None = None) -> None:
     """Point ``plotter``'s camera at a session ``view`` (position, focal point, up, optional
     view angle and parallel projection), or frame ``bounds`` (2, 3) in a three-quarter view."""
@@ -76,7 +93,7 @@ def apply_camera(plotter: Any, bounds: np.ndarray, view: Any | None = None) -> N
     camera = plotter.camera
     camera.position = cam["position"]
     camera.focal_point = cam["focal_point"]
-    camera.up = cam["up"]
+    camera.up = usable_up(cam["position"], cam["focal_point"], cam["up"])
     camera.view_angle = cam["view_angle"]
     camera.parallel_projection = cam["parallel"]
     if cam["parallel"]:

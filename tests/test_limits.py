@@ -482,3 +482,21 @@ def test_the_smallest_sphere_at_the_coordinate_bound_renders_visibly(
     image = np.asarray(Image.open(out).convert("RGB")).astype(int)
     red = (image[..., 0] > 120) & (image[..., 1] < 90) & (image[..., 2] < 90)
     assert red.mean() > 0.05
+
+
+def test_render_replaces_an_up_vector_along_the_view_made_in_code(tmp_path: Path) -> None:
+    from PIL import Image
+
+    from marble_core.render import render_png, usable_up
+    from marble_core.session import View
+
+    assert usable_up((0, 0, 5), (0, 0, 0), (0, 1, 0)) == (0.0, 1.0, 0.0)
+    assert usable_up((0, 0, 5), (0, 0, 0), (0, 0, 3)) == (1.0, 0.0, 0.0)
+    step = {"type": "object", "color": "#ff0000", "shape": SPHERE["shape"]}
+    mesh = Scene.from_session(loads_session(json.dumps(doc([step], remesh=COARSE)))).evaluate()
+    view = View.model_construct(position=(0.0, 0.0, 5.0), focal_point=(0.0, 0.0, 0.0),
+                                up=(0.0, 0.0, 1.0), view_angle=None, parallel=False)
+    out = render_png(mesh, tmp_path / "up.png", size=(64, 48), view=view)
+    image = np.asarray(Image.open(out).convert("RGB")).astype(int)
+    red = (image[..., 0] > 120) & (image[..., 1] < 90) & (image[..., 2] < 90)
+    assert red.mean() > 0.05
