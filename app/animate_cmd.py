@@ -619,7 +619,8 @@ def cmd_animate(args: argparse.Namespace) -> int:
 
     session = load_session(args.session)
     checked = check_scene(session, budget=budget_of(args), max_edge=args.max_edge,
-                          remesh=REMESH_BY_DEFAULT and not args.no_remesh)
+                          remesh=REMESH_BY_DEFAULT and not args.no_remesh
+                          and session.remesh.enabled)
     try:
         scene = Scene.from_session(session, max_edge=args.max_edge, mesh_cache=checked.meshes)
     except ValueError as exc:  # e.g. a max_edge that would need too many faces

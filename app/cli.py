@@ -85,7 +85,8 @@ def add_budget_options(p: argparse.ArgumentParser) -> None:
                         f"(default {DEFAULT_MAX_FACES:,})")
     p.add_argument("--max-remesh-vertices", type=positive_int,
                    default=DEFAULT_MAX_REMESH_VERTICES, metavar="N",
-                   help="refuse a session whose remesh.max_vertices is larger "
+                   help="when remeshing, refuse a session whose remesh.max_vertices, or "
+                        "the tessellation the remesher starts from, has more vertices "
                         f"(default {DEFAULT_MAX_REMESH_VERTICES:,})")
 
 

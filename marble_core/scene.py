@@ -34,7 +34,7 @@ from .evaluate import DeformBackend, NumpyBackend
 from .meshutil import is_closed, signed_volume
 from .pattern import MARBLING_PALETTE, pattern_colors
 from .session import MeshShape, ObjectStep, Session, SessionError, SphereShape, SphereStep
-from .tools import MAX_COORDINATE, Tool
+from .tools import MAX_COORDINATE, Tool, check_magnitude
 
 __all__ = ["Budget", "DEFAULT_MAX_EDGE", "DEFAULT_MAX_FACES", "DEFAULT_MAX_REMESH_VERTICES",
            "SceneCheck", "SceneObject", "Scene", "SceneMesh", "check_deformed", "check_scene",
@@ -42,8 +42,8 @@ __all__ = ["Budget", "DEFAULT_MAX_EDGE", "DEFAULT_MAX_FACES", "DEFAULT_MAX_REMES
 
 #: max_edge of an empty scene (nothing to take 2% of).
 DEFAULT_MAX_EDGE = 0.04
-#: Default scene-wide budget: faces of all tessellated and imported objects together
-#: (about 1.3 GB through evaluation and rendering at the ~130 bytes a face measured).
+#: Default scene-wide budget: faces of all tessellated and imported objects together (issue 16
+#: measured 4 GB for 31M faces, about 130 bytes a face: 1.3 GB here).
 DEFAULT_MAX_FACES = 10_000_000
 #: Default scene-wide budget: the remesher's ``max_vertices`` (what refinement may reach)
 #: and the vertices it starts from (measured: about 1 KB of memory a remeshed vertex).
@@ -567,9 +567,9 @@ def check_scene(
             errors.append((f"{path}.path", str(exc)))
             continue
         worst = float(np.abs(verts).max()) if len(verts) else 0.0
-        if not worst <= MAX_COORDINATE:
-            errors.append((f"{path}.path", f"the mesh has a coordinate of magnitude {worst:.3g}; "
-                                           f"at most {MAX_COORDINATE:.0e} (float32 kernels)"))
+        problem = check_magnitude(worst, MAX_COORDINATE)
+        if problem:
+            errors.append((f"{path}.path", f"every vertex coordinate {problem}"))
     if errors:
         raise refuse()
 
