@@ -500,3 +500,18 @@ def test_render_replaces_an_up_vector_along_the_view_made_in_code(tmp_path: Path
     image = np.asarray(Image.open(out).convert("RGB")).astype(int)
     red = (image[..., 0] > 120) & (image[..., 1] < 90) & (image[..., 2] < 90)
     assert red.mean() > 0.05
+
+
+def test_app_gestures_stay_inside_the_bounds() -> None:
+    # a drag in a small scene asked for a weld twist over MAX_RATE, a tiny drag for a torus
+    # tube under MIN_LENGTH: both were a validation error in the middle of the drag
+    from app.gui.gestures import build_step
+
+    weld = build_step("weld", (0, 0, 0), (0.05, 0, 0), (0, 0, -1), scene_radius=0.01)
+    assert weld is not None and weld.twist == MAX_RATE
+    tiny = build_step("object", (0, 0, 0), (2e-4, 0, 0), (0, 0, -1), scene_radius=1e-3,
+                      settings={"object": {"kind": "torus"}})
+    assert tiny is None
+    torus = build_step("object", (0, 0, 0), (4e-4, 0, 0), (0, 0, -1), scene_radius=1e-3,
+                       settings={"object": {"kind": "torus"}})
+    assert torus is not None and torus.shape.minor_radius >= MIN_LENGTH

@@ -45,7 +45,7 @@ from marble_core.session import (
     WaveStep,
     WeldStep,
 )
-from marble_core.tools import frame_from_normal
+from marble_core.tools import MAX_LENGTH, MAX_RATE, MIN_LENGTH, frame_from_normal
 
 __all__ = [
     "DEFAULTS",
@@ -150,9 +150,11 @@ def build_step(
     d = np.asarray(drag, dtype=np.float64)
     v = _unit(view_dir)
     length = float(np.linalg.norm(d))
-    if not length > 1e-4 * max(scene_radius, 1e-9):
+    # the session's bounds (tools.py): a torus's minor radius is length / 3
+    if not length > max(1e-4 * max(scene_radius, 1e-9), 3 * MIN_LENGTH):
         return None
     m = d / length
+    length = min(length, MAX_LENGTH)
     point = _vec(p)
     if kind == "sphere":
         color = MARBLING_PALETTE[drop_index % len(MARBLING_PALETTE)]
@@ -189,7 +191,8 @@ def build_step(
                         frequency=[freq] * count, phase=[float(s.get("phase", 0.0))] * count)
     if kind == "weld":
         r = max(scene_radius, 1e-9)
-        return WeldStep(point=point, direction=_vec(m), twist=_round(math.pi * length / r**2))
+        twist = min(math.pi * length / r**2, MAX_RATE)
+        return WeldStep(point=point, direction=_vec(m), twist=_round(twist))
     if kind == "object":
         shape_kind = s.get("kind", "sphere")
         color = MARBLING_PALETTE[drop_index % len(MARBLING_PALETTE)]
