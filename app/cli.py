@@ -215,7 +215,10 @@ def _load_scene(args: argparse.Namespace):
     session = load_session(args.session)
     remesh = REMESH_BY_DEFAULT and not args.no_remesh and session.remesh.enabled
     checked = check_scene(session, budget=budget_of(args), remesh=remesh)
-    return session, Scene.from_session(session, mesh_cache=checked.meshes)
+    try:
+        return session, Scene.from_session(session, mesh_cache=checked.meshes)
+    except ValueError as exc:  # a tessellation past its limit that the estimate missed
+        raise CliError(f"{args.session.name}: {exc}") from None
 
 
 def _deformed(args: argparse.Namespace, scene: Any, backend: Any) -> tuple[Any, Any]:

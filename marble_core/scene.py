@@ -457,7 +457,8 @@ class SceneCheck:
 #: A tessellation may come out this much larger than :func:`estimate_faces` (measured: at most
 #: 1.09 for tori and cylinders; spheres are exact up to one frequency step).
 _ESTIMATE_MARGIN = 1.15
-_SQRT3_4 = math.sqrt(3.0) / 4.0
+_SQRT3_2 = math.sqrt(3.0) / 2.0
+_SQRT3_4 = _SQRT3_2 / 2.0
 
 
 def _ico_constant() -> float:
@@ -481,8 +482,13 @@ def estimate_faces(shape: Any, max_edge: float) -> float:
         n = max(1.0, math.ceil(_ICO_C[0] * shape.radius / h))
         return 20.0 * n * n
     if kind == "torus":
-        return 2.0 * (4.0 * math.pi**2 * shape.major_radius * shape.minor_radius) / (
-            _SQRT3_4 * h * h)
+        # primitives.torus's first ring layout: an even number (>= 4) of rings around the
+        # tube, each of about 2 pi R / s vertices (a thin tube keeps 4 rings: not an area)
+        s = 0.745 * h
+        rings = max(4, math.ceil(2.0 * math.pi * shape.minor_radius / (_SQRT3_2 * s)))
+        rings += rings % 2
+        s = min(s, 2.0 * math.pi * shape.minor_radius / rings / _SQRT3_2)
+        return 2.0 * rings * max(3.0, 2.0 * math.pi * shape.major_radius / s)
     if kind == "cylinder":
         r = shape.radius
         n = max(3.0, math.ceil(2.0 * math.pi * r / h))

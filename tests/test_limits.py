@@ -101,6 +101,10 @@ def bad_sessions(folder: Path | None) -> dict[str, dict[str, Any]]:
         # loads, but its tessellation would need 35M faces: validate said "valid" before
         "fine max_edge": doc([SPHERE], remesh={"max_edge": 1e-3}),
         "max_edge 1e-5": doc([SPHERE], remesh={"max_edge": 1e-5}),
+        # a thin tube keeps 4 rings of 2 pi R / s vertices: 6.7M faces, not its area's 18k
+        "thin torus": doc([{"type": "object", "shape": {
+            "kind": "torus", "center": [0, 0, 0], "axis": [0, 0, 1], "major_radius": 1e4,
+            "minor_radius": 1e-4}}], remesh={"max_edge": 0.1}),
         "radius 1e308": doc([{"type": "object",
                               "shape": {"kind": "sphere", "center": [0, 0, 0], "radius": 1e308}}]),
         "spheres at +-1e308": doc([
@@ -238,6 +242,8 @@ def test_check_scene_estimates_without_tessellating(monkeypatch: pytest.MonkeyPa
 @pytest.mark.parametrize("shape", [
     SphereShape(center=(0, 0, 0), radius=1.0),
     TorusShape(center=(0, 0, 0), axis=(0, 1, 1), major_radius=1.0, minor_radius=0.3),
+    TorusShape(center=(0, 0, 0), axis=(0, 0, 1), major_radius=3.0, minor_radius=1e-3),
+    CylinderShape(center=(0, 0, 0), axis=(0, 0, 1), radius=1e-3, height=2.0),
     CylinderShape(center=(0, 0, 0), axis=(1, 0, 0), radius=0.5, height=1.5),
     BoxShape(center=(0, 0, 0), size=(1.0, 0.5, 2.0)),
 ])
