@@ -4,6 +4,11 @@ A session's steps apply in order. ``object`` steps create primitives or import m
 ``sphere`` steps insert a drop (pushing every earlier object) and create a sphere object.
 Each object is deformed only by the enabled tool steps after its creation.
 
+:func:`check_scene` makes every check the commands need before any work (mesh files,
+resolution, estimated tessellation sizes, the scene-wide :class:`Budget`); ``marble validate``
+runs it too, so validation and the commands agree. :func:`check_deformed` refuses non-finite
+results before anything is written.
+
 Examples
 --------
 >>> from marble_core.session import loads_session
