@@ -269,5 +269,14 @@ def pack_tools(
         raise ValueError(f"enabled has {len(enabled)} entries for {len(tools)} tools")
     out = np.zeros((len(tools), RECORD_SIZE), dtype=np.float32)
     for i, (tool, on) in enumerate(zip(tools, enabled, strict=True)):
-        out[i] = pack_tool(tool, enabled=bool(on), origin=origin)
+        row = pack_tool(tool, enabled=bool(on), origin=origin)
+        # Session values are bounded so that this cannot happen (tools.py); a tool built past
+        # the bounds must not become an inf in float32 ("overflow in cast") and a silent no-op.
+        if not np.all(np.abs(row) <= _FLOAT32_MAX):
+            raise ValueError(f"cannot pack tool {i} ({tool.type}): a parameter does not fit "
+                             f"float32 (see the bounds in marble_core.tools)")
+        out[i] = row
     return out
+
+
+_FLOAT32_MAX = float(np.finfo(np.float32).max)

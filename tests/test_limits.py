@@ -535,3 +535,16 @@ def test_app_gestures_stay_inside_the_bounds() -> None:
     torus = build_step("object", (0, 0, 0), (4e-4, 0, 0), (0, 0, -1), scene_radius=1e-3,
                        settings={"object": {"kind": "torus"}})
     assert torus is not None and torus.shape.minor_radius >= MIN_LENGTH
+
+
+def test_records_refuse_a_tool_past_the_bounds_instead_of_an_inf() -> None:
+    # the issue: a comb spacing of 1e-300 became inf in float32 ("overflow in cast") and the
+    # OpenCL kernel left the sphere where numpy moved it; sessions cannot hold it any more, a
+    # tool built past the bounds in code is refused by the packer
+    from opencl.records import pack_tools
+
+    comb = Comb(A, M, 1.0, 0.5, spacing=0.5)
+    object.__setattr__(comb, "spacing", 1e-300)
+    with pytest.raises(ValueError, match=r"tool 1 \(comb\).*float32"):
+        pack_tools([Line(A, M, 1.0, 0.5), comb])
+    assert np.all(np.isfinite(pack_tools([Comb(A, M, 1.0, 0.5, spacing=MIN_LENGTH)])))
