@@ -53,6 +53,8 @@ from .cli import (
     CliError,
     _add_backend_options,
     add_allow_outside_option,
+    add_budget_options,
+    budget_of,
     parse_size,
     positive_float,
 )
@@ -646,6 +648,7 @@ def add_animate_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--remesh-timeout", type=positive_float, default=300.0, metavar="SECONDS",
                    help="stop with an error when one frame's remesh takes longer "
                         "(default 300)")
+    add_budget_options(p)
     p.add_argument("--progress-json", action="store_true",
                    help="report progress on stdout as JSON lines (for programs); SIGTERM "
                         "then stops cleanly")
@@ -751,12 +754,17 @@ def _timeout_message(args: argparse.Namespace, frame: int) -> str:
 def _film_plan(args: argparse.Namespace) -> tuple[Any, Any, Any]:
     """``(session, scene, plan)`` of ``animate``'s arguments (the same on every worker)."""
     from marble_core.animation import plan_animation
-    from marble_core.scene import Scene
+    from marble_core.scene import Scene, check_scene
     from marble_core.session import load_session
 
+    from .cli import REMESH_BY_DEFAULT
+
     session = load_session(args.session, allow_outside=getattr(args, "allow_outside", False))
+    checked = check_scene(session, budget=budget_of(args), max_edge=args.max_edge,
+                          remesh=REMESH_BY_DEFAULT and not args.no_remesh
+                          and session.remesh.enabled)
     try:
-        scene = Scene.from_session(session, max_edge=args.max_edge)
+        scene = Scene.from_session(session, max_edge=args.max_edge, mesh_cache=checked.meshes)
     except ValueError as exc:  # e.g. a max_edge that would need too many faces
         raise CliError(f"{args.session.name}: {exc}") from None
     if not scene.objects:

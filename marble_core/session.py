@@ -55,7 +55,14 @@ from marble_core.fileutil import (
     temporary_path,
 )
 from marble_core.text import printable
-from marble_core.tools import Tool, ToolError, tool_from_dict
+from marble_core.tools import (
+    MAX_COORDINATE,
+    Tool,
+    ToolError,
+    check_length,
+    check_magnitude,
+    tool_from_dict,
+)
 
 __all__ = [
     "BoxShape",
@@ -63,6 +70,10 @@ __all__ = [
     "CylinderShape",
     "LineStep",
     "MAX_SESSION_BYTES",
+    "MAX_STEPS",
+    "MAX_VERTICES_LIMIT",
+    "MAX_VIEW_COORDINATE",
+    "MIN_VIEW_DISTANCE",
     "MIGRATIONS",
     "MeshShape",
     "ObjectStep",
@@ -96,6 +107,14 @@ __all__ = [
 
 #: Files larger than this are refused before they are read.
 MAX_SESSION_BYTES = 16 * 1024 * 1024
+#: Most steps a session holds (a history longer than this is refused as a whole).
+MAX_STEPS = 10_000
+#: Largest ``remesh.max_vertices`` the format accepts (the commands' budget is lower).
+MAX_VERTICES_LIMIT = 100_000_000
+#: Largest magnitude of a view coordinate (the camera may stand further out than any object).
+MAX_VIEW_COORDINATE = 1e6
+#: Smallest distance between a view's position and its focal point.
+MIN_VIEW_DISTANCE = 1e-6
 #: The session format version this module reads and writes.
 SESSION_VERSION = 1
 #: The value of the top-level ``format`` key.
@@ -262,8 +281,41 @@ def _vector(value: Any, *, positive: bool = False) -> tuple[float, float, float]
 
 def _direction(value: Any) -> tuple[float, float, float]:
     v = _vector(value)
-    if not math.hypot(*v) > 1e-12:
+    length = math.hypot(*v)
+    if not length > 1e-12:
         _fail(f"must be a nonzero vector, got {_show(value)}")
+    if not length <= 1e150:  # numpy's norm squares the entries: zeros or NaN past this
+        _fail(f"must have a length of at most 1e150, got {_show(value)}")
+    return v
+
+
+def _coordinates(
+    value: Any, bound: float = MAX_COORDINATE, why: str = "(float32 kernels)"
+) -> tuple[float, float, float]:
+    v = _vector(value)
+    for i, x in enumerate(v):
+        problem = check_magnitude(x, bound, why)
+        if problem:
+            _fail_at(f"[{i}]", problem)
+    return v
+
+
+def _length(value: Any) -> float:
+    x = _number(value)
+    if not x > 0:
+        _fail(f"must be > 0, got {_show(value)}")
+    problem = check_length(x)
+    if problem:
+        _fail(problem)
+    return x
+
+
+def _size(value: Any) -> tuple[float, float, float]:
+    v = _vector(value, positive=True)
+    for i, x in enumerate(v):
+        problem = check_length(x)
+        if problem:
+            _fail_at(f"[{i}]", problem)
     return v
 
 
@@ -308,8 +360,8 @@ def _integer(value: Any) -> int:
 
 def _max_vertices(value: Any) -> int:
     n = _integer(value)
-    if n < 4:
-        _fail(f"must be an integer >= 4, got {_show(value)}")
+    if not 4 <= n <= MAX_VERTICES_LIMIT:
+        _fail(f"must be an integer in [4, {MAX_VERTICES_LIMIT:,}], got {_show(value)}")
     return n
 
 
@@ -321,10 +373,17 @@ def _version(value: Any) -> int:
 
 
 Number = Annotated[float, PlainValidator(_number)]
-Positive = Annotated[float, PlainValidator(_ranged(gt=0.0))]
 Vec3 = Annotated[tuple[float, float, float], PlainValidator(_vector)]
 Direction = Annotated[tuple[float, float, float], PlainValidator(_direction)]
-Size3 = Annotated[tuple[float, float, float], PlainValidator(lambda v: _vector(v, positive=True))]
+Size3 = Annotated[tuple[float, float, float], PlainValidator(_size)]
+#: A point in space: three numbers within ``MAX_COORDINATE`` (tools.py's bound).
+Coord = Annotated[tuple[float, float, float], PlainValidator(_coordinates)]
+#: A length in [MIN_LENGTH, MAX_LENGTH].
+Length = Annotated[float, PlainValidator(_length)]
+ViewCoord = Annotated[
+    tuple[float, float, float],
+    PlainValidator(lambda v: _coordinates(v, MAX_VIEW_COORDINATE, "(rendering)")),
+]
 Text = Annotated[str, PlainValidator(_text)]
 Color = Annotated[str, PlainValidator(_color)]
 Flag = Annotated[bool, PlainValidator(_flag)]
@@ -359,8 +418,8 @@ class Pattern(_Model):
 
     kind: Literal["stripes", "rings", "shells", "checker"]
     axis: Direction = _Z
-    center: Vec3 = _ORIGIN
-    period: Positive
+    center: Coord = _ORIGIN
+    period: Length
     colors: Annotated[list[Color], Field(min_length=1)]
 
 
@@ -368,18 +427,18 @@ class SphereShape(_Model):
     """A sphere of ``radius`` around ``center``."""
 
     kind: Literal["sphere"] = "sphere"
-    center: Vec3
-    radius: Positive
+    center: Coord
+    radius: Length
 
 
 class TorusShape(_Model):
     """A torus around ``axis`` through ``center``; ``minor_radius < major_radius``."""
 
     kind: Literal["torus"] = "torus"
-    center: Vec3
+    center: Coord
     axis: Direction
-    major_radius: Positive
-    minor_radius: Positive
+    major_radius: Length
+    minor_radius: Length
 
     @field_validator("minor_radius")
     @classmethod
@@ -394,7 +453,7 @@ class BoxShape(_Model):
     """An axis-aligned box of ``size`` [sx, sy, sz] around ``center``."""
 
     kind: Literal["box"] = "box"
-    center: Vec3
+    center: Coord
     size: Size3
 
 
@@ -402,10 +461,10 @@ class CylinderShape(_Model):
     """A closed, capped cylinder along ``axis`` centred at ``center``."""
 
     kind: Literal["cylinder"] = "cylinder"
-    center: Vec3
+    center: Coord
     axis: Direction
-    radius: Positive
-    height: Positive
+    radius: Length
+    height: Length
 
 
 class MeshShape(_Model):
@@ -678,8 +737,8 @@ class Remesh(_Model):
     """Adaptive remeshing settings; unset edge lengths are computed by the scene."""
 
     enabled: Flag = True
-    max_edge: Positive | None = None
-    min_edge: Positive | None = None
+    max_edge: Length | None = None
+    min_edge: Length | None = None
     max_angle: Annotated[float, PlainValidator(_ranged(gt=0.0, lt=180.0))] = 15.0
     min_angle: Annotated[float, PlainValidator(_ranged(ge=0.0, lt=180.0))] = 2.0
     max_vertices: Annotated[int, PlainValidator(_max_vertices)] = 2_000_000
@@ -693,20 +752,21 @@ class Remesh(_Model):
             _fail(f"must be less than max_edge / 2 ({max_edge / 2!r}), got {value!r}")
         return value
 
-    @field_validator("min_angle")
-    @classmethod
-    def _below_max_angle(cls, value: float, info: ValidationInfo) -> float:
-        max_angle = info.data.get("max_angle")
-        if max_angle is not None and not value < max_angle:
-            _fail(f"must be less than max_angle ({max_angle!r}), got {value!r}")
-        return value
+    @model_validator(mode="after")
+    def _min_angle_below_max_angle(self) -> Remesh:
+        # a model validator, so that the default min_angle is compared too
+        if not self.min_angle < self.max_angle:
+            given = "" if "min_angle" in self.model_fields_set else " (the default)"
+            _fail_at("min_angle", f"must be less than max_angle ({self.max_angle!r}), got "
+                                  f"{self.min_angle!r}{given}")
+        return self
 
 
 class View(_Model):
     """The camera: ``position`` looking at ``focal_point`` with ``up``; angle in degrees."""
 
-    position: Vec3
-    focal_point: Vec3
+    position: ViewCoord
+    focal_point: ViewCoord
     up: Direction
     view_angle: Annotated[float, PlainValidator(_ranged(gt=0.0, lt=180.0))] | None = None
     parallel: Flag = False
@@ -716,9 +776,25 @@ class View(_Model):
     def _not_at_position(
         cls, value: tuple[float, float, float], info: ValidationInfo
     ) -> tuple[float, float, float]:
-        if info.data.get("position") == value:
+        position = info.data.get("position")
+        if position == value:
             _fail(f"must differ from position, got {_show(value)} for both")
+        if position is not None and not math.dist(position, value) >= MIN_VIEW_DISTANCE:
+            _fail(f"must be at least {MIN_VIEW_DISTANCE:g} from position, got {_show(value)} "
+                  f"and position {_show(position)}")
         return value
+
+    @model_validator(mode="after")
+    def _up_across_the_view(self) -> View:
+        # VTK builds no view matrix from an up vector along the view direction: a blank image.
+        d = np.subtract(self.focal_point, self.position)
+        up = np.asarray(self.up, dtype=np.float64)
+        d /= np.linalg.norm(d)
+        up /= np.linalg.norm(up)
+        if not np.linalg.norm(np.cross(d, up)) > 1e-6:
+            _fail_at("up", f"must not be parallel to the view direction (focal_point - "
+                           f"position), got {_show(self.up)}")
+        return self
 
 
 class Session(_Model):
@@ -1147,9 +1223,15 @@ def _validate(
                 errors.append(entry)
 
     steps = data.get("steps")
+    if isinstance(steps, list) and len(steps) > MAX_STEPS:
+        # Refused before any step is validated: the cap bounds the time validation takes.
+        errors.append(("steps", f"has {len(steps):,} steps; a session holds at most "
+                                f"{MAX_STEPS:,}"))
+        raise SessionError("", errors)
     head = {**data, "steps": []} if isinstance(steps, list) else data
+    session: Session | None = None
     try:
-        Session.model_validate(head, by_alias=True, by_name=False, context=context)
+        session = Session.model_validate(head, by_alias=True, by_name=False, context=context)
     except ValidationError as err:
         add(err.errors(include_url=False))
     validated: list[Any] = []
@@ -1168,10 +1250,11 @@ def _validate(
                     {**item, "loc": ("steps", start + item["loc"][0], *item["loc"][1:])}
                     for item in err.errors(include_url=False)[:_MAX_ERRORS]
                 )
-    if errors:
+    if errors or session is None:
         raise SessionError("", errors)
-    # The steps are validated model instances now; pydantic does not validate them again.
-    return Session.model_validate({**data, "steps": validated}, by_alias=True, by_name=False)
+    # The head and every step are validated: put them together without validating the steps a
+    # second time (model_validate would build every step's tool again, doubling the time).
+    return BaseModel.model_copy(session, update={"steps": validated})
 
 
 _STEPS: TypeAdapter[list[Step]] = TypeAdapter(list[Step])
