@@ -233,7 +233,7 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
                           "distributed.worker.memory.spill": False}):
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                dashboard_address=None, silence_logs=logging.CRITICAL,
-                               **LOCAL_CLUSTER_QUIET)
+                               env=worker_environment(n), **LOCAL_CLUSTER_QUIET)
         try:
             client = Client(cluster)
             try:
@@ -242,6 +242,24 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
                 client.close()
         finally:
             cluster.close()
+
+
+#: Libraries that start a thread per core of their own: Mesa's llvmpipe rasteriser, PoCL's
+#: CPU device (two spellings across versions), numba and OpenMP/BLAS.
+THREAD_VARIABLES = ("LP_NUM_THREADS", "POCL_MAX_PTHREAD_COUNT", "POCL_CPU_MAX_CU_COUNT",
+                    "NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+
+
+def worker_environment(n_workers: int, cores: int | None = None) -> dict[str, str]:
+    """Environment of local worker processes: the cores shared out among them.
+
+    Each worker's renderer, OpenCL device and numba would otherwise use every core, so N
+    workers on N cores fight over them (measured: 2 workers rendered the demos 1.44x faster
+    than one on 2 cores). A variable the user set is left as it is.
+    """
+    cores = cores or os.cpu_count() or 1
+    share = str(max(1, cores // max(1, n_workers)))
+    return {name: share for name in THREAD_VARIABLES if name not in os.environ}
 
 
 def work_folder(near: Path, shared_dir: Path | None, label: str) -> Path:

@@ -333,3 +333,18 @@ def test_progress_line_counts_and_rate() -> None:
     text = bar.text(running=1)
     assert text.startswith("[" + "#" * 18 + "......] 2/4 done, 1 failed, 1 running, 1 skipped")
     assert text.endswith("items/min")
+
+
+def test_local_workers_share_the_cores_out(monkeypatch: pytest.MonkeyPatch) -> None:
+    for name in batch.THREAD_VARIABLES:
+        monkeypatch.delenv(name, raising=False)
+    env = batch.worker_environment(2, cores=8)
+    assert set(env) == set(batch.THREAD_VARIABLES) and set(env.values()) == {"4"}
+    assert set(batch.worker_environment(4, cores=2).values()) == {"1"}
+    monkeypatch.setenv("LP_NUM_THREADS", "3")  # the user's choice stays
+    assert "LP_NUM_THREADS" not in batch.worker_environment(2, cores=8)
+    monkeypatch.delenv("LP_NUM_THREADS")
+    with batch.dask_client(None, 2) as client:  # the local cluster's workers get them
+        seen = client.run(lambda: os.environ.get("LP_NUM_THREADS"))
+    share = str(max(1, (os.cpu_count() or 1) // 2))
+    assert sorted(seen.values()) == [share, share]

@@ -44,12 +44,15 @@ from PySide6.QtWidgets import (
 )
 from pyvistaqt import QtInteractor
 
-from marble_core.scene import Scene
+from marble_core.scene import Scene, check_scene
 from marble_core.session import (
+    MAX_STEPS,
+    MAX_VIEW_COORDINATE,
     MeshShape,
     ObjectStep,
     Session,
     SessionError,
+    SphereStep,
     View,
     load_session,
     outside_mesh_paths,
@@ -77,6 +80,10 @@ from .recovery import RecoveryEntry, RecoveryStore
 from .section_view import SectionPlane
 from .viewport import FrameTimes, MeshView
 from .worker import RemeshOutcome, RemeshService, remesh_job
+
+
+def _object_count(session: Session) -> int:
+    return sum(isinstance(st, ObjectStep | SphereStep) for st in session.steps)
 
 
 def _bundled(path: Path) -> bool:
@@ -583,8 +590,18 @@ class MainWindow(QMainWindow):
         """Apply ``after`` as one undoable command (its resolution fixed, see
         :func:`~app.gui.document.with_resolution`)."""
         scene = self.engine.scene
+        if len(after.steps) > MAX_STEPS:  # a longer history could not be opened again
+            self.statusBar().showMessage(
+                f"{text}: refused, a session holds at most {MAX_STEPS:,} steps", 8000)
+            return
         after = with_resolution(after, scene.max_edge if scene is not None and scene.objects
                                 else None)
+        if _object_count(after) != _object_count(self.document.session):
+            try:  # a new object must keep the scene within what the commands accept
+                check_scene(after, remesh=False)
+            except ValueError as exc:  # SessionError: the budget, a size past the limit
+                self.report_error(f"Cannot {text}", _one_line(exc))
+                return
         if self.timeline.value() != self.timeline.maximum():
             self.timeline.setValue(self.timeline.maximum())
         self.undo_stack.push(SessionCommand(self.document, after, text, merge_key))
@@ -944,7 +961,10 @@ class MainWindow(QMainWindow):
                 session = session.located(session.base_dir, allow_outside=False)
             elif not (allow_outside or self.confirm_outside_meshes(p, outside)):
                 return False
-            Scene.from_session(session)  # reads and validates the meshes before switching
+            # What the commands check (sizes, the scene budget, mesh files), then the scene
+            # itself, before switching: a bad file changes nothing.
+            checked = check_scene(session, remesh=False)
+            Scene.from_session(session, mesh_cache=checked.meshes)
         except Exception as exc:  # noqa: BLE001 - SessionError, MeshError, OSError...
             self.report_error("Cannot open session", _one_line(exc))
             return False
@@ -1006,8 +1026,18 @@ class MainWindow(QMainWindow):
     def current_view(self) -> View:
         """The camera as a session ``view``."""
         cam = self.plotter.camera
-        return View(position=[round(x, 6) for x in cam.position],
-                    focal_point=[round(x, 6) for x in cam.focal_point],
+        focal = np.asarray(cam.focal_point, dtype=np.float64)
+        position = np.asarray(cam.position, dtype=np.float64)
+        # A camera zoomed out past the format's coordinate bound is saved nearer along its
+        # line of sight: the file must open again (the view looks the same way).
+        reach = float(np.abs(position).max())
+        bound = MAX_VIEW_COORDINATE
+        if reach > 0.99 * bound and float(np.abs(focal).max()) < 0.5 * bound:
+            d = position - focal
+            scale = (0.5 * bound) / max(float(np.abs(d).max()), 1e-300)
+            position = focal + d * min(scale, 1.0)
+        return View(position=[round(float(x), 6) for x in position],
+                    focal_point=[round(float(x), 6) for x in focal],
                     up=[round(x, 6) for x in cam.up], view_angle=round(cam.view_angle, 4),
                     parallel=bool(cam.parallel_projection))
 

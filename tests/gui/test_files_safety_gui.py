@@ -7,6 +7,7 @@ import json
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 from guihelpers import small_session
 from PySide6.QtCore import Qt, QTimer
@@ -138,3 +139,60 @@ def test_titles_and_history_rows_show_names_as_plain_text(make_window):
     assert not CONTROL.search(row) and "\\x0alines" in row
     window.report_error("Cannot open session", hostile)
     assert window._message_box.textFormat() == Qt.TextFormat.PlainText
+
+
+def test_an_edit_past_the_step_cap_is_refused_and_nothing_is_lost(make_window, monkeypatch):
+    import app.gui.main_window as mw
+    from app.gui.document import append_step
+    from app.gui.gestures import build_step
+
+    window = make_window()
+    monkeypatch.setattr(mw, "MAX_STEPS", 2)
+    line = build_step("line", (0, 0, 1), (0.4, 0, 0), (0, 0, -1))
+    window.push(append_step(window.document.session, line), "add line")
+    assert len(window.document.session.steps) == 2
+    window.push(append_step(window.document.session, line), "add line")
+    assert len(window.document.session.steps) == 2, "a third step would pass the cap"
+    assert "at most 2 steps" in window.statusBar().currentMessage()
+
+
+def test_a_primitive_past_the_scene_budget_is_refused_before_tessellating(make_window):
+    from app.gui.document import append_step
+    from marble_core.session import ObjectStep, SphereShape
+
+    window = make_window()  # max_edge 0.2: a sphere of radius 400 needs about 50 M faces
+    huge = ObjectStep(shape=SphereShape(center=(0, 0, 0), radius=400.0), color="#336699")
+    before = window.document.session
+    window.push(append_step(before, huge), "add sphere")
+    assert window.document.session == before
+    assert window.errors and "faces" in window.errors[-1]
+
+
+def test_a_camera_zoomed_out_past_the_bound_still_saves_a_file_that_opens(make_window,
+                                                                          tmp_path):
+    from marble_core.session import MAX_VIEW_COORDINATE, load_session
+
+    window = make_window()
+    cam = window.plotter.camera
+    cam.position = (3 * MAX_VIEW_COORDINATE, 0.0, 0.0)
+    cam.focal_point = (0.0, 0.0, 0.0)
+    path = tmp_path / "far.marble.json"
+    assert window.save_to(path)
+    view = load_session(path).view
+    assert max(abs(x) for x in view.position) <= MAX_VIEW_COORDINATE
+    d = np.subtract(view.position, view.focal_point)
+    assert np.allclose(d / np.linalg.norm(d), (1, 0, 0)), "the same line of sight"
+
+
+def test_opening_a_scene_past_the_budget_changes_nothing(make_window, tmp_path):
+    from marble_core.session import ObjectStep, Remesh, Session, SphereShape, dumps_session
+
+    balls = [ObjectStep(shape=SphereShape(center=(3.0 * i, 0, 0), radius=1.0)) for i in range(4)]
+    big = Session.new(balls, remesh=Remesh(max_edge=0.0015))  # about 4 x 3.7 M faces
+    path = tmp_path / "big.marble.json"
+    path.write_text(dumps_session(big))
+    window = make_window()
+    before = window.document.session
+    assert not window.open_file(path, ask=False)
+    assert window.document.session == before and window.document.path != path
+    assert window.errors and "faces" in window.errors[-1]
