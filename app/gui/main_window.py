@@ -477,6 +477,10 @@ class MainWindow(QMainWindow):
                 a[f"view_{side}"] = act
         view.addSeparator()
         view.addActions([a["wireframe"], a["gizmos"]])
+        a["ground"] = self._action("Ground &Grid", self._set_ground_visible, None,
+                                   "A grid on the floor under the model", checkable=True)
+        a["ground"].setChecked(True)
+        view.addAction(a["ground"])
         a["section"] = self._action("&Section Plane", self.set_section_plane, "Shift+S",
                                     "Cut the model with a plane and show its exact section",
                                     checkable=True)
@@ -531,6 +535,7 @@ class MainWindow(QMainWindow):
             return
         if rebuilt or reset:
             self._show_engine_mesh()
+            self._show_ground()
         else:
             self.view.update_points(self.engine.points, self.engine.normals)
         n = len(session.steps)
@@ -547,6 +552,25 @@ class MainWindow(QMainWindow):
             self.view.apply_view(session.view)
         self._update_title()
         self._update_status(force=True)
+        self.view.render()
+
+    #: What the empty scene says.
+    EMPTY_HINT = "Press D and drag to drop paint, P to add a shape"
+
+    def _show_ground(self) -> None:
+        """The ground grid under the objects at rest (a unit scene when empty) and, in an
+        empty scene, the hint."""
+        e = self.engine
+        empty = e.scene is None or not e.scene.objects
+        rest = getattr(e, "rest", None)
+        bounds = (np.array([[-1.0, -1, -1], [1, 1, 1]]) if empty or rest is None or not len(rest)
+                  else np.array([rest.min(axis=0), rest.max(axis=0)]))
+        self.view.set_ground(bounds)
+        self.view.set_hint(self.EMPTY_HINT if empty else None)
+
+    def _set_ground_visible(self, on: bool) -> None:
+        self.view.show_ground = bool(on)
+        self._show_ground()
         self.view.render()
 
     def _show_engine_mesh(self, visible: np.ndarray | None = None) -> None:

@@ -163,16 +163,29 @@ def section_frame(
     return center, (w, h), extent
 
 
+#: Share of white mixed into the cut face: the section reads as a cut, distinct from the lit
+#: surface of the same colour, while every pattern colour stays its own (the map is 1:1).
+CUT_TINT = 0.3
+
+
+def cut_face(rgb: np.ndarray) -> np.ndarray:
+    """uint8 colours of the cut face from the objects' exact colours ``rgb`` (..., 3)."""
+    c = np.asarray(rgb, dtype=np.float64)
+    return np.rint(c + (255.0 - c) * CUT_TINT).astype(np.uint8)
+
+
 def compute_section(request: SectionRequest, walker: Any = None) -> SectionResult:
     """Compute the RGBA image of ``request`` (any thread; ``walker``: see ``section_owner``).
 
-    Pixels inside an object have its exact colour (as ``section_image``) and alpha 255; the
-    others :data:`EMPTY_RGBA`.
+    Pixels inside an object have its exact colour (as ``section_image``) lightened by
+    :func:`cut_face`, and alpha 255; the others :data:`EMPTY_RGBA`.
     """
     t0 = time.perf_counter()
     pts, shape = plane_grid(request.center, request.normal, request.size, request.extent)
     owner, rest = section_owner(request.history, pts, walker)
     rgb = section_colors(request.history, owner, rest, EMPTY_RGBA[:3])
+    inside = owner >= 0
+    rgb[inside] = cut_face(rgb[inside])
     rgba = np.empty((len(owner), 4), dtype=np.uint8)
     rgba[:, :3] = rgb
     rgba[:, 3] = np.where(owner >= 0, 255, EMPTY_RGBA[3])
@@ -355,8 +368,17 @@ class SectionPlane(QObject):
         rep.ScaleEnabledOff()
         rep.SetTubing(True)
         rep.SetEdgeColor(0.10, 0.55, 0.95)  # the plane's rim, where it meets the box
-        rep.GetOutlineProperty().SetColor(0.55, 0.57, 0.62)
-        rep.GetOutlineProperty().SetOpacity(0.5)
+        # The app's colours, not VTK's white box: a quiet grey-blue outline, the gizmo blue
+        # for the handles and the preview orange while dragging (the representation applies
+        # these over its properties' colours).
+        rep.SetForegroundColor(0.42, 0.46, 0.56)
+        rep.SetHandleColor(0.10, 0.55, 0.95)
+        rep.SetInteractionColor(1.0, 0.55, 0.10)
+        for prop in (rep.GetOutlineProperty(), rep.GetSelectedOutlineProperty()):
+            prop.SetColor(0.42, 0.46, 0.56)
+            prop.SetOpacity(0.35)
+            prop.LightingOff()
+            prop.SetLineWidth(1.0)
         rep.GetNormalProperty().SetColor(0.10, 0.55, 0.95)
         rep.GetSelectedNormalProperty().SetColor(1.0, 0.55, 0.10)
         self.representation = rep

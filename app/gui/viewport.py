@@ -29,6 +29,9 @@ from .gestures import Gizmo
 __all__ = ["MeshView", "GIZMO_COLOR", "FrameTimes"]
 
 GIZMO_COLOR = (0.10, 0.55, 0.95)
+#: The ground grid: a little darker than the background's lower colour.
+GROUND_COLOR = (0.62, 0.64, 0.70)
+HINT_COLOR = (0.30, 0.32, 0.40)
 GIZMO_PREVIEW_COLOR = (1.0, 0.55, 0.10)
 
 
@@ -89,6 +92,10 @@ class MeshView:
         self._gizmo_surface_actor: Any = None
         self._gizmo_marker_actor: Any = None
         self._drop_actor: Any = None
+        self._ground_actor: Any = None
+        self._hint_actor: Any = None
+        self._hint: str | None = None
+        self.show_ground = True
         self._interactive = False
         plotter.set_background(BACKGROUND_BOTTOM, top=BACKGROUND_TOP)
         plotter.enable_lightkit()
@@ -349,6 +356,52 @@ class MeshView:
         """Gizmo actors shown (for tests)."""
         return sum(a is not None for a in (self._gizmo_line_actor, self._gizmo_surface_actor,
                                             self._gizmo_marker_actor))
+
+    # -- ground grid and hint ---------------------------------------------------------------
+
+    def set_ground(self, bounds: np.ndarray | None) -> None:
+        """A subtle grid on the floor under ``bounds`` (2, 3) (``None``: none), as modelling
+        tools show one: it gives the scene a scale and a ground. Not pickable, not part of
+        :meth:`bounds`, of screenshots or of renders."""
+        if self._ground_actor is not None:
+            self.plotter.remove_actor(self._ground_actor, render=False)
+            self._ground_actor = None
+        if bounds is None or not self.show_ground:
+            return
+        lo, hi = np.asarray(bounds, dtype=np.float64)
+        center = (lo + hi) / 2
+        size = max(float(np.max(hi - lo)), 1e-6)
+        step = 10.0 ** np.floor(np.log10(size / 2))  # a round spacing, 5 to 20 lines a side
+        half = step * np.ceil(1.5 * size / step)
+        ticks = np.arange(-half, half + step / 2, step)
+        y = lo[1] - 0.02 * size
+        cx, cz = (np.round(center[[0, 2]] / step) * step)
+        segments = [((cx + t, y, cz - half), (cx + t, y, cz + half)) for t in ticks] + \
+                   [((cx - half, y, cz + t), (cx + half, y, cz + t)) for t in ticks]
+        points = np.asarray(segments, dtype=np.float64).reshape(-1, 3)
+        lines = np.column_stack([np.full(len(segments), 2),
+                                 np.arange(0, 2 * len(segments), 2),
+                                 np.arange(1, 2 * len(segments), 2)]).ravel()
+        grid = pv.PolyData(points, lines=lines)
+        self._ground_actor = self.plotter.add_mesh(
+            grid, name="marble-ground", color=GROUND_COLOR, line_width=1, lighting=False,
+            opacity=0.55, render=False, reset_camera=False, show_scalar_bar=False)
+        self._ground_actor.SetPickable(False)
+
+    def set_hint(self, text: str | None) -> None:
+        """A line of help at the top of the viewport (the empty scene's), or none."""
+        if self._hint_actor is not None:
+            self.plotter.remove_actor(self._hint_actor, render=False)
+            self._hint_actor = None
+        self._hint = text or None
+        if text:
+            self._hint_actor = self.plotter.add_text(
+                text, position="upper_edge", font_size=12, color=HINT_COLOR, name="marble-hint")
+
+    @property
+    def hint(self) -> str | None:
+        """The hint shown, if any."""
+        return self._hint if self._hint_actor is not None else None
 
     # -- camera, picking --------------------------------------------------------------------
 

@@ -137,3 +137,22 @@ def test_preview_gizmos_use_the_preview_colour(window, drag):
     assert np.allclose(color, GIZMO_PREVIEW_COLOR, atol=1 / 255)
     window.cancel_drag()
     assert isinstance(window.document.session, Session)
+
+
+def test_an_empty_scene_says_what_to_do_and_shows_a_ground_grid(make_window, drag):
+    window = make_window(Session.new([]))
+    assert window.view.hint == window.EMPTY_HINT
+    assert "D" in window.view.hint and "P" in window.view.hint
+    ground = window.view._ground_actor
+    assert ground is not None and not ground.GetPickable()
+    window.set_tool("sphere")
+    type(drag)(window).drag(60, 0)
+    assert len(window.document.session.steps) == 1
+    assert window.view.hint is None, "the hint goes with the first object"
+    grid = np.asarray(window.view._ground_actor.GetMapper().GetInput().points)
+    rest = window.engine.rest
+    assert grid[:, 1].max() < rest[:, 1].min(), "the grid lies under the model"
+    assert np.allclose(window.view.bounds(), [rest.min(axis=0), rest.max(axis=0)], atol=1e-3), \
+        "the grid is not part of the model's bounds"
+    window.actions_by_name["ground"].trigger()
+    assert window.view._ground_actor is None

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from app.gui.section_view import COARSE, EMPTY_RGBA, SHARP
+from app.gui.section_view import COARSE, EMPTY_RGBA, SHARP, cut_face
 from marble_core.render import COLOR_TABLE
 from marble_core.section import plane_frame, section_image
 from marble_core.session import (
@@ -77,6 +77,12 @@ def test_toggling_the_section_plane_adds_the_widget_quad_and_clipping(striped, q
     assert section.quad_actor is not None
     assert renderer.GetActors().IsItemPresent(section.quad_actor)
     assert section.representation.GetDrawPlane() == 0, "the section quad is the plane"
+    rep = section.representation
+    rep.BuildRepresentation()  # the representation applies its colours over the properties'
+    outline = rep.GetOutlineProperty()
+    assert np.allclose(outline.GetColor(), (0.42, 0.46, 0.56)) and outline.GetOpacity() < 0.5, \
+        "the app's quiet outline, not VTK's white box"
+    assert np.allclose(rep.GetNormalProperty().GetColor(), (0.10, 0.55, 0.95))
     (origin, normal), = clip_planes(window.view.actor)
     assert np.allclose(origin, section.origin) and np.allclose(normal, -section.normal)
     image = window.plotter.screenshot(None, return_img=True)
@@ -106,8 +112,13 @@ def test_moving_the_plane_updates_the_exact_section(striped, qtbot):
     assert pixels.shape != first.shape or not np.array_equal(pixels, first), "pixels change"
     expected = section_image(window.document.session, req.center, req.normal, req.size,
                              req.extent, background=EMPTY_RGBA[:3])
-    assert np.array_equal(pixels[..., :3], expected), "exactly section_image of the plane"
     inside = pixels[..., 3] == 255
+    assert np.array_equal(pixels[..., :3][inside], cut_face(expected[inside])), \
+        "exactly section_image of the plane, lightened as a cut face"
+    assert np.array_equal(pixels[..., :3][~inside], expected[~inside])
+    surface = {tuple(c) for c in window.engine.colors.tolist()}
+    assert not surface & {tuple(c) for c in pixels[inside][:, :3].tolist()}, \
+        "the cut face is distinct from the surface's colours"
     assert 0.1 < inside.mean() < 0.95, "the model is in the picture, with room around it"
     assert len(np.unique(pixels[inside][:, :3], axis=0)) == 3, "the three stripe colours"
     # the quad: on the plane, right = u, up = v of plane_frame
@@ -169,6 +180,8 @@ def test_slow_sections_run_in_the_background_and_stale_results_are_dropped(strip
     expected = section_image(window.document.session, section.shown.center,
                              section.shown.normal, section.shown.size, section.shown.extent,
                              background=EMPTY_RGBA[:3])
+    inside = section.image[..., 3] == 255
+    expected[inside] = cut_face(expected[inside])
     assert np.array_equal(section.image[..., :3], expected), "the section without the weld"
 
 
@@ -258,4 +271,5 @@ def test_section_follows_pattern_edits(striped, qtbot):
         window.properties.editors["pattern"].set_color(0, "#00ff00")
     assert not np.array_equal(window.section.image, before)
     inside = window.section.image[..., 3] == 255
-    assert (window.section.image[inside][:, :3] == (0, 255, 0)).all(axis=1).any()
+    green = tuple(cut_face(np.array([0, 255, 0])).tolist())
+    assert (window.section.image[inside][:, :3] == green).all(axis=1).any()
