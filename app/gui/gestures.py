@@ -266,15 +266,16 @@ def reach(lam: float, decay: str = "exponential", cap: float = math.inf) -> floa
 
 def hover_radius(kind: str, settings: dict[str, dict[str, Any]] | None, scale: float) -> float:
     """Radius of the brush circle shown under the cursor before a press: how far the chosen
-    tool reaches with its current defaults (a drop or primitive: a small marker)."""
+    tool reaches with its current defaults, at most half the scene radius ``scale`` (a drop
+    or primitive: a small marker)."""
     s = (settings or DEFAULTS).get(kind, {})
     if kind in ("line", "shell", "vortex"):
         return reach(s.get("lambda", 0.1 if kind == "line" else 0.3),
-                     s.get("decay", "exponential"), cap=scale)
+                     s.get("decay", "exponential"), cap=0.5 * scale)
     if kind == "comb":
-        return min(float(s.get("spacing", 0.35)) / 2, scale)
+        return min(float(s.get("spacing", 0.35)) / 2, 0.5 * scale)
     if kind == "wave":
-        return min(math.pi / max(float(s.get("frequency", 6.0)), 1e-9), scale)  # half a wave
+        return min(math.pi / max(float(s.get("frequency", 6.0)), 1e-9), 0.5 * scale)
     if kind == "weld":
         return 0.25 * scale
     return 0.08 * scale

@@ -196,8 +196,12 @@ class MainWindow(QMainWindow):
         lay.setSpacing(0)
         self.plotter = QtInteractor(central, multi_samples=multi_samples, auto_update=False)
         self.view = MeshView(self.plotter, multi_samples=multi_samples)
-        # The axes gizmo in a corner: clicking an axis snaps the view to it (VTK's widget).
+        # The axes gizmo in a corner: clicking an axis snaps the view to it (VTK's widget, its
+        # result squared up to the named view: VTK keeps a rolled up vector).
         self.orientation_widget = self.plotter.add_camera_orientation_widget()
+        self.orientation_widget.AnimateOff()
+        self.orientation_widget.AddObserver(
+            "EndInteractionEvent", lambda *_: QTimer.singleShot(0, self._square_up_view))
         self.controller = DragController(self.view, self.engine, self._commit_drag,
                                          lambda: self.tool_settings, on_frame=self._on_frame)
         self.controller.on_end = self._drag_ended
@@ -1069,6 +1073,16 @@ class MainWindow(QMainWindow):
         """The session's view, or a framing three-quarter view."""
         self.view.apply_view(self.document.session.view)
         self.view.render()
+
+    def _square_up_view(self) -> None:
+        """After the axes gizmo looked along an axis: that axis's named view (its up, the
+        model centred); a free rotation by dragging the gizmo is left as it is."""
+        side = -self.view.view_direction()
+        k = int(np.argmax(np.abs(side)))
+        if abs(side[k]) < 0.9999:
+            return
+        names = (("left", "right"), ("bottom", "top"), ("back", "front"))
+        self.view.snap_view(names[k][int(side[k] > 0)])
 
     def snap_view(self, name: str) -> None:
         """Look from the front, back, right, left, top or bottom (numpad 1/3/7, Ctrl: opposite)."""

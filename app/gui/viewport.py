@@ -387,6 +387,8 @@ class MeshView:
             grid, name="marble-ground", color=GROUND_COLOR, line_width=1, lighting=False,
             opacity=0.55, render=False, reset_camera=False, show_scalar_bar=False)
         self._ground_actor.SetPickable(False)
+        # Not part of "reset camera" bounds (the axes gizmo's snap frames the model only).
+        self._ground_actor.SetUseBounds(False)
 
     def set_hint(self, text: str | None) -> None:
         """A line of help at the top of the viewport (the empty scene's), or none."""

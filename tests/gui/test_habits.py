@@ -184,3 +184,23 @@ def test_file_dialogs_start_in_the_sessions_folder_never_in_the_bundled_demos(
     assert Path(demo._last_dir()) == saved.parent
     fresh = make_window()  # a new scene, never saved
     assert Path(fresh.output_path(".mp4")).parent == home / "Pictures"
+
+
+def test_the_axes_gizmo_snap_is_squared_up_to_the_named_view(window, qtbot):
+    cam = window.plotter.camera
+    b = window.view.bounds()
+    center = (b[0] + b[1]) / 2
+    # what VTK's widget leaves after a click on +X: looking along the axis, the up rolled
+    cam.focal_point = tuple(center)
+    cam.position = tuple(center + (6.0, 0.0, 0.0))
+    cam.up = (0.0, 0.6, 0.8)
+    window.orientation_widget.InvokeEvent("EndInteractionEvent")
+    qtbot.waitUntil(lambda: np.allclose(window.plotter.camera.up, (0, 1, 0)), timeout=3000)
+    pos, focal, _ = _camera(window)
+    assert np.allclose((pos - focal) / np.linalg.norm(pos - focal), (1, 0, 0))
+    # a free rotation by dragging the gizmo stays as it is
+    cam.position = tuple(center + (4.0, 3.0, 2.0))
+    cam.up = (0.0, 0.0, 1.0)
+    window.orientation_widget.InvokeEvent("EndInteractionEvent")
+    qtbot.wait(50)
+    assert np.allclose(window.plotter.camera.up, (0, 0, 1))
