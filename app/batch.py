@@ -203,13 +203,15 @@ def expand_sessions(patterns: Sequence[Path]) -> list[Path]:
 
 
 @contextlib.contextmanager
-def dask_client(scheduler: str | None = None, workers: int | None = None) -> Iterator[Any]:
+def dask_client(scheduler: str | None = None, workers: int | None = None,
+                cores: int | None = None) -> Iterator[Any]:
     """A :class:`distributed.Client` of ``scheduler``, else of a new local cluster.
 
     The local cluster has ``workers`` single-threaded worker processes (default
     ``os.cpu_count()``), no dashboard, and a scheduler that gives up on a task after
     :data:`MAX_RETRIES` worker deaths. A remote scheduler keeps its own setting (see the
-    README's *Batch work*).
+    README's *Batch work*). ``cores``: the cores the local workers' libraries share out
+    (:func:`worker_environment`; default all of this machine's).
     """
     import dask
     from distributed import Client, LocalCluster
@@ -233,7 +235,7 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
                           "distributed.worker.memory.spill": False}):
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                dashboard_address=None, silence_logs=logging.CRITICAL,
-                               env=worker_environment(n), **LOCAL_CLUSTER_QUIET)
+                               env=worker_environment(n, cores), **LOCAL_CLUSTER_QUIET)
         try:
             client = Client(cluster)
             try:

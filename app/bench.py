@@ -402,8 +402,11 @@ def run_batch_bench(workers: Sequence[int] = (1, 2), *, copies: int = 4,
     ``extra`` are more ``render`` options (e.g. ``--backend numpy``); ``quick``: one copy of
     each demo, ``--no-remesh`` at 160x120 (a smoke test). Each cluster's workers import and
     load the remesher's kernels before the clock starts; the time is from the first
-    submission to the last result. Returns ``{"items", "options", "rows": [{"workers",
-    "seconds", "items_per_s", "failed"}], "speedup", "load_average"}``.
+    submission to the last result. The rows: the first worker count with every core for its
+    libraries, one worker on one core's worth of threads, then the other counts sharing the
+    cores out. Returns ``{"items", "options", "rows": [{"workers", "threads_each", "seconds",
+    "items_per_s", "failed"}], "speedup", "scaling", "load_average"}``: ``speedup`` against
+    the first row, ``scaling`` against the single-core one.
     """
     import glob
     import os
@@ -421,26 +424,36 @@ def run_batch_bench(workers: Sequence[int] = (1, 2), *, copies: int = 4,
     options = {k: v for k, v in options.items()
                if k not in ("session", "output", *BATCH_ONLY_OPTIONS)}
     rows = []
+    # Rows: 1 worker whose renderer and OpenCL use every core, 1 worker on one core's worth of
+    # threads (the baseline of the scaling), then each worker count sharing the cores out.
+    cores = os.cpu_count() or 1
+    configs = [(workers[0], None), (1, 1), *[(n, None) for n in workers[1:]]]
     with tempfile.TemporaryDirectory(prefix="marble-batch-bench-") as tmp:
-        for n in workers:
-            out = Path(tmp) / f"w{n}"
+        for i, (n, pinned) in enumerate(configs):
+            out = Path(tmp) / f"w{i}"
             out.mkdir()
             calls = [("render", options, demo,
                       str(out / f"{k}-{output_name('render', Path(demo))}"), None)
                      for k in range(copies) for demo in demos]
-            with dask_client(None, n) as client:
+            with dask_client(None, n, cores=pinned) as client:
                 client.run(_warm_worker)
                 t0 = time.perf_counter()
                 results = run_calls(client, run_item, calls)
                 seconds = time.perf_counter() - t0
             failed = [r["error"] for r in results if r.get("error") is not None]
-            rows.append({"workers": n, "seconds": round(seconds, 2),
+            threads = max(1, (pinned or cores) // n)
+            rows.append({"workers": n, "threads_each": threads, "seconds": round(seconds, 2),
                          "items_per_s": round(len(calls) / seconds, 3), "failed": failed})
     base = rows[0]["items_per_s"]
+    single = rows[1]["items_per_s"]
+    shared = [r for i, r in enumerate(rows) if i != 1]
     return {
         "items": len(demos) * copies,
         "options": list(extra),
         "rows": rows,
-        "speedup": {str(r["workers"]): round(r["items_per_s"] / base, 2) for r in rows},
+        # against one worker using every core: what a batch gains on this machine
+        "speedup": {str(r["workers"]): round(r["items_per_s"] / base, 2) for r in shared},
+        # against one worker on one core: how the batch scales with the workers
+        "scaling": {str(r["workers"]): round(r["items_per_s"] / single, 2) for r in shared},
         "load_average": [round(x, 2) for x in os.getloadavg()],
     }

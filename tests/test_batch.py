@@ -348,3 +348,18 @@ def test_local_workers_share_the_cores_out(monkeypatch: pytest.MonkeyPatch) -> N
         seen = client.run(lambda: os.environ.get("LP_NUM_THREADS"))
     share = str(max(1, (os.cpu_count() or 1) // 2))
     assert sorted(seen.values()) == [share, share]
+
+
+def test_bench_batch_reports_speedup_and_scaling() -> None:
+    from app.bench import run_batch_bench
+
+    report = run_batch_bench(quick=True)
+    rows = report["rows"]
+    assert [r["workers"] for r in rows] == [1, 1, 2]
+    cores = os.cpu_count() or 1
+    assert [r["threads_each"] for r in rows] == [cores, 1, max(1, cores // 2)]
+    assert all(not r["failed"] for r in rows) and report["items"] == 9
+    assert set(report["speedup"]) == set(report["scaling"]) == {"1", "2"}
+    assert report["speedup"]["1"] == 1.0
+    assert report["scaling"]["2"] == pytest.approx(rows[2]["items_per_s"] / rows[1]["items_per_s"],
+                                                   abs=0.01)
