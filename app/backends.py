@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import Literal
 
 from marble_core.evaluate import DeformBackend, NumpyBackend
+from marble_core.text import one_line
 
 __all__ = ["BACKEND_NAMES", "BackendError", "resolve_backend"]
 
@@ -22,9 +23,6 @@ class BackendError(RuntimeError):
     """The requested backend cannot be used (the message is one line for the user)."""
 
 
-def _one_line(exc: BaseException) -> str:
-    text = " ".join(str(exc).split())
-    return text or type(exc).__name__
 
 
 def _opencl(device: str | None) -> DeformBackend:
@@ -32,13 +30,13 @@ def _opencl(device: str | None) -> DeformBackend:
     try:
         from opencl import OpenCLBackend, OpenCLError
     except ImportError as exc:  # pyopencl or the ICD loader missing
-        raise BackendError(f"OpenCL backend unavailable: {_one_line(exc)}") from None
+        raise BackendError(f"OpenCL backend unavailable: {one_line(exc)}") from None
     try:
         return OpenCLBackend(device)
     except OpenCLError as exc:
-        raise BackendError(_one_line(exc)) from None
+        raise BackendError(one_line(exc)) from None
     except Exception as exc:  # pyopencl raises its own error types from the driver
-        raise BackendError(f"OpenCL backend failed: {_one_line(exc)}") from None
+        raise BackendError(f"OpenCL backend failed: {one_line(exc)}") from None
 
 
 def resolve_backend(

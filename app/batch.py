@@ -37,6 +37,8 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import IO, Any
 
+from marble_core.text import one_line
+
 __all__ = [
     "BATCH_COMMANDS",
     "BATCH_ONLY_OPTIONS",
@@ -421,8 +423,6 @@ def _running_count(client: Any) -> Callable[[], int]:
 # submitting tasks
 
 
-def _one_line(exc: BaseException) -> str:
-    return " ".join(str(exc).split()) or type(exc).__name__
 
 
 def _failure(exc: BaseException) -> str:
@@ -432,7 +432,7 @@ def _failure(exc: BaseException) -> str:
     if isinstance(exc, KilledWorker):
         return (f"its worker died {MAX_RETRIES + 1} times (killed or out of memory); "
                 f"not retried again")
-    return f"internal error: {type(exc).__name__}: {_one_line(exc)}"
+    return f"internal error: {type(exc).__name__}: {one_line(exc)}"
 
 
 def run_calls(
@@ -651,7 +651,7 @@ def run_batch(command: str, args: argparse.Namespace, *,
                     staged = stage_session(session, stage,
                                            getattr(args, "allow_outside", False))
                 except Exception as exc:  # noqa: BLE001 - reported as that item's error
-                    staged_errors[i] = _one_line(exc)
+                    staged_errors[i] = one_line(exc)
                     staged = session
                 calls.append((command, options, str(staged), str(stage / out.name), str(out)))
             progress.running = _running_count(client)

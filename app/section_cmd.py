@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from marble_core.text import printable
+from marble_core.text import one_line, printable
 
 from .cli import add_allow_outside_option, parse_size, positive_float
 
@@ -129,21 +129,19 @@ def section_walker(name: str = "auto", device: str | None = None) -> tuple[Any, 
             from opencl import OpenCLError
             from opencl.section import OpenCLSectionWalker
         except ImportError as exc:  # pyopencl or the ICD loader missing
-            raise BackendError(f"OpenCL backend unavailable: {_one_line(exc)}") from None
+            raise BackendError(f"OpenCL backend unavailable: {one_line(exc)}") from None
         try:
             return OpenCLSectionWalker(device), None
         except OpenCLError as exc:
-            raise BackendError(_one_line(exc)) from None
+            raise BackendError(one_line(exc)) from None
         except Exception as exc:  # pyopencl raises its own error types from the driver
-            raise BackendError(f"OpenCL backend failed: {_one_line(exc)}") from None
+            raise BackendError(f"OpenCL backend failed: {one_line(exc)}") from None
     except BackendError as exc:
         if name == "opencl":
             raise
         return NumpySectionWalker(), f"OpenCL unavailable ({exc}); using the numpy backend"
 
 
-def _one_line(exc: BaseException) -> str:
-    return " ".join(str(exc).split()) or type(exc).__name__
 
 
 def _png_bytes(image: np.ndarray) -> bytes:

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import re
 
-__all__ = ["printable"]
+__all__ = ["one_line", "printable"]
 
 # C0 and C1 controls and DEL; line and paragraph separators; the bidirectional controls that
 # reorder what a terminal shows ("Trojan Source"); lone surrogates (from undecodable file
@@ -39,3 +39,16 @@ def printable(text: object) -> str:
     (accents, CJK, emoji) are kept.
     """
     return _UNSAFE.sub(_escape, str(text))
+
+
+def one_line(message: object) -> str:
+    """An error or text as one line: whitespace runs (line breaks included) become one space;
+    an exception without a message gives its type's name.
+
+    >>> one_line(ValueError("bad   value "))
+    'bad value'
+    >>> one_line(KeyError())
+    'KeyError'
+    """
+    text = " ".join(str(message).split())
+    return text or (type(message).__name__ if isinstance(message, BaseException) else "")

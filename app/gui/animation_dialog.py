@@ -49,6 +49,7 @@ from PySide6.QtWidgets import (
 )
 
 from marble_core.session import Session, View
+from marble_core.text import one_line
 
 __all__ = [
     "ANIMATION_SIZE_PRESETS",
@@ -151,8 +152,6 @@ def _label(text: str) -> QLabel:
     return label
 
 
-def _one_line(text: str) -> str:
-    return " ".join(str(text).split())
 
 
 class AnimationJob(QObject):
@@ -327,7 +326,7 @@ class AnimationJob(QObject):
         else:
             lines = [x for x in self._stderr.decode("utf-8", "replace").splitlines() if x.strip()]
             message = lines[-1] if lines else f"the render process exited with code {code}"
-            self.failed.emit(_one_line(message.removeprefix("marble: ")))
+            self.failed.emit(one_line(message.removeprefix("marble: ")))
 
     def _clean_up(self) -> None:
         """Remove the temporary session and whatever temporary output the child left."""
@@ -648,7 +647,7 @@ class AnimationDialog(QDialog):
             self.job.start(session, settings, view)
         except (OSError, ValueError, RuntimeError) as exc:
             self.progress.setRange(0, 100)
-            self._show_message(_one_line(str(exc)), error=True)
+            self._show_message(one_line(str(exc)), error=True)
             return False
         self._set_running(self.job.running)  # False if the process failed to start
         return self.job.running

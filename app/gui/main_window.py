@@ -57,7 +57,7 @@ from marble_core.session import (
     load_session,
     outside_mesh_paths,
 )
-from marble_core.text import printable
+from marble_core.text import one_line, printable
 
 from .app import DEMO_SESSION
 from .commands import SessionCommand
@@ -535,7 +535,7 @@ class MainWindow(QMainWindow):
         try:
             rebuilt = self.engine.set_session(session)
         except Exception as exc:  # noqa: BLE001 - a bad mesh must not take the app down
-            self.report_error("Cannot evaluate the model", _one_line(exc))
+            self.report_error("Cannot evaluate the model", one_line(exc))
             return
         if rebuilt or reset:
             self._show_engine_mesh()
@@ -628,7 +628,7 @@ class MainWindow(QMainWindow):
             try:  # a new object must keep the scene within what the commands accept
                 check_scene(after, remesh=False)
             except ValueError as exc:  # SessionError: the budget, a size past the limit
-                self.report_error(f"Cannot {text}", _one_line(exc))
+                self.report_error(f"Cannot {text}", one_line(exc))
                 return
         if self.timeline.value() != self.timeline.maximum():
             self.timeline.setValue(self.timeline.maximum())
@@ -936,7 +936,7 @@ class MainWindow(QMainWindow):
                                                self._remesh_keys.get(outcome.revision),
                                                self._remesh_for.get(outcome.revision))
         except Exception as exc:  # noqa: BLE001 - keep the current mesh
-            self._remesh_failed(outcome.revision, _one_line(exc))
+            self._remesh_failed(outcome.revision, one_line(exc))
             return False
         if not applied:
             self._remesh_done_ui("dropped", outcome.revision)
@@ -994,7 +994,7 @@ class MainWindow(QMainWindow):
             checked = check_scene(session, remesh=False)
             Scene.from_session(session, mesh_cache=checked.meshes)
         except Exception as exc:  # noqa: BLE001 - SessionError, MeshError, OSError...
-            self.report_error("Cannot open session", _one_line(exc))
+            self.report_error("Cannot open session", one_line(exc))
             return False
         self.recovery.discard()
         self._selected = -1
@@ -1044,7 +1044,7 @@ class MainWindow(QMainWindow):
         try:
             self.document.save(path, view=self.current_view())
         except (OSError, ValueError) as exc:
-            self.report_error("Cannot save", _one_line(exc))
+            self.report_error("Cannot save", one_line(exc))
             return False
         self.recovery.discard()
         self._add_recent(Path(path))
@@ -1158,7 +1158,7 @@ class MainWindow(QMainWindow):
                     session = session.located(base, allow_outside=True)
             after = append_step(session, step)
         except Exception as exc:  # noqa: BLE001 - MeshError, OSError, validation
-            self.report_error("Cannot import mesh", _one_line(exc))
+            self.report_error("Cannot import mesh", one_line(exc))
             return False
         self._selected = len(after.steps) - 1
         self.push(after, f"import {p.name}")
@@ -1184,7 +1184,7 @@ class MainWindow(QMainWindow):
         try:
             session = entry.load()
         except (OSError, SessionError) as exc:
-            self.report_error("Cannot recover", _one_line(exc))
+            self.report_error("Cannot recover", one_line(exc))
             return False
         self.recovery.adopt(entry)
         self.document.reset(session, entry.original, dirty=True)
@@ -1224,7 +1224,7 @@ class MainWindow(QMainWindow):
             image = off.screenshot(None, transparent_background=transparent, return_img=True)
             out = _write_png_atomic(np.asarray(image), Path(path))
         except Exception as exc:  # noqa: BLE001 - OpenGL or file errors
-            self.report_error("Cannot save screenshot", _one_line(exc))
+            self.report_error("Cannot save screenshot", one_line(exc))
             return None
         finally:
             off.close()
@@ -1256,7 +1256,7 @@ class MainWindow(QMainWindow):
             self.engine.evaluate_committed()
             export_scene_mesh(self.engine.scene_mesh(), p)
         except Exception as exc:  # noqa: BLE001
-            self.report_error("Cannot export", _one_line(exc))
+            self.report_error("Cannot export", one_line(exc))
             return None
         self.statusBar().showMessage(f"wrote {p}", 4000)
         return p
@@ -1487,5 +1487,3 @@ def remesh_message(seconds: float, res: Any) -> str:
             + cores_note(getattr(res, "cores", 0), getattr(res, "tangled", 0)))
 
 
-def _one_line(exc: BaseException) -> str:
-    return " ".join(str(exc).split()) or type(exc).__name__
