@@ -1,4 +1,5 @@
-"""Dependency direction: app -> opencl, marble_core; opencl -> marble_core; core is pure."""
+"""Dependency direction: app -> opencl, marble_core; opencl -> marble_core; the core imports no
+Qt, OpenCL or video encoding (the contracts in pyproject.toml); the GUI's model is Qt-free."""
 
 from __future__ import annotations
 
