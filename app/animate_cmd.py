@@ -2,11 +2,11 @@
 
 The frames are planned and evaluated by :mod:`marble_core.animation` (the incremental evaluator
 re-evaluates only the growing step of each frame) and rendered with one off-screen VTK plotter
-(:class:`OffscreenRenderer`) whose points and normals are updated in place. The camera frames
-the union of all frames' bounds, so it never jumps; an optional turntable orbit of the final
-model follows. MP4 is encoded with imageio-ffmpeg (libx264, yuv420p), GIF with imageio's pillow
-plugin. The film is written to a temporary file beside the target and renamed over it, so a
-failure never leaves a partial file.
+(:class:`app.offscreen.OffscreenRenderer`) whose points and normals are updated in place. The
+camera frames the union of all frames' bounds, so it never jumps; an optional turntable orbit of
+the final model follows. MP4 is encoded with imageio-ffmpeg (libx264, yuv420p), GIF with
+imageio's pillow plugin. The film is written to a temporary file beside the target and renamed
+over it, so a failure never leaves a partial file.
 
 Every frame is adaptively remeshed by default, as ``render`` remeshes a still (each frame starts
 from the previous frame's remesh, so a frame costs what its growing step changed);
@@ -21,8 +21,9 @@ program driving it (the desktop application's Export Animation dialog): ``{"even
 ``{"event": "done", "path": ..., "frames": N, ...}`` (see :class:`JsonProgress`); SIGTERM then
 stops it cleanly (the temporary file is removed, exit status 1).
 
-This module also holds pieces shared with ``marble vary``: :class:`OffscreenRenderer`,
-:class:`ProgressBar` and :func:`run_subcommand` (run one subcommand outside ``app.cli``).
+This module also holds pieces shared with ``marble vary``: :class:`ProgressBar` and
+:func:`run_subcommand` (run one subcommand outside ``app.cli``); the renderer is
+:class:`app.offscreen.OffscreenRenderer`.
 """
 
 from __future__ import annotations
@@ -41,8 +42,7 @@ from typing import IO, Any
 
 import numpy as np
 
-from marble_core.fileutil import atomic_path as atomic_output
-from marble_core.fileutil import temporary_glob as temporary_output_glob
+from marble_core.fileutil import atomic_path
 from marble_core.text import printable
 
 from .batch import add_cluster_options
@@ -58,183 +58,24 @@ from .cli import (
     parse_size,
     positive_float,
 )
+from .offscreen import OffscreenRenderer
 
 __all__ = [
     "ANIMATION_SUFFIXES",
     "JsonProgress",
-    "OffscreenRenderer",
     "ProgressBar",
     "add_animate_parser",
-    "atomic_output",
     "cmd_animate",
     "film_range_task",
     "frame_name",
     "main",
     "run_subcommand",
-    "temporary_output_glob",
     "write_frames",
 ]
 
 ANIMATION_SUFFIXES = (".mp4", ".gif")
 #: Most frames per second accepted by ``--fps``.
 MAX_FPS = 240
-
-
-# ---------------------------------------------------------------------------------------------
-# rendering
-
-
-class OffscreenRenderer:
-    """One off-screen VTK plotter, reused for many images of a changing mesh.
-
-    Looks like :func:`marble_core.render.render_png` (same lights, material and background);
-    per-vertex colours may carry an alpha channel (a fading-in object). Depth peeling is off:
-    on Mesa's EGL it draws no translucent surface at all.
-
-    Parameters
-    ----------
-    size : (int, int)
-        Image width and height in pixels.
-    background : bool
-        Draw the gradient background (else black).
-
-    Examples
-    --------
-    >>> with OffscreenRenderer((64, 48)) as r:  # doctest: +SKIP
-    ...     r.set_mesh(points, faces, rgba)
-    ...     r.set_camera(camera)
-    ...     image = r.snapshot()
-    """
-
-    def __init__(self, size: tuple[int, int], *, background: bool = True) -> None:
-        from marble_core.render import BACKGROUND_BOTTOM, BACKGROUND_TOP, RenderError
-
-        if not os.environ.get("DISPLAY"):  # as render_png: EGL, no X server
-            os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
-        import pyvista as pv
-
-        self.size = (int(size[0]), int(size[1]))
-        self._pv = pv
-        self._error = RenderError
-        self._poly: Any = None
-        self._actor: Any = None
-        self._faces = np.zeros((0, 3), np.int64)
-        try:
-            self._plotter = pv.Plotter(off_screen=True, window_size=list(self.size),
-                                       lighting="light_kit")
-            if background:
-                self._plotter.set_background(BACKGROUND_BOTTOM, top=BACKGROUND_TOP)
-        except Exception as exc:  # VTK/OpenGL failures surface as assorted exception types
-            raise RenderError(f"cannot start off-screen rendering: {exc}") from exc
-
-    def __enter__(self) -> OffscreenRenderer:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    def close(self) -> None:
-        """Release the plotter (idempotent)."""
-        plotter, self._plotter = getattr(self, "_plotter", None), None
-        if plotter is not None:
-            with contextlib.suppress(Exception):
-                plotter.close()
-
-    def set_mesh(self, points: np.ndarray, faces: np.ndarray, colors: np.ndarray) -> None:
-        """Replace the mesh: ``(N, 3)`` points, ``(F, 3)`` faces, ``(N, 3|4)`` uint8 colours."""
-        from marble_core.meshutil import vertex_normals
-
-        pv = self._pv
-        points = np.asarray(points, dtype=np.float64)
-        faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-        if len(faces) and (faces.min() < 0 or faces.max() >= len(points)):
-            raise self._error("internal error: face index out of range")
-        self._faces = faces
-        if len(faces) == 0:
-            if self._actor is not None:
-                self._actor.visibility = False
-            return
-        cells = np.hstack([np.full((len(faces), 1), 3, dtype=np.int64), faces]).ravel()
-        poly = pv.PolyData(points.copy(), cells)
-        poly.point_data["color"] = self._rgba(colors, len(points))
-        poly.point_data["Normals"] = vertex_normals(points, faces)
-        poly.point_data.active_normals_name = "Normals"
-        if self._poly is None:
-            self._poly = poly
-            self._actor = self._plotter.add_mesh(
-                poly, scalars="color", rgb=True, smooth_shading=False,
-                specular=0.25, specular_power=20.0, diffuse=0.85, ambient=0.12,
-            )
-            self._actor.prop.interpolation = "phong"
-        else:
-            self._poly.copy_from(poly)
-            self._poly.point_data.active_normals_name = "Normals"
-        self._actor.visibility = True
-        self._cull_if_translucent()
-
-    def set_points(self, points: np.ndarray) -> None:
-        """Move the current mesh's vertices (same count and faces); normals are recomputed."""
-        from marble_core.meshutil import vertex_normals
-
-        if self._poly is None or len(self._faces) == 0:
-            return
-        points = np.asarray(points, dtype=np.float64)
-        if points.shape != (self._poly.n_points, 3):
-            raise ValueError(f"expected {self._poly.n_points} points, got {points.shape}")
-        self._poly.points = points.copy()
-        self._poly.point_data["Normals"] = vertex_normals(points, self._faces)
-        self._poly.point_data.active_normals_name = "Normals"
-
-    def set_colors(self, colors: np.ndarray) -> None:
-        """Recolour the current mesh's vertices (``(N, 3|4)`` uint8)."""
-        if self._poly is None or len(self._faces) == 0:
-            return
-        self._poly.point_data["color"] = self._rgba(colors, self._poly.n_points)
-        self._cull_if_translucent()
-
-    def _cull_if_translucent(self) -> None:
-        # Without depth peeling, a translucent closed surface would show its inside blended in
-        # random order; hiding back faces while anything is translucent avoids that.
-        alpha = self._poly.point_data["color"][:, 3]
-        self._actor.prop.backface_culling = bool(np.any(alpha < 255))
-
-    @staticmethod
-    def _rgba(colors: np.ndarray, n: int) -> np.ndarray:
-        c = np.asarray(colors, dtype=np.uint8)
-        if c.shape == (n, 3):
-            c = np.concatenate([c, np.full((n, 1), 255, np.uint8)], axis=1)
-        if c.shape != (n, 4):
-            raise ValueError(f"colors must have shape ({n}, 3) or ({n}, 4), got {c.shape}")
-        return np.ascontiguousarray(c)
-
-    def set_camera(self, camera: Mapping[str, Any]) -> None:
-        """Place the camera (``position``, ``focal_point``, ``up``, ``view_angle``, ...)."""
-        cam = self._plotter.camera
-        cam.position = tuple(camera["position"])
-        cam.focal_point = tuple(camera["focal_point"])
-        cam.up = tuple(camera["up"])
-        cam.view_angle = float(camera.get("view_angle", 30.0))
-        parallel = bool(camera.get("parallel", False))
-        cam.parallel_projection = parallel
-        if parallel:
-            cam.parallel_scale = float(camera["parallel_scale"])
-
-    def snapshot(self) -> np.ndarray:
-        """Render and return the image, uint8 ``(height, width, 3)``.
-
-        Raises
-        ------
-        RenderError
-            VTK or OpenGL failed.
-        """
-        try:
-            self._plotter.renderer.ResetCameraClippingRange()
-            self._plotter.render()
-            image = self._plotter.screenshot(None, return_img=True)
-        except Exception as exc:
-            raise self._error(f"rendering failed: {exc}") from exc
-        image = np.asarray(image)[..., :3]
-        return np.ascontiguousarray(image, dtype=np.uint8)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -415,7 +256,7 @@ def write_frames(
     if suffix not in ANIMATION_SUFFIXES:
         raise ValueError(f"unsupported animation format {suffix!r}")
     count = 0
-    with atomic_output(Path(path)) as tmp:
+    with atomic_path(Path(path)) as tmp:
         sink = _frame_sink(tmp, suffix, fps)
         try:
             for image in frames:

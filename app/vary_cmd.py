@@ -22,7 +22,7 @@ import numpy as np
 
 from marble_core.text import printable
 
-from .animate_cmd import OffscreenRenderer, ProgressBar, run_subcommand
+from .animate_cmd import ProgressBar, run_subcommand
 from .batch import TASK_LOCK, add_cluster_options, uses_dask
 from .cli import (
     EXIT_FAILURE,
@@ -36,19 +36,16 @@ from .cli import (
     parse_size,
     positive_float,
 )
+from .offscreen import NotFinite, OffscreenRenderer, render_thumbnail
 
 __all__ = [
     "CONTACT_SHEET",
     "LABEL_HEIGHT",
-    "NotFinite",
     "add_vary_parser",
     "cmd_vary",
     "contact_sheet",
     "main",
-    "rebase_mesh_paths",
-    "render_thumbnail",
     "sheet_layout",
-    "thumbnail_process_main",
     "thumbnail_task",
     "variant_names",
 ]
@@ -107,89 +104,6 @@ def contact_sheet(
         tw = draw.textlength(text, font=font)
         draw.text((x + max(2, (w - tw) / 2), y + h + 3), text, fill=_LABEL_COLOR, font=font)
     return sheet
-
-
-class NotFinite(ValueError):  # noqa: N818 - says what is wrong
-    """A session does not replay to finite points."""
-
-
-def render_thumbnail(
-    renderer: OffscreenRenderer, session: Any, backend: Any = None, *,
-    max_edge: float | None = None,
-) -> np.ndarray:
-    """Render ``session`` with ``renderer`` (its size), framed like ``marble vary``'s sheet.
-
-    The camera looks along the session's ``view`` (or the three-quarter default) and frames the
-    sphere about the model's bounding-box centre that holds every vertex.
-
-    Returns
-    -------
-    numpy.ndarray
-        uint8 ``(height, width, 3)``.
-
-    Raises
-    ------
-    NotFinite
-        The session does not replay to finite points.
-    ValueError
-        The session cannot be tessellated at ``max_edge``.
-    """
-    from marble_core.animation import framing_camera
-    from marble_core.evaluate import NumpyBackend
-    from marble_core.scene import Scene
-
-    scene = Scene.from_session(session, max_edge=max_edge)
-    mesh = scene.evaluate(backend or NumpyBackend())
-    if not np.all(np.isfinite(mesh.points)):
-        raise NotFinite("the session does not replay to finite points")
-    renderer.set_mesh(mesh.points, mesh.faces, mesh.colors)
-    pts = mesh.points if len(mesh.points) else np.zeros((1, 3))
-    bounds = np.array([pts.min(axis=0), pts.max(axis=0)])
-    radius = float(np.linalg.norm(pts - bounds.mean(axis=0), axis=1).max())
-    w, h = renderer.size
-    renderer.set_camera(framing_camera(bounds, session.view, radius=radius,
-                                       aspect=w / h))
-    return renderer.snapshot()
-
-
-def thumbnail_process_main(
-    texts: Sequence[str], base_dir: str | None, size: tuple[int, int],
-    max_edge: float | None, allow_outside: bool, conn: Any,
-) -> None:
-    """Child-process entry: render session JSON ``texts`` and send them through ``conn``.
-
-    Sends ``("thumb", i, image)`` per session (``("error", i, message)`` for one that fails,
-    the others are still rendered), then ``("done", n)``; ``("fatal", message)`` when the
-    renderer cannot start. ``allow_outside``: the sessions' mesh paths may leave ``base_dir``
-    (the parent's session allowed it). Used by the desktop application's Variations panel,
-    so that VTK's off-screen rendering never runs in the GUI process.
-    """
-    from marble_core.session import loads_session
-
-    try:
-        with OffscreenRenderer(tuple(size)) as renderer:
-            for i, text in enumerate(texts):
-                try:
-                    session = loads_session(text, source=f"variant {i + 1}",
-                                            base_dir=Path(base_dir) if base_dir else None,
-                                            allow_outside=allow_outside)
-                    conn.send(("thumb", i, render_thumbnail(renderer, session,
-                                                            max_edge=max_edge)))
-                except Exception as exc:  # noqa: BLE001 - reported per variant
-                    conn.send(("error", i, " ".join(str(exc).split()) or type(exc).__name__))
-        conn.send(("done", len(texts)))
-    except Exception as exc:  # noqa: BLE001 - reported to the parent
-        conn.send(("fatal", f"{type(exc).__name__}: {exc}"))
-    finally:
-        conn.close()
-
-
-def rebase_mesh_paths(session: Any, out_dir: Path) -> Any:
-    """Rewrite mesh paths of ``session`` so they resolve from ``out_dir``
-    (:func:`marble_core.session.rebase_mesh_paths`)."""
-    from marble_core.session import rebase_mesh_paths as rebase
-
-    return rebase(session, out_dir)
 
 
 def _strength(text: str) -> float:
@@ -258,7 +172,7 @@ def cmd_vary(args: argparse.Namespace) -> int:
     """Run ``marble vary`` (see :func:`add_vary_parser`)."""
     from marble_core.fileutil import atomic_write_bytes
     from marble_core.scene import Scene, check_scene
-    from marble_core.session import dumps_session, load_session
+    from marble_core.session import dumps_session, load_session, rebase_mesh_paths
     from marble_core.variations import make_variations
 
     from .cli import _backend

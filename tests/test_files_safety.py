@@ -459,11 +459,11 @@ def test_read_only_session_is_refused_by_save(tmp_path: Path) -> None:
 
 
 def test_the_animation_dialog_glob_finds_the_temporaries(tmp_path: Path) -> None:
-    from app.animate_cmd import atomic_output, temporary_output_glob
+    from marble_core.fileutil import atomic_path, temporary_glob
 
     out = tmp_path / "film [1].mp4"
-    with atomic_output(out) as tmp:
-        found = list(tmp_path.glob(temporary_output_glob(out, os.getpid())))
+    with atomic_path(out) as tmp:
+        found = list(tmp_path.glob(temporary_glob(out, os.getpid())))
         assert found == [tmp]
         tmp.write_bytes(b"frames")
     assert out.read_bytes() == b"frames"

@@ -330,14 +330,14 @@ class AnimationJob(QObject):
 
     def _clean_up(self) -> None:
         """Remove the temporary session and whatever temporary output the child left."""
-        from app.animate_cmd import temporary_output_glob
+        from marble_core.fileutil import temporary_glob
 
         if self._tmpdir is not None:
             shutil.rmtree(self._tmpdir, ignore_errors=True)
             self._tmpdir = None
         if self.settings is not None and self._pid:
             out = Path(self.settings.output)
-            for leftover in out.parent.glob(temporary_output_glob(out, self._pid)):
+            for leftover in out.parent.glob(temporary_glob(out, self._pid)):
                 with contextlib.suppress(OSError):
                     leftover.unlink()
 

@@ -5,7 +5,7 @@ and "add a random tool" are the panel's controls; the same settings always give 
 variants). Everything slow happens off the GUI thread: a revision-tagged job on a
 :class:`~app.gui.worker.RemeshService` (the application's worker pattern) makes the variants
 and streams their thumbnails back from a child process
-(:func:`app.vary_cmd.thumbnail_process_main`), so VTK's off-screen rendering never touches the
+(:func:`app.offscreen.thumbnail_process_main`), so VTK's off-screen rendering never touches the
 window's on-screen render window or the GUI process's OpenGL state.
 
 Every request has a number; a new request (the session or a control changed) cancels the
@@ -404,7 +404,7 @@ class VariationsPanel(QWidget):
                          size: tuple[int, int], max_edge: float | None,
                          progress: Callable[[float, str], None],
                          cancel: Callable[[], bool]) -> None:
-        from app.vary_cmd import thumbnail_process_main
+        from app.offscreen import thumbnail_process_main
         from marble_core.session import dumps_session
 
         texts = [dumps_session(v) for v in variants]
@@ -433,8 +433,7 @@ class VariationsPanel(QWidget):
     def _render_here(self, number: int, variants: list[Session], size: tuple[int, int],
                      max_edge: float | None, progress: Callable[[float, str], None],
                      cancel: Callable[[], bool]) -> None:
-        from app.animate_cmd import OffscreenRenderer
-        from app.vary_cmd import render_thumbnail
+        from app.offscreen import OffscreenRenderer, render_thumbnail
 
         with OffscreenRenderer(size) as renderer:
             for i, variant in enumerate(variants):
