@@ -322,7 +322,7 @@ def run_remesh_bench(backend: DeformBackend | None = None, *, quick: bool = Fals
     import glob
     import os
 
-    from app.gui.app import DEMO_SESSION
+    from app.demos import DEMO_SESSION
     from marble_core.remesh import remesh_scene, warm_up
     from marble_core.scene import Scene
     from marble_core.session import load_session

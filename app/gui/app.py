@@ -6,10 +6,9 @@ import os
 import sys
 from pathlib import Path
 
-__all__ = ["DEMO_SESSION", "no_display_message", "run_gui"]
+from app.demos import DEMO_SESSION
 
-#: The session ``marble`` opens with no arguments.
-DEMO_SESSION = Path(__file__).resolve().parents[2] / "assets" / "sessions" / "fig8-rose.marble.json"
+__all__ = ["no_display_message", "run_gui"]
 
 
 def no_display_message() -> str | None:

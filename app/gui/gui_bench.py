@@ -21,9 +21,8 @@ __all__ = ["run_gui_bench", "run_release_bench", "main"]
 
 def _scene_sessions() -> list[tuple[str, Any, str, bool]]:
     """(label, session, dragged tool, drag on the remeshed model) of each scene."""
+    from app.demos import DEMO_SESSION
     from marble_core.session import Remesh, load_session
-
-    from .app import DEMO_SESSION
 
     rose = load_session(DEMO_SESSION)
     big = rose.model_copy(update={"remesh": Remesh(max_edge=0.0108)})
@@ -108,11 +107,11 @@ def run_release_bench(session: Any = None, backend: Any = None) -> dict[str, Any
 
     import numpy as np
 
+    from app.demos import DEMO_SESSION
     from marble_core.evaluate import NumpyBackend
     from marble_core.meshutil import vertex_normals
     from marble_core.session import load_session
 
-    from .app import DEMO_SESSION
     from .document import append_step
     from .engine import SceneEngine
     from .gestures import build_step

@@ -44,6 +44,7 @@ from PySide6.QtWidgets import (
 )
 from pyvistaqt import QtInteractor
 
+from app.demos import ASSETS
 from marble_core.scene import Scene, check_scene
 from marble_core.session import (
     MAX_STEPS,
@@ -59,7 +60,6 @@ from marble_core.session import (
 )
 from marble_core.text import one_line, printable
 
-from .app import DEMO_SESSION
 from .commands import SessionCommand
 from .document import (
     Document,
@@ -89,7 +89,7 @@ def _object_count(session: Session) -> int:
 def _bundled(path: Path) -> bool:
     """Whether ``path`` lies in the app's bundled ``assets/`` folder (the demos)."""
     try:
-        return Path(path).resolve().is_relative_to(DEMO_SESSION.parents[1])
+        return Path(path).resolve().is_relative_to(ASSETS)
     except OSError:
         return False
 

@@ -11,7 +11,7 @@ from guihelpers import Drag
 from PySide6.QtCore import Qt
 from PySide6.QtWidgets import QToolBar, QToolButton
 
-from app.gui.app import DEMO_SESSION
+from app.demos import ASSETS, DEMO_SESSION
 from app.gui.gestures import TOOLS
 from marble_core.session import load_session
 
@@ -176,7 +176,7 @@ def test_file_dialogs_start_in_the_sessions_folder_never_in_the_bundled_demos(
     demo = make_window(load_session(DEMO_SESSION), DEMO_SESSION)
     assert Path(demo.output_path(".png")) == home / "Pictures" / "fig8-rose.png"
     assert Path(demo.output_path(".obj", pictures=False)).parent == home
-    assert not Path(demo._last_dir()).resolve().is_relative_to(DEMO_SESSION.parents[1])
+    assert not Path(demo._last_dir()).resolve().is_relative_to(ASSETS)
     saved = tmp_path / "work" / "mine.marble.json"
     saved.parent.mkdir()
     assert demo.save_to(saved)
