@@ -59,22 +59,22 @@ def _cli(argv: list[str]) -> int:
 
 def test_frame_count_is_steps_times_fps_times_seconds_plus_turntable(rose: Scene) -> None:
     plan = plan_animation(rose, fps=4, seconds_per_step=0.5, turntable_seconds=1.5)
-    steps = len(rose.session.steps)  # all fourteen steps of the rose are enabled
-    assert len(plan.segments) == steps == 14
+    steps = len(rose.session.steps)  # all fifteen steps of the rose are enabled
+    assert len(plan.segments) == steps == 15
     assert plan.frames_per_step == 2 and plan.turntable_frames == 6
-    assert plan.n_frames == steps * 4 * 0.5 + 4 * 1.5 == 34
-    assert [f.index for f in plan.frames] == list(range(34))
-    assert plan.duration == pytest.approx(8.5)
+    assert plan.n_frames == steps * 4 * 0.5 + 4 * 1.5 == 36
+    assert [f.index for f in plan.frames] == list(range(36))
+    assert plan.duration == pytest.approx(9.0)
 
 
 def test_segments_follow_the_history(rose: Scene, drops: Scene) -> None:
     plan = plan_animation(rose, fps=2)
-    assert [s.kind for s in plan.segments] == ["object"] + ["tool"] * 13
-    assert [s.n_full for s in plan.segments] == [0, *range(13)]
-    assert [s.tool_index for s in plan.segments] == [None, *range(13)]
+    assert [s.kind for s in plan.segments] == ["object"] + ["tool"] * 14
+    assert [s.n_full for s in plan.segments] == [0, *range(14)]
+    assert [s.tool_index for s in plan.segments] == [None, *range(14)]
     assert [s.label for s in plan.segments][1:] == [
         "petal layers", "swirl", *(f"petal tip {i}" for i in range(1, 6)),
-        *(f"sepal {i}" for i in range(1, 6)), "stem",
+        *(f"sepal {i}" for i in range(1, 6)), "stem", "bloom",
     ]
     plan = plan_animation(drops, fps=2)
     assert [s.kind for s in plan.segments] == ["drop"] * 6
@@ -86,8 +86,8 @@ def test_disabled_steps_get_no_frames() -> None:
     doc["steps"][2]["enabled"] = False
     scene = Scene.from_session(loads_session(json.dumps(doc)), max_edge=0.3)
     plan = plan_animation(scene, fps=3, seconds_per_step=1)
-    assert [s.step_index for s in plan.segments] == [0, 1, *range(3, 14)]
-    assert plan.n_frames == 13 * 3
+    assert [s.step_index for s in plan.segments] == [0, 1, *range(3, 15)]
+    assert plan.n_frames == 14 * 3
 
 
 def test_strengths_are_monotone_within_each_step_and_end_at_full(rose: Scene) -> None:
@@ -329,7 +329,7 @@ def test_tiny_film_is_written_atomically_and_reads_back(
     assert _cli([str(ROSE), "-o", str(out), *ANIM_ARGS]) == 0
     captured = capsys.readouterr()
     assert captured.err == ""  # not a terminal: no progress bar
-    assert f"wrote {out} (16 frames, 96x64" in captured.out
+    assert f"wrote {out} (17 frames, 96x64" in captured.out
     assert sorted(p.name for p in tmp_path.iterdir()) == [out.name]  # no temporary file left
     if suffix == ".gif":
         frames = _read_gif(out)
@@ -337,7 +337,7 @@ def test_tiny_film_is_written_atomically_and_reads_back(
         mp4, meta = _read_mp4(out)
         frames = np.stack(mp4)
         assert meta["fps"] == 2 and meta["codec"] == "h264"
-    _check_frames(frames, 14 * 1 + 2, (96, 64))
+    _check_frames(frames, 15 * 1 + 2, (96, 64))
 
 
 def test_films_are_remeshed_per_frame_unless_told_not_to(
