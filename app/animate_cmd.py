@@ -46,13 +46,13 @@ from marble_core.fileutil import atomic_path
 from marble_core.text import printable
 
 from .batch import add_cluster_options
-from .cli import (
+from .common import (
     EXIT_FAILURE,
     EXIT_INVALID,
     EXIT_OK,
     CliError,
-    _add_backend_options,
     add_allow_outside_option,
+    add_backend_options,
     add_budget_options,
     budget_of,
     parse_size,
@@ -493,7 +493,7 @@ def add_animate_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--progress-json", action="store_true",
                    help="report progress on stdout as JSON lines (for programs); SIGTERM "
                         "then stops cleanly")
-    _add_backend_options(p)
+    add_backend_options(p)
     add_cluster_options(p)
     p.add_argument("--frames-per-task", type=_positive_int, default=None, metavar="K",
                    help="with --workers/--scheduler: frames per Dask task (default: the "
@@ -540,7 +540,7 @@ def cmd_animate(args: argparse.Namespace) -> int:
     from marble_core.remesh import RemeshCancelled
 
     from .batch import uses_dask
-    from .cli import REMESH_BY_DEFAULT, _backend, _check_output
+    from .common import REMESH_BY_DEFAULT, backend_of, check_output_path
 
     out: Path = args.output
     suffix = out.suffix.lower()
@@ -553,9 +553,9 @@ def cmd_animate(args: argparse.Namespace) -> int:
     folder = out.parent if str(out.parent) else Path(".")
     if not folder.is_dir():
         raise CliError(f"{out}: folder {str(folder)!r} does not exist", EXIT_FAILURE)
-    _check_output(out)
+    check_output_path(out)
     session, scene, plan = _film_plan(args)
-    backend = _backend(args)
+    backend = backend_of(args)
     as_json = bool(getattr(args, "progress_json", False))
     progress: ProgressBar | JsonProgress
     if as_json:
@@ -598,7 +598,7 @@ def _film_plan(args: argparse.Namespace) -> tuple[Any, Any, Any]:
     from marble_core.scene import Scene, check_scene
     from marble_core.session import load_session
 
-    from .cli import REMESH_BY_DEFAULT
+    from .common import REMESH_BY_DEFAULT
 
     session = load_session(args.session, allow_outside=getattr(args, "allow_outside", False))
     checked = check_scene(session, budget=budget_of(args), max_edge=args.max_edge,
@@ -648,7 +648,7 @@ def _film_range(options: dict[str, Any], start: int, stop: int, folder: str
     from marble_core.render import RenderError
 
     from .backends import BackendError, resolve_backend
-    from .cli import REMESH_BY_DEFAULT
+    from .common import REMESH_BY_DEFAULT
 
     t0 = time.perf_counter()
     args = argparse.Namespace(**options)
@@ -760,10 +760,10 @@ def run_subcommand(
     from marble_core.session import MeshPathError, SessionError
     from marble_core.tools import ToolError
 
-    from .cli import _Parser
+    from .common import Parser
 
-    parser = _Parser(prog="marble")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    parser = Parser(prog="marble")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     add_parser(sub)
     try:
         args = parser.parse_args(argv)

@@ -117,7 +117,7 @@ def add_batch_options(p: argparse.ArgumentParser, *, json_flag: bool = True,
         p.add_argument("--json", dest="batch_json", action="store_true",
                        help="batch: print one JSON result object per session")
     if format_flag:
-        from .cli import EXPORT_SUFFIXES
+        from .common import EXPORT_SUFFIXES
 
         p.add_argument("--format", choices=[s[1:] for s in EXPORT_SUFFIXES], default=None,
                        help="batch: the format of DIR/NAME.FORMAT (default vtp)")
@@ -173,7 +173,7 @@ def expand_sessions(patterns: Sequence[Path]) -> list[Path]:
     CliError
         A folder holds no ``.json`` file, or a glob matches nothing.
     """
-    from .cli import CliError
+    from .common import CliError
 
     found: list[Path] = []
     for pattern in patterns:
@@ -218,7 +218,7 @@ def dask_client(scheduler: str | None = None, workers: int | None = None,
     import dask
     from distributed import Client, LocalCluster
 
-    from .cli import EXIT_FAILURE, CliError
+    from .common import EXIT_FAILURE, CliError
 
     if scheduler is not None:
         try:
@@ -480,7 +480,8 @@ def _call_command(command: str, ns: argparse.Namespace) -> tuple[str | None, str
     """
     from marble_core.render import RenderError
 
-    from .cli import COMMANDS, CliError, _user_errors
+    from .common import CliError, user_errors
+    from .scene_cmds import SCENE_COMMANDS as COMMANDS
 
     out, err = io.StringIO(), io.StringIO()
     error: str | None = None
@@ -489,7 +490,7 @@ def _call_command(command: str, ns: argparse.Namespace) -> tuple[str | None, str
             COMMANDS[command](ns)
         except CliError as exc:
             error = str(exc)
-        except _user_errors() as exc:
+        except user_errors() as exc:
             error = str(exc)
         except (RenderError, OSError) as exc:
             name = getattr(exc, "filename", None)
@@ -564,7 +565,7 @@ def batch_dispatch(args: argparse.Namespace) -> int | None:
         given = [f"--{name.replace('_', '-').removeprefix('batch-')}" for name in BATCH_ONLY_OPTIONS
                  if getattr(args, name, None) not in (None, False)]
         if given:
-            from .cli import CliError
+            from .common import CliError
 
             verb = "is" if len(given) == 1 else "are"
             raise CliError(f"{args.command}: {', '.join(given)} {verb} only for several "
@@ -577,7 +578,7 @@ def batch_dispatch(args: argparse.Namespace) -> int | None:
 def run_batch(command: str, args: argparse.Namespace, *,
               stdout: IO[str] | None = None, stderr: IO[str] | None = None) -> int:
     """The batch form of ``command``: one Dask task per session, outputs in ``-o DIR``."""
-    from .cli import EXIT_FAILURE, EXIT_OK, CliError
+    from .common import EXIT_FAILURE, EXIT_OK, CliError
 
     stdout = stdout or sys.stdout
     stderr = stderr or sys.stderr

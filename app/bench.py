@@ -387,18 +387,19 @@ def _warm_worker() -> str:
     """Import what a render task needs and load the remesher's compiled kernels (untimed)."""
     import pyvista  # noqa: F401
 
-    import app.cli  # noqa: F401
+    import app.scene_cmds  # noqa: F401
     from marble_core.remesh import warm_up
 
     warm_up()
     return "ok"
 
 
-def run_batch_bench(workers: Sequence[int] = (1, 2), *, copies: int = 4,
+def run_batch_bench(parser: Any, workers: Sequence[int] = (1, 2), *, copies: int = 4,
                     extra: Sequence[str] = (), quick: bool = False) -> dict[str, Any]:
     """``marble render`` of every bundled demo ``copies`` times, as a Dask batch on a local
     cluster of each worker count in ``workers``; items per second and the speed-up.
 
+    ``parser``: ``marble``'s argument parser (the options as ``render`` parses them);
     ``extra`` are more ``render`` options (e.g. ``--backend numpy``); ``quick``: one copy of
     each demo, ``--no-remesh`` at 160x120 (a smoke test). Each cluster's workers import and
     load the remesher's kernels before the clock starts; the time is from the first
@@ -413,14 +414,13 @@ def run_batch_bench(workers: Sequence[int] = (1, 2), *, copies: int = 4,
     import tempfile
 
     from app.batch import BATCH_ONLY_OPTIONS, dask_client, output_name, run_calls, run_item
-    from app.cli import build_parser
 
     if quick:
         copies, extra = 1, [*extra, "--no-remesh", "--size", "160x120"]
     folder = Path(__file__).resolve().parents[1] / "assets" / "sessions"
     demos = sorted(glob.glob(str(folder / "*.marble.json")))
     # the options exactly as `marble render` parses them (every default included)
-    options = vars(build_parser().parse_args(["render", demos[0], "-o", "x.png", *extra]))
+    options = vars(parser.parse_args(["render", demos[0], "-o", "x.png", *extra]))
     options = {k: v for k, v in options.items()
                if k not in ("session", "output", *BATCH_ONLY_OPTIONS)}
     rows = []

@@ -31,7 +31,7 @@ import numpy as np
 
 from marble_core.text import one_line, printable
 
-from .cli import add_allow_outside_option, parse_size, positive_float
+from .common import add_allow_outside_option, parse_size, positive_float
 
 __all__ = [
     "add_section_parser",
@@ -159,13 +159,13 @@ def cmd_section(args: argparse.Namespace) -> int:
     from marble_core.session import load_session
 
     from .backends import BackendError
-    from .cli import CliError
+    from .common import CliError
 
     if args.output.suffix.lower() != ".png":
         raise CliError(f"{args.output}: output must be a .png file", EXIT_INVALID)
-    from .cli import _check_output
+    from .common import check_output_path
 
-    _check_output(args.output)
+    check_output_path(args.output)
     session = load_session(args.session, allow_outside=args.allow_outside)
     history = SectionHistory.from_session(session)
     try:

@@ -24,13 +24,13 @@ from marble_core.text import printable
 
 from .animate_cmd import ProgressBar, run_subcommand
 from .batch import TASK_LOCK, add_cluster_options, uses_dask
-from .cli import (
+from .common import (
     EXIT_FAILURE,
     EXIT_INVALID,
     EXIT_OK,
     CliError,
-    _add_backend_options,
     add_allow_outside_option,
+    add_backend_options,
     add_budget_options,
     budget_of,
     parse_size,
@@ -162,7 +162,7 @@ def add_vary_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--max-edge", type=positive_float, default=None, metavar="L",
                    help="tessellation edge length of the renders (default the session's)")
     add_budget_options(p)
-    _add_backend_options(p)
+    add_backend_options(p)
     add_cluster_options(p)
     p.set_defaults(handler=cmd_vary)
     return p
@@ -175,7 +175,7 @@ def cmd_vary(args: argparse.Namespace) -> int:
     from marble_core.session import dumps_session, load_session, rebase_mesh_paths
     from marble_core.variations import make_variations
 
-    from .cli import _backend
+    from .common import backend_of
 
     if args.last < 0:
         raise CliError(f"--last: must be >= 0, got {args.last}")
@@ -195,7 +195,7 @@ def cmd_vary(args: argparse.Namespace) -> int:
         raise CliError(f"{args.session.name}: {exc}") from None
     variants = make_variations(session, args.count, args.seed, args.strength,
                                append_tool=not args.no_append, last=args.last)
-    backend = _backend(args)
+    backend = backend_of(args)
     out_dir.mkdir(exist_ok=True)
     names = variant_names(args.session, args.count)
     paths = [out_dir / name for name in names]

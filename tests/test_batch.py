@@ -292,7 +292,7 @@ def test_a_worker_killed_while_it_holds_a_task_is_replaced_and_the_batch_complet
     assert main(["render", str(WELD), "-o", str(alone), "--size", "64x48",
                  "--backend", "numpy"]) == 0
     assert (out / "fig5-weld.png").read_bytes() == alone.read_bytes()
-    client.wait_for_workers(2, timeout=60)
+    client.wait_for_workers(2, timeout=180)  # three restarts of a worker process, on a busy host
 
 
 def test_a_task_that_keeps_killing_workers_is_reported_failed(cluster) -> None:
@@ -309,7 +309,7 @@ def test_a_task_that_keeps_killing_workers_is_reported_failed(cluster) -> None:
     assert "died 3 times" in results[0]["error"] and "\n" not in results[0]["error"]
     assert batch.run_calls(client, fine, [(2,), (3,)]) == [
         {"error": None, "value": 2}, {"error": None, "value": 3}]
-    client.wait_for_workers(2, timeout=60)
+    client.wait_for_workers(2, timeout=180)  # three restarts of a worker process, on a busy host
 
 
 def test_temporaries_of_dead_writers_are_swept_and_live_ones_kept(tmp_path: Path) -> None:
@@ -352,8 +352,9 @@ def test_local_workers_share_the_cores_out(monkeypatch: pytest.MonkeyPatch) -> N
 
 def test_bench_batch_reports_speedup_and_scaling() -> None:
     from app.bench import run_batch_bench
+    from app.cli import build_parser
 
-    report = run_batch_bench(quick=True)
+    report = run_batch_bench(build_parser(), quick=True)
     rows = report["rows"]
     assert [r["workers"] for r in rows] == [1, 1, 2]
     cores = os.cpu_count() or 1

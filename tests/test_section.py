@@ -395,24 +395,10 @@ def test_fig5_zero_twist_bar_shows_straight_layers() -> None:
 
 
 def run_cli(argv: list[str]) -> int:
-    """``marble`` with ``argv``; before ``section`` is wired into app.cli, the same handling."""
-    from app import cli
+    """``marble`` with ``argv``."""
+    from app.cli import main
 
-    if "section" in getattr(cli, "COMMANDS", {}):
-        return cli.main(argv)
-    from app.section_cmd import add_section_parser, cmd_section
-
-    parser = cli._Parser(prog="marble")
-    sub = parser.add_subparsers(dest="command", parser_class=cli._Parser)
-    add_section_parser(sub)
-    try:
-        return cmd_section(parser.parse_args(argv))
-    except cli.CliError as exc:
-        print(f"marble: {exc}", file=__import__("sys").stderr)
-        return exc.code
-    except cli._user_errors() as exc:
-        print(f"marble: {exc}", file=__import__("sys").stderr)
-        return cli.EXIT_INVALID
+    return main(argv)
 
 
 @pytest.fixture

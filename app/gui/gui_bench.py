@@ -140,7 +140,8 @@ def run_release_bench(session: Any = None, backend: Any = None) -> dict[str, Any
         points = engine.points
         normals = vertex_normals(points, engine.faces)
         radius = float(np.linalg.norm(np.ptp(points, axis=0))) / 2
-        k = int(rng.integers(len(points)))
+        # a vertex of the surface (a remeshed mesh keeps unused vertices, with zero normals)
+        k = int(rng.choice(np.flatnonzero(np.linalg.norm(normals, axis=1) > 1e-12)))
         view = -normals[k]
         drag = np.cross(view, rng.normal(size=3))
         drag *= length * radius / np.linalg.norm(drag)
@@ -167,9 +168,12 @@ def run_release_bench(session: Any = None, backend: Any = None) -> dict[str, Any
 
 
 def run_gui_bench(frames: int = 40, size: tuple[int, int] = (1024, 768),
-                  backends: tuple[str, ...] = ("auto", "numpy"), quiet: bool = False
-                  ) -> dict[str, Any]:
-    """Run the scripted drags; returns (and unless ``quiet`` prints) the JSON document."""
+                  backends: tuple[str, ...] = ("auto", "numpy"), quiet: bool = False,
+                  release_session: Any = None) -> dict[str, Any]:
+    """Run the scripted drags; returns (and unless ``quiet`` prints) the JSON document.
+
+    ``release_session``: the session of the release-to-remesh script (default the rose demo).
+    """
     from marble_core.render import _prepare_vtk_environment
 
     _prepare_vtk_environment()
@@ -188,7 +192,7 @@ def run_gui_bench(frames: int = 40, size: tuple[int, int] = (1024, 768),
             row["scene"] = label
             results.append(row)
     doc = {"gui": results, "window": list(size), "multisampling_during_drag": 0,
-           "target_fps_rose": 20, "release_to_remesh": run_release_bench()}
+           "target_fps_rose": 20, "release_to_remesh": run_release_bench(release_session)}
     if not quiet:
         print(json.dumps(doc, indent=2))
     return doc

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import math
 import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -257,7 +258,15 @@ def test_gui_bench_reports_every_scene_and_stage(monkeypatch):
     small = rose.model_copy(update={"remesh": Remesh(max_edge=0.1)})
     monkeypatch.setattr(gui_bench, "_scene_sessions", lambda: [
         ("rose", small, "vortex", False), ("rose-remeshed", small, "vortex", True)])
-    doc = gui_bench.run_gui_bench(frames=3, size=(320, 240), backends=("numpy",), quiet=True)
+    from marble_core.session import load_session
+
+    bud = load_session(Path(__file__).resolve().parents[1] / "data" / "sessions"
+                       / "fig8-rose-bud.marble.json")  # the release script at a test's cost
+    bud = bud.model_copy(update={"remesh": Remesh(max_edge=0.1)})
+    doc = gui_bench.run_gui_bench(frames=3, size=(320, 240), backends=("numpy",), quiet=True,
+                                  release_session=bud)
+    release = doc["release_to_remesh"]
+    assert len(release["gestures"]) >= 10 and all(r["jobs"] == 1 for r in release["gestures"])
     rows = {r["scene"]: r for r in doc["gui"]}
     assert set(rows) == {"rose", "rose-remeshed"}
     assert rows["rose-remeshed"]["triangles"] > rows["rose"]["triangles"]

@@ -392,7 +392,7 @@ ROSE = Path(__file__).resolve().parents[2] / "assets" / "sessions" / "fig8-rose.
 def test_every_gesture_shows_what_the_saved_session_renders(make_window, tmp_path, start):
     """After each gesture the viewport's vertices are Scene's f of their rest points, on the
     session the app saves, and the volume it displays is the volume `marble info` reports."""
-    from app.cli import scene_info
+    from app.scene_cmds import scene_info
     from marble_core.evaluate import NumpyBackend
     from marble_core.meshutil import signed_volume
     from marble_core.scene import Scene
