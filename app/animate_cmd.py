@@ -43,7 +43,7 @@ from typing import IO, Any
 import numpy as np
 
 from marble_core.fileutil import atomic_path
-from marble_core.text import printable
+from marble_core.text import one_line, printable
 
 from .batch import add_cluster_options
 from .common import (
@@ -673,7 +673,7 @@ def _film_range(options: dict[str, Any], start: int, stop: int, folder: str
     except (CliError, BackendError) as exc:
         return _range_error(str(exc), getattr(exc, "code", EXIT_INVALID), t0)
     except (RenderError, OSError) as exc:
-        return _range_error(" ".join(str(exc).split()), EXIT_FAILURE, t0)
+        return _range_error(one_line(exc), EXIT_FAILURE, t0)
     except ValueError as exc:  # SessionError, MeshError, ToolError
         return _range_error(str(exc), EXIT_INVALID, t0)
     return {"frames": count, "seconds": round(time.perf_counter() - t0, 3), "error": None}

@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from marble_core.text import one_line
+
 __all__ = ["NotFinite", "OffscreenRenderer", "render_thumbnail", "thumbnail_process_main"]
 
 
@@ -239,7 +241,7 @@ def thumbnail_process_main(
                     conn.send(("thumb", i, render_thumbnail(renderer, session,
                                                             max_edge=max_edge)))
                 except Exception as exc:  # noqa: BLE001 - reported per variant
-                    conn.send(("error", i, " ".join(str(exc).split()) or type(exc).__name__))
+                    conn.send(("error", i, one_line(exc)))
         conn.send(("done", len(texts)))
     except Exception as exc:  # noqa: BLE001 - reported to the parent
         conn.send(("fatal", f"{type(exc).__name__}: {exc}"))

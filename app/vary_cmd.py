@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from marble_core.text import printable
+from marble_core.text import one_line, printable
 
 from .animate_cmd import ProgressBar, run_subcommand
 from .batch import TASK_LOCK, add_cluster_options, uses_dask
@@ -272,7 +272,7 @@ def thumbnail_task(session: str, png: str, thumb: tuple[int, int], max_edge: flo
         except BackendError as exc:
             error = (str(exc), EXIT_INVALID)
         except (RenderError, OSError) as exc:
-            error = (" ".join(str(exc).split()), EXIT_FAILURE)
+            error = (one_line(exc), EXIT_FAILURE)
         except ValueError as exc:
             error = (f"{name}: {exc}", EXIT_INVALID)
     return {"seconds": round(time.perf_counter() - t0, 3),

@@ -262,13 +262,16 @@ def _text_blocks(fh: BinaryIO, source: str, head: bytes = b"") -> Iterator[bytes
     Parsing block by block keeps the parser's temporary token arrays (several times the text
     they come from) to one block instead of the whole file.
     """
+    def read() -> bytes:
+        try:
+            return fh.read(block)
+        except OSError as exc:
+            raise _err(source, f"cannot read file ({exc.strerror or exc})") from None
+
     buf, eof, block = head, False, _TEXT_BLOCK
     while True:
         if not eof and len(buf) <= block:
-            try:
-                chunk = fh.read(block)
-            except OSError as exc:
-                raise _err(source, f"cannot read file ({exc.strerror or exc})") from None
+            chunk = read()
             eof = not chunk
             buf += chunk
             continue
@@ -280,10 +283,7 @@ def _text_blocks(fh: BinaryIO, source: str, head: bytes = b"") -> Iterator[bytes
         if cut == 0 and not eof:  # a line longer than a block: read on
             if len(buf) > _MAX_TEXT_LINE:
                 raise _err(source, f"a line is longer than {_MAX_TEXT_LINE} bytes")
-            try:
-                chunk = fh.read(block)
-            except OSError as exc:
-                raise _err(source, f"cannot read file ({exc.strerror or exc})") from None
+            chunk = read()
             eof = not chunk
             buf += chunk
             continue
@@ -1235,9 +1235,7 @@ def _check_vtp_length(
     comps = int(comps_text) if comps_text.isdigit() else 1
     name = attrs.get(b"Name", b"").decode("latin-1")[:40]
     npts = piece.get(b"NumberOfPoints", 0)
-    if section == b"Points":
-        key, rows = "NumberOfPoints", npts
-    elif section == b"PointData":
+    if section in (b"Points", b"PointData"):
         key, rows = "NumberOfPoints", npts
     elif section == b"CellData":
         key = "NumberOfVerts+Lines+Strips+Polys"
