@@ -540,7 +540,7 @@ def cmd_animate(args: argparse.Namespace) -> int:
     from marble_core.remesh import RemeshCancelled
 
     from .batch import uses_dask
-    from .common import REMESH_BY_DEFAULT, backend_of, check_output_path
+    from .common import backend_of, check_output_path, remeshing
 
     out: Path = args.output
     suffix = out.suffix.lower()
@@ -564,7 +564,7 @@ def cmd_animate(args: argparse.Namespace) -> int:
                        steps=len(plan.segments), pid=os.getpid())
     else:
         progress = ProgressBar(plan.n_frames)
-    remesh = REMESH_BY_DEFAULT and not args.no_remesh and session.remesh.enabled
+    remesh = remeshing(args, session)
     deadline = _FrameDeadline(args.remesh_timeout)
     with _sigterm_interrupts(as_json):
         if uses_dask(args):
@@ -598,12 +598,11 @@ def _film_plan(args: argparse.Namespace) -> tuple[Any, Any, Any]:
     from marble_core.scene import Scene, check_scene
     from marble_core.session import load_session
 
-    from .common import REMESH_BY_DEFAULT
+    from .common import remeshing
 
     session = load_session(args.session, allow_outside=getattr(args, "allow_outside", False))
     checked = check_scene(session, budget=budget_of(args), max_edge=args.max_edge,
-                          remesh=REMESH_BY_DEFAULT and not args.no_remesh
-                          and session.remesh.enabled)
+                          remesh=remeshing(args, session))
     try:
         scene = Scene.from_session(session, max_edge=args.max_edge, mesh_cache=checked.meshes)
     except ValueError as exc:  # e.g. a max_edge that would need too many faces
@@ -648,7 +647,7 @@ def _film_range(options: dict[str, Any], start: int, stop: int, folder: str
     from marble_core.render import RenderError
 
     from .backends import BackendError, resolve_backend
-    from .common import REMESH_BY_DEFAULT
+    from .common import remeshing
 
     t0 = time.perf_counter()
     args = argparse.Namespace(**options)
@@ -661,7 +660,7 @@ def _film_range(options: dict[str, Any], start: int, stop: int, folder: str
     try:
         session, scene, plan = _film_plan(args)
         backend, _ = resolve_backend(args.backend, args.device)
-        remesh = REMESH_BY_DEFAULT and not args.no_remesh and session.remesh.enabled
+        remesh = remeshing(args, session)
         frames = render_animation(scene, plan, backend, tuple(args.size), view=session.view,
                                   remesh=remesh, cancel=deadline, frame_range=(start, stop),
                                   on_frame=restart)

@@ -20,7 +20,7 @@ __all__ = [
     "EXIT_FAILURE", "EXIT_INVALID", "EXIT_OK", "EXPORT_SUFFIXES", "REMESH_BY_DEFAULT", "CliError",
     "Parser", "add_allow_outside_option", "add_backend_options", "add_budget_options",
     "add_remesh_option", "backend_of", "budget_of", "check_output_path", "parse_size",
-    "positive_float", "positive_int", "user_errors",
+    "positive_float", "positive_int", "remeshing", "user_errors",
 ]
 
 
@@ -121,6 +121,12 @@ def add_allow_outside_option(p: argparse.ArgumentParser) -> None:
                    help="let the session read mesh files outside its folder (absolute paths, "
                         "'..', symlinks); refused by default so that a shared session cannot "
                         "read your other files")
+
+
+def remeshing(args: argparse.Namespace, session: Any) -> bool:
+    """Whether a command remeshes: by default, unless ``--no-remesh`` or the session's
+    ``remesh.enabled`` is false."""
+    return bool(REMESH_BY_DEFAULT and not args.no_remesh and session.remesh.enabled)
 
 
 def backend_of(args: argparse.Namespace):

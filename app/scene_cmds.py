@@ -18,11 +18,11 @@ from .common import (
     EXIT_FAILURE,
     EXIT_OK,
     EXPORT_SUFFIXES,
-    REMESH_BY_DEFAULT,
     CliError,
     backend_of,
     budget_of,
     check_output_path,
+    remeshing,
 )
 
 __all__ = ["SCENE_COMMANDS", "cmd_export", "cmd_info", "cmd_render", "cmd_validate",
@@ -37,7 +37,7 @@ def scene_mesh(args: argparse.Namespace, scene: Any, backend: Any) -> tuple[Any,
     """
     from marble_core.remesh import RemeshCancelled
 
-    remesh = REMESH_BY_DEFAULT and not args.no_remesh and scene.session.remesh.enabled
+    remesh = remeshing(args, scene.session)
     if not remesh:
         return scene.evaluate(backend), None
     deadline = time.monotonic() + args.remesh_timeout
@@ -57,7 +57,7 @@ def load_scene(args: argparse.Namespace):
     from marble_core.session import load_session
 
     session = load_session(args.session, allow_outside=getattr(args, "allow_outside", False))
-    remesh = REMESH_BY_DEFAULT and not args.no_remesh and session.remesh.enabled
+    remesh = remeshing(args, session)
     checked = check_scene(session, budget=budget_of(args), remesh=remesh)
     try:
         return session, Scene.from_session(session, mesh_cache=checked.meshes)
@@ -168,9 +168,9 @@ def remesh_info(scene: Any, mesh: Any, result: Any) -> dict[str, Any]:
         if not obj.closed or not exact:
             continue
         pts, faces = mesh.object_slice(obj.id)
-        errors.append({"id": obj.id, "volume": float(signed_volume(pts, faces)),
-                       "exact": float(exact),
-                       "relative_error": float(signed_volume(pts, faces) / exact - 1.0)})
+        volume = float(signed_volume(pts, faces))
+        errors.append({"id": obj.id, "volume": volume, "exact": float(exact),
+                       "relative_error": volume / float(exact) - 1.0})
     q = np.quantile(min_angle, [0.0, 0.01, 0.05, 0.5]) if len(min_angle) else np.zeros(4)
     return {
         "splits": result.splits, "collapses": result.collapses, "flips": result.flips,

@@ -56,6 +56,7 @@ class DragController:
         self.on_end: Callable[[], None] | None = None
         self.on_hover_end: Callable[[], None] | None = None
         self.hovering = False
+        self._hover_shown: tuple[Any, ...] | None = None
         self.kind: str | None = None
         self.active = False
         self.press_point = np.zeros(3)
@@ -143,6 +144,10 @@ class DragController:
             return self.clear_hover()
         scale = self.scene_radius()
         r = hover_radius(self.kind, self.settings(), scale)
+        shown = (tuple(point), r, tuple(self.view.view_direction()))
+        if self.hovering and shown == self._hover_shown:
+            return True  # the same circle: no rebuild, no render
+        self._hover_shown = shown
         self.view.set_gizmos([Gizmo("circle", center=tuple(point), normal=tuple(
             self.view.view_direction()), radius=r), Gizmo("point", center=tuple(point))],
             scale=scale)
