@@ -1,9 +1,10 @@
 """Batch work on Dask: render/export/info batches, vary and animate split into tasks, faults.
 
-One module-scoped LocalCluster of 2 worker processes (the scheduler gives up on a task after 2
-worker deaths, as ``marble``'s own local cluster does); the commands reach it with
-``--scheduler``. Tiny sessions with ``--no-remesh`` or small sizes where the point is the
-plumbing, real demos where remeshing matters.
+One module-scoped LocalCluster of 2 worker processes (the scheduler gives up on a task after
+its retries, as ``marble``'s own local cluster does), and a cluster of their own for the tests
+that kill workers; the commands reach them with ``--scheduler``. Tiny sessions with
+``--no-remesh`` or small sizes where the point is the plumbing, real demos where remeshing
+matters.
 """
 
 from __future__ import annotations
@@ -39,9 +40,8 @@ def _tiny_doc(twist: float) -> dict:
     }
 
 
-@pytest.fixture(scope="module")
-def cluster():
-    """2 worker processes importing this checkout's code."""
+def _local_cluster():
+    """2 worker processes importing this checkout's code, with the batch's retry rule."""
     old = os.environ.get("PYTHONPATH")
     os.environ["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), old) if p)
     with dask.config.set({"distributed.scheduler.allowed-failures": batch.MAX_RETRIES}):
@@ -58,6 +58,19 @@ def cluster():
             os.environ.pop("PYTHONPATH", None)
         else:
             os.environ["PYTHONPATH"] = old
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """The module's cluster, for the tests that leave its workers alive."""
+    yield from _local_cluster()
+
+
+@pytest.fixture
+def own_cluster():
+    """A cluster of one test's own, for the tests that kill workers: a later test never waits
+    on a nanny's restarts (on a busy host they took minutes)."""
+    yield from _local_cluster()
 
 
 @pytest.fixture(scope="module")
@@ -269,9 +282,10 @@ def _kill_first_worker_with_a_task(client, killed: list[int], stop: threading.Ev
 
 
 def test_a_worker_killed_while_it_holds_a_task_is_replaced_and_the_batch_completes(
-    tmp_path: Path, cluster, address: str, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, own_cluster, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    _, client = cluster
+    local, client = own_cluster
+    address = local.scheduler_address
     out = tmp_path / "out"
     killed: list[int] = []
     stop = threading.Event()
@@ -292,11 +306,10 @@ def test_a_worker_killed_while_it_holds_a_task_is_replaced_and_the_batch_complet
     assert main(["render", str(WELD), "-o", str(alone), "--size", "64x48",
                  "--backend", "numpy"]) == 0
     assert (out / "fig5-weld.png").read_bytes() == alone.read_bytes()
-    client.wait_for_workers(2, timeout=180)  # three restarts of a worker process, on a busy host
 
 
-def test_a_task_that_keeps_killing_workers_is_reported_failed(cluster) -> None:
-    _, client = cluster
+def test_a_task_that_keeps_killing_workers_is_reported_failed(own_cluster) -> None:
+    _, client = own_cluster
 
     def crash(_x: int) -> dict:
         os.kill(os.getpid(), signal.SIGKILL)
@@ -309,7 +322,6 @@ def test_a_task_that_keeps_killing_workers_is_reported_failed(cluster) -> None:
     assert "died 3 times" in results[0]["error"] and "\n" not in results[0]["error"]
     assert batch.run_calls(client, fine, [(2,), (3,)]) == [
         {"error": None, "value": 2}, {"error": None, "value": 3}]
-    client.wait_for_workers(2, timeout=180)  # three restarts of a worker process, on a busy host
 
 
 def test_temporaries_of_dead_writers_are_swept_and_live_ones_kept(tmp_path: Path) -> None:
