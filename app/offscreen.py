@@ -44,7 +44,7 @@ class OffscreenRenderer:
     """
 
     def __init__(self, size: tuple[int, int], *, background: bool = True) -> None:
-        from marble_core.render import BACKGROUND_BOTTOM, BACKGROUND_TOP, RenderError
+        from marble_core.render import RenderError, apply_look
 
         if not os.environ.get("DISPLAY"):  # as render_png: EGL, no X server
             os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
@@ -58,9 +58,8 @@ class OffscreenRenderer:
         self._faces = np.zeros((0, 3), np.int64)
         try:
             self._plotter = pv.Plotter(off_screen=True, window_size=list(self.size),
-                                       lighting="light_kit")
-            if background:
-                self._plotter.set_background(BACKGROUND_BOTTOM, top=BACKGROUND_TOP)
+                                       lighting="none")
+            apply_look(self._plotter, background=background)
         except Exception as exc:  # VTK/OpenGL failures surface as assorted exception types
             raise RenderError(f"cannot start off-screen rendering: {exc}") from exc
 
@@ -80,6 +79,7 @@ class OffscreenRenderer:
     def set_mesh(self, points: np.ndarray, faces: np.ndarray, colors: np.ndarray) -> None:
         """Replace the mesh: ``(N, 3)`` points, ``(F, 3)`` faces, ``(N, 3|4)`` uint8 colours."""
         from marble_core.meshutil import vertex_normals
+        from marble_core.render import MATERIAL
 
         pv = self._pv
         points = np.asarray(points, dtype=np.float64)
@@ -99,9 +99,7 @@ class OffscreenRenderer:
         if self._poly is None:
             self._poly = poly
             self._actor = self._plotter.add_mesh(
-                poly, scalars="color", rgb=True, smooth_shading=False,
-                specular=0.25, specular_power=20.0, diffuse=0.85, ambient=0.12,
-            )
+                poly, scalars="color", rgb=True, smooth_shading=False, **MATERIAL)
             self._actor.prop.interpolation = "phong"
         else:
             self._poly.copy_from(poly)

@@ -17,6 +17,7 @@ __all__ = [
     "SharpColors",
     "add_colored_mesh",
     "apply_camera",
+    "apply_look",
     "color_texture",
     "colored_polydata",
     "default_camera",
@@ -24,10 +25,16 @@ __all__ = [
     "sharp_colors",
     "to_polydata",
     "usable_up",
+    "write_png_atomic",
 ]
 
-BACKGROUND_TOP = (0.96, 0.95, 0.93)
-BACKGROUND_BOTTOM = (0.80, 0.82, 0.86)
+#: The background of every view and render (the app's viewport, still or moving, renders,
+#: screenshots, films and thumbnails): flat, because a gradient is a full-window pass that costs
+#: about 10 ms a frame on a software rasteriser and the app's moving frames must look the same.
+BACKGROUND = (0.88, 0.885, 0.895)
+#: The surface material of every view and render (``add_mesh`` keywords).
+MATERIAL: dict[str, float] = {"specular": 0.3, "specular_power": 24.0, "diffuse": 0.85,
+                              "ambient": 0.3}
 #: Most colour-table entries of a sharp-colour texture (more: plain vertex colours instead).
 MAX_SHARP_COLORS = 4096
 #: Field-data name of the colour table of a sharp-coloured polydata (uint8, K x 3).
@@ -285,13 +292,34 @@ def color_texture(table: np.ndarray) -> Any:
     return texture
 
 
+def apply_look(plotter: Any, *, background: bool = True) -> None:
+    """Give ``plotter`` Marble's one look: its light and (unless ``background`` is False, for
+    transparent images) its :data:`BACKGROUND`.
+
+    One key light that follows the camera from above left, which models the forms, with the
+    material's ambient share filling what it leaves dark. On Mesa's software rasteriser every
+    light costs per pixel: VTK's five-light kit costs about 10 ms a frame more at 1024x768,
+    which the app's moving frames cannot afford, and they keep the same light as still ones.
+    """
+    import pyvista as pv
+
+    renderer = plotter.renderer
+    renderer.remove_all_lights()
+    renderer.add_light(pv.Light(position=(-0.6, 0.8, 1.5), focal_point=(0.0, 0.0, 0.0),
+                                light_type="camera light", intensity=1.0))
+    if background:
+        plotter.set_background(BACKGROUND)
+
+
 def add_colored_mesh(plotter: Any, poly: Any, **kwargs: Any) -> Any:
     """Add a :func:`colored_polydata` mesh to ``plotter`` in its colours; returns the actor.
 
     A sharp polydata (with :data:`COLOR_TABLE`) is drawn through its colour texture, otherwise
     the ``color`` array is interpolated across the triangles. ``kwargs`` go to ``add_mesh``
-    (material, ``name``, ``render``...).
+    (``name``, ``render``...; the material is :data:`MATERIAL` unless given).
     """
+    for key, value in MATERIAL.items():
+        kwargs.setdefault(key, value)
     kwargs.setdefault("show_scalar_bar", False)
     kwargs.setdefault("smooth_shading", False)
     if COLOR_TABLE in poly.field_data:
@@ -331,7 +359,7 @@ def render_png(
         A session ``view`` (``position``, ``focal_point``, ``up``, optional ``view_angle`` and
         ``parallel``), or ``None`` to frame the whole mesh.
     transparent
-        Transparent background instead of the default gradient.
+        Transparent background instead of :data:`BACKGROUND`.
     bounds
         Bounds ``(2, 3)`` to frame (default: the mesh's).
     sharp
@@ -341,13 +369,11 @@ def render_png(
     import pyvista as pv
 
     path = Path(path)
-    plotter = pv.Plotter(off_screen=True, window_size=list(size), lighting="light_kit")
+    plotter = pv.Plotter(off_screen=True, window_size=list(size), lighting="none")
     try:
+        apply_look(plotter, background=not transparent)
         if len(mesh.faces):
-            add_colored_mesh(plotter, to_polydata(mesh, sharp=sharp), specular=0.25,
-                             specular_power=20.0, diffuse=0.85, ambient=0.12)
-        if not transparent:
-            plotter.set_background(BACKGROUND_BOTTOM, top=BACKGROUND_TOP)
+            add_colored_mesh(plotter, to_polydata(mesh, sharp=sharp))
         if bounds is None:
             pts = mesh.points if len(mesh.points) else np.zeros((1, 3))
             bounds = np.array([pts.min(axis=0), pts.max(axis=0)])
@@ -360,10 +386,11 @@ def render_png(
         raise RenderError(f"rendering failed: {exc}") from exc
     finally:
         plotter.close()
-    return _write_png_atomic(np.asarray(image), path)
+    return write_png_atomic(np.asarray(image), path)
 
 
-def _write_png_atomic(image: np.ndarray, path: Path) -> Path:
+def write_png_atomic(image: np.ndarray, path: Path) -> Path:
+    """Write an ``(H, W, 3|4)`` uint8 image to ``path`` as a PNG, atomically; returns ``path``."""
     import io
 
     from PIL import Image

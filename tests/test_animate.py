@@ -311,7 +311,7 @@ def _read_mp4(path: Path) -> tuple[list[np.ndarray], dict]:
 def _check_frames(frames: np.ndarray, count: int, size: tuple[int, int]) -> None:
     assert len(frames) == count
     assert frames.shape[1:3] == (size[1], size[0])
-    for frame in frames:  # not blank: the model is there, not only the background gradient
+    for frame in frames:  # not blank: the model is there, not only the background
         assert frame.astype(float).std() > 5
         assert np.abs(frame.astype(int) - frame[0, 0].astype(int)).max() > 60
     assert np.abs(frames[0].astype(int) - frames[-1].astype(int)).mean() > 1

@@ -336,9 +336,9 @@ def write_output(kind: str, target: Path) -> None:
     if kind == "mesh":
         write_mesh(target, V, F)
     elif kind == "png":
-        from marble_core.render import _write_png_atomic
+        from marble_core.render import write_png_atomic
 
-        _write_png_atomic(np.zeros((4, 4, 3), np.uint8), target)
+        write_png_atomic(np.zeros((4, 4, 3), np.uint8), target)
     elif kind == "session":
         save_session(loads_session(json.dumps(session_doc(ball()))), target)
     else:

@@ -28,6 +28,7 @@ from marble_core.evaluate import NumpyBackend
 from marble_core.pattern import pattern_colors
 from marble_core.scene import Scene, SceneMesh, object_births
 from marble_core.session import ObjectStep, Session, SphereStep, Step
+from marble_core.text import one_line
 from marble_core.tools import Tool
 
 __all__ = ["EngineStats", "FastNormals", "SceneEngine", "face_volume", "tool_steps_of"]
@@ -279,6 +280,10 @@ class SceneEngine:
         self.tool_steps: list[int] = []
         self.enabled: list[bool] = []
         self._evaluator: Any = None
+        # (vertex ids, their evaluator, the full evaluator it was made beside): see
+        # preview_subset.
+        self._subset: tuple[np.ndarray, Any, Any] | None = None
+        self._volume: tuple[np.ndarray, np.ndarray, float] | None = None
         self._normals: FastNormals | None = None
         self._closed_faces = np.zeros(0, bool)
         self._rest_volume = 0.0
@@ -293,6 +298,28 @@ class SceneEngine:
         self._tessellations: OrderedDict[Any, tuple[np.ndarray, np.ndarray]] = OrderedDict()
 
     # -- properties ---------------------------------------------------------------------------
+
+    @property
+    def closed_faces(self) -> np.ndarray:
+        """Per face: it bounds a closed object (boolean ``(M,)``)."""
+        return self._closed_faces
+
+    def cullable_faces(self) -> np.ndarray:
+        """Per face: no face turned away from the camera is ever seen on its object.
+
+        The object is a closed primitive whose surface is free of self-intersections: not
+        deformed yet, or remeshed for its current history (the remesher keeps surfaces
+        embedded). A tessellation deformed by tools may fold where its triangles are coarse
+        for the tools, and an imported mesh may intersect itself: their faces are kept.
+        """
+        if self.scene is None or not len(self.faces):
+            return np.zeros(len(self.faces), bool)
+        stale = set(self.needs_remesh())
+        effective = self.effective_keys()
+        ok = np.array([o.closed and o.shape.kind != "mesh"
+                       and (oid not in stale or not effective[oid][2])
+                       for oid, o in enumerate(self.scene.objects)], dtype=bool)
+        return ok[self.face_owner] & self._closed_faces
 
     @property
     def backend_name(self) -> str:
@@ -552,12 +579,17 @@ class SceneEngine:
         except Exception as exc:
             if self.backend_name == "numpy":
                 raise
-            message = " ".join(str(exc).split()) or type(exc).__name__
-            self.backend = NumpyBackend()
-            self._evaluator = NumpyBackend().evaluator(self.rest, self.birth)
-            if self.on_fallback is not None:
-                self.on_fallback(f"{self.device_name} failed ({message}); using numpy instead")
+            self._fall_back(exc)
             return fn()
+
+    def _fall_back(self, exc: Exception) -> None:
+        """Switch to the numpy backend after ``exc`` and say so once."""
+        device = self.device_name
+        self.backend = NumpyBackend()
+        self._evaluator = NumpyBackend().evaluator(self.rest, self.birth)
+        self._subset = None
+        if self.on_fallback is not None:
+            self.on_fallback(f"{device} failed ({one_line(exc)}); using numpy instead")
 
     def _update_normals(self) -> None:
         t0 = time.perf_counter()
@@ -597,6 +629,35 @@ class SceneEngine:
         self.points = self._evaluate([*self.tools, tool], [*self.enabled, True])
         self._update_normals()
         return self.points
+
+    def preview_subset(self, tool: Tool | None, index: np.ndarray) -> np.ndarray:
+        """Points of the vertices ``index`` with ``tool`` appended to the committed history.
+
+        A drag drawn through a level-of-detail proxy (:mod:`.lod`) evaluates only the proxy's
+        vertices: the same backend and the same incremental evaluation as
+        :meth:`preview_tool`, so the points equal its points at those vertices. The full
+        mesh's :attr:`points` stay as they are; ``None`` gives the committed positions.
+        """
+        sub = self._subset
+        if sub is None or sub[0] is not index or sub[2] is not self._evaluator:
+            idx = np.asarray(index, dtype=np.int64)
+            rest, birth = self.rest[idx], self.birth[idx]
+            evaluator = self._run(lambda: self.backend.evaluator(rest, birth))
+            sub = self._subset = (index, evaluator, self._evaluator)
+        tools, enabled = (self.tools, self.enabled) if tool is None else (
+            [*self.tools, tool], [*self.enabled, True])
+        t0 = time.perf_counter()
+        try:
+            points = sub[1].set_tools(tools, enabled)
+        except Exception as exc:
+            if self.backend_name == "numpy":
+                raise
+            self._fall_back(exc)
+            return self.preview_subset(tool, index)
+        update = sub[1].last_update
+        self.stats = EngineStats(deform=time.perf_counter() - t0,
+                                 tools_evaluated=update.tools_evaluated, start=update.start)
+        return points
 
     def view_upto(
         self, upto: int | None, grow: float = 1.0
@@ -762,10 +823,19 @@ class SceneEngine:
     # -- reports ------------------------------------------------------------------------------
 
     def volumes(self) -> tuple[float, float]:
-        """Volume of the closed objects now and at rest."""
+        """Volume of the closed objects now and at rest.
+
+        Kept for the same points and faces: the status bar asks at every frame of a drag drawn
+        through the level-of-detail proxy, when the points stay as committed (50 ms a call on
+        300k triangles).
+        """
         if not len(self.faces):
             return 0.0, 0.0
+        kept = self._volume
+        if kept is not None and kept[0] is self.points and kept[1] is self.faces:
+            return kept[2], self._rest_volume
         now = face_volume(self.points, self.faces[self._closed_faces])
+        self._volume = (self.points, self.faces, now)
         return now, self._rest_volume
 
     def scene_mesh(self) -> SceneMesh:

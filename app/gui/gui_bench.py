@@ -1,12 +1,14 @@
-"""``marble bench --gui``: a scripted drag, frame by frame, in an off-screen window.
+"""``marble bench --gui``: a scripted drag and orbit, frame by frame, in an off-screen window.
 
 For the rose demo as opened (its tessellation), the rose after the background remesh (what the
 user drags on once it has landed) and a 300k-triangle scene (the rose at a finer tessellation), a
 new vortex (rose) or line (300k) is dragged over 40 frames exactly as the window does it: pick
-on press, then per frame the incremental evaluation of the dragged step only, vectorised
-normals, the upload into VTK and a render without multisampling. Reported per frame (median
-milliseconds): ``deform``, ``normals``, ``upload``, ``render``, their total and the resulting
-frames per second, with and without the render.
+on press, then per frame the incremental evaluation of the dragged step only (of the
+level-of-detail proxy's vertices when the mesh has one), normals, the upload into VTK, the gizmos
+and a render in the one look. Reported per frame (median milliseconds): ``deform``, ``normals``,
+``upload``, ``gizmos``, ``render``, the whole frame (``frame_ms``, what the user waits for) and
+the resulting frames per second; ``settle_ms``, the full frame drawn when the mouse pauses; and
+``orbit_ms`` / ``orbit_fps``, a camera orbit's frames.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from __future__ import annotations
 import json
 import statistics
 import sys
+import time
 from typing import Any
 
 __all__ = ["run_gui_bench", "run_release_bench", "main"]
@@ -32,6 +35,7 @@ def _scene_sessions() -> list[tuple[str, Any, str, bool]]:
 
 def _bench_one(session: Any, tool: str, backend: Any, frames: int, size: tuple[int, int],
                remeshed: bool = False) -> dict[str, Any]:
+    import numpy as np
     import pyvista as pv
 
     from .engine import SceneEngine
@@ -49,9 +53,11 @@ def _bench_one(session: Any, tool: str, backend: Any, frames: int, size: tuple[i
         engine.apply_remesh(res.rest, res.faces, res.owner, snapshot["key"])
     plotter = pv.Plotter(off_screen=True, window_size=list(size))
     try:
-        view = MeshView(plotter, multi_samples=4)
-        view.set_mesh(engine.points, engine.faces, engine.colors, engine.normals)
+        view = MeshView(plotter)
+        view.set_mesh(engine.points, engine.faces, engine.colors, engine.normals,
+                      closed=engine.cullable_faces())
         view.apply_view(session.view)
+        view.set_ground(np.array([engine.rest.min(axis=0), engine.rest.max(axis=0)]))
         plotter.show(auto_close=False, interactive=False)  # realise the off-screen window
         view.render()
         settings = default_settings()
@@ -60,29 +66,47 @@ def _bench_one(session: Any, tool: str, backend: Any, frames: int, size: tuple[i
         w, h = size
         x0, y0 = w // 2, h // 2
         controller.press(x0, y0)
-        for i in range(3):  # warm-up: kernel launches, first VTK upload of a new size
+        for i in range(3):  # warm-up: kernel launches, first VTK upload, the proxy's build
             controller.move(x0 + 10 + i, y0)
         controller.frames.clear()
+        whole = []
         for i in range(frames):
             controller.move(x0 + 12 + 4 * i, y0 + 1.5 * i)
+            whole.append(controller.last_frame_ms)
+        proxy_faces = view._proxy.n_faces if view.lod_shown and view._proxy else None
+        t0 = time.perf_counter()
+        controller.settle()  # the mouse pauses: the whole mesh, the whole preview
+        settle_ms = (time.perf_counter() - t0) * 1e3
         controller.cancel()
-        rows = [f.as_dict() for f in controller.frames]
+        rows = [f.as_dict() for f in controller.frames[:frames]]
+        # A camera orbit, as the trackball style drives it: interactive, one render a move.
+        view.set_interactive(True)
+        orbit = []
+        for _ in range(frames):
+            plotter.camera.azimuth += 2.0
+            orbit.append(view.render() * 1e3)
+        view.set_interactive(False)
     finally:
         plotter.close()
     med = {k: statistics.median(r[k] for r in rows) for k in rows[0]}
-    total = sum(med.values())
+    frame = statistics.median(whole)
+    orbit_ms = statistics.median(orbit)
     return {
         "vertices": engine.n_vertices,
         "triangles": engine.n_faces,
+        "proxy_triangles": proxy_faces,
         "tool": tool,
         "backend": engine.backend_name,
         "device": engine.device_name,
         "frames": len(rows),
         "ms": {k: round(v, 2) for k, v in med.items()},
-        "total_ms": round(total, 2),
-        "fps": round(1000.0 / total, 1) if total else None,
-        "fps_without_render": round(1000.0 / (total - med["render"]), 1)
-        if total > med["render"] else None,
+        "frame_ms": round(frame, 2),
+        "fps": round(1000.0 / frame, 1) if frame else None,
+        "fps_without_render": round(1000.0 / (frame - med["render"]), 1)
+        if frame > med["render"] else None,
+        "settle_ms": round(settle_ms, 1),
+        "orbit_ms": round(orbit_ms, 2),
+        "orbit_fps": round(1000.0 / orbit_ms, 1) if orbit_ms else None,
     }
 
 
@@ -191,8 +215,8 @@ def run_gui_bench(frames: int = 40, size: tuple[int, int] = (1024, 768),
             row = _bench_one(session, tool, backend, frames, size, remeshed)
             row["scene"] = label
             results.append(row)
-    doc = {"gui": results, "window": list(size), "multisampling_during_drag": 0,
-           "target_fps_rose": 20, "release_to_remesh": run_release_bench(release_session)}
+    doc = {"gui": results, "window": list(size), "multisampling": 0, "target_fps": 30,
+           "release_to_remesh": run_release_bench(release_session)}
     if not quiet:
         print(json.dumps(doc, indent=2))
     return doc

@@ -8,6 +8,7 @@ chosen it forwards everything to the trackball camera; with a tool, a left-drag 
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -66,6 +67,9 @@ class DragController:
         self.bounds = np.array([[-1.0, -1, -1], [1, 1, 1]])
         self.hit_model = False
         self.frames: list[FrameTimes] = []
+        #: Milliseconds of the last preview frame, all of it (picking and gizmos included).
+        self.last_frame_ms = 0.0
+        self._last_xy = (0.0, 0.0)
 
     def scene_radius(self) -> float:
         """Half the diagonal of the mesh bounds."""
@@ -88,11 +92,17 @@ class DragController:
         self.view.set_interactive(True)
         return True
 
-    def move(self, x: float, y: float) -> None:
-        """Update the preview for the cursor at display ``(x, y)``."""
+    def move(self, x: float, y: float, *, full: bool = False, notify: bool = True) -> None:
+        """Update the preview for the cursor at display ``(x, y)``.
+
+        A large mesh is previewed through the view's level-of-detail proxy (only its vertices
+        are evaluated); ``full`` evaluates and draws the whole mesh (release, a pause).
+        """
         if not self.active or self.kind is None:
             return
         times = FrameTimes()
+        t_frame = time.perf_counter()
+        self._last_xy = (float(x), float(y))
         here = self.view.plane_point(x, y, self.press_point)
         drag = here - self.press_point
         n_objects = len(self.engine.scene.objects) if self.engine.scene else 0
@@ -101,33 +111,54 @@ class DragController:
                           drop_index=n_objects)
         self.step = step
         surface = None
-        if step is None or isinstance(step, ObjectStep):
-            points = self.engine.preview_tool(None)
-            if isinstance(step, ObjectStep):
-                surface = _object_preview(step)
+        tool = None if step is None or isinstance(step, ObjectStep) else step.tool()
+        if isinstance(step, ObjectStep):
+            surface = _object_preview(step)
+        index = None
+        if full:
+            self.view.show_full()
         else:
-            points = self.engine.preview_tool(step.tool())
-        times.deform = self.engine.stats.deform * 1e3
-        times.normals = self.engine.stats.normals * 1e3
-        times.upload = self.view.update_points(points, self.engine.normals) * 1e3
+            index = self.view.lod_index()
+        if index is None:
+            points = self.engine.preview_tool(tool)
+            times.deform = self.engine.stats.deform * 1e3
+            times.normals = self.engine.stats.normals * 1e3
+            times.upload = self.view.update_points(points, self.engine.normals) * 1e3
+        else:
+            points = self.engine.preview_subset(tool, index)
+            times.deform = self.engine.stats.deform * 1e3
+            normals, upload = self.view.update_proxy_points(points)
+            times.normals, times.upload = normals * 1e3, upload * 1e3
+        t_gizmos = time.perf_counter()
         gizmos = (gizmos_of(step, self.radius, self.bounds, self.view_dir) if step is not None
                   else [])
         drop = None
         if isinstance(step, SphereStep):  # the paint itself, in its colour, fills the cavity
-            drop = (pv.Sphere(radius=step.radius, center=step.center, theta_resolution=48,
-                              phi_resolution=32), step.color or "white")
+            drop = (_drop_sphere(step.center, step.radius), step.color or "white")
         self.view.set_gizmos(gizmos, preview=True, scale=self.radius, surface=surface,
                              drop=drop)
+        times.gizmos = (time.perf_counter() - t_gizmos) * 1e3
         times.render = self.view.render() * 1e3
+        self.last_frame_ms = (time.perf_counter() - t_frame) * 1e3
         self.frames.append(times)
-        if self.on_frame is not None:
+        if notify and self.on_frame is not None:
             self.on_frame(times)
+
+    def settle(self) -> None:
+        """The mouse stopped: draw the full mesh (a drag's whole preview evaluated, or the model
+        as it is after a camera move)."""
+        if self.active and self.view.lod_shown:
+            # Not a frame of the drag's own (on_frame): the window's pause timers stay as set.
+            self.move(*self._last_xy, full=True, notify=False)
+        elif not self.active and self.view.lod_shown:
+            self.view.show_full()
+            self.view.render()
 
     def release(self, x: float, y: float) -> Step | None:
         """End the drag: commit its step (if any); returns it."""
         if not self.active:
             return None
-        self.move(x, y)
+        self.move(x, y, full=True)
         step = self.step
         self._finish()
         if step is not None:
@@ -185,6 +216,19 @@ class DragController:
             self.on_end()
 
 
+_UNIT_DROP: Any = None
+
+
+def _drop_sphere(center: Any, radius: float) -> Any:
+    """The sphere of a drop being placed (a scaled copy of one unit sphere, built once)."""
+    global _UNIT_DROP
+    if _UNIT_DROP is None:
+        _UNIT_DROP = pv.Sphere(radius=1.0, theta_resolution=48, phi_resolution=32)
+    sphere = _UNIT_DROP.copy()
+    sphere.points = np.asarray(center, dtype=np.float64) + float(radius) * _UNIT_DROP.points
+    return sphere
+
+
 def _object_preview(step: ObjectStep) -> Any:
     """A coarse translucent preview mesh of a primitive being placed."""
     import pyvista as pv
@@ -223,8 +267,11 @@ class MarbleStyle(vtkInteractorStyleTrackballCamera):
         super().__init__()
         self.controller = controller
         self.on_interaction = on_interaction
+        #: Called at every frame of a camera move (the window settles the view on a pause).
+        self.on_motion: Callable[[], None] | None = None
         self._dragging = False
         self._middle = False
+        self._wheel = False
         self.AddObserver("LeftButtonPressEvent", self._press)
         self.AddObserver("MouseMoveEvent", self._move)
         self.AddObserver("LeftButtonReleaseEvent", self._release)
@@ -233,15 +280,28 @@ class MarbleStyle(vtkInteractorStyleTrackballCamera):
         # vtkInteractorStyleTrackballCamera dollies by 1.1 ** (0.2 * MotionFactor * this) a notch.
         self.SetMouseWheelMotionFactor(
             float(np.log(self.WHEEL_STEP) / np.log(1.1) / (0.2 * self.GetMotionFactor())))
+        self.AddObserver("MouseWheelForwardEvent", lambda *_: self._wheel_notch(True))
+        self.AddObserver("MouseWheelBackwardEvent", lambda *_: self._wheel_notch(False))
         self.AddObserver("CharEvent", lambda *_: None)
         self.AddObserver("KeyPressEvent", self._key)
         self.AddObserver("StartInteractionEvent", lambda *_: self._interacting(True))
         self.AddObserver("EndInteractionEvent", lambda *_: self._interacting(False))
 
     def _interacting(self, on: bool) -> None:
-        self.controller.view.set_interactive(on)
+        # A wheel notch renders its full frame at once: a proxy frame before it would only flash.
+        self.controller.view.set_interactive(on, lod=not self._wheel)
         if self.on_interaction is not None:
             self.on_interaction(on)
+
+    def _wheel_notch(self, forward: bool) -> None:
+        self._wheel = True
+        try:
+            if forward:
+                self.OnMouseWheelForward()
+            else:
+                self.OnMouseWheelBackward()
+        finally:
+            self._wheel = False
 
     def _pos(self) -> tuple[int, int]:
         x, y = self.GetInteractor().GetEventPosition()
@@ -274,6 +334,8 @@ class MarbleStyle(vtkInteractorStyleTrackballCamera):
             self.OnMouseMove()
             if self.GetState() == 0:  # VTKIS_NONE: no orbit or pan under way
                 self.controller.hover(*self._pos())
+            elif self.on_motion is not None:
+                self.on_motion()
 
     def _release(self, *_: Any) -> None:
         if self._dragging:

@@ -75,6 +75,7 @@ from .gestures import TOOL_BY_KIND, TOOLS, default_settings, gizmos_of
 from .history_panel import HistoryPanel
 from .icons import ACTION_ICON_KINDS, action_icon, tool_icon
 from .interaction import DragController, MarbleStyle
+from .lod import ProxyBuilder
 from .properties_panel import PropertiesPanel
 from .recovery import RecoveryEntry, RecoveryStore
 from .section_view import SectionPlane
@@ -112,6 +113,8 @@ SCREENSHOT_PRESETS: tuple[tuple[str, tuple[int, int] | None], ...] = (
     ("Custom", (1024, 768)),
 )
 MAX_RECENT = 8
+#: Milliseconds of stillness after which a move drawn through the proxy is drawn in full.
+SETTLE_MS = 150
 STYLE_SHEET = """
 QMainWindow { background: #f3f1ee; }
 QToolBar { background: #ebe8e3; border: none; spacing: 4px; padding: 3px; }
@@ -147,7 +150,7 @@ class MainWindow(QMainWindow):
     recovery_dir : Path, optional
         Folder of recovery files (default ``$MARBLE_RECOVERY_DIR`` or the app data folder).
     multi_samples : int
-        Multisampling of still frames.
+        Multisampling of still frames (default none: frames look the same still and moving).
     settings : QSettings, optional
         UI state (recent files, geometry).
     """
@@ -167,7 +170,7 @@ class MainWindow(QMainWindow):
         backend_notice: str | None = None,
         auto_remesh: bool = True,
         recovery_dir: Path | None = None,
-        multi_samples: int = 4,
+        multi_samples: int = 0,
         settings: QSettings | None = None,
     ) -> None:
         super().__init__()
@@ -195,7 +198,8 @@ class MainWindow(QMainWindow):
         lay.setContentsMargins(0, 0, 0, 0)
         lay.setSpacing(0)
         self.plotter = QtInteractor(central, multi_samples=multi_samples, auto_update=False)
-        self.view = MeshView(self.plotter, multi_samples=multi_samples)
+        self.proxies = ProxyBuilder()
+        self.view = MeshView(self.plotter, multi_samples=multi_samples, proxies=self.proxies)
         # The axes gizmo in a corner: clicking an axis snaps the view to it (VTK's widget, its
         # result squared up to the named view: VTK keeps a rolled up vector).
         self.orientation_widget = self.plotter.add_camera_orientation_widget()
@@ -207,6 +211,7 @@ class MainWindow(QMainWindow):
         self.controller.on_end = self._drag_ended
         self.controller.on_hover_end = self._show_gizmos
         self.style_ = MarbleStyle(self.controller)
+        self.style_.on_motion = self._moved
         self.plotter.iren.style = self.style_
         for key in list(getattr(self.plotter, "_key_press_event_callbacks", {})):
             self.plotter.clear_events_for_key(key)
@@ -257,6 +262,10 @@ class MainWindow(QMainWindow):
         self._drag_remesh_timer.timeout.connect(self.start_preview_remesh)
         self._preview_rev = 0
         self._preview_steps: dict[int, Any] = {}
+        # A drag or camera move drawn through the level-of-detail proxy is drawn in full once
+        # the mouse pauses.
+        self._settle_timer = QTimer(self, singleShot=True, interval=SETTLE_MS)
+        self._settle_timer.timeout.connect(self.controller.settle)
 
         self.recovery = RecoveryStore(recovery_dir)
         self._autosave_timer = QTimer(self, singleShot=True, interval=600)
@@ -542,6 +551,7 @@ class MainWindow(QMainWindow):
             self._show_ground()
         else:
             self.view.update_points(self.engine.points, self.engine.normals)
+            self.view.set_cullable(self.engine.cullable_faces())  # edits may fold a surface
         n = len(session.steps)
         self.timeline.blockSignals(True)
         self.timeline.setRange(0, n)
@@ -579,7 +589,8 @@ class MainWindow(QMainWindow):
 
     def _show_engine_mesh(self, visible: np.ndarray | None = None) -> None:
         e = self.engine
-        self.view.set_mesh(e.points, e.faces, e.colors, e.normals, visible)
+        self.view.set_mesh(e.points, e.faces, e.colors, e.normals, visible,
+                           closed=e.cullable_faces())
 
     def _update_title(self) -> None:
         self.setWindowTitle(f"Marble — {printable(self.document.title)}[*]")
@@ -638,8 +649,13 @@ class MainWindow(QMainWindow):
         self._selected = len(self.document.session.steps)
         self.push(append_step(self.document.session, step), f"add {step.type}")
 
+    def _moved(self) -> None:
+        if self.view.lod_shown:
+            self._settle_timer.start()  # restarted by every move: fires on a pause
+
     def _drag_ended(self) -> None:
         self._drag_remesh_timer.stop()
+        self._settle_timer.stop()
         self._show_selection()
         if self._pending_remesh is not None:
             outcome, self._pending_remesh = self._pending_remesh, None
@@ -735,6 +751,7 @@ class MainWindow(QMainWindow):
     def _on_frame(self, times: FrameTimes) -> None:
         self._update_status()
         self.frame_rendered.emit()
+        self._moved()
         if self.auto_remesh and self.document.session.remesh.enabled:
             self._drag_remesh_timer.start()  # restarted by every move: fires on a pause
 
@@ -825,7 +842,7 @@ class MainWindow(QMainWindow):
             return
         self._play_state = (0, 0)
         self.play_button.setText("■ Stop")
-        self.view.set_interactive(True)
+        self.view.set_interactive(True, lod=False)  # every frame of Play in full
         self._play_timer.start()
 
     @property
@@ -1209,20 +1226,19 @@ class MainWindow(QMainWindow):
         """Render the current view to a PNG of ``size`` (default: the viewport's size)."""
         import pyvista as pv
 
-        from marble_core.render import BACKGROUND_BOTTOM, BACKGROUND_TOP, _write_png_atomic
+        from marble_core.render import apply_look, write_png_atomic
 
         w, h = size or tuple(self.plotter.window_size)
-        off = pv.Plotter(off_screen=True, window_size=[int(w), int(h)], lighting="light_kit")
+        off = pv.Plotter(off_screen=True, window_size=[int(w), int(h)], lighting="none")
         try:
             off.render_window.SetMultiSamples(8)
+            apply_look(off, background=not transparent)
             self.view.add_copy_to(off)
             self.section.add_copy_to(off)
-            if not transparent:
-                off.set_background(BACKGROUND_BOTTOM, top=BACKGROUND_TOP)
             off.camera = self.plotter.camera.copy()
             off.renderer.ResetCameraClippingRange()
             image = off.screenshot(None, transparent_background=transparent, return_img=True)
-            out = _write_png_atomic(np.asarray(image), Path(path))
+            out = write_png_atomic(np.asarray(image), Path(path))
         except Exception as exc:  # noqa: BLE001 - OpenGL or file errors
             self.report_error("Cannot save screenshot", one_line(exc))
             return None
@@ -1416,9 +1432,10 @@ class MainWindow(QMainWindow):
         self._closing = True
         self._stop_play()
         for timer in (self._remesh_timer, self._drag_remesh_timer, self._autosave_timer,
-                      self._play_timer):
+                      self._play_timer, self._settle_timer):
             timer.stop()
         self.remesher.shutdown()
+        self.proxies.shutdown()
         self.variations.shutdown()
         if self._animation_dialog is not None:
             self._animation_dialog.shutdown()

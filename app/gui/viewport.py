@@ -4,6 +4,10 @@
 off-screen ``pyvista.Plotter`` (the GUI benchmark). The mesh is kept: a frame assigns the new
 points and normals into the VTK arrays (float32) and renders; only a change of the faces
 (a new object, a remeshed mesh, the timeline hiding objects) rebuilds the polydata.
+
+One look (:func:`marble_core.render.apply_look`) whether still or moving. While the user drags
+a tool or the camera, a mesh of more than :data:`~.lod.LOD_FACES` triangles is drawn through
+its :class:`~.lod.Proxy`, and in full again the moment the mouse stops.
 """
 
 from __future__ import annotations
@@ -16,21 +20,23 @@ import numpy as np
 import pyvista as pv
 
 from marble_core.render import (
-    BACKGROUND_BOTTOM,
-    BACKGROUND_TOP,
+    MATERIAL,
     add_colored_mesh,
     apply_camera,
+    apply_look,
     colored_polydata,
     sharp_colors,
 )
 
 from .gestures import Gizmo
+from .lod import LOD_FACES, PROXY_FACES, Proxy, ProxyBuilder
 
 __all__ = ["MeshView", "GIZMO_COLOR", "FrameTimes"]
 
 GIZMO_COLOR = (0.10, 0.55, 0.95)
-#: The ground grid: a little darker than the background's lower colour.
-GROUND_COLOR = (0.62, 0.64, 0.70)
+#: The ground grid: a little darker than the background. Opaque: a translucent grid costs a
+#: depth-sorted pass of about 25 ms a frame on a software rasteriser.
+GROUND_COLOR = (0.74, 0.755, 0.79)
 HINT_COLOR = (0.30, 0.32, 0.40)
 GIZMO_PREVIEW_COLOR = (1.0, 0.55, 0.10)
 
@@ -41,12 +47,13 @@ def _cells(faces: np.ndarray) -> np.ndarray:
 
 
 class FrameTimes:
-    """Milliseconds of the phases of one interactive frame."""
+    """Milliseconds of the phases of one interactive frame (``gizmos``: building the gizmos
+    and the drop preview)."""
 
-    __slots__ = ("deform", "normals", "upload", "render")
+    __slots__ = ("deform", "normals", "upload", "gizmos", "render")
 
     def __init__(self) -> None:
-        self.deform = self.normals = self.upload = self.render = 0.0
+        self.deform = self.normals = self.upload = self.gizmos = self.render = 0.0
 
     def as_dict(self) -> dict[str, float]:
         """The phases as a dict."""
@@ -60,7 +67,8 @@ class MeshView:
     ----------
     plotter : pyvista.Plotter or pyvistaqt.QtInteractor
     multi_samples : int
-        Multisampling of still frames (turned off while interacting).
+        Multisampling of still frames (turned off while interacting; the default 0 keeps one
+        look and costs about 3x less per still frame on a software rasteriser).
     sharp : bool
         Sharp colour boundaries (colour indices through a nearest-neighbour texture, see
         :class:`marble_core.render.SharpColors`) instead of interpolated vertex colours.
@@ -70,9 +78,14 @@ class MeshView:
     clip_plane : vtkPlane or None
         The plane every mesh actor is clipped at (the section plane), see
         :meth:`set_clip_plane`.
+    lod_faces : int
+        Meshes of more triangles are drawn through a proxy while moving (0: never).
+    proxies : ProxyBuilder or None
+        Builds the proxies in the background (the window's); ``None``: on first use, inline.
     """
 
-    def __init__(self, plotter: Any, multi_samples: int = 4, sharp: bool = True) -> None:
+    def __init__(self, plotter: Any, multi_samples: int = 0, sharp: bool = True,
+                 proxies: ProxyBuilder | None = None) -> None:
         self.plotter = plotter
         self.multi_samples = int(multi_samples)
         self.sharp = bool(sharp)
@@ -97,9 +110,20 @@ class MeshView:
         self._hint: str | None = None
         self.show_ground = True
         self._interactive = False
-        plotter.set_background(BACKGROUND_BOTTOM, top=BACKGROUND_TOP)
-        plotter.enable_lightkit()
+        self._colors = np.zeros((0, 3), np.uint8)
+        self._closed: np.ndarray | None = None
+        self.lod_faces = LOD_FACES
+        self.proxies = proxies
+        self._mesh_revision = 0
+        self._lod_wanted = False
+        self._proxy: Proxy | None = None
+        self._proxy_poly: pv.PolyData | None = None
+        self._proxy_actor: Any = None
+        self._proxy_copies: np.ndarray | None = None
+        apply_look(plotter)
         self._set_samples(self.multi_samples)
+        self._culling = False
+        plotter.renderer.AddObserver("StartEvent", lambda *_: self._update_culling())
         self._overlay = self._add_overlay()
 
     def _add_overlay(self) -> Any:
@@ -130,14 +154,23 @@ class MeshView:
         colors: np.ndarray,
         normals: np.ndarray,
         visible: np.ndarray | None = None,
+        *,
+        closed: np.ndarray | None = None,
     ) -> None:
-        """Replace the mesh (new connectivity). ``visible`` masks faces (timeline)."""
+        """Replace the mesh (new connectivity). ``visible`` masks faces (timeline); ``closed``
+        says per face that no face turned away from the camera is ever seen on its object
+        (:meth:`SceneEngine.cullable_faces <app.gui.engine.SceneEngine.cullable_faces>`):
+        when all shown faces are, those faces are skipped (:meth:`may_cull`)."""
         faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+        self._closed = None if closed is None else np.asarray(closed, bool).copy()
         n = len(points)
         if len(faces) and (faces.min() < 0 or faces.max() >= n):
             raise ValueError("face index out of range")  # never hand VTK invalid ids
+        self._drop_proxy()
+        self._mesh_revision += 1
         self._faces = faces
         self._n_points = n
+        self._colors = np.asarray(colors, dtype=np.uint8)
         self._visible = None
         shown = faces if visible is None else faces[np.asarray(visible, bool)]
         self._visible = None if visible is None else np.asarray(visible, bool).copy()
@@ -161,16 +194,22 @@ class MeshView:
         self.poly = poly
         self.actor = None
         if n and len(shown):
-            self.actor = add_colored_mesh(
-                self.plotter, poly, specular=0.3, specular_power=24.0, diffuse=0.85,
-                ambient=0.12, name="marble-mesh", render=False, reset_camera=False,
-            )
+            self.actor = add_colored_mesh(self.plotter, poly, name="marble-mesh", render=False,
+                                          reset_camera=False)
             self.actor.SetPickable(True)
             self._apply_clip(self.actor)
             self._update_wire()
+            if self.proxies is not None and self.lod_faces > 0 and len(shown) > self.lod_faces:
+                self.proxies.request(self._mesh_revision, points, shown, _proxy_target(shown))
         if camera is not None:
             # Into the same camera object: the gizmo overlay shares it.
             self.plotter.renderer.GetActiveCamera().DeepCopy(camera)
+
+    def set_cullable(self, closed: np.ndarray | None) -> None:
+        """Replace the ``closed`` mask of :meth:`set_mesh` (same faces)."""
+        if closed is not None and len(closed) != len(self._faces):
+            raise ValueError("one flag per face")
+        self._closed = None if closed is None else np.asarray(closed, bool).copy()
 
     def set_visible(self, visible: np.ndarray | None, points: np.ndarray, colors: np.ndarray,
                     normals: np.ndarray) -> None:
@@ -182,25 +221,127 @@ class MeshView:
         if same:
             self.update_points(points, normals)
         else:
-            self.set_mesh(points, self._faces, colors, normals, visible)
+            self.set_mesh(points, self._faces, colors, normals, visible, closed=self._closed)
 
     def update_points(self, points: np.ndarray, normals: np.ndarray | None = None) -> float:
         """Assign new point positions (and normals) into VTK; returns the seconds it took."""
         t0 = time.perf_counter()
         if self.poly is None or len(points) != self._n_points:
             return 0.0
-        n, copies = self._n_points, self._copies
-        self.poly.points[:n] = points
-        if copies is not None:
-            self.poly.points[n:] = np.take(points, copies, axis=0)
-        self.poly.GetPoints().Modified()
-        if normals is not None:
-            self.poly.point_data["Normals"][:n] = normals
-            if copies is not None:
-                self.poly.point_data["Normals"][n:] = np.take(normals, copies, axis=0)
-            self.poly.GetPointData().GetNormals().Modified()
-        self.poly.Modified()
+        _assign(self.poly, self._n_points, self._copies, points, normals)
+        if self._proxy is not None and self._proxy_actor is not None and \
+                self._proxy_actor.GetVisibility():
+            self.update_proxy_points(self._proxy.points_of(points))
         return time.perf_counter() - t0
+
+    # -- level of detail --------------------------------------------------------------------
+
+    def _drop_proxy(self) -> None:
+        if self._proxy_actor is not None:
+            self.plotter.remove_actor(self._proxy_actor, render=False)
+        self._proxy = self._proxy_poly = self._proxy_actor = self._proxy_copies = None
+        if self.actor is not None:
+            self.actor.SetVisibility(True)
+
+    def _shown_faces(self) -> np.ndarray:
+        return self._faces if self._visible is None else self._faces[self._visible]
+
+    def _ensure_proxy(self) -> Proxy | None:
+        """The proxy of the mesh as shown now, built on first use after a change of faces."""
+        if self._proxy is not None:
+            return self._proxy
+        shown = self._shown_faces()
+        if self.poly is None or self.lod_faces <= 0 or len(shown) <= self.lod_faces:
+            return None
+        points = np.asarray(self.poly.points[:self._n_points])
+        if self.proxies is not None:
+            proxy = self.proxies.result(self._mesh_revision)
+        else:
+            proxy = Proxy.build(points, shown, target=_proxy_target(shown))
+        if proxy is None or proxy.n_faces == 0:
+            return None
+        sub = proxy.points_of(points)
+        colors = proxy.points_of(self._colors)
+        sc = sharp_colors(proxy.faces, colors) if self.sharp else None
+        self._proxy_copies = sc.source[len(sub):] if sc is not None and sc.n_copies else None
+        self._proxy_poly = colored_polydata(sub, proxy.faces, colors, proxy.normals(sub),
+                                            sharp=sc, dtype=np.float32)
+        self._proxy_actor = add_colored_mesh(self.plotter, self._proxy_poly, name="marble-lod",
+                                             render=False, reset_camera=False)
+        self._proxy_actor.SetPickable(False)
+        self._proxy_actor.SetVisibility(False)
+        self._apply_clip(self._proxy_actor)
+        self._proxy = proxy
+        return proxy
+
+    @property
+    def lod_shown(self) -> bool:
+        """The proxy is drawn instead of the mesh."""
+        return self._proxy_actor is not None and bool(self._proxy_actor.GetVisibility())
+
+    def lod_index(self) -> np.ndarray | None:
+        """While moving: draw the proxy (if the mesh has one) and return the ids of the mesh's
+        vertices it keeps; ``None`` when the full mesh is drawn (small mesh, wireframe shown,
+        not moving)."""
+        if not self._lod_wanted or self.show_wireframe or self.actor is None:
+            return None
+        proxy = self._ensure_proxy()
+        if proxy is None:
+            return None
+        if not self.lod_shown:
+            self.update_proxy_points(proxy.points_of(np.asarray(
+                self.poly.points[:self._n_points])))
+            self._proxy_actor.SetVisibility(True)
+            self.actor.SetVisibility(False)
+        return proxy.index
+
+    def _update_culling(self) -> None:
+        """Before every render (the trackball's own included): skip the faces turned away from
+        the camera when :meth:`may_cull`."""
+        on = self.may_cull()
+        if on != self._culling:
+            self._culling = on
+            for actor in (self.actor, self._proxy_actor):
+                if actor is not None:
+                    actor.GetProperty().SetBackfaceCulling(on)
+        elif on:
+            for actor in (self.actor, self._proxy_actor):  # actors made since
+                if actor is not None and not actor.GetProperty().GetBackfaceCulling():
+                    actor.GetProperty().SetBackfaceCulling(True)
+
+    def may_cull(self) -> bool:
+        """Whether faces turned away from the camera can be skipped: every shown face is on a
+        closed, embedded surface (``closed`` of :meth:`set_mesh`), nothing clips them open and
+        the camera is outside the mesh's bounds. On a software rasteriser this saves about a
+        third of a frame, and nothing seen changes."""
+        if self.clip_plane is not None or self._closed is None or not len(self._faces):
+            return False
+        shown = self._closed if self._visible is None else self._closed[self._visible]
+        if not bool(np.all(shown)):
+            return False
+        b = self.bounds()
+        margin = 0.05 * float(np.linalg.norm(b[1] - b[0]))
+        eye = np.asarray(self.plotter.camera.position, dtype=np.float64)
+        return bool(np.any(eye < b[0] - margin) or np.any(eye > b[1] + margin))
+
+    def show_full(self) -> None:
+        """Draw the full mesh (the mouse stopped); the next :meth:`lod_index` draws the proxy
+        again."""
+        if self._proxy_actor is not None:
+            self._proxy_actor.SetVisibility(False)
+        if self.actor is not None:
+            self.actor.SetVisibility(True)
+
+    def update_proxy_points(self, points: np.ndarray) -> tuple[float, float]:
+        """Move the proxy's vertices to ``points`` (``(K, 3)``); returns the seconds of its
+        normals and of the upload."""
+        if self._proxy is None or self._proxy_poly is None:
+            return 0.0, 0.0
+        t0 = time.perf_counter()
+        normals = self._proxy.normals(points)
+        t1 = time.perf_counter()
+        _assign(self._proxy_poly, len(self._proxy.index), self._proxy_copies, points, normals)
+        return t1 - t0, time.perf_counter() - t1
 
     def _update_wire(self) -> None:
         if self.show_wireframe and self.poly is not None and self.poly.n_cells:
@@ -225,7 +366,7 @@ class MeshView:
         from vtkmodules.vtkCommonDataModel import vtkPlane
 
         if origin is None:
-            for actor in (self.actor, self.wire_actor):
+            for actor in (self.actor, self.wire_actor, self._proxy_actor):
                 if actor is not None:
                     actor.GetMapper().RemoveAllClippingPlanes()
             self.clip_plane = None
@@ -237,7 +378,7 @@ class MeshView:
         # VTK keeps the side the plane's normal points to: keep -normal, cut +normal.
         self.clip_plane.SetOrigin(*map(float, origin))
         self.clip_plane.SetNormal(*map(float, -n))
-        for actor in (self.actor, self.wire_actor):
+        for actor in (self.actor, self.wire_actor, self._proxy_actor):
             if actor is not None:
                 self._apply_clip(actor)
 
@@ -246,8 +387,7 @@ class MeshView:
         (screenshots); returns the actor or ``None`` when there is no mesh."""
         if self.poly is None or not self.poly.n_cells:
             return None
-        actor = add_colored_mesh(plotter, self.poly.copy(), specular=0.3, specular_power=24.0,
-                                 diffuse=0.85, ambient=0.12)
+        actor = add_colored_mesh(plotter, self.poly.copy())
         if self.clip_plane is not None:
             actor.GetMapper().AddClippingPlane(self.clip_plane)
         return actor
@@ -277,39 +417,32 @@ class MeshView:
     ) -> None:
         """Show ``gizmos`` (lines, circles, spheres; ``surface``: an extra translucent mesh;
         ``drop``: ``(mesh, colour)`` of paint being dropped, drawn as it will be)."""
-        lines: list[pv.PolyData] = []
+        lines: list[np.ndarray] = []  # polylines, each (K, 3)
         surfaces: list[pv.PolyData] = []
         markers: list[pv.PolyData] = []
         if self.show_gizmos:
             for g in gizmos:
                 if g.kind == "line":
-                    lines.append(pv.Line(g.a, g.b))
+                    lines.append(np.array([g.a, g.b], dtype=np.float64))
                 elif g.kind == "polyline" and len(g.points) > 1:
-                    lines.append(pv.MultipleLines(np.asarray(g.points)))
+                    lines.append(np.asarray(g.points, dtype=np.float64))
                 elif g.kind == "circle" and g.radius > 0:
-                    circle = pv.Circle(radius=g.radius, resolution=96)
-                    lines.append(_orient(circle.extract_feature_edges(
-                        boundary_edges=True, feature_edges=False, manifold_edges=False),
-                        g.center, g.normal))
+                    lines.append(_circle(g.center, g.normal, g.radius))
                 elif g.kind == "sphere" and g.radius > 0:
                     # Three great circles, not a translucent surface (see below).
-                    ring = pv.Circle(radius=g.radius, resolution=96).extract_feature_edges(
-                        boundary_edges=True, feature_edges=False, manifold_edges=False)
-                    for normal in ((1, 0, 0), (0, 1, 0), (0, 0, 1)):
-                        lines.append(_orient(ring, g.center, normal))
+                    lines.extend(_circle(g.center, normal, g.radius)
+                                 for normal in ((1, 0, 0), (0, 1, 0), (0, 0, 1)))
                 elif g.kind == "point":
-                    markers.append(pv.Sphere(radius=0.025 * scale, center=g.center,
-                                              theta_resolution=12, phi_resolution=8))
+                    markers.append(_marker(g.center, 0.025 * scale))
             if surface is not None:
                 surfaces.append(surface)
         color = GIZMO_PREVIEW_COLOR if preview else GIZMO_COLOR
         self._drop_actor = self._replace(
             self._drop_actor, [drop[0]] if drop is not None else [], "marble-drop-preview",
-            color=drop[1] if drop is not None else "white", smooth_shading=True,
-            specular=0.3, specular_power=24.0, diffuse=0.85, ambient=0.12)
+            color=drop[1] if drop is not None else "white", smooth_shading=True, **MATERIAL)
         self._gizmo_line_actor = self._replace(
-            self._gizmo_line_actor, lines, "marble-gizmo-lines", color=color, line_width=3,
-            lighting=False, overlay=True)
+            self._gizmo_line_actor, [_polylines(lines)] if lines else [], "marble-gizmo-lines",
+            color=color, line_width=3, lighting=False, overlay=True)
         # Translucency costs a depth-sorted pass (about 40 ms a frame on llvmpipe): only the
         # large previews (drops, primitives) are translucent, point markers are opaque.
         self._gizmo_surface_actor = self._replace(
@@ -385,7 +518,7 @@ class MeshView:
         grid = pv.PolyData(points, lines=lines)
         self._ground_actor = self.plotter.add_mesh(
             grid, name="marble-ground", color=GROUND_COLOR, line_width=1, lighting=False,
-            opacity=0.55, render=False, reset_camera=False, show_scalar_bar=False)
+            render=False, reset_camera=False, show_scalar_bar=False)
         self._ground_actor.SetPickable(False)
         # Not part of "reset camera" bounds (the axes gizmo's snap frames the model only).
         self._ground_actor.SetUseBounds(False)
@@ -489,29 +622,22 @@ class MeshView:
         if rw is not None:
             rw.SetMultiSamples(int(n))
 
-    def set_interactive(self, on: bool) -> None:
-        """Interaction in progress: a light "interaction look" (on again for still frames).
+    def set_interactive(self, on: bool, *, lod: bool = True) -> None:
+        """Interaction in progress (or over): the look stays, lights and background included.
 
-        Mesa's software rasteriser pays per fragment and per light: the five-light kit with a
-        gradient background costs about 130 ms a frame on the rose at 1024x768, one headlight on
-        a flat background about 30 ms. So while dragging: no multisampling, a headlight, and a
-        flat background; the full look returns on release.
+        While on, multisampling (if any) is off, and with ``lod`` a large mesh is drawn through
+        its proxy: :meth:`lod_index` shows it at once (a camera move) or the drag controller
+        moves it. Off: the full mesh, as it is.
         """
+        self._lod_wanted = bool(on and lod)
+        if on and lod and self.actor is not None:
+            self.lod_index()
+        elif not on:
+            self.show_full()
         if on == self._interactive:
             return
         self._interactive = on
         self._set_samples(0 if on else self.multi_samples)
-        renderer = self.plotter.renderer
-        if on:
-            self._still_lights = list(renderer.lights)
-            renderer.remove_all_lights()
-            renderer.add_light(pv.Light(light_type="headlight"))
-            self.plotter.set_background(BACKGROUND_BOTTOM)
-        else:
-            renderer.remove_all_lights()
-            for light in getattr(self, "_still_lights", []):
-                renderer.add_light(light)
-            self.plotter.set_background(BACKGROUND_BOTTOM, top=BACKGROUND_TOP)
 
     def render(self) -> float:
         """Render now; returns the seconds it took."""
@@ -532,13 +658,61 @@ SNAP_VIEWS: dict[str, tuple[tuple[float, float, float], tuple[float, float, floa
 }
 
 
-def _orient(poly: pv.PolyData, center: Sequence[float], normal: Sequence[float]) -> pv.PolyData:
-    """Move a shape built around the origin in the xy plane to ``center`` facing ``normal``."""
+def _proxy_target(faces: np.ndarray) -> int:
+    """Triangles of the proxy of ``faces``: :data:`~.lod.PROXY_FACES`, and at most a quarter of
+    the mesh's (a proxy not much smaller would only cost its build)."""
+    return max(min(PROXY_FACES, len(faces) // 4), 1)
+
+
+def _assign(poly: pv.PolyData, n: int, copies: np.ndarray | None, points: np.ndarray,
+            normals: np.ndarray | None) -> None:
+    """Assign ``points`` (and ``normals``) to the first ``n`` vertices of ``poly`` and to the
+    sharp-colour copies that follow them (``copies``: their source vertex ids)."""
+    poly.points[:n] = points
+    if copies is not None:
+        poly.points[n:] = np.take(points, copies, axis=0)
+    poly.GetPoints().Modified()
+    if normals is not None:
+        poly.point_data["Normals"][:n] = normals
+        if copies is not None:
+            poly.point_data["Normals"][n:] = np.take(normals, copies, axis=0)
+        poly.GetPointData().GetNormals().Modified()
+    poly.Modified()
+
+
+#: Segments of a gizmo circle, and the cosines and sines of its closed polyline.
+_CIRCLE_SEGMENTS = 96
+_CIRCLE = np.exp(2j * np.pi * np.arange(_CIRCLE_SEGMENTS + 1) / _CIRCLE_SEGMENTS)
+
+
+def _circle(center: Sequence[float], normal: Sequence[float], radius: float) -> np.ndarray:
+    """The closed polyline ``(97, 3)`` of the circle around ``center`` facing ``normal``."""
     from marble_core.tools import frame_from_normal
 
-    n, u, v = frame_from_normal(normal)
-    pts = np.asarray(poly.points, dtype=np.float64)
-    poly = poly.copy()
-    poly.points = np.asarray(center) + np.outer(pts[:, 0], u) + np.outer(pts[:, 1], v) + \
-        np.outer(pts[:, 2], n)
-    return poly
+    _, u, v = frame_from_normal(normal)
+    return (np.asarray(center, dtype=np.float64)
+            + radius * (np.outer(_CIRCLE.real, u) + np.outer(_CIRCLE.imag, v)))
+
+
+def _polylines(parts: Sequence[np.ndarray]) -> pv.PolyData:
+    """One polydata of polylines (each ``(K, 3)``), built from arrays: a drag frame rebuilds
+    its gizmo, and merging pyvista shapes cost about 10 ms a frame."""
+    sizes = np.array([len(p) for p in parts], dtype=np.int64)
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    cells = np.empty(int(sizes.sum()) + len(parts), dtype=np.int64)
+    heads = starts + np.arange(len(parts))
+    cells[heads] = sizes
+    mask = np.ones(len(cells), bool)
+    mask[heads] = False
+    cells[mask] = np.arange(int(sizes.sum()))
+    return pv.PolyData(np.concatenate(parts), lines=cells)
+
+
+_MARKER = pv.Sphere(radius=1.0, theta_resolution=12, phi_resolution=8)
+
+
+def _marker(center: Sequence[float], radius: float) -> pv.PolyData:
+    """A small sphere marking a point (a scaled copy of one unit sphere)."""
+    marker = _MARKER.copy()
+    marker.points = np.asarray(center, dtype=np.float64) + radius * _MARKER.points
+    return marker

@@ -100,7 +100,7 @@ def test_an_axes_gizmo_sits_in_a_corner(window):
     image = window.plotter.screenshot(None, return_img=True)
     h, w = image.shape[:2]
     corner = image[: h // 4, 3 * w // 4:].astype(int)
-    # The axes' red (X), green and yellow handles stand out of the pale gradient background.
+    # The axes' red (X), green and yellow handles stand out of the pale background.
     assert (np.abs(corner[..., 0] - corner[..., 1]) > 80).sum() > 50
 
 

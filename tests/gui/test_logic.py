@@ -258,6 +258,16 @@ def test_gui_bench_reports_every_scene_and_stage(monkeypatch):
     small = rose.model_copy(update={"remesh": Remesh(max_edge=0.1)})
     monkeypatch.setattr(gui_bench, "_scene_sessions", lambda: [
         ("rose", small, "vortex", False), ("rose-remeshed", small, "vortex", True)])
+    import app.gui.viewport
+
+    # The remeshed rose is large enough for a proxy; the tessellated one is not.
+    rows_of = gui_bench._bench_one
+
+    def bench_one(session, tool, backend, frames, size, remeshed=False):
+        monkeypatch.setattr(app.gui.viewport, "LOD_FACES", 600 if remeshed else 10**9)
+        return rows_of(session, tool, backend, frames, size, remeshed)
+
+    monkeypatch.setattr(gui_bench, "_bench_one", bench_one)
     from marble_core.session import load_session
 
     bud = load_session(Path(__file__).resolve().parents[1] / "data" / "sessions"
@@ -271,8 +281,13 @@ def test_gui_bench_reports_every_scene_and_stage(monkeypatch):
     assert set(rows) == {"rose", "rose-remeshed"}
     assert rows["rose-remeshed"]["triangles"] > rows["rose"]["triangles"]
     for r in rows.values():
-        assert r["frames"] == 3 and set(r["ms"]) == {"deform", "normals", "upload", "render"}
-        assert r["fps"] > 0 and r["total_ms"] == pytest.approx(sum(r["ms"].values()), abs=0.05)
+        assert r["frames"] == 3
+        assert set(r["ms"]) == {"deform", "normals", "upload", "gizmos", "render"}
+        assert r["frame_ms"] >= sum(r["ms"].values()) * 0.95  # the medians of the phases
+        assert r["fps"] == pytest.approx(1000 / r["frame_ms"], rel=0.01)
+        assert r["orbit_fps"] > 0 and r["settle_ms"] >= 0
+    assert rows["rose"]["proxy_triangles"] is None, "a small mesh is drawn in full"
+    assert 0 < rows["rose-remeshed"]["proxy_triangles"] < rows["rose-remeshed"]["triangles"]
 
 
 def test_remesh_status_message_names_untangled_and_tangled_cores():

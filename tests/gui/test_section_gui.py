@@ -146,7 +146,7 @@ def test_dragging_the_widget_is_coarse_then_sharp(striped, qtbot):
         section.widget.InvokeEvent("StartInteractionEvent")
         section.widget.InvokeEvent("InteractionEvent")
     assert blocker.args[1] == "coarse" and max(section.image.shape[:2]) == COARSE
-    assert window.view._interactive, "the light interaction look while dragging"
+    assert window.view._interactive, "interacting while the plane is dragged"
     assert np.allclose(section.origin, (0, 0, 0.3))
     (co, _), = clip_planes(window.view.actor)
     assert np.allclose(co, (0, 0, 0.3))

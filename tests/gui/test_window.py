@@ -388,24 +388,39 @@ def test_a_paused_drag_shows_its_remesh_and_release_keeps_it(make_window, qtbot,
 ROSE = Path(__file__).resolve().parents[2] / "assets" / "sessions" / "fig8-rose.marble.json"
 
 
-@pytest.mark.parametrize("start", ["new", "rose"])
+@pytest.mark.parametrize("start", ["new", "rose", "rose-lod"])
 def test_every_gesture_shows_what_the_saved_session_renders(make_window, tmp_path, start):
     """After each gesture the viewport's vertices are Scene's f of their rest points, on the
-    session the app saves, and the volume it displays is the volume `marble info` reports."""
+    session the app saves, and the volume it displays is the volume `marble info` reports.
+    ``rose-lod``: every drag is drawn through the level-of-detail proxy until its release."""
     from app.scene_cmds import scene_info
     from marble_core.evaluate import NumpyBackend
     from marble_core.meshutil import signed_volume
     from marble_core.scene import Scene
 
-    window = make_window(load_session(ROSE) if start == "rose" else None)
+    window = make_window(load_session(ROSE) if start != "new" else None)
     if start == "new":
         window.new_session()
         assert window.engine.n_vertices == 0
+    lod = start == "rose-lod"
+    if lod:
+        window.view.lod_faces = 5000
+        window._show_engine_mesh()  # the mesh again: its proxy is requested
     drag = Drag(window)
-    kinds = (["sphere"] if start == "new" else []) + KINDS
+    kinds = (["sphere"] if start == "new" else []) + KINDS + (["sphere"] if lod else [])
     for i, kind in enumerate(kinds):
         window.set_tool(kind)
-        drag.drag(80 - 5 * i, 10 + 3 * i)
+        if lod:
+            assert window.proxies.wait(window.view._mesh_revision) is not None
+            drag.drag(80 - 5 * i, 10 + 3 * i, release=False)
+            assert window.view.lod_shown, kind
+            x, y = drag.center()
+            drag.release(x + 80 - 5 * i, y + 10 + 3 * i)
+            assert not window.view.lod_shown, kind
+            np.testing.assert_allclose(points_of(window)[:window.engine.n_vertices],
+                                       window.engine.points, atol=1e-5)
+        else:
+            drag.drag(80 - 5 * i, 10 + 3 * i)
         path = tmp_path / f"{start}-{i}-{kind}.marble.json"
         assert window.save_to(path)
         scene = Scene.from_session(load_session(path))
