@@ -55,7 +55,8 @@ def _bench_one(session: Any, tool: str, backend: Any, frames: int, size: tuple[i
     try:
         view = MeshView(plotter)
         view.set_mesh(engine.points, engine.faces, engine.colors, engine.normals,
-                      closed=engine.cullable_faces())
+                      closed=engine.closed_faces,
+                      embedded=engine.cullable_faces())
         view.apply_view(session.view)
         view.set_ground(np.array([engine.rest.min(axis=0), engine.rest.max(axis=0)]))
         plotter.show(auto_close=False, interactive=False)  # realise the off-screen window

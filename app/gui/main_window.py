@@ -551,7 +551,7 @@ class MainWindow(QMainWindow):
             self._show_ground()
         else:
             self.view.update_points(self.engine.points, self.engine.normals)
-            self.view.set_cullable(self.engine.cullable_faces())  # edits may fold a surface
+            self.view.set_embedded(self.engine.cullable_faces())  # edits may fold a surface
         n = len(session.steps)
         self.timeline.blockSignals(True)
         self.timeline.setRange(0, n)
@@ -590,7 +590,7 @@ class MainWindow(QMainWindow):
     def _show_engine_mesh(self, visible: np.ndarray | None = None) -> None:
         e = self.engine
         self.view.set_mesh(e.points, e.faces, e.colors, e.normals, visible,
-                           closed=e.cullable_faces())
+                           closed=e.closed_faces, embedded=e.cullable_faces())
 
     def _update_title(self) -> None:
         self.setWindowTitle(f"Marble — {printable(self.document.title)}[*]")

@@ -12,6 +12,7 @@ its :class:`~.lod.Proxy`, and in full again the moment the mouse stops.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -112,6 +113,7 @@ class MeshView:
         self._interactive = False
         self._colors = np.zeros((0, 3), np.uint8)
         self._closed: np.ndarray | None = None
+        self._embedded: np.ndarray | None = None
         self.lod_faces = LOD_FACES
         self.proxies = proxies
         self._mesh_revision = 0
@@ -156,13 +158,18 @@ class MeshView:
         visible: np.ndarray | None = None,
         *,
         closed: np.ndarray | None = None,
+        embedded: np.ndarray | None = None,
     ) -> None:
-        """Replace the mesh (new connectivity). ``visible`` masks faces (timeline); ``closed``
-        says per face that no face turned away from the camera is ever seen on its object
-        (:meth:`SceneEngine.cullable_faces <app.gui.engine.SceneEngine.cullable_faces>`):
-        when all shown faces are, those faces are skipped (:meth:`may_cull`)."""
+        """Replace the mesh (new connectivity). ``visible`` masks faces (timeline).
+
+        ``closed`` says per face that it bounds a closed object, ``embedded`` that no face
+        turned away from the camera is ever seen on its object (:meth:`SceneEngine.
+        cullable_faces <app.gui.engine.SceneEngine.cullable_faces>`): when all shown faces are,
+        those faces are skipped in still frames (embedded) or moving ones (closed), see
+        :meth:`may_cull`."""
         faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
         self._closed = None if closed is None else np.asarray(closed, bool).copy()
+        self._embedded = None if embedded is None else np.asarray(embedded, bool).copy()
         n = len(points)
         if len(faces) and (faces.min() < 0 or faces.max() >= n):
             raise ValueError("face index out of range")  # never hand VTK invalid ids
@@ -205,11 +212,11 @@ class MeshView:
             # Into the same camera object: the gizmo overlay shares it.
             self.plotter.renderer.GetActiveCamera().DeepCopy(camera)
 
-    def set_cullable(self, closed: np.ndarray | None) -> None:
-        """Replace the ``closed`` mask of :meth:`set_mesh` (same faces)."""
-        if closed is not None and len(closed) != len(self._faces):
+    def set_embedded(self, embedded: np.ndarray | None) -> None:
+        """Replace the ``embedded`` mask of :meth:`set_mesh` (same faces)."""
+        if embedded is not None and len(embedded) != len(self._faces):
             raise ValueError("one flag per face")
-        self._closed = None if closed is None else np.asarray(closed, bool).copy()
+        self._embedded = None if embedded is None else np.asarray(embedded, bool).copy()
 
     def set_visible(self, visible: np.ndarray | None, points: np.ndarray, colors: np.ndarray,
                     normals: np.ndarray) -> None:
@@ -221,7 +228,8 @@ class MeshView:
         if same:
             self.update_points(points, normals)
         else:
-            self.set_mesh(points, self._faces, colors, normals, visible, closed=self._closed)
+            self.set_mesh(points, self._faces, colors, normals, visible, closed=self._closed,
+                          embedded=self._embedded)
 
     def update_points(self, points: np.ndarray, normals: np.ndarray | None = None) -> float:
         """Assign new point positions (and normals) into VTK; returns the seconds it took."""
@@ -311,12 +319,17 @@ class MeshView:
 
     def may_cull(self) -> bool:
         """Whether faces turned away from the camera can be skipped: every shown face is on a
-        closed, embedded surface (``closed`` of :meth:`set_mesh`), nothing clips them open and
-        the camera is outside the mesh's bounds. On a software rasteriser this saves about a
-        third of a frame, and nothing seen changes."""
-        if self.clip_plane is not None or self._closed is None or not len(self._faces):
+        closed surface, embedded in still frames (``closed`` and ``embedded`` of
+        :meth:`set_mesh`), nothing clips them open and the camera is outside the mesh's bounds.
+
+        On a software rasteriser this saves about a third of a frame. Still frames change no
+        pixel; moving frames of a tessellation that a tool folded may lose the few pixels where
+        a fold shows its back (33 of 120,000 on the tangled core of ``fig4-shell-vortex``).
+        """
+        mask = self._closed if self._interactive else self._embedded
+        if self.clip_plane is not None or mask is None or not len(self._faces):
             return False
-        shown = self._closed if self._visible is None else self._closed[self._visible]
+        shown = mask if self._visible is None else mask[self._visible]
         if not bool(np.all(shown)):
             return False
         b = self.bounds()
@@ -687,9 +700,17 @@ _CIRCLE = np.exp(2j * np.pi * np.arange(_CIRCLE_SEGMENTS + 1) / _CIRCLE_SEGMENTS
 
 def _circle(center: Sequence[float], normal: Sequence[float], radius: float) -> np.ndarray:
     """The closed polyline ``(97, 3)`` of the circle around ``center`` facing ``normal``."""
-    from marble_core.tools import frame_from_normal
-
-    _, u, v = frame_from_normal(normal)
+    # Any frame of the plane draws the same circle; plain floats, as numpy's cross product on
+    # single vectors costs half a millisecond a call and a drag frame draws several circles.
+    nx, ny, nz = (float(c) for c in normal)
+    length = math.sqrt(nx * nx + ny * ny + nz * nz) or 1.0
+    nx, ny, nz = nx / length, ny / length, nz / length
+    ax, ay, az = (1.0, 0.0, 0.0) if abs(nx) <= min(abs(ny), abs(nz)) else \
+        (0.0, 1.0, 0.0) if abs(ny) <= abs(nz) else (0.0, 0.0, 1.0)
+    ux, uy, uz = ny * az - nz * ay, nz * ax - nx * az, nx * ay - ny * ax
+    length = math.sqrt(ux * ux + uy * uy + uz * uz) or 1.0
+    u = np.array([ux, uy, uz]) / length
+    v = np.array([ny * u[2] - nz * u[1], nz * u[0] - nx * u[2], nx * u[1] - ny * u[0]])
     return (np.asarray(center, dtype=np.float64)
             + radius * (np.outer(_CIRCLE.real, u) + np.outer(_CIRCLE.imag, v)))
 

@@ -42,7 +42,8 @@ def make_view():
         plotters.append(plotter)
         view = MeshView(plotter)
         view.set_mesh(engine.points, engine.faces, engine.colors, engine.normals,
-                      closed=engine.cullable_faces())
+                      closed=engine.closed_faces,
+                      embedded=engine.cullable_faces())
         view.apply_view(session.view)
         plotter.show(auto_close=False, interactive=False)
         return view
@@ -74,7 +75,10 @@ def test_moving_frames_look_as_still_ones(make_view) -> None:
     moving = _image(view)
     assert _look(view) == look, "background, lights and multisampling stay"
     view.set_interactive(False)
-    np.testing.assert_array_equal(moving, still)
+    # The same pixels, but where a fold of the deformed tessellation shows its back.
+    differ = np.abs(moving - still).max(axis=2) > 2
+    assert differ.mean() < 5e-4, f"{differ.sum()} pixels differ"
+    np.testing.assert_array_equal(_image(view), still)
 
 
 def _remeshed(name: str) -> tuple[SceneEngine, object]:
@@ -120,6 +124,9 @@ def test_a_deformed_tessellation_keeps_its_faces(make_view, name: str) -> None:
     view = make_view(engine, session)
     _image(view)
     assert view.actor.GetProperty().GetBackfaceCulling() == bool(cullable.all())
+    view.set_interactive(True)  # moving frames skip them on any closed surface
+    _image(view)
+    assert view.actor.GetProperty().GetBackfaceCulling() == bool(engine.closed_faces.all())
 
 
 def test_faces_are_kept_when_the_mesh_is_cut_open_or_the_camera_inside(make_view) -> None:
