@@ -43,6 +43,7 @@ from typing import IO, Any
 import numpy as np
 
 from marble_core.fileutil import atomic_path
+from marble_core.render import png_bytes
 from marble_core.text import one_line, printable
 
 from .batch import add_cluster_options
@@ -665,7 +666,7 @@ def _film_range(options: dict[str, Any], start: int, stop: int, folder: str
                                   remesh=remesh, cancel=deadline, frame_range=(start, stop),
                                   on_frame=restart)
         for i, image in enumerate(frames, start):
-            atomic_write_bytes(Path(folder) / frame_name(i), _png_bytes(image))
+            atomic_write_bytes(Path(folder) / frame_name(i), png_bytes(image))
             count += 1
     except RemeshCancelled:
         return _range_error(_timeout_message(args, deadline.frame), EXIT_FAILURE, t0)
@@ -683,14 +684,6 @@ def _range_error(message: str, code: int, t0: float) -> dict[str, Any]:
             "code": code}
 
 
-def _png_bytes(image: np.ndarray) -> bytes:
-    import io
-
-    from PIL import Image
-
-    buf = io.BytesIO()
-    Image.fromarray(image).save(buf, format="PNG")
-    return buf.getvalue()
 
 
 def _film_on_dask(args: argparse.Namespace, plan: Any,

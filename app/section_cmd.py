@@ -20,7 +20,6 @@ A plane whose first value is negative needs ``=``: ``--plane=-1,0,0,1,0,0``.
 from __future__ import annotations
 
 import argparse
-import io
 import math
 import sys
 import time
@@ -29,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from marble_core.render import png_bytes
 from marble_core.text import one_line, printable
 
 from .common import add_allow_outside_option, parse_size, positive_float
@@ -144,14 +144,6 @@ def section_walker(name: str = "auto", device: str | None = None) -> tuple[Any, 
 
 
 
-def _png_bytes(image: np.ndarray) -> bytes:
-    from PIL import Image
-
-    buf = io.BytesIO()
-    Image.fromarray(image, "RGB").save(buf, format="PNG", optimize=True)
-    return buf.getvalue()
-
-
 def cmd_section(args: argparse.Namespace) -> int:
     """Run ``marble section``; returns the exit status (raises ``CliError`` for user errors)."""
     from marble_core.fileutil import atomic_write_bytes
@@ -180,7 +172,7 @@ def cmd_section(args: argparse.Namespace) -> int:
                           background=args.background, backend=walker)
     seconds = time.perf_counter() - t0
     try:
-        atomic_write_bytes(args.output, _png_bytes(image))
+        atomic_write_bytes(args.output, png_bytes(image, optimize=True))
     except OSError as exc:
         raise CliError(f"{args.output}: {exc.strerror or exc}", EXIT_FAILURE) from None
     w, h = args.size
@@ -243,7 +235,7 @@ def fig5_figure(
         unit = "twist" if turns in ("1", "0.5") else "twists"
         draw.text((14, top + height // 2), f"({'abcdefgh'[i % 8]}) {text} {unit}",
                   fill=(40, 40, 40), font=font, anchor="lm")
-    atomic_write_bytes(output, _png_bytes(np.asarray(sheet)))
+    atomic_write_bytes(output, png_bytes(np.asarray(sheet), optimize=True))
     return np.asarray(sheet)
 
 

@@ -248,10 +248,9 @@ def thumbnail_task(session: str, png: str, thumb: tuple[int, int], max_edge: flo
     import time
 
     from marble_core.fileutil import atomic_write_bytes
-    from marble_core.render import RenderError
+    from marble_core.render import RenderError, png_bytes
     from marble_core.session import load_session
 
-    from .animate_cmd import _png_bytes
     from .backends import BackendError, resolve_backend
 
     t0 = time.perf_counter()
@@ -266,7 +265,7 @@ def thumbnail_task(session: str, png: str, thumb: tuple[int, int], max_edge: flo
             chosen, _ = resolve_backend(backend, device)
             with TASK_LOCK, OffscreenRenderer(tuple(thumb)) as renderer:
                 image = render_thumbnail(renderer, loaded, chosen, max_edge=max_edge)
-            atomic_write_bytes(png, _png_bytes(image))
+            atomic_write_bytes(png, png_bytes(image))
         except NotFinite:
             error = (f"{name}: {_NOT_FINITE}", EXIT_FAILURE)
         except BackendError as exc:

@@ -208,7 +208,8 @@ def _unit_face_points(
     return p / np.linalg.norm(p, axis=1, keepdims=True)
 
 
-def _ico_unit_max_edge(n: int) -> float:
+def ico_unit_max_edge(n: int) -> float:
+    """Longest edge of the unit icosphere of frequency ``n`` (its tessellations are scaled)."""
     ij, tri = _tri_grid(n)
     p = _unit_face_points(n, _ICO_VERTS[_ICO_FACES[0]], ij)
     return _max_edge_length(p, tri)
@@ -216,13 +217,13 @@ def _ico_unit_max_edge(n: int) -> float:
 
 def _ico_frequency(ratio: float) -> int:
     """Smallest frequency whose longest unit-sphere edge is <= ``ratio``."""
-    c_inf = 64 * _ico_unit_max_edge(64)  # n * (longest edge) converges quickly
+    c_inf = 64 * ico_unit_max_edge(64)  # n * (longest edge) converges quickly
     n_est = max(1, math.ceil(c_inf / ratio))
     _check_faces(20.0 * max(1, n_est - 2) ** 2, "icosphere")  # early, before any big work
     n = n_est
-    while n > 1 and _ico_unit_max_edge(n - 1) <= ratio:
+    while n > 1 and ico_unit_max_edge(n - 1) <= ratio:
         n -= 1
-    while _ico_unit_max_edge(n) > ratio:
+    while ico_unit_max_edge(n) > ratio:
         n += 1
     return n
 

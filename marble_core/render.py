@@ -24,6 +24,8 @@ __all__ = [
     "render_png",
     "sharp_colors",
     "to_polydata",
+    "png_bytes",
+    "prepare_vtk_environment",
     "usable_up",
     "write_png_atomic",
 ]
@@ -47,7 +49,8 @@ class RenderError(RuntimeError):
     """Rendering failed (no OpenGL, cannot write the image, ...)."""
 
 
-def _prepare_vtk_environment() -> None:
+def prepare_vtk_environment() -> None:
+    """Choose EGL for off-screen rendering when there is no X server (before VTK loads)."""
     # Without an X server VTK would try X first and warn "bad X server connection".
     if not os.environ.get("DISPLAY"):
         os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
@@ -365,7 +368,7 @@ def render_png(
     sharp
         Sharp colour boundaries (default) or interpolated vertex colours.
     """
-    _prepare_vtk_environment()
+    prepare_vtk_environment()
     import pyvista as pv
 
     path = Path(path)
@@ -389,15 +392,20 @@ def render_png(
     return write_png_atomic(np.asarray(image), path)
 
 
-def write_png_atomic(image: np.ndarray, path: Path) -> Path:
-    """Write an ``(H, W, 3|4)`` uint8 image to ``path`` as a PNG, atomically; returns ``path``."""
+def png_bytes(image: np.ndarray, *, optimize: bool = False) -> bytes:
+    """An ``(H, W, 3|4)`` uint8 image encoded as PNG (``optimize``: smaller, slower)."""
     import io
 
     from PIL import Image
 
+    buf = io.BytesIO()
+    Image.fromarray(np.asarray(image)).save(buf, format="PNG", optimize=optimize)
+    return buf.getvalue()
+
+
+def write_png_atomic(image: np.ndarray, path: Path) -> Path:
+    """Write an ``(H, W, 3|4)`` uint8 image to ``path`` as a PNG, atomically; returns ``path``."""
     from .fileutil import atomic_write_bytes
 
-    buf = io.BytesIO()
-    Image.fromarray(image).save(buf, format="PNG")
-    atomic_write_bytes(path, buf.getvalue())
+    atomic_write_bytes(path, png_bytes(image))
     return path

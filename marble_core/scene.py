@@ -502,9 +502,9 @@ _SQRT3_4 = _SQRT3_2 / 2.0
 
 
 def _ico_constant() -> float:
-    from .primitives import _ico_unit_max_edge
+    from .primitives import ico_unit_max_edge
 
-    return 64 * _ico_unit_max_edge(64)
+    return 64 * ico_unit_max_edge(64)
 
 
 _ICO_C: list[float] = []

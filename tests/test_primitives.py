@@ -191,8 +191,8 @@ def test_icosphere_frequency_is_the_smallest_that_fits() -> None:
         n = math.isqrt(len(f) // 20)
         assert len(f) == 20 * n * n and len(v) == 10 * n * n + 2
         longest = edge_lengths(v, f).max()
-        assert longest == pytest.approx(r * prim._ico_unit_max_edge(n), rel=1e-12)
-        assert longest <= h < r * prim._ico_unit_max_edge(n - 1)
+        assert longest == pytest.approx(r * prim.ico_unit_max_edge(n), rel=1e-12)
+        assert longest <= h < r * prim.ico_unit_max_edge(n - 1)
         # tracks max_edge closely (every frequency, not only powers of two): L(n) ~ 1/n
         assert longest > 0.98 * h * (n - 1) / n
 
@@ -460,6 +460,6 @@ def test_face_budget_is_enforced(call) -> None:
 
 def test_face_budget_boundary_for_icosphere() -> None:
     """20 n² faces: n = 500 is the largest frequency allowed."""
-    ratio = prim._ico_unit_max_edge(500)
+    ratio = prim.ico_unit_max_edge(500)
     with pytest.raises(ValueError, match="faces"):
         prim.icosphere((0, 0, 0), 1.0, 0.999 * ratio)

@@ -46,10 +46,10 @@ def _bench_one(session: Any, tool: str, backend: Any, frames: int, size: tuple[i
     engine = SceneEngine(backend)
     engine.set_session(session)
     if remeshed:  # as the window applies a background remesh result
-        from .worker import _remesh_payload, _run_remesh
+        from .worker import remesh_job
 
         snapshot = engine.remesh_input()
-        res = _run_remesh(_remesh_payload(snapshot))
+        res = remesh_job(snapshot)(lambda fraction, message: None, lambda: False)
         engine.apply_remesh(res.rest, res.faces, res.owner, snapshot["key"])
     plotter = pv.Plotter(off_screen=True, window_size=list(size))
     try:
@@ -199,9 +199,9 @@ def run_gui_bench(frames: int = 40, size: tuple[int, int] = (1024, 768),
 
     ``release_session``: the session of the release-to-remesh script (default the rose demo).
     """
-    from marble_core.render import _prepare_vtk_environment
+    from marble_core.render import prepare_vtk_environment
 
-    _prepare_vtk_environment()
+    prepare_vtk_environment()
     from app.backends import resolve_backend
 
     resolved = []
