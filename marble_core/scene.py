@@ -36,8 +36,9 @@ import numpy as np
 
 from . import primitives
 from .evaluate import DeformBackend, NumpyBackend
+from .history import History
 from .meshutil import is_closed, signed_volume
-from .pattern import MARBLING_PALETTE, pattern_colors
+from .pattern import pattern_colors
 from .session import (
     MeshPathError,
     MeshShape,
@@ -345,47 +346,25 @@ class Scene:
         if min_edge is None or not min_edge < max_edge / 2:
             min_edge = max_edge / 4
 
-        tools: list[Tool] = []
-        tool_steps: list[int] = []
+        history = History.from_steps(steps)
         objects: list[SceneObject] = []
-        for index, step in enumerate(steps):
-            if not step.enabled:
-                continue
-            shape = None
-            if isinstance(step, ObjectStep):
-                shape = step.shape
-            else:
-                tools.append(step.tool())
-                tool_steps.append(index)
-                if isinstance(step, SphereStep):
-                    shape = SphereShape(kind="sphere", center=step.center, radius=step.radius)
-            if shape is None:
-                continue
-            tkey = (repr(shape.model_dump()), float(max_edge), str(base_dir))
+        for o in history.objects:
+            tkey = (repr(o.shape.model_dump()), float(max_edge), str(base_dir))
             known = tessellations.get(tkey) if tessellations is not None else None
             if known is None:
-                known = _tessellate(shape, max_edge, base_dir, mesh_cache)
+                known = _tessellate(o.shape, max_edge, base_dir, mesh_cache)
                 if tessellations is not None:
                     tessellations[tkey] = known
             verts, faces = known
-            oid = len(objects)
-            default_name = (
-                Path(shape.path).stem if isinstance(shape, MeshShape) else f"{shape.kind} {oid}"
-            )
             objects.append(
                 SceneObject(
-                    id=oid,
-                    name=step.name or (f"drop {oid}" if isinstance(step, SphereStep)
-                                       else default_name),
-                    color=step.color or MARBLING_PALETTE[oid % len(MARBLING_PALETTE)],
-                    pattern=step.pattern,
-                    step_index=index,
-                    birth=len(tools),
-                    shape=shape,
+                    id=o.id, name=o.name, color=o.color, pattern=o.pattern,
+                    step_index=o.step_index, birth=o.birth, shape=o.shape,
                     rest_vertices=np.asarray(verts, dtype=np.float64),
                     faces=np.asarray(faces, dtype=np.int64),
                 )
             )
+        tools, tool_steps = history.tools, history.tool_steps
         return cls(
             session=session,
             tools=tools,

@@ -57,8 +57,9 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from . import primitives
-from .pattern import MARBLING_PALETTE, hex_to_rgb, pattern_colors
-from .session import MeshShape, ObjectStep, Session, SphereShape, SphereStep
+from .history import History
+from .pattern import hex_to_rgb, pattern_colors
+from .session import MeshShape, Session
 from .tools import Tool, frame_from_normal
 
 __all__ = [
@@ -177,21 +178,11 @@ class SectionHistory:
         from .mesh_io import read_mesh
 
         base_dir = base_dir if base_dir is not None else getattr(session, "base_dir", None)
-        tools: list[Tool] = []
+        history = History.from_session(session)
         objects: list[SectionObject] = []
         meshes: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-        for index, step in enumerate(session.steps):
-            if not step.enabled:
-                continue
-            shape: Any = None
-            if isinstance(step, ObjectStep):
-                shape = step.shape
-            else:
-                tools.append(step.tool())
-                if isinstance(step, SphereStep):
-                    shape = SphereShape(kind="sphere", center=step.center, radius=step.radius)
-            if shape is None:
-                continue
+        for o in history.objects:
+            shape = o.shape
             mesh = None
             if isinstance(shape, MeshShape):
                 key = str(shape.resolve(base_dir, allow_outside=session.allow_outside))
@@ -200,20 +191,11 @@ class SectionHistory:
                     meshes[key] = (np.asarray(m.vertices, np.float64),
                                    np.asarray(m.faces, np.int64))
                 mesh = meshes[key]
-            oid = len(objects)
-            if step.name:
-                name = step.name
-            elif isinstance(step, SphereStep):
-                name = f"drop {oid}"
-            elif isinstance(shape, MeshShape):
-                name = Path(shape.path).stem
-            else:
-                name = f"{shape.kind} {oid}"
             objects.append(SectionObject(
-                id=oid, name=name,
-                color=step.color or MARBLING_PALETTE[oid % len(MARBLING_PALETTE)],
-                pattern=step.pattern, step_index=index, birth=len(tools), shape=shape, mesh=mesh,
+                id=o.id, name=o.name, color=o.color, pattern=o.pattern,
+                step_index=o.step_index, birth=o.birth, shape=shape, mesh=mesh,
             ))
+        tools = history.tools
         return cls(tools=tools, objects=objects, bounds=_union_bounds(objects))
 
     @classmethod
