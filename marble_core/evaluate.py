@@ -80,6 +80,17 @@ class DeformBackend(Protocol):
         """Return ``tools[birth[i]:]`` applied in order to each ``points[i]`` (float64 (N, 3))."""
         ...
 
+    def evaluator(
+        self,
+        rest_points: np.ndarray,
+        birth: np.ndarray | None = None,
+        *,
+        checkpoint_every: int = 8,
+        max_checkpoints: int = 16,
+    ) -> IncrementalEvaluator:
+        """An incremental evaluator of ``rest_points`` (see :class:`IncrementalEvaluator`)."""
+        ...
+
 
 def _apply_range(
     tools: Sequence[Tool],

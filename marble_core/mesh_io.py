@@ -24,7 +24,7 @@ import stat
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any, BinaryIO, Literal
 
 import numpy as np
 
@@ -509,7 +509,7 @@ def _chain(step: np.ndarray, valid: np.ndarray, n: int) -> np.ndarray | None:
 
 
 def _ply_binary_rows(
-    buf: np.ndarray, start: int, el: _PlyElement, endian: str
+    buf: np.ndarray, start: int, el: _PlyElement, endian: Literal["<", ">"]
 ) -> tuple[np.ndarray, int] | None:
     """Row start positions (absolute) of a binary element with list properties, and its end."""
     n = el.count
@@ -551,10 +551,10 @@ def _ply_binary_rows(
         step[a:b] = np.where(ok, q - start, rel)
         valid[a:b] = ok
     step[rel] = rel
-    rows = _chain(step, valid, n)
-    if rows is None:
+    chained = _chain(step, valid, n)
+    if chained is None:
         return None
-    return rows + start, int(step[rows[-1]]) + start
+    return chained + start, int(step[chained[-1]]) + start
 
 
 def _parse_ply(fh: BinaryIO, size: int, source: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -723,7 +723,7 @@ def _ply_binary(
     fp: _PlyProp,
     source: str,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    endian = "<" if fmt == "binary_little_endian" else ">"
+    endian: Literal["<", ">"] = "<" if fmt == "binary_little_endian" else ">"
     buf = np.frombuffer(data, dtype=np.uint8)
     pos = body
     v = flat = fcounts = None
@@ -1148,7 +1148,8 @@ def _check_vtp_blocks(data: bytes, head: bytes, source: str) -> dict[bytes, int]
     size = len(data)
     appended = re.search(rb"<AppendedData\b([^>]*)>\s*_", data)
     app_start = appended.end() if appended else -1
-    app_b64 = bool(appended) and _xml_attrs(appended.group(1)).get(b"encoding") == b"base64"
+    app_b64 = appended is not None and \
+        _xml_attrs(appended.group(1)).get(b"encoding") == b"base64"
     bad = _err(source, "corrupt binary data header in a VTP data array")
     conn_totals = dict.fromkeys(_VTP_CELLS, 0)
     piece: dict[bytes, int] = {}
@@ -1684,7 +1685,9 @@ def _glb_bytes(v: np.ndarray, f: np.ndarray, colors: np.ndarray | None) -> bytes
     import trimesh
 
     mesh = trimesh.Trimesh(vertices=v, faces=f, vertex_colors=colors, process=False)
-    return bytes(mesh.export(file_type="glb"))
+    data = mesh.export(file_type="glb")
+    assert isinstance(data, bytes)
+    return data
 
 
 def _vtp_producer(

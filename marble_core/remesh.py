@@ -40,12 +40,16 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from marble_core import remesh_kernels as K
+
+if TYPE_CHECKING:  # the scene imports the remesher: only the type here
+    from marble_core.evaluate import DeformBackend
+    from marble_core.scene import Scene
 from marble_core.cores import untangle as untangle_cores
 
 __all__ = [
@@ -321,9 +325,11 @@ class _Remesher:
 
     # ---------------------------------------------------------------- callbacks
 
-    def labels_of(self, rest_pts: ArrayF, owner: NDArray[np.int32]) -> ArrayI:
+    def labels_of(self, rest_pts: ArrayF, owner: NDArray[np.integer]) -> ArrayI:
         """Colour indices of rest points (the ``label`` callback)."""
-        out = np.asarray(self.label_cb(rest_pts, owner), dtype=np.int64)
+        assert self.label_cb is not None
+        out = np.asarray(self.label_cb(rest_pts, np.asarray(owner, dtype=np.int32)),
+                         dtype=np.int64)
         if out.shape != (len(rest_pts),):
             raise ValueError(f"label returned shape {out.shape}, expected ({len(rest_pts)},)")
         return out
@@ -515,7 +521,7 @@ class _Remesher:
             self.check()
         return total
 
-    def around(self, bit: int, what: int) -> NDArray[np.int64]:
+    def around(self, bit: int | np.integer, what: int | np.integer) -> NDArray[np.int64]:
         """The :func:`~marble_core.remesh_kernels.star` (``what``) of the vertices whose
         ``touched`` has ``bit``, increasing. Edges for collapses and faces for splits: every
         one when most vertices have the bit (cheaper than gathering them, and the same
@@ -738,7 +744,8 @@ def cores_note(cores: int, tangled: int) -> str:
 # --------------------------------------------------------------------------- scenes
 
 
-def scene_callbacks(scene: Any, backend: Any = None) -> tuple[Evaluate, Project]:
+def scene_callbacks(scene: Scene, backend: DeformBackend | None = None
+                    ) -> tuple[Evaluate, Project]:
     """``evaluate`` and ``project`` callbacks of a :class:`~marble_core.scene.Scene`.
 
     ``evaluate`` maps points of object ``o`` through ``scene.tools[birth_o:]`` with the
@@ -809,8 +816,8 @@ def pattern_label(patterns: list[Any]) -> Label | None:
 
 
 def remesh_scene(
-    scene: Any,
-    backend: Any = None,
+    scene: Scene,
+    backend: DeformBackend | None = None,
     settings: RemeshSettings | None = None,
     *,
     mesh: Any = None,

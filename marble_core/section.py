@@ -437,6 +437,7 @@ def inside_rest(obj: SectionObject, points: np.ndarray, *, exact: bool = False) 
     elif kind == "torus":
         hit = primitives.inside_torus(q, s.center, s.axis, s.major_radius, s.minor_radius)
     elif kind == "mesh":
+        assert obj.mesh is not None, "a mesh object carries its mesh"
         if exact:
             w = winding_number(obj.mesh[0], obj.mesh[1], q)
         else:
@@ -531,7 +532,7 @@ def section_owner(
     chunk = max(4096, CHUNK_BYTES // (24 * len(stops)))
     for a in range(0, len(p), chunk):
         b = min(a + chunk, len(p))
-        walked = walker.walk_back(history.tools, p[a:b], stops)
+        walked = walker.walk_back(history.tools, p[a:b], [int(s) for s in stops])
         owner[a:b], rest[a:b] = resolve_owner(history, walked, exact=exact)
     return owner, rest
 
@@ -614,7 +615,7 @@ def _solid_angles(tri: np.ndarray, q: np.ndarray) -> np.ndarray:
     return _solid_angles_soa(*(d[..., i, j] for i in range(3) for j in range(3)))
 
 
-def _solid_angles_soa(ax, ay, az, bx, by, bz, cx, cy, cz):  # type: ignore[no-untyped-def]
+def _solid_angles_soa(ax, ay, az, bx, by, bz, cx, cy, cz):
     """:func:`_solid_angles` on coordinate arrays relative to the query (any equal shapes)."""
     la = np.sqrt(ax * ax + ay * ay + az * az)
     lb = np.sqrt(bx * bx + by * by + bz * bz)

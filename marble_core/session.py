@@ -118,7 +118,7 @@ MIN_VIEW_DISTANCE = 1e-6
 #: The session format version this module reads and writes.
 SESSION_VERSION = 1
 #: The value of the top-level ``format`` key.
-SESSION_FORMAT = "marble-session"
+SESSION_FORMAT: Literal["marble-session"] = "marble-session"
 #: ``MIGRATIONS[n]`` turns a parsed version-``n`` document into a version-``n + 1`` document.
 #: Version 1 is the first format, so there is nothing to migrate yet.
 MIGRATIONS: dict[int, Callable[[dict[str, Any]], dict[str, Any]]] = {}
@@ -175,7 +175,7 @@ class _BadNumber:
         return self.text if len(self.text) <= 24 else self.text[:20] + "..."
 
 
-class _Obj(dict):  # type: ignore[type-arg]
+class _Obj(dict):
     """A parsed JSON object that remembers the keys it had more than once."""
 
     duplicates: tuple[str, ...] = ()
@@ -854,7 +854,7 @@ class Session(_Model):
             metadata=dict(metadata or {}),
             remesh=remesh if remesh is not None else Remesh(),
             view=view,
-            steps=list(steps),
+            steps=list(steps),  # type: ignore[arg-type]  # dicts are validated into steps
         )
 
     def with_steps(self, steps: Iterable[Step | Mapping[str, Any]]) -> Session:
@@ -957,8 +957,9 @@ def _duplicate_keys(data: Any, duplicated: Sequence[_Obj]) -> list[tuple[str, st
         budget -= 1
         value, link = stack.pop()
         if isinstance(value, dict):
-            if pending.pop(id(value), None) is not None:
-                for key in value.duplicates:
+            found = pending.pop(id(value), None)
+            if found is not None:
+                for key in found.duplicates:
                     parts: list[str | int] = [key]
                     node = link
                     while node is not None:
@@ -1193,7 +1194,7 @@ def _loads(
     if header:  # a file of another kind or version: its other keys mean nothing to us
         raise SessionError(source, errors + header)
     data = _migrate(data)
-    context = {"base_dir": Path(base_dir) if base_dir is not None else None,
+    context: dict[str, Any] = {"base_dir": Path(base_dir) if base_dir is not None else None,
                "allow_outside": bool(allow_outside)}
     try:
         session = _validate(data, context, errors)
@@ -1247,7 +1248,7 @@ def _validate(
                 )
             except ValidationError as err:
                 add(
-                    {**item, "loc": ("steps", start + item["loc"][0], *item["loc"][1:])}
+                    {**item, "loc": ("steps", start + int(item["loc"][0]), *item["loc"][1:])}
                     for item in err.errors(include_url=False)[:_MAX_ERRORS]
                 )
     if errors or session is None:

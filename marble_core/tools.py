@@ -25,6 +25,7 @@ from dataclasses import MISSING, dataclass, fields, replace
 from typing import Any, ClassVar, Literal
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 __all__ = [
     "Comb",
@@ -252,7 +253,7 @@ def rotate(v: ArrayF, axis: ArrayF, theta: ArrayF) -> ArrayF:
 
 
 def frame_from_normal(
-    normal: Sequence[float], axis: Sequence[float] | None = None
+    normal: ArrayLike, axis: ArrayLike | None = None
 ) -> tuple[ArrayF, ArrayF, ArrayF]:
     """Return the wave tool's right-handed frame ``(n, u, v)`` (tools.md).
 
@@ -448,7 +449,7 @@ class Comb(Line):
             n = np.asarray(_vec3(self.spine, "spine"))
             m = np.asarray(self.direction)
             perp = n - (n @ m) * m
-            if not np.linalg.norm(perp) > 1e-9 * max(np.linalg.norm(n), 1e-300):
+            if not np.linalg.norm(perp) > 1e-9 * max(float(np.linalg.norm(n)), 1e-300):
                 raise ToolError("spine", "must not be parallel to direction")
             object.__setattr__(self, "spine", _vec3(self.spine, "spine"))
 
@@ -568,7 +569,7 @@ class Wave(_Translational):
         if self.axis is not None:
             a = np.asarray(_vec3(self.axis, "axis"))
             n = np.asarray(self.direction)
-            if not np.linalg.norm(a - (a @ n) * n) > 1e-9 * max(np.linalg.norm(a), 1e-300):
+            if not np.linalg.norm(a - (a @ n) * n) > 1e-9 * max(float(np.linalg.norm(a)), 1e-300):
                 raise ToolError("axis", "must not be parallel to direction (or zero)")
             object.__setattr__(self, "axis", _vec3(self.axis, "axis"))
 

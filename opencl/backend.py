@@ -202,15 +202,15 @@ class OpenCLBackend:
 
     def __init__(self, device: str | cl.Device | None = None, *, variant: Variant = "auto") -> None:
         t0 = time.perf_counter()
-        dev, variant = resolve_device_variant(device, variant)
-        self.variant: str = variant
-        self.span = SPAN[variant]
+        dev, chosen = resolve_device_variant(device, variant)
+        self.variant: str = chosen
+        self.span = SPAN[chosen]
         self.device = dev
         self.device_name: str = dev.name.strip()
         self._state = _state(dev)
         self.context = self._state.context
         self.queue = self._state.queue
-        self._kernel = self._state.kernel(variant)
+        self._kernel = self._state.kernel(chosen)
         self._scratch: dict[str, tuple[int, Any]] = {}
         # first launch: PoCL compiles the work-group function on the first enqueue
         self.deform([Weld((0, 0, 0), (0, 0, 1), 0.0)], np.zeros((1, 3)))
@@ -233,12 +233,13 @@ class OpenCLBackend:
     def _layout(self, n: int) -> _PointSet:
         return _PointSet(self, n)
 
-    def _map(self, buf: cl.Buffer, flags: int, shape: tuple[int, ...], dtype: Any) -> np.ndarray:
+    def _map(self, buf: cl.Buffer, flags: Any, shape: tuple[int, ...], dtype: Any) -> np.ndarray:
         host, _ = cl.enqueue_map_buffer(self.queue, buf, flags, 0, shape, dtype, is_blocking=True)
         return host
 
     def _unmap(self, host: np.ndarray) -> None:
-        host.base.release(self.queue)
+        mapping: Any = host.base  # pyopencl's memory map behind the array
+        mapping.release(self.queue)
 
     def _upload_points(
         self, layout: _PointSet, points: np.ndarray, origin: np.ndarray, buf: cl.Buffer

@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -190,9 +191,10 @@ def pack_tool(
         row[FIELDS["RADIUS"]] = tool.radius
         row[FIELDS["RADIUS3"]] = tool.radius**3
         return row
-    a = np.asarray(tool.point, dtype=np.float64) - o
+    located: Any = tool  # every tool but the insertion has a point and a direction
+    a = np.asarray(located.point, dtype=np.float64) - o
     _set(row, "AX", a)
-    m = np.asarray(tool.direction, dtype=np.float64)
+    m = np.asarray(located.direction, dtype=np.float64)
     if isinstance(tool, Line):  # Line and Comb
         k = 1.0
         u_period = None

@@ -118,17 +118,17 @@ class OpenCLSectionWalker:
 
     def __init__(self, device: str | cl.Device | None = None, *, variant: Variant = "auto") -> None:
         t0 = time.perf_counter()
-        dev, variant = resolve_device_variant(device, variant)
-        self.variant: str = variant
-        self.span = SPAN[variant]
+        dev, chosen = resolve_device_variant(device, variant)
+        self.variant: str = chosen
+        self.span = SPAN[chosen]
         self.device = dev
         self.device_name: str = dev.name.strip()
         state = _state(dev)
         self.context = state.context
         self.queue = state.queue
-        key = (int(dev.int_ptr), variant)
+        key = (int(dev.int_ptr), chosen)
         if key not in _KERNELS:
-            program = build_program(self.context, section_source(), VARIANT_OPTIONS[variant])
+            program = build_program(self.context, section_source(), VARIANT_OPTIONS[chosen])
             _KERNELS[key] = cl.Kernel(program, "section_walk")
         self._kernel = _KERNELS[key]
         self.build_seconds: float = time.perf_counter() - t0
