@@ -1,20 +1,9 @@
-"""Helpers of the GUI tests (simulated drags, a small session)."""
+"""Helpers of the GUI tests (simulated drags; the small session is the suite's own)."""
 
 from __future__ import annotations
 
 import numpy as np
-
-from marble_core.session import ObjectStep, Remesh, Session, SphereShape
-
-
-def small_session(max_edge: float = 0.2) -> Session:
-    """One unit sphere, coarsely tessellated (a few hundred vertices)."""
-    return Session.new(
-        [ObjectStep(shape=SphereShape(center=(0, 0, 0), radius=1.0), color="#d94f70",
-                    name="ball")],
-        metadata={"title": "Test"},
-        remesh=Remesh(max_edge=max_edge),
-    )
+from testhelpers import small_session  # noqa: F401 - re-exported for the GUI tests
 
 
 class Drag:

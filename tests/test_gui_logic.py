@@ -1,0 +1,379 @@
+"""Logic without Qt or a window: gesture mapping, document and undo, engine, worker revisions."""
+
+
+from __future__ import annotations
+
+import contextlib
+import math
+
+import numpy as np
+import pytest
+from testhelpers import small_session
+
+from app.gui.document import Document, append_step, move_step, remove_step, set_enabled
+from app.gui.engine import FastNormals, SceneEngine
+from app.gui.gestures import DEFAULTS, TOOLS, build_step, gizmos_of
+from marble_core.evaluate import NumpyBackend
+from marble_core.meshutil import vertex_normals
+from marble_core.session import (
+    CombStep,
+    LineStep,
+    ObjectStep,
+    ShellStep,
+    SphereStep,
+    VortexStep,
+    WaveStep,
+    WeldStep,
+)
+
+P = (0.1, 0.2, 0.9)
+D = (0.3, 0.4, 0.0)  # length 0.5, in the view plane
+V = (0.0, 0.0, -1.0)
+
+
+@pytest.mark.parametrize(
+    ("kind", "cls"),
+    [("sphere", SphereStep), ("line", LineStep), ("comb", CombStep), ("shell", ShellStep),
+     ("vortex", VortexStep), ("wave", WaveStep), ("weld", WeldStep), ("object", ObjectStep)],
+)
+def test_every_tool_maps_a_drag_to_its_step(kind, cls):
+    step = build_step(kind, P, D, V, scene_radius=1.0)
+    assert type(step) is cls
+    if kind == "sphere":
+        assert step.center == P and step.radius == pytest.approx(0.5)
+    elif kind in ("line", "comb"):
+        assert step.point == P
+        assert np.allclose(step.direction, (0.6, 0.8, 0.0))
+        assert step.alpha == pytest.approx(0.5)
+        if kind == "comb":
+            assert step.layout == "rake"
+            spine = np.asarray(step.spine)
+            assert abs(spine @ (0.6, 0.8, 0)) < 1e-6 and abs(spine @ V) < 1e-6
+    elif kind in ("shell", "vortex"):
+        assert np.allclose(step.direction, V) and step.radius == pytest.approx(0.5)
+        # spherical (the default): the centre one radius behind the picked point
+        assert np.allclose(step.point, np.asarray(P) + 0.5 * np.asarray(V) / np.linalg.norm(V))
+    elif kind == "wave":
+        # pushes along the drag (in the view plane) with the pattern across it on screen
+        assert np.allclose(step.direction, (0.6, 0.8, 0.0))
+        axis = np.asarray(step.axis)
+        assert abs(axis @ (0.6, 0.8, 0)) < 1e-6 and abs(axis @ V) < 1e-6
+        assert step.amplitude == [pytest.approx(0.125)] * 2
+    elif kind == "weld":
+        assert np.allclose(step.direction, (0.6, 0.8, 0.0))
+        assert step.twist == pytest.approx(math.pi * 0.5, rel=1e-5)
+    elif kind == "object":
+        assert step.shape.kind == "sphere" and step.shape.radius == pytest.approx(0.5)
+    assert gizmos_of(step, 1.0), "every step has a gizmo"
+
+
+def test_defaults_feed_the_step_and_tiny_drags_make_nothing():
+    settings = {**DEFAULTS, "vortex": {"shape": "cylindrical", "alpha": 2.0, "lambda": 0.4},
+                "wave": {"pattern": "rings", "frequency": 9.0, "phase": 0.0}}
+    vortex = build_step("vortex", P, D, V, settings=settings)
+    assert vortex.shape == "cylindrical" and vortex.alpha == 2.0 and vortex.lam == 0.4
+    assert vortex.point == P  # the axis runs through the picked point
+    wave = build_step("wave", P, D, V, settings=settings)
+    assert wave.pattern == "rings" and wave.frequency == [9.0]
+    assert build_step("line", P, (0, 0, 0), V) is None
+    assert {t.kind for t in TOOLS} >= {"sphere", "line", "comb", "shell", "vortex", "wave",
+                                       "weld", "object", "navigate"}
+    assert len({t.key for t in TOOLS}) == len(TOOLS), "one distinct key per tool"
+
+
+def test_document_edits_dirty_flag_and_listeners():
+    doc = Document(small_session())
+    seen = []
+    unsubscribe = doc.subscribe(lambda d, reason: seen.append((reason, d.revision)))
+    assert not doc.dirty
+    line = build_step("line", P, D, V)
+    edited = append_step(doc.session, line)
+    doc.set_session(edited)
+    assert doc.dirty and seen == [("session", 1)]
+    doc.set_session(set_enabled(doc.session, 1, False))
+    assert doc.session.steps[1].enabled is False
+    moved = move_step(doc.session, 1, 0)
+    assert moved.steps[0].type == "line" and moved.steps[1].type == "object"
+    assert len(remove_step(moved, 0).steps) == 1
+    doc.set_session(small_session())
+    assert not doc.dirty, "back to the saved content is clean"
+    unsubscribe()
+    doc.set_session(edited)
+    assert len(seen) == 3
+
+
+def test_engine_previews_only_the_dragged_step_and_keeps_remeshed_rest():
+    session = small_session()
+    session = append_step(session, build_step("line", (0, 0, 1), (0.4, 0, 0), V))
+    engine = SceneEngine()
+    assert engine.set_session(session)
+    committed = engine.points.copy()
+    vortex = build_step("vortex", (0, 0, 1), (0.5, 0, 0), V)
+    preview = engine.preview_tool(vortex.tool())
+    assert engine.stats.tools_evaluated == 1, "only the dragged step is evaluated"
+    assert not np.allclose(preview, committed)
+    assert np.array_equal(engine.preview_tool(None), committed)
+    # a (fake) remeshed rest mesh: the same sphere, refined by one midpoint per face
+    rest, faces = engine.rest, engine.faces
+    mid = rest[faces].mean(axis=1)
+    mid /= np.linalg.norm(mid, axis=1, keepdims=True)
+    n = len(rest)
+    new_rest = np.vstack([rest, mid])
+    c = np.arange(n, n + len(faces))
+    new_faces = np.vstack([np.c_[faces[:, 0], faces[:, 1], c], np.c_[faces[:, 1], faces[:, 2], c],
+                           np.c_[faces[:, 2], faces[:, 0], c]])
+    assert engine.apply_remesh(new_rest, new_faces, np.zeros(len(new_rest), np.int32),
+                               key=engine.remesh_input()["key"])
+    assert engine.n_vertices == len(new_rest) and engine.remeshed
+    # editing a tool keeps the remeshed rest; the drag deforms the remeshed points
+    weld = build_step("weld", (0, 0, 0), (0, 0.5, 0), V)
+    assert not engine.set_session(append_step(session, weld)), "tool edits keep the rest mesh"
+    assert engine.n_vertices == len(new_rest)
+    moved = engine.preview_tool(vortex.tool())
+    assert moved.shape == new_rest.shape
+    assert engine.apply_remesh(new_rest, new_faces, np.zeros(len(new_rest), np.int32),
+                               key=("stale",)) is False
+
+
+def test_engine_timeline_hides_later_objects_and_grows_steps():
+    session = append_step(small_session(), build_step("sphere", (1.5, 0, 0), (0.4, 0, 0), V))
+    session = append_step(session, build_step("weld", (0, 0, 0), (0, 1, 0), V))
+    engine = SceneEngine()
+    engine.set_session(session)
+    full = engine.points.copy()
+    points, mask = engine.view_upto(1)
+    assert mask is not None and 0 < mask.sum() < len(mask)
+    first = engine.owner == 0
+    assert np.allclose(points[first], engine.rest[first]), "after step 1 nothing is deformed"
+    half, _ = engine.view_upto(3, grow=0.5)
+    assert not np.allclose(half, full) and not np.allclose(half, points)
+    again, mask = engine.view_upto(None)
+    assert mask is None and np.array_equal(again, full)
+
+
+def test_fast_normals_match_the_reference():
+    engine = SceneEngine()
+    engine.set_session(small_session(0.1))
+    normals = FastNormals(engine.faces, engine.n_vertices)(engine.points)
+    assert np.allclose(normals, vertex_normals(engine.points, engine.faces), atol=1e-5)
+
+
+def test_pattern_edit_recolours_without_retessellating():
+    """A colour/pattern edit keeps the (possibly remeshed) rest mesh and only re-colours it."""
+    import json
+
+    import numpy as np
+
+    from app.gui.engine import SceneEngine
+    from marble_core.session import loads_session
+
+    doc = {"format": "marble-session", "version": 1, "remesh": {"max_edge": 0.2}, "steps": [
+        {"type": "object", "color": "#ff0000",
+         "shape": {"kind": "sphere", "center": [0, 0, 0], "radius": 1.0}},
+        {"type": "weld", "point": [0, 0, 0], "direction": [0, 0, 1], "twist": 1.0}]}
+    engine = SceneEngine()
+    engine.set_session(loads_session(json.dumps(doc)))
+    faces, points = engine.faces, engine.points.copy()
+    doc["steps"][0]["pattern"] = {"kind": "stripes", "axis": [0, 0, 1], "period": 0.5,
+                                  "colors": ["#00ff00", "#0000ff"]}
+    assert engine.set_session(loads_session(json.dumps(doc))) is True  # the view must redraw
+    assert engine.faces is faces  # same connectivity object: nothing re-tessellated
+    np.testing.assert_array_equal(engine.points, points)
+    stripes = np.floor(engine.rest[:, 2] / 0.5) % 2
+    expected = np.where(stripes[:, None] == 0, [0, 255, 0], [0, 0, 255])
+    np.testing.assert_array_equal(engine.colors, expected)
+
+
+def _remesh_engine(engine):
+    """Run the background remesh job synchronously and apply it, as the window does."""
+    from app.gui.worker import remesh_job
+
+    snap = engine.remesh_input()
+    if not snap["objects"]:
+        return None
+    res = remesh_job(snap)(lambda f, m: None, lambda: False)
+    assert engine.apply_remesh(res.rest, res.faces, res.owner, snap["key"],
+                               snap["remeshed_for"])
+    return snap["objects"]
+
+
+def _two_object_session():
+    from marble_core.session import SphereShape
+
+    session = append_step(small_session(0.25), build_step("line", (0, 0, 1), (0.6, 0, 0), V))
+    second = ObjectStep(shape=SphereShape(center=(2.5, 0, 0), radius=0.6), color="#3060c0")
+    return append_step(append_step(session, second),
+                       build_step("vortex", (2.5, 0, 0.6), (0.4, 0, 0), V))
+
+
+def test_engine_remeshes_only_objects_whose_history_changed():
+    from marble_core.scene import Scene
+
+    session = _two_object_session()
+    engine = SceneEngine()
+    engine.set_session(session)
+    assert engine.needs_remesh() == [0, 1]
+    assert _remesh_engine(engine) == [0, 1] and engine.needs_remesh() == []
+    # The line (step 1) comes before the second object: editing it leaves object 1 alone.
+    line = session.steps[1].model_copy(update={"alpha": 0.5})
+    edited = session.model_copy(update={"steps": [*session.steps[:1], line, *session.steps[2:]]})
+    before = engine.rest[engine.owner == 1].copy()
+    engine.set_session(edited)
+    assert engine.needs_remesh() == [0]
+    assert _remesh_engine(engine) == [0]
+    np.testing.assert_array_equal(engine.rest[engine.owner == 1], before)
+    # The app shows what render and export produce: f of its rest mesh, as Scene computes it.
+    scene = Scene.from_session(edited)
+    births = np.array([o.birth for o in scene.objects])
+    ref = NumpyBackend().deform(scene.tools, engine.rest, births[engine.owner])
+    np.testing.assert_allclose(engine.points, ref, atol=1e-9)
+
+
+def test_adding_a_primitive_keeps_the_other_objects_remeshes():
+    from marble_core.session import BoxShape
+
+    session = _two_object_session()
+    engine = SceneEngine()
+    engine.set_session(session)
+    _remesh_engine(engine)
+    fine = [engine.rest[engine.owner == k].copy() for k in (0, 1)]
+    box = ObjectStep(shape=BoxShape(center=(0, 3, 0), size=(0.5, 0.5, 0.5)))
+    assert engine.set_session(append_step(session, box))
+    for k in (0, 1):
+        np.testing.assert_array_equal(engine.rest[engine.owner == k], fine[k])
+    assert engine.needs_remesh() == [2]  # the new box only
+
+
+@contextlib.contextmanager
+def _counting_evaluations():
+    """A list that gets an entry per evaluation (``set_tools``) of the numpy evaluators made
+    inside the block."""
+    calls: list[int] = []
+    real = NumpyBackend.evaluator
+
+    def counting(self, rest, birth):
+        ev = real(self, rest, birth)
+        inner = ev.set_tools
+        ev.set_tools = lambda *a, **k: calls.append(1) or inner(*a, **k)
+        return ev
+
+    NumpyBackend.evaluator = counting
+    try:
+        yield calls
+    finally:
+        NumpyBackend.evaluator = real
+
+
+def test_undo_to_a_remeshed_revision_shows_its_remesh_at_once():
+    session = _two_object_session()
+    engine = SceneEngine()
+    engine.set_session(session)
+    _remesh_engine(engine)
+    first = (engine.rest.copy(), engine.faces.copy())
+    weld = build_step("weld", (0, 0, 0), (0, 0.7, 0), V)
+    engine.set_session(append_step(session, weld))
+    assert engine.needs_remesh() == [0, 1]
+    _remesh_engine(engine)
+    assert len(engine.rest) != len(first[0])
+    # Undo: the cached remesh, no job, and (its points kept) no evaluation either.
+    with _counting_evaluations() as calls:
+        assert engine.set_session(session)
+        assert calls == []
+        first_points = engine.points.copy()
+        assert engine.set_session(append_step(session, weld))  # redo: the same
+        assert calls == []
+    assert engine.set_session(session)
+    assert engine.needs_remesh() == []
+    np.testing.assert_array_equal(engine.rest, first[0])
+    np.testing.assert_array_equal(engine.faces, first[1])
+    # The kept points are what the scene's f makes of the rest points (float64 reference).
+    from marble_core.scene import Scene
+
+    scene = Scene.from_session(session)
+    births = np.array([o.birth for o in scene.objects])
+    ref = NumpyBackend().deform(scene.tools, engine.rest, births[engine.owner])
+    np.testing.assert_allclose(first_points, ref, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(engine.points, ref, rtol=0, atol=1e-9)
+
+
+def test_mesh_cache_is_bounded_and_least_recently_used_out():
+    from app.gui.engine import MeshCache
+
+    cache = MeshCache(max_bytes=3 * (100 * 24 + 50 * 24))
+    entry = (np.zeros((100, 3)), np.zeros((50, 3), np.int64))
+    for k in range(3):
+        cache.put(k, *entry)
+    assert cache.get(0) is not None  # 0 is now the most recently used
+    cache.put(3, *entry)
+    assert 1 not in cache and 0 in cache and 2 in cache and 3 in cache
+    assert cache.bytes <= cache.max_bytes
+
+
+def test_a_preview_remesh_landing_after_the_commit_is_used_for_it():
+    from app.gui.worker import remesh_job
+
+    session = _two_object_session()
+    engine = SceneEngine()
+    engine.set_session(session)
+    _remesh_engine(engine)
+    step = build_step("weld", (0, 0, 0.5), (0, 0.6, 0), V)
+    snap = engine.remesh_input(preview=step)  # the drag paused here
+    assert snap["objects"] == [0, 1]
+    res = remesh_job(snap)(lambda f, m: None, lambda: False)
+    engine.set_session(append_step(session, step))  # released before the job finished
+    assert engine.needs_remesh() == [0, 1]
+    engine.cache_remesh(res.rest, res.faces, res.owner, snap["remeshed_for"])
+    assert engine.use_cached_remeshes() and engine.needs_remesh() == []
+    assert len(engine.rest) == len(res.rest)
+    # What it shows is f of that rest mesh under the committed history.
+    ref = NumpyBackend().deform([t for t, on in zip(engine.tools, engine.enabled, strict=True)
+                                 if on], engine.rest, engine.birth)
+    np.testing.assert_allclose(engine.points, ref, atol=1e-9)
+
+
+def test_the_first_object_fixes_the_resolution_adding_more_keeps_it():
+    from app.gui.document import with_resolution
+    from marble_core.scene import Scene
+    from marble_core.session import Session
+
+    empty = Session.new()
+    assert with_resolution(empty) is empty  # nothing to resolve yet
+    first = with_resolution(append_step(empty, build_step("sphere", (0, 0, 0), (0.5, 0, 0), V)))
+    auto = Scene.from_session(append_step(empty, first.steps[0]))
+    assert first.remesh.max_edge == pytest.approx(auto.max_edge)
+    # A second, bigger drop would move an unpinned resolution; the pinned one stays.
+    big = build_step("sphere", (3, 0, 0), (2.0, 0, 0), V)
+    both = with_resolution(append_step(first, big))
+    assert both.remesh.max_edge == first.remesh.max_edge
+    assert Scene.from_session(append_step(empty, first.steps[0]).with_steps(
+        [first.steps[0], big])).max_edge > 1.5 * first.remesh.max_edge
+    explicit = small_session(0.3)
+    assert with_resolution(explicit) is explicit
+
+
+def test_undo_across_an_added_object_shows_the_kept_view_without_evaluating():
+    from marble_core.scene import Scene
+    from marble_core.session import BoxShape
+
+    session = _two_object_session()
+    engine = SceneEngine()
+    engine.set_session(session)
+    _remesh_engine(engine)
+    shown = engine.points.copy()
+    box = ObjectStep(shape=BoxShape(center=(0, 3, 0), size=(0.5, 0.5, 0.5)))
+    engine.set_session(append_step(session, box))
+    _remesh_engine(engine)
+    with _counting_evaluations() as calls:
+        assert engine.set_session(session)  # undo the box: the view kept before it
+        assert calls == [] and engine.needs_remesh() == []
+    np.testing.assert_array_equal(engine.points, shown)
+    scene = Scene.from_session(session)
+    births = np.array([o.birth for o in scene.objects])
+    ref = NumpyBackend().deform(scene.tools, engine.rest, births[engine.owner])
+    np.testing.assert_allclose(engine.points, ref, rtol=0, atol=1e-9)
+    # A drag after it evaluates from the restored rest points (the evaluator is rebuilt).
+    line = build_step("line", (0, 0, 1), (0.3, 0, 0), V)
+    moved = engine.preview_tool(line.tool())
+    ref2 = NumpyBackend().deform([*scene.tools, line.tool()], engine.rest,
+                                 births[engine.owner])
+    np.testing.assert_allclose(moved, ref2, rtol=0, atol=1e-9)
