@@ -23,7 +23,6 @@ from marble_core.primitives import icosphere
 from marble_core.scene import Scene
 from marble_core.section import (
     SectionHistory,
-    WindingTree,
     inside_rest,
     plane_frame,
     plane_grid,
@@ -31,10 +30,10 @@ from marble_core.section import (
     section_image,
     section_owner,
     walk_back_numpy,
-    winding_number,
 )
 from marble_core.session import load_session, loads_session
 from marble_core.tools import Comb, Line, Shell, SphereInsertion, Tool, Vortex, Wave, Weld
+from marble_core.winding import WindingTree, winding_number
 
 ROOT = Path(__file__).resolve().parents[1]
 SESSIONS = sorted((ROOT / "assets" / "sessions").glob("*.marble.json"))
