@@ -323,8 +323,9 @@ def run_remesh_bench(backend: DeformBackend | None = None, *, quick: bool = Fals
     import os
 
     from app.demos import DEMO_SESSION
-    from marble_core.remesh import remesh_scene, warm_up
+    from marble_core.remesh import warm_up
     from marble_core.scene import Scene
+    from marble_core.scene_remesh import remesh_scene
     from marble_core.session import load_session
 
     backend = backend or NumpyBackend()

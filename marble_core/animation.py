@@ -511,14 +511,15 @@ def remeshed_frames(
         With ``faces``, ``colors``, ``owner``, ``rest`` and ``remesh`` set; ``points`` are the
         remeshed vertices of the frame (``n_points``/``n_faces`` their counts).
     """
-    from .remesh import RemeshSettings, pattern_label, remesh, scene_callbacks
+    from .remesh import RemeshSettings, remesh
+    from .scene_remesh import pattern_label, project_callback
 
     backend = backend or NumpyBackend()
     if settings is None:
         settings = RemeshSettings.from_session(
             getattr(scene.session, "remesh", None), scene.max_edge, scene.min_edge
         )
-    _, project = scene_callbacks(scene, backend)
+    project = project_callback([o.shape for o in scene.objects])
     label = pattern_label([o.pattern for o in scene.objects])
     births = np.array([o.birth for o in scene.objects], dtype=np.int32)
     rest = np.zeros((0, 3))

@@ -40,16 +40,12 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from marble_core import remesh_kernels as K
-
-if TYPE_CHECKING:  # the scene imports the remesher: only the type here
-    from marble_core.evaluate import DeformBackend
-    from marble_core.scene import Scene
 from marble_core.cores import untangle as untangle_cores
 
 __all__ = [
@@ -62,10 +58,7 @@ __all__ = [
     "RemeshSettings",
     "cores_note",
     "remesh",
-    "remesh_scene",
     "warm_up",
-    "pattern_label",
-    "scene_callbacks",
 ]
 
 ArrayF = NDArray[np.float64]
@@ -742,108 +735,3 @@ def cores_note(cores: int, tangled: int) -> str:
 
 
 # --------------------------------------------------------------------------- scenes
-
-
-def scene_callbacks(scene: Scene, backend: DeformBackend | None = None
-                    ) -> tuple[Evaluate, Project]:
-    """``evaluate`` and ``project`` callbacks of a :class:`~marble_core.scene.Scene`.
-
-    ``evaluate`` maps points of object ``o`` through ``scene.tools[birth_o:]`` with the
-    backend (default :class:`~marble_core.evaluate.NumpyBackend`). ``project`` puts points of
-    spheres (and drops) and tori on their exact surfaces, points of a cylinder strictly
-    between its caps on its side, and leaves boxes and imported meshes alone.
-    """
-    from . import primitives
-    from .evaluate import NumpyBackend
-
-    backend = backend or NumpyBackend()
-    tools = list(scene.tools)
-    births = np.array([o.birth for o in scene.objects], dtype=np.int32)
-    shapes = [o.shape for o in scene.objects]
-
-    def evaluate(points: ArrayF, owner: NDArray[np.int32]) -> ArrayF:
-        return np.asarray(backend.deform(tools, points, births[owner]), dtype=np.float64)
-
-    def project(points: ArrayF, owner: NDArray[np.int32]) -> ArrayF:
-        out = np.array(points, dtype=np.float64, copy=True)
-        if len(out) == 0:
-            return out
-        order = np.argsort(owner, kind="stable")
-        ids, starts = np.unique(owner[order], return_index=True)
-        for oid, idx in zip(ids, np.split(order, starts[1:]), strict=True):
-            shape = shapes[int(oid)]
-            kind = shape.kind
-            p = out[idx]
-            if kind == "sphere":
-                out[idx] = primitives.project_sphere(p, shape.center, shape.radius)
-            elif kind == "torus":
-                out[idx] = primitives.project_torus(
-                    p, shape.center, shape.axis, shape.major_radius, shape.minor_radius
-                )
-            elif kind == "cylinder":
-                _, _, w = primitives.axis_frame(shape.axis)
-                z = (p - np.asarray(shape.center)) @ w
-                side = np.abs(z) < 0.5 * shape.height * (1.0 - 1e-9)
-                proj = primitives.project_cylinder_side(p, shape.center, shape.axis,
-                                                        shape.radius)
-                out[idx] = np.where(side[:, None], proj, p)
-        return out
-
-    return evaluate, project
-
-
-def pattern_label(patterns: list[Any]) -> Label | None:
-    """The ``label`` callback of objects' solid patterns (``None`` entries: plain colour).
-
-    Returns None when no object has a pattern (nothing to resolve).
-    """
-    from .pattern import pattern_index
-
-    if all(p is None for p in patterns):
-        return None
-    # Distinct ranges per object are not needed (edges never join objects).
-
-    def label(points: ArrayF, owner: NDArray[np.int32]) -> ArrayI:
-        out = np.zeros(len(points), dtype=np.int64)
-        for oid in np.unique(owner):
-            pattern = patterns[int(oid)]
-            if pattern is not None:
-                sel = owner == oid
-                out[sel] = pattern_index(pattern, points[sel])
-        return out
-
-    return label
-
-
-def remesh_scene(
-    scene: Scene,
-    backend: DeformBackend | None = None,
-    settings: RemeshSettings | None = None,
-    *,
-    mesh: Any = None,
-    **kw: Any,
-) -> RemeshResult:
-    """Remesh a whole :class:`~marble_core.scene.Scene` after deformation.
-
-    Parameters
-    ----------
-    scene : Scene
-    backend : DeformBackend, optional
-        Default :class:`~marble_core.evaluate.NumpyBackend`.
-    settings : RemeshSettings, optional
-        Default: the session's ``remesh`` table with the scene's resolved edge bounds.
-    mesh : SceneMesh, optional
-        An already evaluated ``scene.evaluate(backend)`` (saves one deformation).
-    **kw
-        ``progress``, ``cancel``, ``max_passes`` of :func:`remesh`.
-    """
-    if settings is None:
-        settings = RemeshSettings.from_session(
-            getattr(scene.session, "remesh", None), scene.max_edge, scene.min_edge
-        )
-    evaluate, project = scene_callbacks(scene, backend)
-    if mesh is None:
-        mesh = scene.evaluate(backend)
-    label = pattern_label([o.pattern for o in scene.objects])
-    return remesh(mesh.rest, mesh.points, mesh.faces, mesh.object_id, evaluate, settings,
-                  project=project, label=label, **kw)

@@ -421,7 +421,7 @@ class Scene:
         Returns the remeshed :class:`SceneMesh` (objects in creation order) and the
         :class:`~marble_core.remesh.RemeshResult` with its statistics.
         """
-        from .remesh import remesh_scene
+        from .scene_remesh import remesh_scene
 
         backend = backend or NumpyBackend()
         mesh = self.evaluate(backend)

@@ -185,7 +185,7 @@ def _open_twisted_grid(n=21):
 def _region_case(name):
     from types import SimpleNamespace
 
-    from marble_core.remesh import pattern_label
+    from marble_core.scene_remesh import pattern_label
 
     if name == "open grid":
         rest, d, faces, ev = _open_twisted_grid()
@@ -348,7 +348,7 @@ def test_colour_boundaries_are_refined_down_to_min_edge():
     from types import SimpleNamespace
 
     from marble_core.pattern import pattern_index
-    from marble_core.remesh import pattern_label
+    from marble_core.scene_remesh import pattern_label
 
     rest, d, faces, evaluate, project, _ = _twisted_sphere()
     stripes = SimpleNamespace(kind="stripes", axis=(1.0, 0.3, 0.0), center=(0, 0, 0),

@@ -18,8 +18,8 @@ from test_remesh import SESSIONS, _edges_len, _expected_volumes, _min_angles_deg
 
 from marble_core import meshutil as mu
 from marble_core.evaluate import NumpyBackend
-from marble_core.remesh import remesh_scene
 from marble_core.scene import Scene
+from marble_core.scene_remesh import remesh_scene
 from marble_core.session import load_session
 
 # Demos checked at their own max_edge; the others (finer, slower) at COARSE, or as listed

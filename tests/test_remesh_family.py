@@ -27,8 +27,8 @@ from test_remesh import _edges_len, _min_angles_deg
 from app.gui.gestures import build_step
 from marble_core import meshutil as mu
 from marble_core.evaluate import NumpyBackend
-from marble_core.remesh import remesh_scene
 from marble_core.scene import Scene
+from marble_core.scene_remesh import remesh_scene
 from marble_core.session import (
     BoxShape,
     CylinderShape,

@@ -19,9 +19,12 @@ import traceback
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from PySide6.QtCore import QObject, Signal
+
+if TYPE_CHECKING:
+    from marble_core.scene_remesh import RemeshJob
 
 __all__ = [
     "JobCancelled",
@@ -29,6 +32,7 @@ __all__ = [
     "RemeshService",
     "RevisionGate",
     "remesh_job",
+    "snapshot_job",
     "run_child_process",
 ]
 
@@ -194,51 +198,26 @@ class RemeshService(QObject):
             self.dropped.emit(revision)
 
 
-def _remesh_payload(snapshot: dict[str, Any]) -> dict[str, Any]:
+def snapshot_job(snapshot: dict[str, Any]) -> RemeshJob:
+    """The :class:`~marble_core.scene_remesh.RemeshJob` of an engine snapshot
+    (:meth:`SceneEngine.remesh_input`): its current rest mesh, the session's settings."""
+    from marble_core.remesh import RemeshSettings
+    from marble_core.scene_remesh import RemeshJob
+
     scene = snapshot["scene"]
-    session = snapshot["session"]
-    r = session.remesh
-    return {
-        "rest": snapshot["rest"], "deformed": snapshot["deformed"], "faces": snapshot["faces"],
-        "owner": snapshot["owner"], "tools": list(snapshot["tools"]),
-        "object_birth": snapshot["object_birth"], "shapes": [o.shape for o in scene.objects],
-        "patterns": [o.pattern for o in scene.objects],
-        "settings": {"max_edge": scene.max_edge, "min_edge": scene.min_edge,
-                     "max_angle": r.max_angle, "min_angle": r.min_angle,
-                     "max_vertices": r.max_vertices, "curvature_weighted": r.curvature_weighted},
-    }
+    return RemeshJob(
+        rest=snapshot["rest"], deformed=snapshot["deformed"], faces=snapshot["faces"],
+        owner=snapshot["owner"], tools=list(snapshot["tools"]),
+        births=snapshot["object_birth"], shapes=[o.shape for o in scene.objects],
+        patterns=[o.pattern for o in scene.objects],
+        settings=RemeshSettings.from_session(snapshot["session"].remesh, scene.max_edge,
+                                             scene.min_edge))
 
 
-def _run_remesh(payload: dict[str, Any], progress: Any = None, cancel: Any = None) -> Any:
-    """Remesh a payload of :func:`_remesh_payload` (in this process)."""
-    from types import SimpleNamespace
-
-    import numpy as np
-
-    from marble_core import remesh as rm
-    from marble_core.evaluate import NumpyBackend
-
-    settings = rm.RemeshSettings(**payload["settings"])
-    fake = SimpleNamespace(tools=[], objects=[SimpleNamespace(birth=0, shape=s)
-                                              for s in payload["shapes"]])
-    _, project = rm.scene_callbacks(fake)
-    tools = payload["tools"]
-    births = np.asarray(payload["object_birth"], dtype=np.int32)
-    backend = NumpyBackend()
-
-    def evaluate(points: np.ndarray, owner: np.ndarray) -> np.ndarray:
-        return np.asarray(backend.deform(tools, points, births[owner]), dtype=np.float64)
-
-    return rm.remesh(payload["rest"], payload["deformed"], payload["faces"], payload["owner"],
-                     evaluate, settings, project=project,
-                     label=rm.pattern_label(payload["patterns"]),
-                     progress=progress, cancel=cancel)
-
-
-def _remesh_process_main(payload: dict[str, Any], conn: Any) -> None:
+def _remesh_process_main(payload: RemeshJob, conn: Any) -> None:
     """Child process: remesh and send ``("progress", f, m)`` then ``("result", r)``."""
     try:
-        result = _run_remesh(payload, lambda f, m: conn.send(("progress", f, m)))
+        result = payload.run(progress=lambda f, m: conn.send(("progress", f, m)))
         conn.send(("result", result))
     except Exception as exc:  # noqa: BLE001 - reported to the parent
         conn.send(("error", f"{type(exc).__name__}: {exc}"))
@@ -298,11 +277,11 @@ def remesh_job(snapshot: dict[str, Any], *, child_process: bool = False) -> Job:
     runs in a ``spawn`` child instead (cancelling terminates it). The result is the remesher's
     ``RemeshResult``.
     """
-    payload = _remesh_payload(snapshot)
+    payload = snapshot_job(snapshot)
 
     def job(progress: Callable[[float, str], None], cancel: Callable[[], bool]) -> Any:
         if not child_process:
-            return _run_remesh(payload, progress, cancel)
+            return payload.run(progress=progress, cancel=cancel)
         outcome: list[Any] = []
 
         def on_message(kind: str, rest: list[Any]) -> bool:

@@ -1,0 +1,179 @@
+"""The remesher applied to a scene: one picklable job, built once for the CLI and the app.
+
+:mod:`marble_core.remesh` works on arrays and callbacks only. A :class:`RemeshJob` holds what a
+remesh of a scene needs (rest and deformed mesh, the enabled tools, per object its birth index,
+shape and pattern, the settings) as plain data, so it runs here, in a worker thread or in a
+child process alike; :meth:`RemeshJob.of_scene` builds it from a :class:`~marble_core.scene.Scene`
+(the command line, animations), the app builds it from its current remeshed mesh.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import primitives
+from .evaluate import DeformBackend, NumpyBackend
+from .remesh import ArrayF, ArrayI, Evaluate, Label, Project, RemeshResult, RemeshSettings, remesh
+from .tools import Tool
+
+if TYPE_CHECKING:  # the scene imports this module: only the type here
+    from .scene import Scene
+
+__all__ = ["RemeshJob", "evaluate_callback", "pattern_label", "project_callback",
+           "remesh_scene"]
+
+
+def evaluate_callback(tools: Sequence[Tool], births: np.ndarray,
+                      backend: DeformBackend | None = None) -> Evaluate:
+    """The ``evaluate`` callback: points of object ``o`` through ``tools[births[o]:]``."""
+    backend = backend or NumpyBackend()
+    tools = list(tools)
+    births = np.asarray(births, dtype=np.int32)
+
+    def evaluate(points: ArrayF, owner: NDArray[np.int32]) -> ArrayF:
+        return np.asarray(backend.deform(tools, points, births[owner]), dtype=np.float64)
+
+    return evaluate
+
+
+def project_callback(shapes: Sequence[Any]) -> Project:
+    """The ``project`` callback of objects' rest ``shapes``: points of spheres (and drops) and
+    tori on their exact surfaces, points of a cylinder strictly between its caps on its side;
+    boxes and imported meshes are left alone."""
+    shapes = list(shapes)
+
+    def project(points: ArrayF, owner: NDArray[np.int32]) -> ArrayF:
+        out = np.array(points, dtype=np.float64, copy=True)
+        if len(out) == 0:
+            return out
+        order = np.argsort(owner, kind="stable")
+        ids, starts = np.unique(owner[order], return_index=True)
+        for oid, idx in zip(ids, np.split(order, starts[1:]), strict=True):
+            shape = shapes[int(oid)]
+            kind = shape.kind
+            p = out[idx]
+            if kind == "sphere":
+                out[idx] = primitives.project_sphere(p, shape.center, shape.radius)
+            elif kind == "torus":
+                out[idx] = primitives.project_torus(
+                    p, shape.center, shape.axis, shape.major_radius, shape.minor_radius
+                )
+            elif kind == "cylinder":
+                _, _, w = primitives.axis_frame(shape.axis)
+                z = (p - np.asarray(shape.center)) @ w
+                side = np.abs(z) < 0.5 * shape.height * (1.0 - 1e-9)
+                proj = primitives.project_cylinder_side(p, shape.center, shape.axis,
+                                                        shape.radius)
+                out[idx] = np.where(side[:, None], proj, p)
+        return out
+
+    return project
+
+
+def pattern_label(patterns: list[Any]) -> Label | None:
+    """The ``label`` callback of objects' solid patterns (``None`` entries: plain colour).
+
+    Returns None when no object has a pattern (nothing to resolve).
+    """
+    from .pattern import pattern_index
+
+    if all(p is None for p in patterns):
+        return None
+    # Distinct ranges per object are not needed (edges never join objects).
+
+    def label(points: ArrayF, owner: NDArray[np.int32]) -> ArrayI:
+        out = np.zeros(len(points), dtype=np.int64)
+        for oid in np.unique(owner):
+            pattern = patterns[int(oid)]
+            if pattern is not None:
+                sel = owner == oid
+                out[sel] = pattern_index(pattern, points[sel])
+        return out
+
+    return label
+
+
+@dataclass(frozen=True)
+class RemeshJob:
+    """A remesh of a scene's mesh as plain, picklable data.
+
+    Attributes
+    ----------
+    rest, deformed : numpy.ndarray
+        ``(N, 3)`` rest vertices and their deformed positions.
+    faces : numpy.ndarray
+        ``(M, 3)`` triangles.
+    owner : numpy.ndarray
+        ``(N,)`` object id of each vertex.
+    tools : list of Tool
+        The enabled tools in order.
+    births : numpy.ndarray
+        Per object, the index of the first tool that deforms it.
+    shapes, patterns : list
+        Per object, its rest shape (for exact projection) and colour pattern (or ``None``).
+    settings : RemeshSettings
+    """
+
+    rest: np.ndarray
+    deformed: np.ndarray
+    faces: np.ndarray
+    owner: np.ndarray
+    tools: list[Tool]
+    births: np.ndarray
+    shapes: list[Any]
+    patterns: list[Any]
+    settings: RemeshSettings = field(repr=False)
+
+    @classmethod
+    def of_scene(cls, scene: Scene, backend: DeformBackend | None = None,
+                 settings: RemeshSettings | None = None, *, mesh: Any = None) -> RemeshJob:
+        """The job of remeshing ``scene`` from its tessellation (or ``mesh``, an evaluated
+        ``scene.evaluate(backend)``), with the session's settings by default."""
+        if settings is None:
+            settings = RemeshSettings.from_session(
+                getattr(scene.session, "remesh", None), scene.max_edge, scene.min_edge)
+        if mesh is None:
+            mesh = scene.evaluate(backend)
+        return cls(rest=mesh.rest, deformed=mesh.points, faces=mesh.faces,
+                   owner=mesh.object_id, tools=list(scene.tools),
+                   births=np.array([o.birth for o in scene.objects], dtype=np.int32),
+                   shapes=[o.shape for o in scene.objects],
+                   patterns=[o.pattern for o in scene.objects], settings=settings)
+
+    def run(self, backend: DeformBackend | None = None, **kw: Any) -> RemeshResult:
+        """Remesh (``kw``: ``progress``, ``cancel``, ``max_passes`` of
+        :func:`~marble_core.remesh.remesh`); new points are evaluated with ``backend``."""
+        return remesh(self.rest, self.deformed, self.faces, self.owner,
+                      evaluate_callback(self.tools, self.births, backend), self.settings,
+                      project=project_callback(self.shapes), label=pattern_label(self.patterns),
+                      **kw)
+
+
+def remesh_scene(
+    scene: Scene,
+    backend: DeformBackend | None = None,
+    settings: RemeshSettings | None = None,
+    *,
+    mesh: Any = None,
+    **kw: Any,
+) -> RemeshResult:
+    """Remesh a whole :class:`~marble_core.scene.Scene` after deformation.
+
+    Parameters
+    ----------
+    scene : Scene
+    backend : DeformBackend, optional
+        Default :class:`~marble_core.evaluate.NumpyBackend`.
+    settings : RemeshSettings, optional
+        Default: the session's ``remesh`` table with the scene's resolved edge bounds.
+    mesh : SceneMesh, optional
+        An already evaluated ``scene.evaluate(backend)`` (saves one deformation).
+    **kw
+        ``progress``, ``cancel``, ``max_passes`` of :func:`~marble_core.remesh.remesh`.
+    """
+    return RemeshJob.of_scene(scene, backend, settings, mesh=mesh).run(backend, **kw)
