@@ -58,6 +58,7 @@ from .common import (
     budget_of,
     parse_size,
     positive_float,
+    positive_int,
 )
 from .offscreen import OffscreenRenderer
 
@@ -450,16 +451,6 @@ def _seconds(*, allow_zero: bool) -> Callable[[str], float]:
     return parse
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
-    return value
-
-
 def add_animate_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Add the ``animate`` subcommand to ``subparsers`` (of ``marble``'s parser)."""
     from marble_core.animation import EASINGS
@@ -496,7 +487,7 @@ def add_animate_parser(subparsers: Any) -> argparse.ArgumentParser:
                         "then stops cleanly")
     add_backend_options(p)
     add_cluster_options(p)
-    p.add_argument("--frames-per-task", type=_positive_int, default=None, metavar="K",
+    p.add_argument("--frames-per-task", type=positive_int, default=None, metavar="K",
                    help="with --workers/--scheduler: frames per Dask task (default: the "
                         "frames split evenly over the workers)")
     p.set_defaults(handler=cmd_animate)

@@ -39,6 +39,7 @@ from marble_core.section import (
     section_colors,
     section_owner,
 )
+from marble_core.text import one_line
 
 from .engine import SceneEngine
 from .viewport import MeshView
@@ -207,7 +208,7 @@ class _Job(QRunnable):
         try:
             result = compute_section(self.request, self.walker)
         except Exception as exc:  # noqa: BLE001 - reported on the GUI thread
-            self.signals.failed.emit(self.request.revision, " ".join(str(exc).split()))
+            self.signals.failed.emit(self.request.revision, one_line(exc))
             return
         self.signals.done.emit(result)
 
@@ -459,7 +460,7 @@ class SectionPlane(QObject):
             try:
                 result = compute_section(request, self.walker())
             except Exception as exc:  # noqa: BLE001
-                self._job_failed(request.revision, " ".join(str(exc).split()))
+                self._job_failed(request.revision, one_line(exc))
                 return
             self._job_done(result)
             return

@@ -47,6 +47,7 @@ from PySide6.QtWidgets import (
 )
 
 from marble_core.session import ObjectStep, Session
+from marble_core.text import one_line
 
 from .worker import JobCancelled, RemeshOutcome, RemeshService, run_child_process
 
@@ -442,7 +443,7 @@ class VariationsPanel(QWidget):
                 try:
                     image = render_thumbnail(renderer, variant, max_edge=max_edge)
                 except ValueError as exc:
-                    self._thumb_failed.emit(number, i, " ".join(str(exc).split()))
+                    self._thumb_failed.emit(number, i, one_line(exc))
                     continue
                 self._thumb_arrived.emit(number, i, image)
                 progress((i + 1) / len(variants), f"variant {i + 1}")

@@ -23,6 +23,8 @@ from typing import TYPE_CHECKING, Any
 
 from PySide6.QtCore import QObject, Signal
 
+from marble_core.text import one_line
+
 if TYPE_CHECKING:
     from marble_core.scene_remesh import RemeshJob
 
@@ -178,7 +180,7 @@ class RemeshService(QObject):
                 status = "cancelled"
             else:
                 status = "failed"
-                payload = " ".join(str(exc).split()) or name
+                payload = one_line(exc)
                 traceback.print_exc()
         finally:
             with self._lock:
