@@ -124,3 +124,45 @@ def test_the_builder_builds_in_its_process_and_keeps_the_latest_request_only(
         np.testing.assert_array_equal(proxy.faces, faces)
     finally:
         builder.shutdown()
+
+
+def test_the_builders_process_ends_with_the_window_process_even_when_killed(
+        tmp_path: Path) -> None:
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "window.py"
+    script.write_text(
+        "import os, sys\n"
+        "import numpy as np\n"
+        "if __name__ == '__main__':\n"
+        "    from app.gui.lod import ProxyBuilder\n"
+        "    from marble_core.primitives import icosphere\n"
+        "    v, f = icosphere((0, 0, 0), 1.0, 0.05)\n"
+        "    b = ProxyBuilder()\n"
+        "    b.request(1, v, f, target=500)\n"
+        "    assert b.wait(1) is not None\n"
+        "    print(*[p.pid for p in b._pool._processes.values()], flush=True)\n"
+        "    os.kill(os.getpid(), 9)\n")
+    root = str(Path(__file__).resolve().parents[1])
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        p for p in (root, os.environ.get("PYTHONPATH")) if p)}
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                          env=env, timeout=120)
+    assert done.returncode == -signal.SIGKILL, done.stderr
+    (child,) = map(int, done.stdout.split())
+
+    def alive() -> bool:
+        try:
+            os.kill(child, 0)
+        except ProcessLookupError:
+            return False
+        return True
+
+    deadline = time.monotonic() + 10
+    while alive() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not alive(), "the builder's process outlived the killed window"

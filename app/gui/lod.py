@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import multiprocessing
+import os
 from typing import Any
 
 import numpy as np
@@ -129,6 +130,21 @@ def _simplify_job(points: np.ndarray, faces: np.ndarray, target: int
     return simplify(points, faces, target)
 
 
+def _exit_with_parent(parent: int) -> None:
+    """In the builder's process: exit when the window's process is gone (killed, crashed),
+    which a process pool's worker would not notice while it waits for work."""
+    import os
+    import threading
+    import time
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(0)
+
+    threading.Thread(target=watch, daemon=True).start()
+
+
 class ProxyBuilder:
     """Builds proxies in one process of its own, the latest request only.
 
@@ -147,7 +163,8 @@ class ProxyBuilder:
         """Start building the proxy of ``points``/``faces``, known as ``key``."""
         if self._pool is None:
             self._pool = concurrent.futures.ProcessPoolExecutor(
-                1, mp_context=multiprocessing.get_context("spawn"))
+                1, mp_context=multiprocessing.get_context("spawn"),
+                initializer=_exit_with_parent, initargs=(os.getpid(),))
         if self._future is not None:
             self._future.cancel()
         self._key, self._proxy = key, None
