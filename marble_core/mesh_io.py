@@ -2,7 +2,8 @@
 
 Readers (``read_mesh``): OBJ, PLY (ascii, binary little/big endian), STL (ascii, binary) and
 legacy VTK polydata are parsed here with numpy; VTP goes through VTK's XML reader after its
-header counts have been checked. Every problem becomes a one-line :class:`MeshError` that
+header counts have been checked; GLB (binary glTF, from Blender) goes through trimesh's reader
+and is validated as the others. Every problem becomes a one-line :class:`MeshError` that
 starts with the file name; face indices are checked in numpy before any VTK object sees them
 (VTK crashes on out-of-range indices). Writers (``write_mesh``) validate the arrays first and
 replace the target atomically.
@@ -30,6 +31,7 @@ import numpy as np
 
 from marble_core import meshutil
 from marble_core.fileutil import OutputRefused, atomic_path
+from marble_core.text import one_line
 
 __all__ = [
     "MAX_FACES",
@@ -50,7 +52,7 @@ __all__ = [
 MAX_FACES = 5_000_000
 MAX_VERTICES = 3 * MAX_FACES
 MAX_FILE_BYTES = 2 * 1024**3
-READ_SUFFIXES = (".obj", ".ply", ".stl", ".vtp", ".vtk")
+READ_SUFFIXES = (".obj", ".ply", ".stl", ".vtp", ".vtk", ".glb")
 WRITE_SUFFIXES = (".vtp", ".ply", ".obj", ".stl", ".glb")
 _MAX_COMPONENTS = 256
 _TEXT_BLOCK = 1 << 20  # bytes of text parsed at a time
@@ -1485,6 +1487,31 @@ def _read_all(fh: BinaryIO, size: int, source: str) -> bytes:
     return data
 
 
+def _parse_glb(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Binary glTF 2.0, as Blender exports it: the triangles of every mesh of the scene, placed
+    by the node transforms.
+
+    Parsed by trimesh (a dependency already): its reader takes the JSON chunk with ``json`` and
+    views the accessors on the binary chunk (no allocation past the file's own bytes); the
+    counts are capped and the arrays validated here afterwards, as for every format.
+    """
+    import io
+
+    import trimesh
+
+    if len(data) < 20 or data[:4] != b"glTF":
+        raise _err(source, "not a binary glTF file (no 'glTF' header)")
+    try:
+        mesh = trimesh.load(io.BytesIO(data), file_type="glb", force="mesh", process=False)
+    except Exception as exc:  # noqa: BLE001 - a hostile file raises assorted errors
+        raise _err(source, f"invalid binary glTF ({one_line(exc)})") from None
+    v = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))), dtype=np.float64).reshape(-1, 3)
+    f = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
+    if len(f) == 0:
+        raise _err(source, "the glTF file has no triangles")
+    return v, f.ravel(), np.full(len(f), 3, dtype=np.int64)
+
+
 def _whole(
     parse: Callable[[bytes, str], tuple[np.ndarray, np.ndarray, np.ndarray]],
 ) -> Callable[[BinaryIO, int, str], tuple[np.ndarray, np.ndarray, np.ndarray]]:
@@ -1499,6 +1526,7 @@ _PARSERS: dict[str, Callable[[BinaryIO, int, str], tuple[np.ndarray, np.ndarray,
     ".ply": _parse_ply,
     ".stl": _parse_stl,
     ".vtk": _whole(_parse_vtk_legacy),
+    ".glb": _whole(_parse_glb),
 }
 
 
@@ -1514,7 +1542,7 @@ def _guarded(source: str, fn: Callable[[], Any], verb: str = "read") -> Any:
 
 
 def read_mesh(path: str | os.PathLike[str]) -> TriMesh:
-    """Read a triangle mesh from OBJ, PLY, STL, VTP or legacy VTK (suffix, any case).
+    """Read a triangle mesh from OBJ, PLY, STL, VTP, legacy VTK or GLB (suffix, any case).
 
     Polygons are fan-triangulated (strips unrolled), then exactly coincident vertices are
     welded, unreferenced vertices and degenerate or duplicate faces dropped.

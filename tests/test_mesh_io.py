@@ -815,3 +815,93 @@ def test_written_obj_is_exact(tmp_path: Path) -> None:
     f = np.array([[0, 1, 2]])
     mio.write_mesh(tmp_path / "x.obj", v, f)
     np.testing.assert_array_equal(mio.read_mesh(tmp_path / "x.obj").vertices, v)
+
+
+# ---------------------------------------------------------------------------------------------
+# GLB (binary glTF): what artists bring from Blender
+
+
+def _glb_scene(tmp_path: Path) -> tuple[Path, np.ndarray]:
+    """Two meshes under node transforms (a translated, scaled box; a rotated, moved ball),
+    exported by trimesh; returns the file and the expected world-space vertices."""
+    import trimesh
+
+    box = trimesh.creation.box(extents=(1.0, 2.0, 3.0))
+    ball = trimesh.creation.icosphere(subdivisions=2, radius=0.5)
+    scene = trimesh.Scene()
+    moved = trimesh.transformations.compose_matrix(scale=(2.0, 2.0, 2.0),
+                                                   translate=(5.0, 0.0, 0.0))
+    turned = trimesh.transformations.compose_matrix(angles=(0.3, 0.0, 1.1),
+                                                    translate=(0.0, -4.0, 1.0))
+    scene.add_geometry(box, node_name="box", transform=moved)
+    scene.add_geometry(ball, node_name="ball", transform=turned)
+    path = tmp_path / "blender.glb"
+    path.write_bytes(scene.export(file_type="glb"))
+    world = np.vstack([trimesh.transform_points(box.vertices, moved),
+                       trimesh.transform_points(ball.vertices, turned)])
+    return path, world
+
+
+def test_glb_meshes_are_read_in_world_space_under_their_node_transforms(tmp_path: Path) -> None:
+    path, world = _glb_scene(tmp_path)
+    mesh = mio.read_mesh(path)
+    assert len(mesh.faces) == 12 + 320
+    # Every vertex read is a transformed vertex of the scene and every one of those is read.
+    gap = np.linalg.norm(mesh.vertices[:, None] - world[None], axis=2)
+    assert gap.min(axis=1).max() < 1e-5 and gap.min(axis=0).max() < 1e-5
+    assert mu.signed_volume(mesh.vertices, mesh.faces) == pytest.approx(
+        6.0 * 8 + mu.signed_volume(*_icosphere_world()), rel=1e-6)
+
+
+def _icosphere_world() -> tuple[np.ndarray, np.ndarray]:
+    import trimesh
+
+    ball = trimesh.creation.icosphere(subdivisions=2, radius=0.5)
+    return np.asarray(ball.vertices), np.asarray(ball.faces)
+
+
+def test_glb_round_trips_what_marble_writes(tmp_path: Path) -> None:
+    from marble_core.primitives import icosphere
+
+    v, f = icosphere((0.5, -1.0, 2.0), 1.5, 0.25)
+    mio.write_mesh(tmp_path / "out.glb", v, f)
+    back = mio.read_mesh(tmp_path / "out.glb")
+    assert len(back.faces) == len(f)
+    assert mu.signed_volume(back.vertices, back.faces) == pytest.approx(
+        mu.signed_volume(v, f), rel=1e-6)
+
+
+@pytest.mark.parametrize("damage", ["magic", "version", "truncated", "count", "index"])
+def test_a_damaged_glb_is_one_line_naming_the_file(tmp_path: Path, damage: str) -> None:
+    import json
+
+    from marble_core.primitives import icosphere
+
+    v, f = icosphere((0, 0, 0), 1.0, 0.4)
+    good = tmp_path / "good.glb"
+    mio.write_mesh(good, v, f)
+    data = bytearray(good.read_bytes())
+    if damage == "magic":
+        data[:4] = b"gLTf"
+    elif damage == "version":
+        data[4:8] = struct.pack("<I", 7)
+    elif damage == "truncated":
+        data = data[: len(data) // 2]
+    else:  # rewrite the JSON chunk: a count far past the buffer, or an index past the vertices
+        n = struct.unpack("<I", data[12:16])[0]
+        doc = json.loads(bytes(data[20:20 + n]))
+        if damage == "count":
+            doc["accessors"][0]["count"] = 10**9
+        else:
+            doc["meshes"][0]["primitives"][0]["indices"] = 1  # the positions as indices
+        chunk = json.dumps(doc).encode()
+        chunk += b" " * (-len(chunk) % 4)
+        rest = data[20 + n:]
+        data = bytearray(data[:12] + struct.pack("<I", len(chunk)) + data[16:20] + chunk + rest)
+        data[8:12] = struct.pack("<I", len(data))
+    bad = tmp_path / "bad.glb"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(mio.MeshError) as info:
+        mio.read_mesh(bad)
+    message = str(info.value)
+    assert message.startswith("bad.glb: ") and "\n" not in message

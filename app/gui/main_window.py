@@ -1153,7 +1153,7 @@ class MainWindow(QMainWindow):
     def import_dialog(self) -> None:
         """File → Import Mesh…"""
         path, _ = QFileDialog.getOpenFileName(self, "Import mesh", self._last_dir(),
-                                              "Meshes (*.obj *.ply *.stl *.vtp *.vtk)")
+                                              "Meshes (*.obj *.ply *.stl *.vtp *.vtk *.glb)")
         if path:
             self.import_mesh(path)
 
