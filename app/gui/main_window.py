@@ -613,15 +613,14 @@ class MainWindow(QMainWindow):
                                       f"volume {vol:.5g} / rest {rest:.5g} {change}")
         else:
             self.volume_label.setText("volume —")
-        self.volume_label.setToolTip(
-            f"volume {vol:.6g} / rest {rest:.6g}: closed objects now and at rest (every tool "
-            f"preserves volume)" if rest else "no closed object")
         self.eval_label.setText(f"eval {e.stats.deform * 1e3:.1f} ms "
                                 f"+ normals {e.stats.normals * 1e3:.1f} ms")
         self.device_label.setText(e.device_name)
         self.mesh_label.setToolTip(f"{self.eval_label.text()} on {e.device_name}")
-        self.volume_label.setToolTip(self.volume_label.toolTip() + "\n" + self.mesh_label.text()
-                                     + "\n" + self.mesh_label.toolTip())
+        volume = (f"volume {vol:.6g} / rest {rest:.6g}: closed objects now and at rest (every "
+                  f"tool preserves volume)" if rest else "no closed object")
+        self.volume_label.setToolTip(
+            f"{volume}\n{self.mesh_label.text()}\n{self.mesh_label.toolTip()}")
 
     # -- commands -----------------------------------------------------------------------------
 
