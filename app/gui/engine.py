@@ -296,6 +296,8 @@ class SceneEngine:
 
         #: Tessellations of objects seen lately (undo/redo across an added object).
         self._tessellations: OrderedDict[Any, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+        #: Mesh files read by :meth:`try_session` for the session about to be shown.
+        self._mesh_files: dict[Any, Any] = {}
 
     # -- properties ---------------------------------------------------------------------------
 
@@ -349,6 +351,16 @@ class SceneEngine:
 
     # -- building -----------------------------------------------------------------------------
 
+    def try_session(self, session: Session, mesh_files: dict[Any, Any] | None = None) -> None:
+        """Build ``session``'s scene without showing it (opening a file: a bad one must change
+        nothing). Its tessellations and the mesh files read (``mesh_files``, e.g.
+        :attr:`marble_core.scene.SceneCheck.meshes`) are kept for the :meth:`set_session` that
+        follows, so opening tessellates and reads every object once.
+        """
+        files = dict(mesh_files or {})
+        Scene.from_session(session, tessellations=self._tessellations, mesh_cache=files)
+        self._mesh_files = files
+
     def set_session(self, session: Session) -> bool:
         """Show ``session``; returns True when the rest mesh (and so ``faces``) was rebuilt.
 
@@ -361,7 +373,8 @@ class SceneEngine:
         rebuilt = key != self._key or self.scene is None
         recolored = not rebuilt and _look_key(session) != _look_key(self.session)
         if rebuilt:
-            scene = Scene.from_session(session, tessellations=self._tessellations)
+            scene = Scene.from_session(session, tessellations=self._tessellations,
+                                       mesh_cache=self._mesh_files)
             while len(self._tessellations) > _TESSELLATIONS_KEPT:
                 self._tessellations.popitem(last=False)
             parts = dict(zip(self._obj_keys, self._object_parts(), strict=True))
@@ -382,11 +395,13 @@ class SceneEngine:
             # A colour or pattern edit: re-colour the current (possibly remeshed) rest points;
             # colours live on rest positions, so neither geometry nor deformation changes.
             self.session = session
-            self.scene = Scene.from_session(session, tessellations=self._tessellations)
+            self.scene = Scene.from_session(session, tessellations=self._tessellations,
+                                            mesh_cache=self._mesh_files)
             recoloured = self.scene.mesh_from_arrays(self.rest, self.rest, self.faces,
                                                      self.owner)
             self.colors = recoloured.colors
         self.session = session
+        self._mesh_files = {}  # they served this session; later edits read files afresh
         self._set_history(session)
         swapped = self._use_cached_remeshes()
         if not swapped and not self._use_kept_view():

@@ -45,7 +45,7 @@ from PySide6.QtWidgets import (
 from pyvistaqt import QtInteractor
 
 from app.demos import ASSETS
-from marble_core.scene import Scene, check_scene
+from marble_core.scene import check_scene
 from marble_core.session import (
     MAX_STEPS,
     MAX_VIEW_COORDINATE,
@@ -1008,7 +1008,7 @@ class MainWindow(QMainWindow):
             # What the commands check (sizes, the scene budget, mesh files), then the scene
             # itself, before switching: a bad file changes nothing.
             checked = check_scene(session, remesh=False)
-            Scene.from_session(session, mesh_cache=checked.meshes)
+            self.engine.try_session(session, checked.meshes)
         except Exception as exc:  # noqa: BLE001 - SessionError, MeshError, OSError...
             self.report_error("Cannot open session", one_line(exc))
             return False

@@ -485,3 +485,41 @@ def test_a_small_window_keeps_the_viewport_and_whole_status_messages(make_window
     QApplication.processEvents()
     assert window.eval_label.isVisible() and window.device_label.isVisible()
     assert window.mesh_label.isVisible() and "vertices" in window.mesh_label.text()
+
+
+def test_opening_a_session_tessellates_and_reads_every_object_once(make_window, tmp_path,
+                                                                    monkeypatch):
+    import shutil
+
+    import marble_core.scene as scene_module
+
+    shutil.copy(Path(__file__).resolve().parents[1] / "data" / "models" / "spot.obj",
+                tmp_path / "spot.obj")
+    doc = {"format": "marble-session", "version": 1, "remesh": {"max_edge": 0.1},
+           "steps": [{"type": "object", "shape": {"kind": "torus", "center": [0, 0, 0],
+                                                   "axis": [0, 0, 1], "major_radius": 1.0,
+                                                   "minor_radius": 0.3}},
+                     {"type": "object", "shape": {"kind": "mesh", "path": "spot.obj"}},
+                     {"type": "sphere", "center": [0.5, 0, 0], "radius": 0.4},
+                     {"type": "line", "point": [0, 0, 0], "direction": [1, 0, 0],
+                      "alpha": 0.3, "lambda": 0.5}]}
+    path = tmp_path / "three.marble.json"
+    path.write_text(json.dumps(doc))
+    window = make_window()
+    tessellated: list[str] = []
+    tessellate = scene_module._tessellate
+
+    def counting_tessellate(shape, *args, **kw):
+        tessellated.append(shape.kind)
+        return tessellate(shape, *args, **kw)
+
+    monkeypatch.setattr(scene_module, "_tessellate", counting_tessellate)
+    import marble_core.mesh_io as mesh_io
+
+    files: list[str] = []
+    read_mesh = mesh_io.read_mesh
+    monkeypatch.setattr(mesh_io, "read_mesh", lambda p: files.append(str(p)) or read_mesh(p))
+    assert window.open_file(path, ask=False)
+    assert window.engine.n_faces > 0 and len(window.engine.scene.objects) == 3
+    assert sorted(tessellated) == ["mesh", "sphere", "torus"], tessellated
+    assert len(files) == 1, files
