@@ -129,12 +129,16 @@ def remeshing(args: argparse.Namespace, session: Any) -> bool:
     return bool(REMESH_BY_DEFAULT and not args.no_remesh and session.remesh.enabled)
 
 
-def backend_of(args: argparse.Namespace):
-    """The backend named by ``--backend``/``--device``; prints auto's fallback notice."""
+def backend_of(args: argparse.Namespace, resolve: Any = None):
+    """The backend named by ``--backend``/``--device``; prints auto's fallback notice.
+
+    ``resolve(name, device) -> (backend, notice)``: default
+    :func:`app.backends.resolve_backend` (the section command passes its walker's).
+    """
     from .backends import BackendError, resolve_backend
 
     try:
-        backend, notice = resolve_backend(args.backend, args.device)
+        backend, notice = (resolve or resolve_backend)(args.backend, args.device)
     except BackendError as exc:
         raise CliError(str(exc), EXIT_INVALID) from None
     if notice:

@@ -150,8 +150,7 @@ def cmd_section(args: argparse.Namespace) -> int:
     from marble_core.section import SectionHistory, section_image
     from marble_core.session import load_session
 
-    from .backends import BackendError
-    from .common import CliError
+    from .common import CliError, backend_of
 
     if args.output.suffix.lower() != ".png":
         raise CliError(f"{args.output}: output must be a .png file", EXIT_INVALID)
@@ -160,12 +159,7 @@ def cmd_section(args: argparse.Namespace) -> int:
     check_output_path(args.output)
     session = load_session(args.session, allow_outside=args.allow_outside)
     history = SectionHistory.from_session(session)
-    try:
-        walker, notice = section_walker(args.backend, args.device)
-    except BackendError as exc:
-        raise CliError(str(exc), EXIT_INVALID) from None
-    if notice:
-        print(f"marble: {printable(notice)}", file=sys.stderr)
+    walker = backend_of(args, section_walker)
     point, normal = args.plane
     t0 = time.perf_counter()
     image = section_image(history, point, normal, args.size, extent=args.extent,

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -21,8 +21,20 @@ from .evaluate import DeformBackend, NumpyBackend
 from .remesh import ArrayF, ArrayI, Evaluate, Label, Project, RemeshResult, RemeshSettings, remesh
 from .tools import Tool
 
-if TYPE_CHECKING:  # the scene imports this module: only the type here
-    from .scene import Scene
+
+class Scene(Protocol):
+    """What a remesh needs of a :class:`marble_core.scene.Scene` (which imports this module:
+    the protocol keeps the two out of an import circle)."""
+
+    session: Any
+    tools: list[Tool]
+    objects: list[Any]
+    max_edge: float
+    min_edge: float
+
+    def evaluate(self, backend: DeformBackend | None = None) -> Any:
+        """The deformed scene mesh."""
+        ...
 
 __all__ = ["RemeshJob", "evaluate_callback", "pattern_label", "project_callback",
            "remesh_scene"]

@@ -316,10 +316,9 @@ class SceneEngine:
         """
         if self.scene is None or not len(self.faces):
             return np.zeros(len(self.faces), bool)
-        stale = set(self.needs_remesh())
         effective = self.effective_keys()
         ok = np.array([o.closed and o.shape.kind != "mesh"
-                       and (oid not in stale or not effective[oid][2])
+                       and (self._remeshed_for[oid] == effective[oid] or not effective[oid][2])
                        for oid, o in enumerate(self.scene.objects)], dtype=bool)
         return ok[self.face_owner] & self._closed_faces
 

@@ -21,7 +21,7 @@ from marble_core.session import ObjectStep, Session, SphereStep, Step
 
 from .engine import SceneEngine
 from .gestures import Gizmo, build_step, gizmos_of, hover_radius
-from .viewport import FrameTimes, MeshView
+from .viewport import FrameTimes, MeshView, sphere_at
 
 __all__ = ["DragController", "MarbleStyle"]
 
@@ -134,7 +134,7 @@ class DragController:
                   else [])
         drop = None
         if isinstance(step, SphereStep):  # the paint itself, in its colour, fills the cavity
-            drop = (_drop_sphere(step.center, step.radius), step.color or "white")
+            drop = (sphere_at(step.center, step.radius, 48, 32), step.color or "white")
         self.view.set_gizmos(gizmos, preview=True, scale=self.radius, surface=surface,
                              drop=drop)
         times.gizmos = (time.perf_counter() - t_gizmos) * 1e3
@@ -216,22 +216,8 @@ class DragController:
             self.on_end()
 
 
-_UNIT_DROP: Any = None
-
-
-def _drop_sphere(center: Any, radius: float) -> Any:
-    """The sphere of a drop being placed (a scaled copy of one unit sphere, built once)."""
-    global _UNIT_DROP
-    if _UNIT_DROP is None:
-        _UNIT_DROP = pv.Sphere(radius=1.0, theta_resolution=48, phi_resolution=32)
-    sphere = _UNIT_DROP.copy()
-    sphere.points = np.asarray(center, dtype=np.float64) + float(radius) * _UNIT_DROP.points
-    return sphere
-
-
 def _object_preview(step: ObjectStep) -> Any:
     """A coarse translucent preview mesh of a primitive being placed."""
-    import pyvista as pv
 
     try:
         scene = Scene.from_session(Session.new([step.model_copy(update={"color": "#ffffff"})]),

@@ -12,6 +12,7 @@ its :class:`~.lod.Proxy`, and in full again the moment the mouse stops.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Sequence
@@ -114,6 +115,8 @@ class MeshView:
         self._colors = np.zeros((0, 3), np.uint8)
         self._closed: np.ndarray | None = None
         self._embedded: np.ndarray | None = None
+        # Whether every shown face is closed / embedded: asked before every render.
+        self._all_closed = self._all_embedded = False
         self.lod_faces = LOD_FACES
         self.proxies = proxies
         self._mesh_revision = 0
@@ -124,7 +127,6 @@ class MeshView:
         self._proxy_copies: np.ndarray | None = None
         apply_look(plotter)
         self._set_samples(self.multi_samples)
-        self._culling = False
         plotter.renderer.AddObserver("StartEvent", lambda *_: self._update_culling())
         self._overlay = self._add_overlay()
 
@@ -181,6 +183,8 @@ class MeshView:
         self._visible = None
         shown = faces if visible is None else faces[np.asarray(visible, bool)]
         self._visible = None if visible is None else np.asarray(visible, bool).copy()
+        self._all_closed = self._all_shown(self._closed)
+        self._all_embedded = self._all_shown(self._embedded)
         if n == 0:
             for actor in (self.actor, self.wire_actor):
                 if actor is not None:
@@ -217,6 +221,13 @@ class MeshView:
         if embedded is not None and len(embedded) != len(self._faces):
             raise ValueError("one flag per face")
         self._embedded = None if embedded is None else np.asarray(embedded, bool).copy()
+        self._all_embedded = self._all_shown(self._embedded)
+
+    def _all_shown(self, mask: np.ndarray | None) -> bool:
+        """Every shown face has ``mask`` (per face) set."""
+        if mask is None:
+            return False
+        return bool(np.all(mask if self._visible is None else mask[self._visible]))
 
     def set_visible(self, visible: np.ndarray | None, points: np.ndarray, colors: np.ndarray,
                     normals: np.ndarray) -> None:
@@ -305,17 +316,11 @@ class MeshView:
 
     def _update_culling(self) -> None:
         """Before every render (the trackball's own included): skip the faces turned away from
-        the camera when :meth:`may_cull`."""
+        the camera when :meth:`may_cull` (VTK's setter changes nothing when the flag stays)."""
         on = self.may_cull()
-        if on != self._culling:
-            self._culling = on
-            for actor in (self.actor, self._proxy_actor):
-                if actor is not None:
-                    actor.GetProperty().SetBackfaceCulling(on)
-        elif on:
-            for actor in (self.actor, self._proxy_actor):  # actors made since
-                if actor is not None and not actor.GetProperty().GetBackfaceCulling():
-                    actor.GetProperty().SetBackfaceCulling(True)
+        for actor in (self.actor, self._proxy_actor):
+            if actor is not None:
+                actor.GetProperty().SetBackfaceCulling(on)
 
     def may_cull(self) -> bool:
         """Whether faces turned away from the camera can be skipped: every shown face is on a
@@ -326,11 +331,9 @@ class MeshView:
         pixel; moving frames of a tessellation that a tool folded may lose the few pixels where
         a fold shows its back (33 of 120,000 on the tangled core of ``fig4-shell-vortex``).
         """
-        mask = self._closed if self._interactive else self._embedded
-        if self.clip_plane is not None or mask is None or not len(self._faces):
+        if self.clip_plane is not None or not len(self._faces):
             return False
-        shown = mask if self._visible is None else mask[self._visible]
-        if not bool(np.all(shown)):
+        if not (self._all_closed if self._interactive else self._all_embedded):
             return False
         b = self.bounds()
         margin = 0.05 * float(np.linalg.norm(b[1] - b[0]))
@@ -446,7 +449,7 @@ class MeshView:
                     lines.extend(_circle(g.center, normal, g.radius)
                                  for normal in ((1, 0, 0), (0, 1, 0), (0, 0, 1)))
                 elif g.kind == "point":
-                    markers.append(_marker(g.center, 0.025 * scale))
+                    markers.append(sphere_at(g.center, 0.025 * scale))
             if surface is not None:
                 surfaces.append(surface)
         color = GIZMO_PREVIEW_COLOR if preview else GIZMO_COLOR
@@ -729,11 +732,15 @@ def _polylines(parts: Sequence[np.ndarray]) -> pv.PolyData:
     return pv.PolyData(np.concatenate(parts), lines=cells)
 
 
-_MARKER = pv.Sphere(radius=1.0, theta_resolution=12, phi_resolution=8)
+@functools.cache
+def _unit_sphere(theta: int, phi: int) -> pv.PolyData:
+    return pv.Sphere(radius=1.0, theta_resolution=theta, phi_resolution=phi)
 
 
-def _marker(center: Sequence[float], radius: float) -> pv.PolyData:
-    """A small sphere marking a point (a scaled copy of one unit sphere)."""
-    marker = _MARKER.copy()
-    marker.points = np.asarray(center, dtype=np.float64) + radius * _MARKER.points
-    return marker
+def sphere_at(center: Sequence[float], radius: float, theta: int = 12, phi: int = 8
+              ) -> pv.PolyData:
+    """A sphere (a scaled copy of one unit sphere per resolution: drag frames build them)."""
+    unit = _unit_sphere(theta, phi)
+    sphere = unit.copy()
+    sphere.points = np.asarray(center, dtype=np.float64) + float(radius) * unit.points
+    return sphere
