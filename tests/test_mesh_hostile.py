@@ -157,7 +157,7 @@ resource.setrlimit(resource.RLIMIT_AS, (int(sys.argv[2]), int(sys.argv[2])))
 from marble_core import mesh_io
 for item in sys.argv[3:]:  # NAME=INT: module settings for this run
     name, value = item.split("=")
-    setattr(mesh_io, name, int(value))
+    setattr(mesh_io.limits, name, int(value))
 tracemalloc.start()
 try:
     mesh = mesh_io.read_mesh(sys.argv[1])
@@ -282,7 +282,7 @@ def test_vtp_connectivity_must_match_the_offsets(tmp_path: Path) -> None:
 
 
 TEXT_BYTES = 8 << 20
-SMALL_BLOCK = "_TEXT_BLOCK=65536"
+SMALL_BLOCK = "TEXT_BLOCK=65536"
 
 
 def many_faces(suffix: str) -> bytes:
@@ -357,7 +357,7 @@ def test_small_blocks_read_the_same_meshes(tmp_path: Path, monkeypatch: pytest.M
     (tmp_path / "spot.ply").write_text("\n".join(ply) + "\n")
     paths = [MODELS / "spot.obj", tmp_path / "spot_ascii.stl", tmp_path / "spot.ply"]
     whole = [mio.read_mesh(p) for p in paths]
-    monkeypatch.setattr(mio, "_TEXT_BLOCK", 997)
+    monkeypatch.setattr(mio.limits, "TEXT_BLOCK", 997)
     for p, ref in zip(paths, whole, strict=True):
         got = mio.read_mesh(p)
         np.testing.assert_array_equal(got.vertices, ref.vertices, err_msg=p.name)
@@ -368,7 +368,7 @@ def test_small_blocks_read_the_same_meshes(tmp_path: Path, monkeypatch: pytest.M
 def test_obj_across_blocks_keeps_line_numbers_and_relative_indices(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(mio, "_TEXT_BLOCK", 64)
+    monkeypatch.setattr(mio.limits, "TEXT_BLOCK", 64)
     lines = ["# header comment", "v 0 0 0", "vn 0 0 1", "", "v 1 0 0", "v 0 1 0"]
     lines += ["# padding"] * 40 + ["f -3 -2 -1", "v 0 0 1", "f 1/1/1 2//2 4", "g part"]
     path = tmp_path / "m.obj"
@@ -391,8 +391,8 @@ def test_obj_across_blocks_keeps_line_numbers_and_relative_indices(
 def test_a_line_longer_than_the_limit_is_refused(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(mio, "_TEXT_BLOCK", 64)
-    monkeypatch.setattr(mio, "_MAX_TEXT_LINE", 1000)
+    monkeypatch.setattr(mio.limits, "TEXT_BLOCK", 64)
+    monkeypatch.setattr(mio.limits, "MAX_TEXT_LINE", 1000)
     path = tmp_path / "long.obj"
     path.write_bytes(b"v 0 0 0\nv 1 0 0\nv 0 1 0\n# " + b"x" * 2000 + b"\nf 1 2 3\n")
     assert read_error(path) == "long.obj: a line is longer than 1000 bytes"
@@ -415,7 +415,7 @@ def test_binary_ply_rows_of_mixed_sizes_in_chunks(
     path.write_bytes(head + v.tobytes() + body)
     ref = mio.read_mesh(path)
     assert 0.9 * sum(len(p) - 2 for p in polys) < ref.faces.shape[0]  # few repeats dropped
-    monkeypatch.setattr(mio, "_WALK_CHUNK", 7)
+    monkeypatch.setattr(mio.limits, "WALK_CHUNK", 7)
     got = mio.read_mesh(path)
     np.testing.assert_array_equal(got.vertices, ref.vertices)
     np.testing.assert_array_equal(got.faces, ref.faces)

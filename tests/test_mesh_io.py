@@ -418,7 +418,7 @@ def test_validate_messages() -> None:
 
 def test_max_faces_limit(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     v, f = cube()
-    monkeypatch.setattr(mio, "MAX_FACES", 11)
+    monkeypatch.setattr(mio.limits, "MAX_FACES", 11)
     with pytest.raises(mio.MeshError, match="too many faces"):
         mio.validate_mesh_arrays(v, f, source="x")
     path = tmp_path / "c.obj"
@@ -429,7 +429,7 @@ def test_max_faces_limit(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Non
 
 
 def test_file_size_limit(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(mio, "MAX_FILE_BYTES", 1000)
+    monkeypatch.setattr(mio.limits, "MAX_FILE_BYTES", 1000)
     with pytest.raises(mio.MeshError, match="spot.obj: file is too large"):
         mio.read_mesh(MODELS / "spot.obj")
 
@@ -536,6 +536,10 @@ BAD_FILES: list[tuple[str, str, bytes | Callable[[Path], bytes], str]] = [
      ply_ascii(["0 0 0", "1 0 0", "0 1 0"], ["3 0 1 2"], nf=5), "truncated"),
     ("ply-ascii-short-list", "bad.ply",
      ply_ascii(["0 0 0", "1 0 0", "0 1 0"], ["3 0 1"]), "too few values"),
+    ("ply-ascii-long-face-row", "bad.ply",
+     ply_ascii(["0 0 0", "1 0 0", "0 1 0"], ["3 0 1 2 5"]), "more values than its properties"),
+    ("ply-ascii-long-vertex-row", "bad.ply",
+     ply_ascii(["0 0 0 7", "1 0 0", "0 1 0"], ["3 0 1 2"]), "more values than its properties"),
     ("ply-binary-index-high", "bad.ply", ply_binary(_V3, [[0, 1, 3]]), "refers to vertex 3"),
     ("ply-binary-index-negative", "bad.ply", ply_binary(_V3, [[0, -7, 1]]),
      "refers to vertex -7"),
@@ -790,7 +794,7 @@ def test_write_failure_during_replace_cleans_up(
         assert Path(str(src)).exists()  # the complete temporary file exists at this point
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(mio.os, "replace", broken_replace)
+    monkeypatch.setattr(os, "replace", broken_replace)
     with pytest.raises(mio.MeshError, match="keep.vtp: cannot write file .*No space left"):
         mio.write_mesh(target, v, f)
     assert target.read_bytes() == b"old"
