@@ -186,7 +186,7 @@ def test_pattern_edit_recolours_without_retessellating():
 
 def _remesh_engine(engine):
     """Run the background remesh job synchronously and apply it, as the window does."""
-    from app.gui.worker import remesh_job
+    from app.gui.remesh_state import remesh_job
 
     snap = engine.remesh_input()
     if not snap["objects"]:
@@ -310,7 +310,7 @@ def test_mesh_cache_is_bounded_and_least_recently_used_out():
 
 
 def test_a_preview_remesh_landing_after_the_commit_is_used_for_it():
-    from app.gui.worker import remesh_job
+    from app.gui.remesh_state import remesh_job
 
     session = _two_object_session()
     engine = SceneEngine()

@@ -145,7 +145,7 @@ def test_the_builders_process_ends_with_the_window_process_even_when_killed(
         "    b = ProxyBuilder()\n"
         "    b.request(1, v, f, target=500)\n"
         "    assert b.wait(1) is not None\n"
-        "    print(*[p.pid for p in b._pool._processes.values()], flush=True)\n"
+        "    print(b.process_id, flush=True)\n"
         "    os.kill(os.getpid(), 9)\n")
     root = str(Path(__file__).resolve().parents[1])
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(

@@ -1,8 +1,9 @@
 """Export → Animation…: the ``marble animate`` options, rendered in a child process.
 
-The film is rendered by ``python -m app.cli animate --progress-json`` in a :class:`QProcess`
-(:class:`AnimationJob`), never in the GUI process: VTK's off-screen rendering stays away from
-the window's on-screen render window and OpenGL context, and the event loop is never blocked.
+The film is rendered by ``python -m app.cli animate --progress-json`` in a child process
+(:class:`AnimationJob`, a job of the app's background lane), never in the GUI process: VTK's
+off-screen rendering stays away from the window's on-screen render window and OpenGL context,
+and the event loop is never blocked.
 The committed session (optionally looking along the viewport's current camera) is written to a
 temporary session file first; relative mesh paths are rewritten so they still resolve. The
 child reports one JSON object per line (``start``, ``progress``, ``done``), which drives the
@@ -22,11 +23,12 @@ import os
 import shutil
 import sys
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from PySide6.QtCore import QObject, QProcess, QProcessEnvironment, QTimer, Signal
+from PySide6.QtCore import QObject, Signal
 from PySide6.QtGui import QCloseEvent
 from PySide6.QtWidgets import (
     QCheckBox,
@@ -50,6 +52,9 @@ from PySide6.QtWidgets import (
 
 from marble_core.session import Session, View
 from marble_core.text import one_line
+
+from .jobs import JobCancelled, JobOutcome
+from .qt_jobs import BackgroundJobs
 
 __all__ = [
     "ANIMATION_SIZE_PRESETS",
@@ -155,7 +160,8 @@ def _label(text: str) -> QLabel:
 
 
 class AnimationJob(QObject):
-    """One ``marble animate`` child process with progress, cancel and clean-up.
+    """One ``marble animate`` child process with progress, cancel and clean-up, run as a job of
+    the app's background mechanism (:class:`~app.gui.qt_jobs.BackgroundJobs`).
 
     Signals
     -------
@@ -179,23 +185,22 @@ class AnimationJob(QObject):
 
     def __init__(self, parent: QObject | None = None) -> None:
         super().__init__(parent)
-        self.process: QProcess | None = None
+        self.jobs = BackgroundJobs("film", self)
+        self.jobs.finished.connect(self._on_finished)
+        self.jobs.failed.connect(lambda _rev, message: self._end("failed", message))
+        self.jobs.cancelled.connect(lambda _rev: self._end("cancelled"))
         self.settings: AnimationSettings | None = None
         self.frames = 0
         self.done_frames = 0
-        self._buffer = b""
-        self._stderr = b""
-        self._result: dict[str, Any] | None = None
-        self._pid = 0
+        self.pid = 0
+        self._revision = 0
         self._tmpdir: Path | None = None
-        self._cancelling = False
-        self._kill_timer = QTimer(self, singleShot=True, interval=KILL_AFTER_MS)
-        self._kill_timer.timeout.connect(self._kill)
+        self._running = False
 
     @property
     def running(self) -> bool:
-        """The child process is running."""
-        return self.process is not None
+        """A render is running (its outcome not yet reported)."""
+        return self._running
 
     def start(self, session: Session, settings: AnimationSettings,
               view: View | None = None) -> None:
@@ -221,112 +226,120 @@ class AnimationJob(QObject):
             src = src.model_copy(update={"view": view})
         session_path = self._tmpdir / "animate.marble.json"
         session_path.write_text(dumps_session(src), encoding="utf-8")
-
         self.settings = settings
-        self.frames = self.done_frames = 0
-        self._buffer = self._stderr = b""
-        self._result = None
-        self._pid = 0
-        self._cancelling = False
-        proc = QProcess(self)
-        env = QProcessEnvironment.systemEnvironment()
-        path = env.value("PYTHONPATH", "")
-        env.insert("PYTHONPATH", str(_ROOT) + (f"{os.pathsep}{path}" if path else ""))
-        env.insert("PYTHONUNBUFFERED", "1")
-        proc.setProcessEnvironment(env)
-        proc.setWorkingDirectory(str(_ROOT))
-        proc.readyReadStandardOutput.connect(self._read_stdout)
-        proc.readyReadStandardError.connect(self._read_stderr)
-        proc.finished.connect(self._on_finished)
-        proc.errorOccurred.connect(self._on_error)
-        self.process = proc
-        proc.start(sys.executable, settings.argv(session_path))
-        self._pid = int(proc.processId())
+        self.frames = self.done_frames = self.pid = 0
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (str(_ROOT), env.get("PYTHONPATH")) if p)
+        env["PYTHONUNBUFFERED"] = "1"
+        argv = [sys.executable, *settings.argv(session_path)]
+        self._revision += 1
+        self._running = True
+        self.jobs.request(self._revision,
+                          lambda _progress, cancel: self._render(argv, env, cancel))
 
     def cancel(self) -> None:
         """Stop the render: SIGTERM now, SIGKILL after :data:`KILL_AFTER_MS` (no output)."""
-        if self.process is None or self._cancelling:
-            return
-        self._cancelling = True
-        self.process.terminate()
-        self._kill_timer.start()
+        if self.running:
+            self.jobs.cancel()
 
     def shutdown(self) -> None:
         """Cancel and wait (at most a few seconds) for the child to end; idempotent."""
-        proc = self.process
-        if proc is None:
+        if not self.running:
             return
-        self.cancel()
-        if not proc.waitForFinished(KILL_AFTER_MS):
-            proc.kill()
-            proc.waitForFinished(3000)
-        if self.process is not None:  # finished() was not delivered yet
-            self._on_finished(proc.exitCode(), proc.exitStatus())
+        self.jobs.cancel()
+        self.jobs.wait_idle(KILL_AFTER_MS / 1000 + 5)
+        self._end("cancelled")
 
-    # -- child process ------------------------------------------------------------------------
+    # -- the child process (on the worker thread) ----------------------------------------------
 
-    def _kill(self) -> None:
-        if self.process is not None:
-            self.process.kill()
+    def _render(self, argv: list[str], env: dict[str, str],
+                cancel: Callable[[], bool]) -> dict[str, Any]:
+        import selectors
+        import subprocess
 
-    def _read_stdout(self) -> None:
-        if self.process is None:
-            return
-        self._buffer += bytes(self.process.readAllStandardOutput())
-        *lines, self._buffer = self._buffer.split(b"\n")
-        for line in lines:
-            self._handle_line(line)
+        try:
+            proc = subprocess.Popen(argv, cwd=str(_ROOT), env=env, stdin=subprocess.DEVNULL,
+                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        except OSError as exc:
+            raise RuntimeError(f"cannot start {sys.executable} ({exc.strerror or exc})") from None
+        self.pid = proc.pid
+        assert proc.stdout is not None and proc.stderr is not None
+        sel = selectors.DefaultSelector()
+        sel.register(proc.stdout, selectors.EVENT_READ, "out")
+        sel.register(proc.stderr, selectors.EVENT_READ, "err")
+        out, err = b"", b""
+        result: dict[str, Any] | None = None
+        try:
+            while sel.get_map():
+                if cancel():
+                    _terminate(proc)
+                    raise JobCancelled()
+                for key, _ in sel.select(timeout=0.05):  # cancel is polled every 50 ms
+                    chunk = os.read(key.fd, 1 << 16)
+                    if not chunk:
+                        sel.unregister(key.fileobj)
+                    elif key.data == "err":
+                        err = (err + chunk)[-(1 << 16):]  # the end says what went wrong
+                    else:
+                        *lines, out = (out + chunk).split(b"\n")
+                        for line in lines:
+                            result = self._handle_line(line) or result
+            if out.strip():
+                result = self._handle_line(out) or result
+            code = proc.wait()
+        finally:
+            sel.close()
+            if proc.poll() is None:
+                _terminate(proc)
+            proc.stdout.close()
+            proc.stderr.close()
+        return {"code": code, "result": result, "stderr": err}
 
-    def _read_stderr(self) -> None:
-        if self.process is not None:
-            self._stderr += bytes(self.process.readAllStandardError())
-
-    def _handle_line(self, line: bytes) -> None:
+    def _handle_line(self, line: bytes) -> dict[str, Any] | None:
+        """One line of the child's ``--progress-json`` output; the ``done`` event's object."""
         try:
             event = json.loads(line.decode("utf-8", "replace"))
         except ValueError:
-            return  # not ours (e.g. a library's notice)
-        if not isinstance(event, dict) or self._cancelling:
-            return
+            return None  # not ours (e.g. a library's notice)
+        if not isinstance(event, dict):
+            return None
         kind = event.get("event")
         if kind == "start":
             self.frames = int(event.get("frames", 0))
-            self._pid = int(event.get("pid", self._pid) or self._pid)
+            self.pid = int(event.get("pid", self.pid) or self.pid)
             self.started.emit(self.frames)
         elif kind == "progress":
             self.done_frames = int(event.get("frame", 0))
             self.frames = int(event.get("frames", self.frames))
             self.progress.emit(self.done_frames, self.frames)
         elif kind == "done":
-            self._result = event
+            return event
+        return None
 
-    def _on_error(self, error: QProcess.ProcessError) -> None:
-        if error == QProcess.ProcessError.FailedToStart and self.process is not None:
-            self._stderr += f"cannot start {sys.executable}".encode()
-            self._on_finished(-1, QProcess.ExitStatus.CrashExit)
+    # -- outcomes (GUI thread) -----------------------------------------------------------------
 
-    def _on_finished(self, code: int, _status: QProcess.ExitStatus) -> None:
-        proc, self.process = self.process, None
-        if proc is None:
+    def _on_finished(self, outcome: JobOutcome) -> None:
+        res = outcome.result
+        if res["code"] == 0 and res["result"] is not None:
+            done = res["result"]
+            self._end("finished", str(done.get("path", "")),
+                      int(done.get("frames", self.done_frames)))
             return
-        self._kill_timer.stop()
-        if proc.state() == QProcess.ProcessState.NotRunning:
-            self._buffer += bytes(proc.readAllStandardOutput())
-            self._stderr += bytes(proc.readAllStandardError())
-        if self._buffer.strip():
-            self._handle_line(self._buffer)
-        self._buffer = b""
+        lines = [x for x in res["stderr"].decode("utf-8", "replace").splitlines() if x.strip()]
+        message = lines[-1] if lines else f"the render process exited with code {res['code']}"
+        self._end("failed", one_line(message.removeprefix("marble: ")))
+
+    def _end(self, what: str, *args: Any) -> None:
+        if not self._running:
+            return
+        self._running = False
         self._clean_up()
-        proc.deleteLater()
-        if self._cancelling:
-            self.cancelled.emit()
-        elif code == 0 and self._result is not None:
-            self.finished.emit(str(self._result.get("path", "")),
-                               int(self._result.get("frames", self.done_frames)))
+        if what == "finished":
+            self.finished.emit(*args)
+        elif what == "failed":
+            self.failed.emit(*args)
         else:
-            lines = [x for x in self._stderr.decode("utf-8", "replace").splitlines() if x.strip()]
-            message = lines[-1] if lines else f"the render process exited with code {code}"
-            self.failed.emit(one_line(message.removeprefix("marble: ")))
+            self.cancelled.emit()
 
     def _clean_up(self) -> None:
         """Remove the temporary session and whatever temporary output the child left."""
@@ -335,11 +348,24 @@ class AnimationJob(QObject):
         if self._tmpdir is not None:
             shutil.rmtree(self._tmpdir, ignore_errors=True)
             self._tmpdir = None
-        if self.settings is not None and self._pid:
+        if self.settings is not None and self.pid:
             out = Path(self.settings.output)
-            for leftover in out.parent.glob(temporary_glob(out, self._pid)):
+            for leftover in out.parent.glob(temporary_glob(out, self.pid)):
                 with contextlib.suppress(OSError):
                     leftover.unlink()
+
+
+def _terminate(proc: Any) -> None:
+    """SIGTERM (the child removes its temporary output and exits), SIGKILL after
+    :data:`KILL_AFTER_MS`; the child is reaped."""
+    import subprocess
+
+    proc.terminate()
+    try:
+        proc.wait(KILL_AFTER_MS / 1000)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
 
 
 class AnimationDialog(QDialog):

@@ -46,7 +46,7 @@ def _bench_one(session: Any, tool: str, backend: Any, frames: int, size: tuple[i
     engine = SceneEngine(backend)
     engine.set_session(session)
     if remeshed:  # as the window applies a background remesh result
-        from .worker import remesh_job
+        from .remesh_state import remesh_job
 
         snapshot = engine.remesh_input()
         res = remesh_job(snapshot)(lambda fraction, message: None, lambda: False)
@@ -140,7 +140,7 @@ def run_release_bench(session: Any = None, backend: Any = None) -> dict[str, Any
     from .document import append_step
     from .engine import SceneEngine
     from .gestures import build_step
-    from .worker import remesh_job
+    from .remesh_state import remesh_job
 
     session = session or load_session(DEMO_SESSION)
     engine = SceneEngine(backend or NumpyBackend())

@@ -13,21 +13,21 @@ clustering (VTK's quadric clustering) was tried first and rejected: it is 10x fa
 thin petals into holes and spikes that jump to the eye.
 
 The simplifier holds the GIL (0.5-1 s for 300k triangles), so :class:`ProxyBuilder` runs it in
-a process of its own and the window never waits; without a builder it runs inline.
+a process of its own (the app's background jobs, :mod:`app.gui.jobs`) and the window never
+waits; without a builder it runs inline.
 
 Qt-free: the view and the drag controller use it; the tests drive it without a display.
 """
 
 from __future__ import annotations
 
-import concurrent.futures
-import multiprocessing
-import os
+import threading
 from typing import Any
 
 import numpy as np
 
 from .engine import FastNormals
+from .jobs import ChildProcess, JobLane
 
 __all__ = ["LOD_FACES", "PROXY_FACES", "Proxy", "ProxyBuilder", "simplify"]
 
@@ -125,73 +125,65 @@ class Proxy:
         return cls(*simplify(points, faces, target))
 
 
-def _simplify_job(points: np.ndarray, faces: np.ndarray, target: int
-                  ) -> tuple[np.ndarray, np.ndarray]:
+def _simplify_call(points: np.ndarray, faces: np.ndarray, target: int,
+                   _send: Any) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`simplify` as a :class:`~app.gui.jobs.ChildProcess` call."""
     return simplify(points, faces, target)
 
 
-def _exit_with_parent(parent: int) -> None:
-    """In the builder's process: exit when the window's process is gone (killed, crashed),
-    which a process pool's worker would not notice while it waits for work."""
-    import os
-    import threading
-    import time
-
-    def watch() -> None:
-        while os.getppid() == parent:
-            time.sleep(0.5)
-        os._exit(0)
-
-    threading.Thread(target=watch, daemon=True).start()
-
-
 class ProxyBuilder:
-    """Builds proxies in one process of its own, the latest request only.
+    """Builds proxies in the background, in a process of its own, the latest request only.
 
-    :meth:`request` hands a mesh over (and drops the result of an earlier request);
-    :meth:`result` returns the proxy once it is ready, without waiting.
+    A :class:`~app.gui.jobs.JobLane` (policy ``"finish"``: a simplification that runs is not
+    killed, the newest request waits for it) runs each build in a warm
+    :class:`~app.gui.jobs.ChildProcess`. :meth:`request` hands a mesh over (an earlier
+    request's result is then ignored); :meth:`result` returns the proxy once it is ready,
+    without waiting.
     """
 
     def __init__(self) -> None:
-        self._pool: concurrent.futures.ProcessPoolExecutor | None = None
-        self._future: concurrent.futures.Future[Any] | None = None
+        self._child = ChildProcess("proxy")
+        self._lane = JobLane("proxy", self._delivered, policy="finish")
+        self._lock = threading.Lock()
         self._key: Any = None
+        self._revision = 0
         self._proxy: Proxy | None = None
 
     def request(self, key: Any, points: np.ndarray, faces: np.ndarray,
                 target: int = PROXY_FACES) -> None:
         """Start building the proxy of ``points``/``faces``, known as ``key``."""
-        if self._pool is None:
-            self._pool = concurrent.futures.ProcessPoolExecutor(
-                1, mp_context=multiprocessing.get_context("spawn"),
-                initializer=_exit_with_parent, initargs=(os.getpid(),))
-        if self._future is not None:
-            self._future.cancel()
-        self._key, self._proxy = key, None
-        self._future = self._pool.submit(_simplify_job, np.asarray(points, np.float64),
-                                         np.asarray(faces, np.int64), int(target))
+        args = (np.asarray(points, np.float64), np.asarray(faces, np.int64), int(target))
+        with self._lock:
+            self._revision += 1
+            self._key, self._proxy = key, None
+            revision = self._revision
+        child = self._child
+        self._lane.request(revision, lambda _p, cancel: child.call(_simplify_call, args,
+                                                                    cancel=cancel))
+
+    def _delivered(self, status: str, revision: int, payload: Any, _seconds: float) -> None:
+        if status != "ok":
+            return  # superseded, or a failed build: the full mesh is drawn
+        with self._lock:
+            if revision == self._revision:
+                self._proxy = Proxy(*payload)
 
     def result(self, key: Any) -> Proxy | None:
         """The proxy requested as ``key`` if it is ready (``None``: not yet, or another key)."""
-        if key != self._key:
-            return None
-        if self._proxy is None and self._future is not None and self._future.done():
-            future, self._future = self._future, None
-            try:
-                self._proxy = Proxy(*future.result())
-            except Exception:  # noqa: BLE001 - a dead builder: draw the full mesh
-                self._proxy = None
-                self._pool = None
-        return self._proxy
+        with self._lock:
+            return self._proxy if key == self._key else None
 
     def wait(self, key: Any, timeout: float = 60.0) -> Proxy | None:
         """:meth:`result`, waiting up to ``timeout`` seconds (tests, benchmarks)."""
-        if key == self._key and self._future is not None:
-            concurrent.futures.wait([self._future], timeout=timeout)
+        self._lane.wait_idle(timeout)
         return self.result(key)
 
+    @property
+    def process_id(self) -> int | None:
+        """The builder's process id while it runs."""
+        return self._child.pid
+
     def shutdown(self) -> None:
-        """Stop the builder's process (idempotent)."""
-        pool, self._pool = self._pool, None
-        if pool is not None:
-            pool.shutdown(wait=False, cancel_futures=True)
+        """Stop the builder and its process (idempotent)."""
+        self._lane.shutdown(wait=False)
+        self._child.close()

@@ -3,8 +3,10 @@
 The window is a view of a Qt-free :class:`~app.gui.document.Document`: every change of the
 session is a :class:`~app.gui.commands.SessionCommand` on the window's ``QUndoStack``, and the
 window refreshes itself from the document's change notifications. Drags with a tool preview
-live through :class:`~app.gui.interaction.DragController`; committed changes are remeshed in the
-background (:class:`~app.gui.worker.RemeshService`) and autosaved for crash recovery.
+live through :class:`~app.gui.interaction.DragController`; committed changes (and a drag's
+preview, when the cursor pauses) are remeshed in the background by
+:class:`~app.gui.remesh_controller.RemeshController`, Play is a
+:class:`~app.gui.playback.Playback`, and the document is autosaved for crash recovery.
 """
 
 from __future__ import annotations
@@ -76,11 +78,12 @@ from .history_panel import HistoryPanel
 from .icons import ACTION_ICON_KINDS, action_icon, tool_icon
 from .interaction import DragController, MarbleStyle
 from .lod import ProxyBuilder
+from .playback import Playback
 from .properties_panel import PropertiesPanel
 from .recovery import RecoveryEntry, RecoveryStore
+from .remesh_controller import RemeshController
 from .section_view import SectionPlane
 from .viewport import FrameTimes, MeshView
-from .worker import RemeshOutcome, RemeshService, remesh_job
 
 
 def _object_count(session: Session) -> int:
@@ -180,17 +183,12 @@ class MainWindow(QMainWindow):
         self.undo_stack = QUndoStack(self)
         self.engine = SceneEngine(backend, on_fallback=self._backend_failed)
         self.tool_settings = default_settings()
-        self.auto_remesh = auto_remesh
         self.errors: list[str] = []
         self._message_box: QMessageBox | None = None
         self.ask_save_changes = self._ask_save_changes
         self._closing = False
         self._selected = -1
-        self._remesh_keys: dict[int, Any] = {}
-        self._remesh_for: dict[int, Any] = {}
-        self._pending_remesh: RemeshOutcome | None = None
         self._last_status = 0.0
-        self.remesh_log: list[tuple[str, int]] = []
 
         # viewport
         central = QWidget()
@@ -249,19 +247,15 @@ class MainWindow(QMainWindow):
             self._side_docks.append(dock)
 
         self._build_status_bar()
-        self.remesher = RemeshService(self)
-        self.remesher.progress.connect(self._remesh_progress)
-        self.remesher.finished.connect(self._remesh_finished)
-        self.remesher.failed.connect(self._remesh_failed)
-        self.remesher.cancelled.connect(lambda rev: self._remesh_done_ui("cancelled", rev))
-        self.remesher.dropped.connect(lambda rev: self._remesh_done_ui("dropped", rev))
-        self._remesh_timer = QTimer(self, singleShot=True, interval=300)
-        self._remesh_timer.timeout.connect(self.start_remesh)
-        # While dragging, the preview is remeshed once the cursor pauses (latest state wins).
-        self._drag_remesh_timer = QTimer(self, singleShot=True, interval=150)
-        self._drag_remesh_timer.timeout.connect(self.start_preview_remesh)
-        self._preview_rev = 0
-        self._preview_steps: dict[int, Any] = {}
+        self.remesh = RemeshController(self.engine, self.document, self.controller,
+                                       lambda: self.playback.playing, self)
+        self.remesh.auto = auto_remesh
+        self.remesh.activity.connect(self._remesh_activity)
+        self.remesh.message.connect(lambda text, ms: self.statusBar().showMessage(text, ms))
+        self.remesh.mesh_replaced.connect(self._remesh_shown)
+        self.remesh.preview_replaced.connect(self._preview_remesh_shown)
+        self.remesh.applied.connect(self.remesh_applied)
+        self.remesh.preview_applied.connect(self.preview_remeshed)
         # A drag or camera move drawn through the level-of-detail proxy is drawn in full once
         # the mouse pauses.
         self._settle_timer = QTimer(self, singleShot=True, interval=SETTLE_MS)
@@ -281,7 +275,7 @@ class MainWindow(QMainWindow):
         self.section.failed.connect(lambda m: self.statusBar().showMessage(f"section: {m}", 8000))
         self.document.subscribe(lambda _doc, reason: reason != "path" and self.section.refresh())
         self._refresh(reset=True)
-        self._schedule_remesh()  # the opened model is remeshed too, not only later edits
+        self.remesh.schedule()  # the opened model is remeshed too, not only later edits
         self.resize(1400, 900)
         self.resizeDocks(self._side_docks, [self.SIDE_WIDTH] * len(self._side_docks),
                          Qt.Orientation.Horizontal)
@@ -307,9 +301,9 @@ class MainWindow(QMainWindow):
         self.timeline_label = QLabel("")
         self.timeline_label.setMinimumWidth(150)
         h.addWidget(self.timeline_label)
+        self.playback = Playback(self.FRAMES_PER_STEP)
         self._play_timer = QTimer(self, interval=33)
         self._play_timer.timeout.connect(self._play_tick)
-        self._play_state: tuple[int, int] | None = None
         return bar
 
     #: Widest share of the window the side panels take by themselves (the viewport is the work).
@@ -365,7 +359,7 @@ class MainWindow(QMainWindow):
         self.remesh_cancel = QToolButton()
         self.remesh_cancel.setText("✕")
         self.remesh_cancel.setToolTip("Cancel remeshing")
-        self.remesh_cancel.clicked.connect(self.cancel_remesh)
+        self.remesh_cancel.clicked.connect(lambda: self.remesh.cancel())
         sb.addPermanentWidget(self.remesh_bar)
         sb.addPermanentWidget(self.remesh_cancel)
         self.remesh_bar.hide()
@@ -536,7 +530,7 @@ class MainWindow(QMainWindow):
         if reason == "reset":
             self.undo_stack.clear()
         self._autosave_timer.start()
-        self._schedule_remesh()
+        self.remesh.schedule()
 
     def _refresh(self, reset: bool = False) -> None:
         session = self.document.session
@@ -653,12 +647,9 @@ class MainWindow(QMainWindow):
             self._settle_timer.start()  # restarted by every move: fires on a pause
 
     def _drag_ended(self) -> None:
-        self._drag_remesh_timer.stop()
         self._settle_timer.stop()
         self._show_selection()
-        if self._pending_remesh is not None:
-            outcome, self._pending_remesh = self._pending_remesh, None
-            self._remesh_finished(outcome)
+        self.remesh.interaction_ended()
 
     def toggle_step(self, index: int, enabled: bool) -> None:
         """Enable or disable ``steps[index]`` (undoable)."""
@@ -751,60 +742,7 @@ class MainWindow(QMainWindow):
         self._update_status()
         self.frame_rendered.emit()
         self._moved()
-        if self.auto_remesh and self.document.session.remesh.enabled:
-            self._drag_remesh_timer.start()  # restarted by every move: fires on a pause
-
-    def start_preview_remesh(self) -> int | None:
-        """Remesh the model as the drag in progress shows it; returns the job's revision.
-
-        The result replaces the rest mesh during the drag (the drag goes on deforming it) and
-        is cached under the history the drag would commit, so releasing there shows it at once.
-        Only tool steps are previewed (a drop or a new object changes the objects).
-        """
-        from marble_core.session import ObjectStep, SphereStep
-
-        step = self.controller.step
-        if (not self.controller.active or step is None
-                or isinstance(step, ObjectStep | SphereStep) or not self.engine.n_faces):
-            return None
-        self._preview_rev -= 1  # negative: never a document revision
-        rev = self._preview_rev
-        snapshot = self.engine.remesh_input(preview=step)
-        self._remesh_keys = {rev: snapshot["key"]}
-        self._remesh_for = {rev: snapshot["remeshed_for"]}
-        self._preview_steps = {rev: step}
-        self.remesh_bar.setValue(0)
-        self.remesh_bar.show()
-        self.remesh_cancel.show()
-        self.remesher.request(rev, remesh_job(snapshot))
-        return rev
-
-    def _preview_remesh_finished(self, outcome: RemeshOutcome) -> None:
-        step = self._preview_steps.pop(outcome.revision, None)
-        res = outcome.result
-        if not self.controller.active and step is not None:
-            # The drag ended meanwhile: its commit may be this very history.
-            key = self._remesh_keys.get(outcome.revision)
-            if key == self.engine.topology_key:
-                self.engine.cache_remesh(res.rest, res.faces, res.owner,
-                                         self._remesh_for.get(outcome.revision) or {})
-                if self.engine.use_cached_remeshes():
-                    self._show_engine_mesh()
-                    self.view.render()
-                    self._update_status(force=True)
-            self._remesh_done_ui("dropped", outcome.revision)
-            return
-        if not (self.controller.active and step is not None and self.controller.step == step):
-            self._remesh_done_ui("dropped", outcome.revision)  # the drag moved on
-            return
-        if not self._apply_outcome(outcome):
-            return
-        points = self.engine.preview_tool(step.tool())
-        self.view.update_points(points, self.engine.normals)
-        self.view.render()
-        self._update_status(force=True)
-        self._remesh_done_ui("applied", outcome.revision)
-        self.preview_remeshed.emit(outcome.revision)
+        self.remesh.drag_moved()
 
     def _set_gizmos_visible(self, on: bool) -> None:
         self.view.show_gizmos = bool(on)
@@ -833,13 +771,12 @@ class MainWindow(QMainWindow):
 
     def toggle_play(self) -> None:
         """Play the history (each step grows from zero to full strength), or stop."""
-        if self._play_state is not None:
+        if self.playback.playing:
             self._stop_play()
             self.show_upto(None)
             return
-        if not self.document.session.steps:
+        if not self.playback.start(len(self.document.session.steps)):
             return
-        self._play_state = (0, 0)
         self.play_button.setText("■ Stop")
         self.view.set_interactive(True, lod=False)  # every frame of Play in full
         self._play_timer.start()
@@ -847,128 +784,55 @@ class MainWindow(QMainWindow):
     @property
     def playing(self) -> bool:
         """Play is running."""
-        return self._play_state is not None
+        return self.playback.playing
 
     FRAMES_PER_STEP = 14
 
     def _play_tick(self) -> None:
-        if self._play_state is None:
+        if not self.playback.playing:
             return
-        step, frame = self._play_state
-        n = len(self.document.session.steps)
-        if step >= n:
-            self._stop_play()
+        frame = self.playback.tick(len(self.document.session.steps))
+        if frame is None:
+            self._stop_play(was_playing=True)
             self.show_upto(None)
             return
-        grow = (frame + 1) / self.FRAMES_PER_STEP
         self.timeline.blockSignals(True)
-        self.timeline.setValue(step + 1)
+        self.timeline.setValue(frame.upto)
         self.timeline.blockSignals(False)
-        self._timeline_text(step + 1)
-        self.show_upto(step + 1, grow=min(grow, 1.0))
-        frame += 1
-        if frame >= self.FRAMES_PER_STEP:
-            step, frame = step + 1, 0
-        self._play_state = (step, frame)
+        self._timeline_text(frame.upto)
+        self.show_upto(frame.upto, grow=frame.grow)
 
-    def _stop_play(self) -> None:
-        if self._play_state is None:
+    def _stop_play(self, was_playing: bool = False) -> None:
+        if not (self.playback.stop() or was_playing):
             return
         self._play_timer.stop()
-        self._play_state = None
         self.play_button.setText("▶ Play")
         self.view.set_interactive(False)
         self.timeline.blockSignals(True)
         self.timeline.setValue(self.timeline.maximum())
         self.timeline.blockSignals(False)
         self._timeline_text(self.timeline.maximum())
+        self.remesh.interaction_ended()  # a remesh that finished during Play is shown now
 
     # -- remeshing ------------------------------------------------------------------------
 
-    def _schedule_remesh(self) -> None:
-        if self.auto_remesh:
-            self._remesh_timer.start()
+    def _remesh_activity(self, busy: bool, fraction: float, message: str) -> None:
+        self.remesh_bar.setVisible(busy)
+        self.remesh_cancel.setVisible(busy)
+        self.remesh_bar.setValue(int(round(fraction * 100)) if busy else 0)
+        self.remesh_bar.setToolTip(message)
 
-    def start_remesh(self) -> int | None:
-        """Request a background remesh of the committed model; returns its revision."""
-        session = self.document.session
-        if not session.remesh.enabled or not self.engine.n_faces:
-            return None
-        rev = self.document.revision
-        snapshot = self.engine.remesh_input()
-        if not snapshot["objects"]:
-            return None  # every object already shows its remesh for this history
-        self._remesh_keys = {rev: snapshot["key"]}
-        self._remesh_for = {rev: snapshot["remeshed_for"]}
-        self.remesh_bar.setValue(0)
-        self.remesh_bar.show()
-        self.remesh_cancel.show()
-        self.remesher.request(rev, remesh_job(snapshot))
-        return rev
-
-    def request_remesh_job(self, revision: int, job: Any, key: Any = None) -> None:
-        """Run an arbitrary remesh ``job`` for ``revision`` (tests, custom remeshers)."""
-        self._remesh_keys[revision] = key
-        self._remesh_for.pop(revision, None)
-        self.remesh_bar.show()
-        self.remesh_cancel.show()
-        self.remesher.request(revision, job)
-
-    def cancel_remesh(self) -> None:
-        """Cancel the background remesh (the model stays as it is)."""
-        self.remesher.cancel()
-        self._remesh_done_ui("cancelled", -1)
-
-    def _remesh_progress(self, rev: int, fraction: float, message: str) -> None:
-        if rev == self.document.revision or (rev < 0 and rev == self._preview_rev):
-            self.remesh_bar.setValue(int(round(fraction * 100)))
-            self.remesh_bar.setToolTip(message)
-
-    def _remesh_finished(self, outcome: RemeshOutcome) -> None:
-        if outcome.revision < 0:
-            self._preview_remesh_finished(outcome)
-            return
-        if self.controller.active or self.playing:
-            self._pending_remesh = outcome  # applied when the drag ends, if still current
-            return
-        if outcome.revision != self.document.revision:
-            self._remesh_done_ui("dropped", outcome.revision)
-            return
-        res = outcome.result
-        if not self._apply_outcome(outcome):
-            return
+    def _remesh_shown(self) -> None:
+        self._show_engine_mesh()
         self.view.render()
         self._update_status(force=True)
-        self.statusBar().showMessage(remesh_message(outcome.seconds, res), 5000)
-        self._remesh_done_ui("applied", outcome.revision)
-        self.remesh_applied.emit(outcome.revision)
 
-    def _apply_outcome(self, outcome: RemeshOutcome) -> bool:
-        """Replace the engine's rest mesh by a job's result and rebuild the view; False (and
-        the status said) when it failed or was stale."""
-        res = outcome.result
-        try:
-            applied = self.engine.apply_remesh(res.rest, res.faces, res.owner,
-                                               self._remesh_keys.get(outcome.revision),
-                                               self._remesh_for.get(outcome.revision))
-        except Exception as exc:  # noqa: BLE001 - keep the current mesh
-            self._remesh_failed(outcome.revision, one_line(exc))
-            return False
-        if not applied:
-            self._remesh_done_ui("dropped", outcome.revision)
-            return False
+    def _preview_remesh_shown(self, step: Any) -> None:
         self._show_engine_mesh()
-        return True
-
-    def _remesh_failed(self, rev: int, message: str) -> None:
-        self._remesh_done_ui("failed", rev)
-        self.statusBar().showMessage(f"remeshing failed: {message}", 10000)
-
-    def _remesh_done_ui(self, what: str, rev: int) -> None:
-        self.remesh_log.append((what, rev))
-        if not self.remesher.busy:
-            self.remesh_bar.hide()
-            self.remesh_cancel.hide()
+        points = self.engine.preview_tool(step.tool())
+        self.view.update_points(points, self.engine.normals)
+        self.view.render()
+        self._update_status(force=True)
 
     # -- files --------------------------------------------------------------------------------
 
@@ -1430,10 +1294,9 @@ class MainWindow(QMainWindow):
             return
         self._closing = True
         self._stop_play()
-        for timer in (self._remesh_timer, self._drag_remesh_timer, self._autosave_timer,
-                      self._play_timer, self._settle_timer):
+        for timer in (self._autosave_timer, self._play_timer, self._settle_timer):
             timer.stop()
-        self.remesher.shutdown()
+        self.remesh.stop()
         self.proxies.shutdown()
         self.variations.shutdown()
         if self._animation_dialog is not None:
@@ -1492,14 +1355,3 @@ class ScreenshotDialog(QDialog):
     def size(self) -> tuple[int, int]:  # type: ignore[override]
         """The chosen size in pixels."""
         return int(self.width_box.value()), int(self.height_box.value())
-
-
-def remesh_message(seconds: float, res: Any) -> str:
-    """The status bar's line after a remesh (``res``: a :class:`RemeshResult`)."""
-    from marble_core.remesh import cores_note
-
-    return (f"remeshed in {seconds:.2f} s: {getattr(res, 'splits', 0)} splits, "
-            f"{getattr(res, 'collapses', 0)} collapses"
-            + cores_note(getattr(res, "cores", 0), getattr(res, "tangled", 0)))
-
-

@@ -10,10 +10,10 @@ The image is centred on the projection of the model's (deformed) bounding box ce
 plane and covers the box; its right and up are ``u`` and ``v`` of
 :func:`marble_core.section.plane_frame`. While the plane is dragged a coarse image (long side
 :data:`COARSE`) is computed, on release a sharp one (:data:`SHARP`). An image that is expected
-to take more than :data:`SYNC_BUDGET_S` is computed in a worker thread (a one-thread
-``QThreadPool``): one job runs at a time, the newest request waits (older waiting requests are
-dropped), and every result carries a revision tag: a result older than the image shown, or
-computed for another history, is dropped.
+to take more than :data:`SYNC_BUDGET_S` is computed in the background
+(:class:`~app.gui.qt_jobs.BackgroundJobs`, policy ``"finish"``): one job runs at a time, the
+newest request waits (older waiting requests are dropped), and every result carries a revision
+tag: a result older than the image shown, or computed for another history, is dropped.
 
 The section follows the committed history (the timeline and a drag in progress do not change
 it).
@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 import pyvista as pv
-from PySide6.QtCore import QObject, QRunnable, QThreadPool, Signal
+from PySide6.QtCore import QObject, Signal
 
 from marble_core.scene import object_births
 from marble_core.section import (
@@ -42,6 +42,7 @@ from marble_core.section import (
 from marble_core.text import one_line
 
 from .engine import SceneEngine
+from .qt_jobs import BackgroundJobs
 from .viewport import MeshView
 
 __all__ = ["COARSE", "SHARP", "SectionPlane", "SectionRequest", "SectionResult",
@@ -193,26 +194,6 @@ def compute_section(request: SectionRequest, walker: Any = None) -> SectionResul
     return SectionResult(request, rgba.reshape(shape + (4,)), time.perf_counter() - t0)
 
 
-class _Signals(QObject):
-    done = Signal(object)
-    failed = Signal(int, str)
-
-
-class _Job(QRunnable):
-    def __init__(self, request: SectionRequest, walker: Any, signals: _Signals) -> None:
-        super().__init__()
-        self.request, self.walker, self.signals = request, walker, signals
-        self.setAutoDelete(True)
-
-    def run(self) -> None:  # noqa: D102 - Qt API
-        try:
-            result = compute_section(self.request, self.walker)
-        except Exception as exc:  # noqa: BLE001 - reported on the GUI thread
-            self.signals.failed.emit(self.request.revision, one_line(exc))
-            return
-        self.signals.done.emit(result)
-
-
 class SectionPlane(QObject):
     """The section plane of a :class:`~app.gui.viewport.MeshView` (see the module docstring).
 
@@ -258,16 +239,14 @@ class SectionPlane(QObject):
         self.last_seconds: dict[str, float] = {}
         self._px_seconds = 2e-6  # estimated seconds per pixel (measured after each image)
         self._rev = 0
-        self._running: SectionRequest | None = None
-        self._waiting: SectionRequest | None = None
         self._cache: dict[str, Any] = {}
         self._walker: Any = None
         self._walker_backend: Any = None
-        self.pool = QThreadPool(self)
-        self.pool.setMaxThreadCount(1)
-        self._signals = _Signals()
-        self._signals.done.connect(self._job_done)
-        self._signals.failed.connect(self._job_failed)
+        self.jobs = BackgroundJobs("section", self, policy="finish")
+        self.jobs.finished.connect(lambda outcome: self._job_done(outcome.result))
+        self.jobs.failed.connect(self._job_failed)
+        self.jobs.cancelled.connect(lambda rev: self.quality.pop(rev, None))
+        self.jobs.dropped.connect(lambda rev: self.quality.pop(rev, None))
         self.quality: dict[int, str] = {}
 
     # -- public API -------------------------------------------------------------------------
@@ -275,7 +254,7 @@ class SectionPlane(QObject):
     @property
     def busy(self) -> bool:
         """A section image is being computed (or waits)."""
-        return self._running is not None or self._waiting is not None
+        return self.jobs.busy
 
     def set_enabled(self, on: bool) -> None:
         """Show or hide the plane widget, the clipping and the section."""
@@ -292,8 +271,7 @@ class SectionPlane(QObject):
             self.view.set_clip_plane(self.origin, self.normal)
             self._request(SHARP)
         else:
-            self._waiting = None
-            self._rev += 1  # drop what is running
+            self.jobs.cancel()  # drop what waits or runs
             if self.widget is not None:
                 self.widget.Off()
             if self.quad_actor is not None:
@@ -337,14 +315,11 @@ class SectionPlane(QObject):
 
     def wait(self, timeout_ms: int = 10000) -> bool:
         """Block until no job runs (tests); results are delivered by the event loop."""
-        return self.pool.waitForDone(timeout_ms)
+        return self.jobs.wait_idle(timeout_ms / 1000)
 
     def shutdown(self) -> None:
         """Stop: drop waiting work, wait for a running job, remove the widget."""
-        self._waiting = None
-        self._rev += 1
-        self.pool.clear()
-        self.pool.waitForDone(10000)
+        self.jobs.shutdown()
         if self.widget is not None:
             self.widget.Off()
             self.widget.SetInteractor(None)
@@ -456,7 +431,7 @@ class SectionPlane(QObject):
         request = self.make_request(long_side)
         self.quality[request.revision] = "sharp" if long_side >= SHARP else "coarse"
         pixels = request.size[0] * request.size[1]
-        if self._running is None and pixels * self._px_seconds <= SYNC_BUDGET_S:
+        if not self.jobs.busy and pixels * self._px_seconds <= SYNC_BUDGET_S:
             try:
                 result = compute_section(request, self.walker())
             except Exception as exc:  # noqa: BLE001
@@ -464,31 +439,15 @@ class SectionPlane(QObject):
                 return
             self._job_done(result)
             return
-        if self._running is not None:
-            self._waiting = request  # supersedes an older waiting request
-            return
-        self._start(request)
-
-    def _start(self, request: SectionRequest) -> None:
-        self._running = request
-        self.pool.start(_Job(request, self.walker(), self._signals))
-
-    def _next(self) -> None:
-        self._running = None
-        if self._waiting is not None:
-            request, self._waiting = self._waiting, None
-            self._start(request)
+        walker = self.walker()
+        self.jobs.request(request.revision, lambda _p, _c: compute_section(request, walker))
 
     def _job_failed(self, revision: int, message: str) -> None:
-        if self._running is not None and self._running.revision == revision:
-            self._next()
         self.quality.pop(revision, None)
         self.failed.emit(message)
 
     def _job_done(self, result: SectionResult) -> None:
         request = result.request
-        if self._running is not None and self._running.revision == request.revision:
-            self._next()
         quality = self.quality.pop(request.revision, "sharp")
         pixels = request.size[0] * request.size[1]
         self._px_seconds = max(result.seconds / max(pixels, 1), 1e-9)

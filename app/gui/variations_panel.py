@@ -3,8 +3,8 @@
 The variants come from :func:`marble_core.variations.make_variations` (seed, strength, count
 and "add a random tool" are the panel's controls; the same settings always give the same
 variants). Everything slow happens off the GUI thread: a revision-tagged job on a
-:class:`~app.gui.worker.RemeshService` (the application's worker pattern) makes the variants
-and streams their thumbnails back from a child process
+:class:`~app.gui.qt_jobs.BackgroundJobs` (the application's one background mechanism) makes the
+variants and streams their thumbnails back from a child process
 (:func:`app.offscreen.thumbnail_process_main`), so VTK's off-screen rendering never touches the
 window's on-screen render window or the GUI process's OpenGL state.
 
@@ -49,7 +49,8 @@ from PySide6.QtWidgets import (
 from marble_core.session import ObjectStep, Session
 from marble_core.text import one_line
 
-from .worker import JobCancelled, RemeshOutcome, RemeshService, run_child_process
+from .jobs import JobCancelled, JobOutcome, run_child_process
+from .qt_jobs import BackgroundJobs
 
 __all__ = ["THUMB_SIZE", "VariationRequest", "VariationsPanel", "array_to_qimage"]
 
@@ -181,7 +182,7 @@ class VariationsPanel(QWidget):
         #: ``(what, request number, index)`` of every thumbnail event (tests, diagnostics):
         #: ``"shown"`` or ``"stale"`` (dropped: its request was superseded).
         self.log: list[tuple[str, int, int]] = []
-        self.service = RemeshService(self)
+        self.service = BackgroundJobs("variations", self)
         self.service.finished.connect(self._job_finished)
         self.service.failed.connect(self._job_failed)
         self._variants_made.connect(self._on_variants)
@@ -496,7 +497,7 @@ class VariationsPanel(QWidget):
         self._show_status()
         self.request_done.emit(r.number)
 
-    def _job_finished(self, outcome: RemeshOutcome) -> None:
+    def _job_finished(self, outcome: JobOutcome) -> None:
         r = self._current(outcome.revision)
         if r is not None and not r.done:  # e.g. no thumbnail at all
             self._check_done(r)

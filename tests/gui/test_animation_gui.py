@@ -124,7 +124,7 @@ def test_closing_the_window_stops_a_render(make_window, qtbot, out_dir: Path) ->
                                           seconds_per_step=4.0))
     with qtbot.waitSignal(dialog.job.started, timeout=30000):
         dialog.start()
-    pid = dialog.job.process.processId()
+    pid = dialog.job.pid
     assert pid > 0
     window.close()
     assert not dialog.job.running

@@ -82,7 +82,7 @@ def test_moving_frames_look_as_still_ones(make_view) -> None:
 
 
 def _remeshed(name: str) -> tuple[SceneEngine, object]:
-    from app.gui.worker import remesh_job
+    from app.gui.remesh_state import remesh_job
 
     engine, session = _engine(name)
     snap = engine.remesh_input()

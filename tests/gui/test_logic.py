@@ -40,8 +40,9 @@ def test_undo_commands_merge_by_key(qapp):
     assert doc.session.steps[1].alpha == 0.8
 
 
-def test_remesh_service_drops_stale_and_cancels_superseded(qtbot):
-    from app.gui.worker import RemeshService, RevisionGate
+def test_background_jobs_drop_stale_and_cancels_superseded(qtbot):
+    from app.gui.jobs import RevisionGate
+    from app.gui.qt_jobs import BackgroundJobs
 
     gate = RevisionGate()
     gate.request(3)
@@ -49,7 +50,7 @@ def test_remesh_service_drops_stale_and_cancels_superseded(qtbot):
     gate.cancel()
     assert not gate.accept(3)
 
-    service = RemeshService()
+    service = BackgroundJobs("test")
     started = threading.Event()
 
     def slow(progress, cancel):
@@ -125,7 +126,7 @@ def test_gui_bench_reports_every_scene_and_stage(monkeypatch):
 def test_remesh_status_message_names_untangled_and_tangled_cores():
     from types import SimpleNamespace
 
-    from app.gui.main_window import remesh_message
+    from app.gui.remesh_state import remesh_message
 
     plain = SimpleNamespace(splits=10, collapses=3, cores=0, tangled=0)
     assert remesh_message(1.5, plain) == "remeshed in 1.50 s: 10 splits, 3 collapses"

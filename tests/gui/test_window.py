@@ -276,7 +276,7 @@ def test_remesh_results_are_applied_and_stale_ones_dropped(make_window, qtbot):
     Drag(window).drag(70, 0)
     faces_before = window.engine.n_faces
     with qtbot.waitSignal(window.remesh_applied, timeout=60000):
-        rev = window.start_remesh()
+        rev = window.remesh.start()
     assert rev == window.document.revision
     assert window.engine.remeshed and window.engine.n_faces != faces_before
     assert window.view.poly.n_cells == window.engine.n_faces
@@ -291,10 +291,10 @@ def test_remesh_results_are_applied_and_stale_ones_dropped(make_window, qtbot):
     window.undo_stack.undo()
     res = type("R", (), {"rest": np.zeros((3, 3)), "faces": np.array([[0, 1, 2]]),
                          "owner": np.zeros(3, np.int32)})()
-    window.remesher.gate.request(old)
-    with qtbot.waitSignal(window.remesher.finished, timeout=5000):
-        window.request_remesh_job(old, lambda p, c: res)
-    assert ("dropped", old) in window.remesh_log
+    window.remesh.jobs.gate.request(old)
+    with qtbot.waitSignal(window.remesh.jobs.finished, timeout=5000):
+        window.remesh.request_job(old, lambda p, c: res)
+    assert ("dropped", old) in window.remesh.log
     assert window.engine.n_vertices > 3
 
 
@@ -316,22 +316,22 @@ def test_ui_stays_responsive_while_the_bunny_remeshes(make_window, qtbot):
 
     def tick() -> None:
         now = time.perf_counter()
-        if window.remesher.busy:  # the remesh runs in the worker thread meanwhile
+        if window.remesh.jobs.busy:  # the remesh runs in the worker thread meanwhile
             gaps.append(now - last[0])
         last[0] = now
 
     timer = QTimer(interval=20)
     timer.timeout.connect(tick)
-    with qtbot.waitSignal(window.remesher.started, timeout=20000):
-        window.start_remesh()
+    with qtbot.waitSignal(window.remesh.jobs.started, timeout=20000):
+        window.remesh.start()
     QApplication.processEvents()  # the repaint after the edit is not part of remeshing
     last[0] = time.perf_counter()
     timer.start()
-    qtbot.waitUntil(lambda: not window.remesher.busy or len(gaps) > 150, timeout=60000)
+    qtbot.waitUntil(lambda: not window.remesh.jobs.busy or len(gaps) > 150, timeout=60000)
     timer.stop()
-    if window.remesher.busy:
-        with qtbot.waitSignal(window.remesher.cancelled, timeout=20000):
-            window.cancel_remesh()
+    if window.remesh.jobs.busy:
+        with qtbot.waitSignal(window.remesh.jobs.cancelled, timeout=20000):
+            window.remesh.cancel()
     assert len(gaps) > 10, "the remesh ran for a while with the event loop ticking"
     assert max(gaps) < 0.1, f"event loop blocked for {max(gaps) * 1e3:.0f} ms"
 
@@ -450,7 +450,7 @@ def test_every_gesture_shows_what_the_saved_session_renders(make_window, tmp_pat
 
 
 def test_a_small_window_keeps_the_viewport_and_whole_status_messages(make_window, qtbot):
-    from app.gui.main_window import remesh_message
+    from app.gui.remesh_state import remesh_message
 
     window = make_window(load_session(ROSE))
     window.resize(800, 600)

@@ -1,0 +1,210 @@
+"""The window's background remeshing: when to start, and what each result does.
+
+:class:`RemeshController` owns the remesh lane (:class:`~app.gui.qt_jobs.BackgroundJobs`), the
+two debounce timers (the committed model 300 ms after a change, the drag's preview 150 ms after
+the cursor pauses) and the :class:`~app.gui.remesh_state.RemeshTracker` that decides what every
+result does. It changes only the engine's rest mesh; the window redraws on its signals.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from PySide6.QtCore import QObject, QTimer, Signal
+
+from marble_core.text import one_line
+
+from .document import Document
+from .engine import SceneEngine
+from .interaction import DragController
+from .jobs import Job, JobOutcome
+from .qt_jobs import BackgroundJobs
+from .remesh_state import RemeshTracker, Verdict, remesh_job, remesh_message, warm_up
+
+__all__ = ["RemeshController"]
+
+
+class RemeshController(QObject):
+    """Background remeshing of a window's model (see the module docstring).
+
+    Parameters
+    ----------
+    engine, document, drag
+        The window's evaluated model, document and drag controller.
+    playing : callable
+        True while Play runs (results wait for it to stop).
+    parent : QObject, optional
+
+    Signals
+    -------
+    mesh_replaced()
+        The engine's rest mesh was replaced (committed result, or a cached one shown).
+    preview_replaced(object)
+        The drag's preview was remeshed: the step being dragged.
+    applied(int)
+        A committed remesh was shown (its revision).
+    preview_applied(int)
+        A remesh of the drag was shown (its negative revision).
+    activity(bool, float, str)
+        Busy or not, progress fraction and message (the status bar's bar).
+    message(str, int)
+        A status-bar message and its timeout in ms.
+    """
+
+    mesh_replaced = Signal()
+    preview_replaced = Signal(object)
+    applied = Signal(int)
+    preview_applied = Signal(int)
+    activity = Signal(bool, float, str)
+    message = Signal(str, int)
+
+    COMMIT_DELAY_MS = 300
+    PAUSE_DELAY_MS = 150
+
+    def __init__(self, engine: SceneEngine, document: Document, drag: DragController,
+                 playing: Callable[[], bool], parent: QObject | None = None) -> None:
+        super().__init__(parent)
+        self.engine, self.document, self.drag, self._playing = engine, document, drag, playing
+        self.auto = True
+        self.tracker = RemeshTracker()
+        self.jobs = BackgroundJobs("remesh", self)
+        self.jobs.progress.connect(self._progress)
+        self.jobs.finished.connect(self._finished)
+        self.jobs.failed.connect(self._failed)
+        self.jobs.cancelled.connect(lambda rev: self._ended("cancelled", rev))
+        self.jobs.dropped.connect(lambda rev: self._ended("dropped", rev))
+        self._commit_timer = QTimer(self, singleShot=True, interval=self.COMMIT_DELAY_MS)
+        self._commit_timer.timeout.connect(self.start)
+        self._pause_timer = QTimer(self, singleShot=True, interval=self.PAUSE_DELAY_MS)
+        self._pause_timer.timeout.connect(self.start_preview)
+        # Compile the remesher while the app is idle, so the first edit does not wait for it.
+        self.jobs.submit(warm_up)
+
+    @property
+    def log(self) -> list[tuple[str, int]]:
+        """How every job ended: ``(what, revision)``."""
+        return self.tracker.log
+
+    # -- when --------------------------------------------------------------------------------
+
+    def schedule(self) -> None:
+        """The document changed: remesh it once the changes pause."""
+        if self.auto:
+            self._commit_timer.start()
+
+    def drag_moved(self) -> None:
+        """A drag frame was drawn: remesh its preview once the cursor pauses."""
+        if self.auto and self.document.session.remesh.enabled:
+            self._pause_timer.start()  # restarted by every move: fires on a pause
+
+    def interaction_ended(self) -> None:
+        """A drag or Play ended: a result held meanwhile is decided again."""
+        self._pause_timer.stop()
+        outcome = self.tracker.release()
+        if outcome is not None:
+            self._finished(outcome)
+
+    def start(self) -> int | None:
+        """Request a remesh of the committed model; returns its revision (``None``: nothing
+        to do)."""
+        if not self.document.session.remesh.enabled or not self.engine.n_faces:
+            return None
+        rev = self.document.revision
+        snapshot = self.engine.remesh_input()
+        if not snapshot["objects"]:
+            return None  # every object already shows its remesh for this history
+        self.tracker.started(rev, snapshot["key"], snapshot["remeshed_for"])
+        self._run(rev, remesh_job(snapshot))
+        return rev
+
+    def start_preview(self) -> int | None:
+        """Remesh the model as the drag in progress shows it; returns the job's revision.
+
+        The result replaces the rest mesh during the drag (the drag goes on deforming it) and
+        is cached under the history the drag would commit, so releasing there shows it at once.
+        Only tool steps are previewed (a drop or a new object changes the objects).
+        """
+        from marble_core.session import ObjectStep, SphereStep
+
+        step = self.drag.step
+        if (not self.drag.active or step is None
+                or isinstance(step, ObjectStep | SphereStep) or not self.engine.n_faces):
+            return None
+        snapshot = self.engine.remesh_input(preview=step)
+        ticket = self.tracker.started_preview(snapshot["key"], snapshot["remeshed_for"], step)
+        self._run(ticket.revision, remesh_job(snapshot))
+        return ticket.revision
+
+    def request_job(self, revision: int, job: Job, key: Any = None) -> None:
+        """Run any remesh ``job`` for ``revision`` (tests, custom remeshers)."""
+        self.tracker.started(revision, key)
+        self._run(revision, job)
+
+    def cancel(self) -> None:
+        """Cancel the background remesh (the model stays as it is)."""
+        self.jobs.cancel()
+        self._ended("cancelled", -1)
+
+    def stop(self) -> None:
+        """Stop the timers and the worker (the window closes)."""
+        self._commit_timer.stop()
+        self._pause_timer.stop()
+        self.jobs.shutdown()
+
+    # -- results ------------------------------------------------------------------------------
+
+    def _run(self, revision: int, job: Job) -> None:
+        self.activity.emit(True, 0.0, "")
+        self.jobs.request(revision, job)
+
+    def _progress(self, rev: int, fraction: float, message: str) -> None:
+        if self.tracker.is_current(rev, self.document.revision):
+            self.activity.emit(True, fraction, message)
+
+    def _finished(self, outcome: JobOutcome) -> None:
+        ticket = self.tracker.ticket_of(outcome.revision)
+        verdict = self.tracker.verdict(
+            outcome, document_revision=self.document.revision, dragging=self.drag.active,
+            playing=self._playing(), drag_step=self.drag.step,
+            topology_key=self.engine.topology_key)
+        res = outcome.result
+        if verdict is Verdict.HOLD:
+            return
+        if verdict is Verdict.DROP or ticket is None:
+            self._ended("dropped", outcome.revision)
+            return
+        if verdict is Verdict.CACHE:
+            self.engine.cache_remesh(res.rest, res.faces, res.owner, ticket.remeshed_for or {})
+            if self.engine.use_cached_remeshes():
+                self.mesh_replaced.emit()
+            self._ended("cached", outcome.revision)
+            return
+        try:
+            replaced = self.engine.apply_remesh(res.rest, res.faces, res.owner, ticket.key,
+                                                ticket.remeshed_for)
+        except Exception as exc:  # noqa: BLE001 - keep the current mesh
+            self._failed(outcome.revision, one_line(exc))
+            return
+        if not replaced:
+            self._ended("dropped", outcome.revision)
+            return
+        if verdict is Verdict.PREVIEW:
+            self.preview_replaced.emit(ticket.step)
+            self._ended("applied", outcome.revision)
+            self.preview_applied.emit(outcome.revision)
+            return
+        self.mesh_replaced.emit()
+        self.message.emit(remesh_message(outcome.seconds, res), 5000)
+        self._ended("applied", outcome.revision)
+        self.applied.emit(outcome.revision)
+
+    def _failed(self, rev: int, message: str) -> None:
+        self._ended("failed", rev)
+        self.message.emit(f"remeshing failed: {message}", 10000)
+
+    def _ended(self, what: str, rev: int) -> None:
+        busy = self.jobs.busy
+        self.tracker.ended(what, rev, busy)
+        if not busy:
+            self.activity.emit(False, 1.0, "")
