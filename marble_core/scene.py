@@ -34,7 +34,6 @@ from typing import Any
 
 import numpy as np
 
-from . import primitives
 from .evaluate import DeformBackend, NumpyBackend
 from .history import History
 from .meshutil import is_closed, signed_volume
@@ -48,11 +47,12 @@ from .session import (
     SphereShape,
     SphereStep,
 )
+from .shapes import load_mesh, of
 from .tools import MAX_COORDINATE, Tool, check_magnitude
 
 __all__ = ["Budget", "DEFAULT_MAX_EDGE", "DEFAULT_MAX_FACES", "DEFAULT_MAX_REMESH_VERTICES",
            "SceneCheck", "SceneObject", "Scene", "SceneMesh", "check_deformed", "check_scene",
-           "estimate_faces", "object_births", "resolved_max_edge"]
+           "object_births", "resolved_max_edge"]
 
 #: max_edge of an empty scene (nothing to take 2% of).
 DEFAULT_MAX_EDGE = 0.04
@@ -101,7 +101,7 @@ class SceneObject:
 
     def exact_rest_volume(self) -> float | None:
         """Analytic volume of a primitive's solid (``None`` for imported meshes)."""
-        return primitives_volume(self.shape)
+        return of(self.shape).volume()
 
 
 @dataclass
@@ -169,7 +169,7 @@ def _rest_bounds(steps: Sequence[Any], base_dir: Path | None, mesh_cache: dict) 
             shapes.append(SphereShape(kind="sphere", center=step.center, radius=step.radius))
     if not shapes:
         return np.zeros((2, 3))
-    b = np.stack([_shape_bounds(s, base_dir, mesh_cache) for s in shapes])
+    b = np.stack([of(s, base_dir=base_dir, cache=mesh_cache).bounds() for s in shapes])
     return np.array([b[:, 0].min(axis=0), b[:, 1].max(axis=0)])
 
 
@@ -202,72 +202,6 @@ def object_births(tool_steps: Sequence[int], step_indices: Sequence[int]) -> np.
     """
     return np.searchsorted(np.asarray(tool_steps, dtype=np.int64),
                            np.asarray(step_indices, dtype=np.int64), side="right").astype(np.int32)
-
-
-def primitives_volume(shape: Any) -> float | None:
-    """Exact volume of an analytic shape, ``None`` for meshes."""
-    kind = shape.kind
-    if kind == "sphere":
-        return 4.0 / 3.0 * np.pi * shape.radius**3
-    if kind == "torus":
-        return 2.0 * np.pi**2 * shape.major_radius * shape.minor_radius**2
-    if kind == "box":
-        return float(np.prod(shape.size))
-    if kind == "cylinder":
-        return np.pi * shape.radius**2 * shape.height
-    return None
-
-
-def _shape_bounds(shape: Any, base_dir: Path | None, mesh_cache: dict) -> np.ndarray:
-    """Axis-aligned bounds (2, 3) of a shape at rest."""
-    kind = shape.kind
-    if kind == "mesh":
-        verts = _load_mesh(shape, base_dir, mesh_cache)[0]
-        return np.array([verts.min(axis=0), verts.max(axis=0)])
-    c = np.asarray(shape.center, dtype=np.float64)
-    if kind == "sphere":
-        ext = np.full(3, shape.radius)
-    elif kind == "box":
-        ext = np.asarray(shape.size, dtype=np.float64) / 2
-    else:
-        a = np.asarray(shape.axis, dtype=np.float64)
-        a = a / np.linalg.norm(a)
-        # Exact bounds of a disc of radius R with normal a: R * sqrt(1 - a_i^2) per axis.
-        disc = np.sqrt(np.clip(1.0 - a**2, 0.0, 1.0))
-        if kind == "torus":
-            ext = shape.major_radius * disc + shape.minor_radius
-        else:  # cylinder
-            ext = shape.radius * disc + shape.height / 2 * np.abs(a)
-    return np.array([c - ext, c + ext])
-
-
-def _load_mesh(shape: Any, base_dir: Path | None, cache: dict) -> tuple[np.ndarray, np.ndarray]:
-    from .mesh_io import read_mesh
-
-    # Callers refuse paths that leave base_dir first (_check_mesh_paths), with JSON paths.
-    path = shape.resolve(base_dir, allow_outside=True)
-    key = str(path)
-    if key not in cache:
-        mesh = read_mesh(path)
-        cache[key] = (mesh.vertices, mesh.faces)
-    return cache[key]
-
-
-def _tessellate(shape: Any, max_edge: float, base_dir: Path | None, cache: dict):
-    kind = shape.kind
-    if kind == "sphere":
-        return primitives.icosphere(shape.center, shape.radius, max_edge)
-    if kind == "torus":
-        return primitives.torus(
-            shape.center, shape.axis, shape.major_radius, shape.minor_radius, max_edge
-        )
-    if kind == "box":
-        return primitives.box(shape.center, shape.size, max_edge)
-    if kind == "cylinder":
-        return primitives.cylinder(shape.center, shape.axis, shape.radius, shape.height, max_edge)
-    if kind == "mesh":
-        return _load_mesh(shape, base_dir, cache)
-    raise ValueError(f"unknown shape kind {kind!r}")
 
 
 @dataclass
@@ -352,7 +286,8 @@ class Scene:
             tkey = (repr(o.shape.model_dump()), float(max_edge), str(base_dir))
             known = tessellations.get(tkey) if tessellations is not None else None
             if known is None:
-                known = _tessellate(o.shape, max_edge, base_dir, mesh_cache)
+                known = of(o.shape, base_dir=base_dir, cache=mesh_cache).tessellate(
+                    max_edge)
                 if tessellations is not None:
                     tessellations[tkey] = known
             verts, faces = known
@@ -473,50 +408,10 @@ class SceneCheck:
     meshes: dict = field(default_factory=dict)
 
 
-#: A tessellation may come out this much larger than :func:`estimate_faces` (measured: at most
-#: 1.09 for tori and cylinders; spheres are exact up to one frequency step).
+#: A tessellation may come out this much larger than its estimate (``Shape.estimate_faces`` of
+#: :mod:`marble_core.shapes`; measured: at most 1.09 for tori and cylinders; spheres are exact
+#: up to one frequency step).
 _ESTIMATE_MARGIN = 1.15
-_SQRT3_2 = math.sqrt(3.0) / 2.0
-_SQRT3_4 = _SQRT3_2 / 2.0
-
-
-def _ico_constant() -> float:
-    from .primitives import ico_unit_max_edge
-
-    return 64 * ico_unit_max_edge(64)
-
-
-_ICO_C: list[float] = []
-
-
-def estimate_faces(shape: Any, max_edge: float) -> float:
-    """Faces the tessellation of an analytic ``shape`` at ``max_edge`` would have (within
-    about 10%), computed from the formulas of :mod:`marble_core.primitives` without
-    tessellating; ``nan`` for a mesh shape (its file decides)."""
-    h = float(max_edge)
-    kind = shape.kind
-    if kind == "sphere":
-        if not _ICO_C:
-            _ICO_C.append(_ico_constant())
-        n = max(1.0, math.ceil(_ICO_C[0] * shape.radius / h))
-        return 20.0 * n * n
-    if kind == "torus":
-        # primitives.torus's first ring layout: an even number (>= 4) of rings around the
-        # tube, each of about 2 pi R / s vertices (a thin tube keeps 4 rings: not an area)
-        s = 0.745 * h
-        rings = max(4, math.ceil(2.0 * math.pi * shape.minor_radius / (_SQRT3_2 * s)))
-        rings += rings % 2
-        s = min(s, 2.0 * math.pi * shape.minor_radius / rings / _SQRT3_2)
-        return 2.0 * rings * max(3.0, 2.0 * math.pi * shape.major_radius / s)
-    if kind == "cylinder":
-        r = shape.radius
-        n = max(3.0, math.ceil(2.0 * math.pi * r / h))
-        m = max(1.0, math.ceil(shape.height / (math.sqrt(3.0) / 2.0 * 2.0 * math.pi * r / n)))
-        return 2.0 * n * m + 2.0 * (2.0 * math.pi * r * r) / (_SQRT3_4 * h * h)
-    if kind == "box":
-        nx, ny, nz = (max(1.0, math.ceil(math.sqrt(2.0) * x / h)) for x in shape.size)
-        return 4.0 * (nx * ny + ny * nz + nz * nx)
-    return math.nan
 
 
 def _object_shapes(steps: Sequence[Any]) -> list[tuple[str, Any]]:
@@ -548,9 +443,10 @@ def check_scene(
     :func:`marble_core.mesh_io.read_mesh`) and checks their coordinates, resolves
     ``max_edge`` as :meth:`Scene.from_session` will (and refuses a ``min_edge`` that does not
     fit it), checks the rest bounds and diagonal are finite, estimates each object's
-    tessellation (:func:`estimate_faces`) against the per-object limit and the scene's total
-    against ``budget.max_faces``, and, when remeshing, the remesher's ``max_vertices`` and
-    the vertices it would start from against ``budget.max_remesh_vertices``.
+    tessellation (:meth:`~marble_core.shapes.Shape.estimate_faces`) against the per-object
+    limit and the scene's total against ``budget.max_faces``, and, when remeshing, the
+    remesher's ``max_vertices`` and the vertices it would start from against
+    ``budget.max_remesh_vertices``.
 
     Parameters
     ----------
@@ -590,7 +486,7 @@ def check_scene(
         if not isinstance(shape, MeshShape):
             continue
         try:
-            verts = _load_mesh(shape, base_dir, meshes)[0]
+            verts = load_mesh(shape, base_dir, meshes)[0]
         except MeshError as exc:
             errors.append((f"{path}.path", str(exc)))
             continue
@@ -622,14 +518,12 @@ def check_scene(
 
     total = 0.0
     for path, shape in shapes:
-        if isinstance(shape, MeshShape):
-            faces = float(len(_load_mesh(shape, base_dir, meshes)[1]))
-        else:
-            faces = estimate_faces(shape, edge)
-            if faces * _ESTIMATE_MARGIN > MAX_FACES:
-                errors.append((path, f"a {shape.kind} this size at max_edge {edge:.4g} would "
-                                     f"need about {faces:,.0f} faces (at most {MAX_FACES:,} "
-                                     f"an object); increase max_edge ({origin})"))
+        ops = of(shape, base_dir=base_dir, cache=meshes)
+        faces = ops.estimate_faces(edge)
+        if ops.analytic and faces * _ESTIMATE_MARGIN > MAX_FACES:
+            errors.append((path, f"a {shape.kind} this size at max_edge {edge:.4g} would "
+                                 f"need about {faces:,.0f} faces (at most {MAX_FACES:,} "
+                                 f"an object); increase max_edge ({origin})"))
         total += faces
     if total > budget.max_faces:
         errors.append(("steps", f"the scene would need about {total:,.0f} faces in all, over "

@@ -16,9 +16,9 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from . import primitives
 from .evaluate import DeformBackend, NumpyBackend
 from .remesh import ArrayF, ArrayI, Evaluate, Label, Project, RemeshResult, RemeshSettings, remesh
+from .shapes import of
 from .tools import Tool
 
 
@@ -54,10 +54,11 @@ def evaluate_callback(tools: Sequence[Tool], births: np.ndarray,
 
 
 def project_callback(shapes: Sequence[Any]) -> Project:
-    """The ``project`` callback of objects' rest ``shapes``: points of spheres (and drops) and
-    tori on their exact surfaces, points of a cylinder strictly between its caps on its side;
-    boxes and imported meshes are left alone."""
-    shapes = list(shapes)
+    """The ``project`` callback of objects' rest ``shapes``: each object's points through
+    :meth:`Shape.project <marble_core.shapes.Shape.project>` (spheres, drops and tori on their
+    exact surfaces, cylinders' points strictly between the caps on the side; boxes and
+    imported meshes left alone)."""
+    ops = [of(shape) for shape in shapes]
 
     def project(points: ArrayF, owner: NDArray[np.int32]) -> ArrayF:
         out = np.array(points, dtype=np.float64, copy=True)
@@ -66,22 +67,7 @@ def project_callback(shapes: Sequence[Any]) -> Project:
         order = np.argsort(owner, kind="stable")
         ids, starts = np.unique(owner[order], return_index=True)
         for oid, idx in zip(ids, np.split(order, starts[1:]), strict=True):
-            shape = shapes[int(oid)]
-            kind = shape.kind
-            p = out[idx]
-            if kind == "sphere":
-                out[idx] = primitives.project_sphere(p, shape.center, shape.radius)
-            elif kind == "torus":
-                out[idx] = primitives.project_torus(
-                    p, shape.center, shape.axis, shape.major_radius, shape.minor_radius
-                )
-            elif kind == "cylinder":
-                _, _, w = primitives.axis_frame(shape.axis)
-                z = (p - np.asarray(shape.center)) @ w
-                side = np.abs(z) < 0.5 * shape.height * (1.0 - 1e-9)
-                proj = primitives.project_cylinder_side(p, shape.center, shape.axis,
-                                                        shape.radius)
-                out[idx] = np.where(side[:, None], proj, p)
+            out[idx] = ops[int(oid)].project(out[idx])
         return out
 
     return project

@@ -57,12 +57,12 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from . import primitives
+from . import shapes
 from .history import History
 from .pattern import hex_to_rgb, pattern_colors
 from .session import MeshShape, Session
 from .tools import Tool, frame_from_normal
-from .winding import WindingTree, winding_number
+from .winding import WindingTree
 
 __all__ = [
     "NumpySectionWalker",
@@ -131,7 +131,7 @@ class SectionObject:
 
     def rest_bounds(self) -> np.ndarray:
         """Axis-aligned bounds ``(2, 3)`` of the rest solid (as ``Scene.bounds``)."""
-        return shape_bounds(self.shape, self.mesh)
+        return shapes.of(self.shape, mesh=self.mesh).bounds()
 
 
 @dataclass
@@ -221,32 +221,6 @@ def section_history(source: Any) -> SectionHistory:
     if hasattr(source, "objects") and hasattr(source, "tools"):
         return SectionHistory.from_scene(source)
     raise TypeError(f"expected a Session, Scene or SectionHistory, got {type(source).__name__}")
-
-
-def shape_bounds(shape: Any, mesh: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
-    """Exact axis-aligned bounds ``(2, 3)`` of a rest shape (meshes: of their vertices)."""
-    kind = shape.kind
-    if kind == "mesh":
-        if mesh is None:
-            raise ValueError("a mesh shape needs its vertices")
-        v = mesh[0]
-        return np.array([v.min(axis=0), v.max(axis=0)])
-    c = np.asarray(shape.center, dtype=np.float64)
-    if kind == "sphere":
-        ext = np.full(3, float(shape.radius))
-    elif kind == "box":
-        ext = np.asarray(shape.size, dtype=np.float64) / 2
-    else:
-        a = np.asarray(shape.axis, dtype=np.float64)
-        a = a / np.linalg.norm(a)
-        disc = np.sqrt(np.clip(1.0 - a**2, 0.0, 1.0))  # bounds of a unit disc with normal a
-        if kind == "torus":
-            ext = shape.major_radius * disc + shape.minor_radius
-        elif kind == "cylinder":
-            ext = shape.radius * disc + shape.height / 2 * np.abs(a)
-        else:
-            raise ValueError(f"unknown shape kind {kind!r}")
-    return np.array([c - ext, c + ext])
 
 
 def _union_bounds(objects: Sequence[SectionObject]) -> np.ndarray:
@@ -425,25 +399,7 @@ def inside_rest(obj: SectionObject, points: np.ndarray, *, exact: bool = False) 
     if not len(idx):
         return out
     q = p[idx]
-    s = obj.shape
-    kind = s.kind
-    if kind == "sphere":
-        hit = primitives.inside_sphere(q, s.center, s.radius)
-    elif kind == "box":
-        hit = primitives.inside_box(q, s.center, s.size)
-    elif kind == "cylinder":
-        hit = primitives.inside_cylinder(q, s.center, s.axis, s.radius, s.height)
-    elif kind == "torus":
-        hit = primitives.inside_torus(q, s.center, s.axis, s.major_radius, s.minor_radius)
-    elif kind == "mesh":
-        assert obj.mesh is not None, "a mesh object carries its mesh"
-        if exact:
-            w = winding_number(obj.mesh[0], obj.mesh[1], q)
-        else:
-            w = obj.winding_tree()(q)
-        hit = np.abs(w) > 0.5
-    else:
-        raise ValueError(f"unknown shape kind {kind!r}")
+    hit = shapes.of(obj.shape, mesh=obj.mesh).inside(q, exact=exact, winding=obj.winding_tree)
     out[idx] = hit
     return out
 

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from app.cli import main
-from marble_core import primitives
+from marble_core import primitives, shapes
 from marble_core.evaluate import NumpyBackend
 from marble_core.meshutil import signed_volume
 from marble_core.scene import (
@@ -28,7 +28,6 @@ from marble_core.scene import (
     SceneMesh,
     check_deformed,
     check_scene,
-    estimate_faces,
 )
 from marble_core.session import (
     MAX_STEPS,
@@ -252,7 +251,7 @@ def test_face_estimates_match_the_tessellations(shape: Any, max_edge: float) -> 
     mesh = Scene.from_session(loads_session(json.dumps(doc(
         [{"type": "object", "shape": shape.model_dump()}], remesh={"max_edge": max_edge}))))
     actual = len(mesh.objects[0].faces)
-    estimate = estimate_faces(shape, max_edge)
+    estimate = shapes.of(shape).estimate_faces(max_edge)
     assert 0.85 * estimate <= actual <= 1.15 * estimate
 
 

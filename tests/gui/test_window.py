@@ -491,7 +491,7 @@ def test_opening_a_session_tessellates_and_reads_every_object_once(make_window, 
                                                                     monkeypatch):
     import shutil
 
-    import marble_core.scene as scene_module
+    import marble_core.shapes as shapes_module
 
     shutil.copy(Path(__file__).resolve().parents[1] / "data" / "models" / "spot.obj",
                 tmp_path / "spot.obj")
@@ -507,13 +507,15 @@ def test_opening_a_session_tessellates_and_reads_every_object_once(make_window, 
     path.write_text(json.dumps(doc))
     window = make_window()
     tessellated: list[str] = []
-    tessellate = scene_module._tessellate
 
-    def counting_tessellate(shape, *args, **kw):
-        tessellated.append(shape.kind)
-        return tessellate(shape, *args, **kw)
+    def counting(tessellate):
+        def counting_tessellate(self, *args, **kw):
+            tessellated.append(self.kind)
+            return tessellate(self, *args, **kw)
+        return counting_tessellate
 
-    monkeypatch.setattr(scene_module, "_tessellate", counting_tessellate)
+    for adapter in shapes_module.KINDS.values():
+        monkeypatch.setattr(adapter, "tessellate", counting(adapter.tessellate))
     import marble_core.mesh_io as mesh_io
 
     files: list[str] = []
