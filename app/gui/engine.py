@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from marble_core import shapes
 from marble_core.evaluate import NumpyBackend
 from marble_core.pattern import pattern_colors
 from marble_core.scene import Scene, SceneMesh, object_births
@@ -317,7 +318,7 @@ class SceneEngine:
         if self.scene is None or not len(self.faces):
             return np.zeros(len(self.faces), bool)
         effective = self.effective_keys()
-        ok = np.array([o.closed and o.shape.kind != "mesh"
+        ok = np.array([o.closed and shapes.KINDS[o.shape.kind].analytic
                        and (self._remeshed_for[oid] == effective[oid] or not effective[oid][2])
                        for oid, o in enumerate(self.scene.objects)], dtype=bool)
         return ok[self.face_owner] & self._closed_faces

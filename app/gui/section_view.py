@@ -30,6 +30,7 @@ import numpy as np
 import pyvista as pv
 from PySide6.QtCore import QObject, Signal
 
+from marble_core import shapes
 from marble_core.scene import object_births
 from marble_core.section import (
     SectionHistory,
@@ -127,7 +128,7 @@ def engine_history(engine: SceneEngine, cache: dict[str, Any] | None = None) -> 
             obj = SectionObject(
                 id=o.id, name=o.name, color=o.color, pattern=o.pattern,
                 step_index=o.step_index, birth=birth, shape=o.shape,
-                mesh=(o.rest_vertices, o.faces) if o.shape.kind == "mesh" else None,
+                mesh=None if shapes.KINDS[o.shape.kind].analytic else (o.rest_vertices, o.faces),
             )
             if o.id in old:
                 obj._tree = old[o.id]._tree  # built lazily by the first section through it
