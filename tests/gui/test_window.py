@@ -248,6 +248,23 @@ def test_timeline_and_play(make_window, qtbot):
     assert np.allclose(window.engine.points, full)
 
 
+def test_a_remesh_that_finishes_during_play_is_shown_when_play_stops(make_window, qtbot):
+    window = make_window(small_session(0.25))
+    window.set_tool("line")
+    Drag(window).drag(70, 0)
+    faces_before = window.engine.n_faces
+    window.toggle_play()
+    assert window.playing
+    with qtbot.waitSignal(window.remesh.jobs.finished, timeout=60000):
+        window.remesh.start()
+    assert window.remesh.tracker.held is not None, "held while Play runs"
+    assert window.engine.n_faces == faces_before
+    with qtbot.waitSignal(window.remesh_applied, timeout=5000):
+        window.toggle_play()  # stop
+    assert not window.playing and window.engine.remeshed
+    assert window.view.poly.n_cells == window.engine.n_faces != faces_before
+
+
 def test_shortcuts_sheet_lists_standard_keys_and_tools(window):
     table = dict(window.shortcut_table())
     assert table["Quit"] == "Ctrl+Q" and table["Undo"] == "Ctrl+Z"
