@@ -70,19 +70,17 @@ def bench_resident(backend: Any, tools: Sequence[Tool], points: np.ndarray, *,
         return None
     ev = make(points, checkpoint_every=max(1, len(tools)), max_checkpoints=1)
     ev.set_tools(tools)
-    advance, finish = getattr(ev, "_advance", None), getattr(backend, "queue", None)
-    if advance is None or finish is None:
+    queue = getattr(backend, "queue", None)
+    if queue is None:
         return None
     best = np.inf
-    rest = ev._checkpoints[0]
-    ev._release(advance(rest, 0, len(tools)))  # untimed: allocates the output buffer
-    finish.finish()
+    ev.replay()  # untimed: allocates the output buffer
+    queue.finish()
     for _ in range(max(repeat, 5)):  # a launch takes milliseconds: more tries, less noise
         t0 = time.perf_counter()
-        out = advance(rest, 0, len(tools))
-        finish.finish()
+        ev.replay()
+        queue.finish()
         best = min(best, time.perf_counter() - t0)
-        ev._release(out)
     return float(best)
 
 

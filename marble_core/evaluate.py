@@ -278,6 +278,12 @@ class IncrementalEvaluator:
         """Steps ``s`` whose positions (after ``tools[:s]``) are stored, ascending."""
         return sorted(self._checkpoints)
 
+    def replay(self) -> None:
+        """Re-evaluate the whole history from the rest positions and drop the result, on the
+        backend's own storage (nothing is fetched): what a drag's frame costs at most, for
+        benchmarks. Asynchronous backends may still be running when this returns."""
+        self._release(self._advance(self._checkpoints[0], 0, len(self._tools)))
+
     def set_tools(
         self, tools: Sequence[Tool], enabled: Sequence[bool] | None = None
     ) -> np.ndarray:

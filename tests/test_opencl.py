@@ -503,3 +503,22 @@ def test_kernel_build_failure_is_an_error_message(vector: OpenCLBackend) -> None
 def test_kernel_source_has_layout() -> None:
     src = opencl.kernel_source()
     assert "#define REC_SIZE 32" in src and "__kernel void deform_history" in src
+
+
+@pytest.mark.parametrize("which", ["numpy", "opencl"])
+def test_replay_reevaluates_without_changing_the_evaluator(which: str, vector: OpenCLBackend
+                                                           ) -> None:
+    """``replay`` (the benchmark's resident launch) runs the history and leaves the
+    evaluator's checkpoints, buffers and results as they were."""
+    be = NumpyBackend() if which == "numpy" else vector
+    rng = np.random.default_rng(4)
+    pts = rng.normal(size=(5000, 3))
+    tools = mixed_tools(6, seed=2)
+    ev = be.evaluator(pts, checkpoint_every=2)
+    before = ev.set_tools(tools)
+    steps = ev.checkpoint_steps
+    for _ in range(4):
+        ev.replay()
+    assert ev.checkpoint_steps == steps
+    np.testing.assert_array_equal(ev.set_tools(tools), before)
+    np.testing.assert_allclose(before, NumpyBackend().deform(tools, pts), atol=1e-5)
