@@ -10,13 +10,15 @@ import signal
 import struct
 import sys
 import time
-from collections.abc import Callable
+import typing
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from marble_core import session as session_module
 from marble_core.session import (
@@ -42,6 +44,9 @@ from marble_core.session import (
     loads_session,
     save_session,
 )
+from marble_core.session import loader as loader_module
+from marble_core.session import saving as saving_module
+from marble_core.session.loader import describe_error
 from marble_core.tools import Comb, SphereInsertion, Vortex
 
 DATA = Path(__file__).parent / "data" / "sessions"
@@ -498,7 +503,7 @@ def test_oversized_file_is_refused_without_reading(
     def no_open(*args: Any, **kwargs: Any) -> Any:
         raise AssertionError("the file was opened")
 
-    monkeypatch.setattr(session_module, "open", no_open, raising=False)
+    monkeypatch.setattr(loader_module, "open", no_open, raising=False)
     t0 = time.perf_counter()
     with pytest.raises(SessionError, match=r"^big\.marble\.json: <root>: file is too large"):
         load_session(path)
@@ -536,6 +541,170 @@ def test_migrations_run_for_older_versions(monkeypatch: pytest.MonkeyPatch) -> N
     assert migrated.version == 1 and migrated.steps == load_session(EXAMPLE).steps
     with pytest.raises(SessionError, match="must be between 0 and 1, got -1"):
         loads_session(json.dumps({**old, "version": -1}))
+
+
+# ---------------------------------------------------------------------------------------------
+# JSON paths follow the models' annotations, however they nest (nothing lists the nesting)
+
+#: A document holding every model of the schema: each step type, each shape kind, a pattern on
+#: an object and on a sphere step, remesh settings and a view.
+EVERY_MODEL: dict[str, Any] = {
+    "format": "marble-session", "version": 1, "metadata": {"title": "all"},
+    "remesh": {"max_edge": 0.2, "min_edge": 0.05},
+    "view": {"position": [0, 0, 5], "focal_point": [0, 0, 0], "up": [0, 1, 0]},
+    "steps": [
+        {"type": "object", "shape": {"kind": "sphere", "center": [0, 0, 0], "radius": 1},
+         "pattern": {"kind": "rings", "period": 0.5, "colors": ["#000000", "#ffffff"]}},
+        {"type": "object", "shape": {"kind": "torus", "center": [0, 0, 0], "axis": [0, 0, 1],
+                                     "major_radius": 1, "minor_radius": 0.25}},
+        {"type": "object", "shape": {"kind": "box", "center": [0, 0, 0], "size": [1, 2, 3]}},
+        {"type": "object", "shape": {"kind": "cylinder", "center": [0, 0, 0],
+                                     "axis": [0, 0, 1], "radius": 1, "height": 2}},
+        {"type": "object", "shape": {"kind": "mesh", "path": "bunny.obj"}},
+        {"type": "sphere", "center": [0, 0, 0], "radius": 0.5,
+         "pattern": {"kind": "stripes", "period": 0.1, "colors": ["#102030"]}},
+        line(),
+        {"type": "comb", "point": [0, 0, 0], "direction": [0, 0, 1], "alpha": 0.5,
+         "lambda": 0.5, "spacing": 0.3},
+        {"type": "shell", "shape": "spherical", "point": [0, 0, 0], "direction": [0, 0, 1],
+         "radius": 1, "alpha": 0.5, "lambda": 0.5},
+        {"type": "vortex", "shape": "cylindrical", "point": [0, 0, 0], "direction": [0, 0, 1],
+         "radius": 1, "alpha": 0.5, "lambda": 0.5},
+        wave(),
+        {"type": "weld", "point": [0, 0, 0], "direction": [0, 0, 1], "twist": 1},
+    ],
+}  # fmt: skip
+
+
+def _models_named_in(annotation: Any) -> set[type[BaseModel]]:
+    """The model classes anywhere in ``annotation`` (through unions, lists, dicts, Annotated)."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return {annotation}
+    return set().union(*(_models_named_in(arg) for arg in typing.get_args(annotation)))
+
+
+def _schema_models() -> set[type[BaseModel]]:
+    """Every model class reachable from :class:`Session` through the fields' annotations."""
+    seen: set[type[BaseModel]] = set()
+    todo: list[type[BaseModel]] = [Session]
+    while todo:
+        model = todo.pop()
+        if model not in seen:
+            seen.add(model)
+            for field in model.model_fields.values():
+                todo.extend(_models_named_in(field.annotation))
+    return seen
+
+
+def _nested_models(
+    value: Any, where: tuple[str | int, ...] = ()
+) -> Iterator[tuple[tuple[str | int, ...], BaseModel]]:
+    """``(json keys, model)`` for every model inside a validated ``value`` (from its values)."""
+    if isinstance(value, BaseModel):
+        yield where, value
+        for name, field in type(value).model_fields.items():
+            yield from _nested_models(getattr(value, name), (*where, field.alias or name))
+    elif isinstance(value, list | tuple):
+        for i, item in enumerate(value):
+            yield from _nested_models(item, (*where, i))
+    elif isinstance(value, dict):
+        for key, item in value.items():
+            yield from _nested_models(item, (*where, key))
+
+
+def _json_path(where: tuple[str | int, ...]) -> str:
+    return "".join(f"[{k}]" if isinstance(k, int) else f".{k}" for k in where).lstrip(".")
+
+
+def _every_model_with(
+    where: tuple[str | int, ...], *, add: str | None = None, remove: str | None = None
+) -> str:
+    """:data:`EVERY_MODEL` as JSON, with key ``add`` added to (or ``remove`` removed from) the
+    object at ``where``."""
+    doc = json.loads(json.dumps(EVERY_MODEL))
+    node = doc
+    for key in where:
+        node = node[key]
+    if add is not None:
+        node[add] = 1
+    if remove is not None:
+        del node[remove]
+    return json.dumps(doc)
+
+
+def test_every_nested_model_reports_errors_at_its_json_path() -> None:
+    """An unknown key and a missing key inside every model of the schema, wherever it nests:
+    each is reported at its exact JSON path, with the suggestion from the right model."""
+    found = list(_nested_models(loads_session(json.dumps(EVERY_MODEL))))
+    assert {type(model) for _, model in found} == _schema_models(), "a model is not covered"
+    for where, model in found:
+        fields = {field.alias or name: field for name, field in type(model).model_fields.items()}
+        name = max(fields, key=len)
+        typo = name + "x"
+        with pytest.raises(SessionError) as info:
+            loads_session(_every_model_with(where, add=typo))
+        assert info.value.errors == [
+            (_json_path((*where, typo)), f"unknown key (a typo? did you mean {name!r}?)")
+        ]
+        for key, field in fields.items():
+            if field.is_required() and key not in ("format", "version"):  # (the header's)
+                with pytest.raises(SessionError) as info:
+                    loads_session(_every_model_with(where, remove=key))
+                assert (_json_path((*where, key)), "missing required key") in info.value.errors
+
+
+class _Leaf(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    size: float
+    lam: float = Field(0.5, alias="lambda")
+
+
+class _Branch(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    kind: Literal["branch"]
+    leaves: list[_Leaf]
+    named: dict[str, _Leaf] = {}
+
+
+class _Twig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    kind: Literal["twig"]
+    leaf: _Leaf | None = None
+    pair: tuple[_Leaf, _Leaf] | None = None
+    either: _Leaf | _Branch | None = None  # a plain union: pydantic names the member it tried
+    other: _Leaf | None = Field(None, alias="class")
+
+
+class _Tree(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    parts: list[Annotated[_Branch | _Twig, Field(discriminator="kind")]]
+
+
+def test_a_new_nested_model_needs_no_change_for_its_error_paths() -> None:
+    """Models the loader has never seen, nested in every way pydantic allows: the JSON paths
+    (and the suggestions) come from the annotations alone."""
+    doc = {"parts": [
+        {"kind": "branch", "leaves": [{"size": 1}, {"size": "big"}], "named": {"a": {"sise": 1}}},
+        {"kind": "twig", "leaf": {"size": 1, "lamda": 2}, "pair": [{"size": 1}, {}],
+         "class": {"sise": 1, "size": 2}},
+        {"kind": "bush"},
+        {"kind": "twig", "either": {"size": 1, "colour": 2}},
+    ]}  # fmt: skip
+    with pytest.raises(ValidationError) as info:
+        _Tree.model_validate(doc, by_alias=True, by_name=False)
+    errors = dict(describe_error(e, _Tree) for e in info.value.errors(include_url=False))
+    assert set(errors) == {
+        "parts[0].leaves[1].size", "parts[0].named.a.sise", "parts[0].named.a.size",
+        "parts[1].leaf.lamda", "parts[1].pair[1].size", "parts[1].class.sise", "parts[2].kind",
+        "parts[3].either.colour", "parts[3].either.kind", "parts[3].either.leaves",
+        "parts[3].either.size",
+    }  # fmt: skip
+    assert errors["parts[0].named.a.sise"] == "unknown key (a typo? did you mean 'size'?)"
+    assert errors["parts[1].leaf.lamda"] == "unknown key (a typo? did you mean 'lambda'?)"
+    assert errors["parts[1].pair[1].size"] == "missing required key"
+    assert errors["parts[1].class.sise"] == "unknown key (a typo? did you mean 'size'?)"
+    assert errors["parts[2].kind"] == "must be one of 'branch', 'twig', got 'bush'"
+    assert errors["parts[3].either.colour"] == "unknown key (a typo?)"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -717,7 +886,7 @@ def test_failed_save_leaves_the_old_file_and_no_temp(
             raise OSError(28, "No space left on device")
         real_replace(src, dst)
 
-    monkeypatch.setattr(session_module.os, "replace", failing_replace)
+    monkeypatch.setattr(saving_module.os, "replace", failing_replace)
     with pytest.raises(OSError, match=r"cannot save .*rose\.marble\.json.*No space left"):
         save_session(Session.new(), path)
     assert path.read_bytes() == before
@@ -761,7 +930,7 @@ def test_sigkill_during_saves_never_breaks_the_file(tmp_path: Path) -> None:
             try:
                 os.close(read_end)
                 # Serialise once, so that the saves spend their time in the file operations.
-                session_module.dumps_session = lambda s: texts[id(s)]  # type: ignore
+                saving_module.dumps_session = lambda s: texts[id(s)]  # type: ignore
                 save_session(contents[0], path)
                 os.write(write_end, b"r")
                 i = 1
@@ -791,8 +960,11 @@ def test_sigkill_during_saves_never_breaks_the_file(tmp_path: Path) -> None:
 
 def test_module_stays_pure() -> None:
     forbidden = {"PySide6", "pyvistaqt", "pyopencl", "vtk", "app", "opencl"}
-    source = Path(session_module.__file__).read_text()
-    imported = set(re.findall(r"^\s*(?:from|import)\s+([A-Za-z_]\w*)", source, re.M))
-    assert not imported & forbidden
-    assert "pickle" not in imported and "eval(" not in source
+    files = sorted(Path(session_module.__file__).parent.glob("*.py"))
+    assert len(files) >= 5  # the package and its modules
+    for file in files:
+        source = file.read_text()
+        imported = set(re.findall(r"^\s*(?:from|import)\s+([A-Za-z_]\w*)", source, re.M))
+        assert not imported & forbidden, file.name
+        assert "pickle" not in imported and "eval(" not in source, file.name
     assert sys.modules["marble_core.session"] is session_module
