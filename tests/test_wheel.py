@@ -45,6 +45,9 @@ def test_the_wheel_carries_the_demos_icons_and_kernels(wheel: Path) -> None:
         <= names
     assert {"opencl/kernels/marble.cl", "opencl/kernels/section.cl"} <= names
     assert not any(n.startswith(("tests/", "assets/")) for n in names)
+    sources = {p.relative_to(ROOT).as_posix() for name in ("app", "marble_core", "opencl")
+               for p in (ROOT / name).rglob("*.py") if "__pycache__" not in p.parts}
+    assert sources <= names, f"modules missing from the wheel: {sorted(sources - names)}"
 
 
 def test_an_installed_wheel_renders_its_demo(wheel: Path, tmp_path: Path) -> None:
