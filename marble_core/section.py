@@ -121,6 +121,10 @@ class SectionObject:
     mesh: tuple[np.ndarray, np.ndarray] | None = None
     _tree: WindingTree | None = field(default=None, init=False, repr=False, compare=False)
 
+    def share_tree(self, other: SectionObject) -> None:
+        """Use ``other``'s winding tree (built or not) for the same rest mesh."""
+        self._tree = other._tree
+
     def winding_tree(self) -> WindingTree:
         """The (cached) winding-number tree of an imported mesh."""
         if self.mesh is None:

@@ -318,7 +318,5 @@ def make_variations(
             variation_strength=repr(strength),
         )
         variant = session.with_steps(steps).model_copy(update={"metadata": metadata})
-        variant._base_dir = session.base_dir
-        variant._source_name = session.source_name
-        variants.append(variant)
+        variants.append(variant.located(session.base_dir, source_name=session.source_name))
     return variants

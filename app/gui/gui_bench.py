@@ -74,7 +74,7 @@ def _bench_one(session: Any, tool: str, backend: Any, frames: int, size: tuple[i
         for i in range(frames):
             controller.move(x0 + 12 + 4 * i, y0 + 1.5 * i)
             whole.append(controller.last_frame_ms)
-        proxy_faces = view._proxy.n_faces if view.lod_shown and view._proxy else None
+        proxy_faces = view.proxy_faces
         t0 = time.perf_counter()
         controller.settle()  # the mouse pauses: the whole mesh, the whole preview
         settle_ms = (time.perf_counter() - t0) * 1e3

@@ -293,6 +293,10 @@ class MarbleStyle(vtkInteractorStyleTrackballCamera):
         x, y = self.GetInteractor().GetEventPosition()
         return int(x), int(y)
 
+    def drag_cancelled(self) -> None:
+        """The drag was cancelled elsewhere (Esc): the button's release ends nothing."""
+        self._dragging = False
+
     def _press(self, *_: Any) -> None:
         # Alt+left orbits with any tool: the trackball's left button rotates (Shift pans).
         if not self.GetInteractor().GetAltKey() and self.controller.press(*self._pos()):

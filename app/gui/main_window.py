@@ -735,7 +735,7 @@ class MainWindow(QMainWindow):
     def cancel_drag(self) -> None:
         """Esc: cancel the drag in progress (the history is unchanged)."""
         if self.controller.cancel():
-            self.style_._dragging = False
+            self.style_.drag_cancelled()
             self.statusBar().showMessage("drag cancelled", 3000)
 
     def _on_frame(self, times: FrameTimes) -> None:

@@ -131,7 +131,7 @@ def engine_history(engine: SceneEngine, cache: dict[str, Any] | None = None) -> 
                 mesh=None if shapes.KINDS[o.shape.kind].analytic else (o.rest_vertices, o.faces),
             )
             if o.id in old:
-                obj._tree = old[o.id]._tree  # built lazily by the first section through it
+                obj.share_tree(old[o.id])  # built lazily by the first section through it
             objects.append(obj)
         cache.update(key=key, scene=scene, objects=objects)
     return SectionHistory(tools=tools, objects=cache["objects"],

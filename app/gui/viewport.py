@@ -294,6 +294,11 @@ class MeshView:
         return proxy
 
     @property
+    def proxy_faces(self) -> int | None:
+        """Triangles of the proxy drawn while moving, ``None`` while the mesh is drawn."""
+        return self._proxy.n_faces if self.lod_shown and self._proxy is not None else None
+
+    @property
     def lod_shown(self) -> bool:
         """The proxy is drawn instead of the mesh."""
         return self._proxy_actor is not None and bool(self._proxy_actor.GetVisibility())
