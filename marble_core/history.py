@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from .pattern import MARBLING_PALETTE
-from .session import MeshShape, ObjectStep, SphereShape, SphereStep
+from .session import MeshShape, ObjectStep, ShapeModel, SphereShape, SphereStep
 from .tools import Tool
 
 __all__ = ["History", "HistoryObject"]
@@ -44,7 +44,7 @@ class HistoryObject:
     id: int
     step_index: int
     birth: int
-    shape: Any
+    shape: ShapeModel
     name: str
     color: str
     pattern: Any
@@ -89,7 +89,7 @@ class History:
                 continue
             if isinstance(step, ObjectStep):
                 obj: ObjectStep | SphereStep = step
-                shape: Any = step.shape
+                shape: ShapeModel = step.shape
             else:
                 tools.append(step.tool())
                 tool_steps.append(index)

@@ -44,6 +44,7 @@ from .session import (
     ObjectStep,
     Session,
     SessionError,
+    ShapeModel,
     SphereShape,
     SphereStep,
 )
@@ -87,7 +88,7 @@ class SceneObject:
     pattern: Any
     step_index: int
     birth: int
-    shape: Any
+    shape: ShapeModel
     rest_vertices: np.ndarray
     faces: np.ndarray
     closed: bool = field(init=False)

@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from .evaluate import DeformBackend, NumpyBackend
 from .remesh import ArrayF, ArrayI, Evaluate, Label, Project, RemeshResult, RemeshSettings, remesh
+from .session import Pattern, ShapeModel
 from .shapes import of
 from .tools import Tool
 
@@ -53,7 +54,7 @@ def evaluate_callback(tools: Sequence[Tool], births: np.ndarray,
     return evaluate
 
 
-def project_callback(shapes: Sequence[Any]) -> Project:
+def project_callback(shapes: Sequence[ShapeModel]) -> Project:
     """The ``project`` callback of objects' rest ``shapes``: each object's points through
     :meth:`Shape.project <marble_core.shapes.Shape.project>` (spheres, drops and tori on their
     exact surfaces, cylinders' points strictly between the caps on the side; boxes and
@@ -73,7 +74,7 @@ def project_callback(shapes: Sequence[Any]) -> Project:
     return project
 
 
-def pattern_label(patterns: list[Any]) -> Label | None:
+def pattern_label(patterns: Sequence[Pattern | None]) -> Label | None:
     """The ``label`` callback of objects' solid patterns (``None`` entries: plain colour).
 
     Returns None when no object has a pattern (nothing to resolve).
@@ -123,8 +124,8 @@ class RemeshJob:
     owner: np.ndarray
     tools: list[Tool]
     births: np.ndarray
-    shapes: list[Any]
-    patterns: list[Any]
+    shapes: list[ShapeModel]
+    patterns: list[Pattern | None]
     settings: RemeshSettings = field(repr=False)
 
     @classmethod

@@ -53,16 +53,19 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
 from . import shapes
 from .history import History
 from .pattern import hex_to_rgb, pattern_colors
-from .session import MeshShape, Session
+from .session import MeshShape, Session, ShapeModel
 from .tools import Tool, frame_from_normal
 from .winding import WindingTree
+
+if TYPE_CHECKING:
+    from .scene import Scene
 
 __all__ = [
     "NumpySectionWalker",
@@ -117,7 +120,7 @@ class SectionObject:
     pattern: Any
     step_index: int
     birth: int
-    shape: Any
+    shape: ShapeModel
     mesh: tuple[np.ndarray, np.ndarray] | None = None
     _tree: WindingTree | None = field(default=None, init=False, repr=False, compare=False)
 
@@ -202,7 +205,7 @@ class SectionHistory:
         return cls(tools=tools, objects=objects, bounds=_union_bounds(objects))
 
     @classmethod
-    def from_scene(cls, scene: Any) -> SectionHistory:
+    def from_scene(cls, scene: Scene) -> SectionHistory:
         """Reuse a :class:`marble_core.scene.Scene` (its tools, objects and bounds)."""
         objects = [
             SectionObject(

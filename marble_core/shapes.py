@@ -36,7 +36,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import primitives
-from .session import BoxShape, CylinderShape, MeshShape, SphereShape, TorusShape
+from .session import BoxShape, CylinderShape, MeshShape, ShapeModel, SphereShape, TorusShape
 from .winding import WindingTree, winding_number
 
 __all__ = ["KINDS", "Box", "Cylinder", "Mesh", "MeshArrays", "Shape", "Sphere", "Torus",
@@ -340,7 +340,7 @@ KINDS: dict[str, type[Shape[Any]]] = {
 }
 
 
-def of(shape: Any, *, mesh: MeshArrays | None = None, base_dir: Path | None = None,
+def of(shape: ShapeModel, *, mesh: MeshArrays | None = None, base_dir: Path | None = None,
        cache: MutableMapping[str, Any] | None = None) -> Shape[Any]:
     """The adapter of a session shape model, by its ``kind``.
 

@@ -89,6 +89,7 @@ __all__ = [
     "STEP_TYPES",
     "Session",
     "Shape",
+    "ShapeModel",
     "ShellStep",
     "SphereShape",
     "SphereStep",
@@ -284,9 +285,9 @@ def _inside(path: Path, folder: Path) -> bool:
     return real == root or real.startswith(root.rstrip(os.sep) + os.sep)
 
 
-Shape = Annotated[
-    SphereShape | TorusShape | BoxShape | CylinderShape | MeshShape, Field(discriminator="kind")
-]
+#: Any object's shape, for annotations (:data:`Shape` is the same union as a schema field).
+ShapeModel = SphereShape | TorusShape | BoxShape | CylinderShape | MeshShape
+Shape = Annotated[ShapeModel, Field(discriminator="kind")]
 SHAPE_KINDS: dict[str, type[BaseModel]] = {
     "sphere": SphereShape,
     "torus": TorusShape,
