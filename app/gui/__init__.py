@@ -1,4 +1,4 @@
-"""Marble's desktop application: a PySide6 main window around a pyvistaqt VTK viewport.
+"""Marble's desktop application: a PySide6 main window around a native VTK viewport.
 
 The modules split into a Qt-free core (:mod:`~app.gui.document`, :mod:`~app.gui.engine`,
 :mod:`~app.gui.gestures`) that the tests exercise without a window, and the Qt layer on top

@@ -44,7 +44,6 @@ from PySide6.QtWidgets import (
     QVBoxLayout,
     QWidget,
 )
-from pyvistaqt import QtInteractor
 
 from app.demos import ASSETS
 from marble_core.scene import check_scene
@@ -78,6 +77,7 @@ from .history_panel import HistoryPanel
 from .icons import ACTION_ICON_KINDS, action_icon, tool_icon
 from .interaction import DragController, MarbleStyle
 from .lod import ProxyBuilder
+from .native_view import NativeInteractor
 from .playback import Playback
 from .properties_panel import PropertiesPanel
 from .recovery import RecoveryEntry, RecoveryStore
@@ -195,7 +195,7 @@ class MainWindow(QMainWindow):
         lay = QVBoxLayout(central)
         lay.setContentsMargins(0, 0, 0, 0)
         lay.setSpacing(0)
-        self.plotter = QtInteractor(central, multi_samples=multi_samples, auto_update=False)
+        self.plotter = NativeInteractor(central, multi_samples=multi_samples)
         self.proxies = ProxyBuilder()
         self.view = MeshView(self.plotter, multi_samples=multi_samples, proxies=self.proxies)
         # The axes gizmo in a corner: clicking an axis snaps the view to it (VTK's widget, its

@@ -201,7 +201,7 @@ class SectionPlane(QObject):
     Parameters
     ----------
     view : MeshView
-        The viewport (its plotter must have an interactor for the widget: a ``QtInteractor``).
+        The viewport (its plotter must have an interactor for the widget: the window's).
     engine : SceneEngine
         The evaluated model (its committed history is sectioned).
     revision : callable, optional

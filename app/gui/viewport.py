@@ -1,7 +1,8 @@
 """The 3D view: one pyvista mesh updated in place, gizmos, picking, the look of ``render_png``.
 
-:class:`MeshView` works with any pyvista plotter: the window's ``pyvistaqt.QtInteractor`` or an
-off-screen ``pyvista.Plotter`` (the GUI benchmark). The mesh is kept: a frame assigns the new
+:class:`MeshView` works with any pyvista plotter: the window's
+:class:`~app.gui.native_view.NativeInteractor` or an off-screen ``pyvista.Plotter`` (the GUI
+benchmark). The mesh is kept: a frame assigns the new
 points and normals into the VTK arrays (float32) and renders; only a change of the faces
 (a new object, a remeshed mesh, the timeline hiding objects) rebuilds the polydata.
 
@@ -67,7 +68,7 @@ class MeshView:
 
     Parameters
     ----------
-    plotter : pyvista.Plotter or pyvistaqt.QtInteractor
+    plotter : pyvista.Plotter or NativeInteractor
     multi_samples : int
         Multisampling of still frames (turned off while interacting; the default 0 keeps one
         look and costs about 3x less per still frame on a software rasteriser).

@@ -353,6 +353,25 @@ def test_ui_stays_responsive_while_the_bunny_remeshes(make_window, qtbot):
     assert max(gaps) < 0.1, f"event loop blocked for {max(gaps) * 1e3:.0f} ms"
 
 
+def test_the_viewport_draws_into_a_native_window_what_render_draws(window, qtbot):
+    """VTK draws the viewport straight into a native window (no framebuffer for Qt to
+    compose), and what it draws is the model: the rose's colour fills its middle."""
+    from PySide6.QtCore import Qt
+
+    plotter = window.plotter
+    assert plotter.testAttribute(Qt.WidgetAttribute.WA_PaintOnScreen)
+    assert plotter.internalWinId() and plotter.render_window.GetClassName() != \
+        "vtkGenericOpenGLRenderWindow"
+    plotter.render()
+    image = plotter.screenshot(return_img=True)
+    h, w = image.shape[:2]
+    assert (h, w) == tuple(plotter.render_window.GetSize())[::-1]
+    middle = image[h // 3: 2 * h // 3, w // 3: 2 * w // 3].reshape(-1, 3).astype(float)
+    # small_session's sphere is #d94f70: red well above green and blue, shaded
+    reddish = ((middle[:, 0] > middle[:, 1] + 40) & (middle[:, 0] > middle[:, 2] + 20)).mean()
+    assert reddish > 0.5, f"the sphere's colour covers {reddish:.0%} of the middle"
+
+
 def test_no_windows_or_plotters_leak(make_window):
     windows = [make_window() for _ in range(2)]
     for w in windows:
