@@ -47,6 +47,7 @@ from numpy.typing import NDArray
 
 from marble_core import remesh_kernels as K
 from marble_core.cores import untangle as untangle_cores
+from marble_core.remesh_rules import MIN_REMESH_VERTICES, default_min_edge, min_edge_fits
 
 __all__ = [
     "Evaluate",
@@ -151,8 +152,8 @@ class RemeshSettings:
         max_edge = float(self.max_edge)
         if not (math.isfinite(max_edge) and max_edge > 0):
             raise ValueError(f"max_edge must be a positive finite number, got {self.max_edge!r}")
-        min_edge = max_edge / 4 if self.min_edge is None else float(self.min_edge)
-        if not (math.isfinite(min_edge) and 0 < min_edge < max_edge / 2):
+        min_edge = default_min_edge(max_edge) if self.min_edge is None else float(self.min_edge)
+        if not (math.isfinite(min_edge) and min_edge_fits(min_edge, max_edge)):
             raise ValueError(
                 f"min_edge must be in (0, max_edge / 2) = (0, {max_edge / 2:g}), got {min_edge!r}"
             )
@@ -162,8 +163,9 @@ class RemeshSettings:
                 raise ValueError(f"{name} must be in [0, 180] degrees, got {value!r}")
         if not float(self.min_angle) < float(self.max_angle):
             raise ValueError("min_angle must be less than max_angle")
-        if isinstance(self.max_vertices, bool) or int(self.max_vertices) < 3:
-            raise ValueError(f"max_vertices must be an integer >= 3, got {self.max_vertices!r}")
+        if isinstance(self.max_vertices, bool) or int(self.max_vertices) < MIN_REMESH_VERTICES:
+            raise ValueError(f"max_vertices must be an integer >= {MIN_REMESH_VERTICES}, "
+                             f"got {self.max_vertices!r}")
         object.__setattr__(self, "max_edge", max_edge)
         object.__setattr__(self, "min_edge", min_edge)
         object.__setattr__(self, "max_angle", float(self.max_angle))

@@ -38,6 +38,7 @@ from .evaluate import DeformBackend, NumpyBackend
 from .history import History
 from .meshutil import is_closed, signed_volume
 from .pattern import pattern_colors
+from .remesh_rules import default_min_edge, min_edge_fits
 from .session import (
     MeshPathError,
     MeshShape,
@@ -278,8 +279,8 @@ class Scene:
         if max_edge is None:
             max_edge = _auto_max_edge(bounds)
         min_edge = session.remesh.min_edge
-        if min_edge is None or not min_edge < max_edge / 2:
-            min_edge = max_edge / 4
+        if min_edge is None or not min_edge_fits(min_edge, max_edge):
+            min_edge = default_min_edge(max_edge)
 
         history = History.from_steps(steps)
         objects: list[SceneObject] = []
@@ -512,7 +513,7 @@ def check_scene(
         edge = _auto_max_edge(bounds)
         origin = f"remesh.max_edge is not set: 2% of the scene's diagonal, {edge:.4g}"
     min_edge = session.remesh.min_edge
-    if min_edge is not None and not min_edge < edge / 2:
+    if min_edge is not None and not min_edge_fits(min_edge, edge):
         errors.append(("remesh.min_edge",
                        f"must be less than max_edge / 2 ({edge / 2:.4g}; {origin}), "
                        f"got {min_edge!r}"))

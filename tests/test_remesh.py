@@ -393,3 +393,33 @@ def test_curvature_weighted_lengths_refine_where_the_surface_bends():
     assert tip_share(weighted) > 1.5 * tip_share(plain)
     assert _edges_len(weighted.deformed, weighted.faces).max() <= 0.3 * (1 + 1e-12)
     np.testing.assert_allclose(weighted.deformed, weighted.rest * stretch)
+
+
+def test_the_session_and_the_remesher_apply_the_same_setting_rules() -> None:
+    """One rule each (marble_core.remesh_rules): the schema and RemeshSettings accept and
+    refuse the same max_vertices and min_edge."""
+    from marble_core.remesh_rules import MIN_REMESH_VERTICES
+    from marble_core.session import Remesh, SessionError
+
+    for n in (MIN_REMESH_VERTICES - 1, MIN_REMESH_VERTICES):
+        session_ok = remesher_ok = True
+        try:
+            Remesh(max_edge=0.1, max_vertices=n)
+        except (SessionError, ValueError):
+            session_ok = False
+        try:
+            RemeshSettings(max_edge=0.1, max_vertices=n)
+        except ValueError:
+            remesher_ok = False
+        assert session_ok == remesher_ok == (n >= MIN_REMESH_VERTICES), n
+    for min_edge in (0.049, 0.05):
+        session_ok = remesher_ok = True
+        try:
+            Remesh(max_edge=0.1, min_edge=min_edge)
+        except (SessionError, ValueError):
+            session_ok = False
+        try:
+            RemeshSettings(max_edge=0.1, min_edge=min_edge)
+        except ValueError:
+            remesher_ok = False
+        assert session_ok == remesher_ok == (min_edge < 0.05), min_edge

@@ -48,6 +48,7 @@ from pydantic import (
     model_validator,
 )
 
+from marble_core.remesh_rules import MIN_REMESH_VERTICES, min_edge_fits
 from marble_core.tools import Tool, ToolError, tool_from_dict
 
 from .validators import (
@@ -117,8 +118,9 @@ SESSION_FORMAT: Literal["marble-session"] = "marble-session"
 
 def _max_vertices(value: Any) -> int:
     n = integer(value)
-    if not 4 <= n <= MAX_VERTICES_LIMIT:
-        fail(f"must be an integer in [4, {MAX_VERTICES_LIMIT:,}], got {show(value)}")
+    if not MIN_REMESH_VERTICES <= n <= MAX_VERTICES_LIMIT:
+        fail(f"must be an integer in [{MIN_REMESH_VERTICES}, {MAX_VERTICES_LIMIT:,}], "
+             f"got {show(value)}")
     return n
 
 
@@ -456,7 +458,7 @@ class Remesh(_Model):
     @classmethod
     def _below_half_max(cls, value: float | None, info: ValidationInfo) -> float | None:
         max_edge = info.data.get("max_edge")
-        if value is not None and max_edge is not None and not value < max_edge / 2:
+        if value is not None and max_edge is not None and not min_edge_fits(value, max_edge):
             fail(f"must be less than max_edge / 2 ({max_edge / 2!r}), got {value!r}")
         return value
 
