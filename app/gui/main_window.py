@@ -817,10 +817,15 @@ class MainWindow(QMainWindow):
     # -- remeshing ------------------------------------------------------------------------
 
     def _remesh_activity(self, busy: bool, fraction: float, message: str) -> None:
+        # The first use in an environment compiles the remesher first (tens of seconds): the
+        # bar says so instead of sitting at 0 %.
+        compiling = self.remesh.compiling
+        self.remesh_bar.setFormat("compiling…" if compiling else "remesh %p%")
         self.remesh_bar.setVisible(busy)
         self.remesh_cancel.setVisible(busy)
         self.remesh_bar.setValue(int(round(fraction * 100)) if busy else 0)
-        self.remesh_bar.setToolTip(message)
+        self.remesh_bar.setToolTip("compiling the remesher (once per installation; the remesh "
+                                   "follows)" if compiling else message)
 
     def _remesh_shown(self) -> None:
         self._show_engine_mesh()

@@ -47,7 +47,8 @@ class RemeshController(QObject):
     preview_applied(int)
         A remesh of the drag was shown (its negative revision).
     activity(bool, float, str)
-        Busy or not, progress fraction and message (the status bar's bar).
+        Busy or not, progress fraction and message (the status bar's bar); while the remesher
+        is still being compiled (the first use in an environment) :attr:`compiling` is True.
     message(str, int)
         A status-bar message and its timeout in ms.
     """
@@ -58,6 +59,7 @@ class RemeshController(QObject):
     preview_applied = Signal(int)
     activity = Signal(bool, float, str)
     message = Signal(str, int)
+    _compiled = Signal()
 
     COMMIT_DELAY_MS = 300
     PAUSE_DELAY_MS = 150
@@ -79,7 +81,9 @@ class RemeshController(QObject):
         self._pause_timer = QTimer(self, singleShot=True, interval=self.PAUSE_DELAY_MS)
         self._pause_timer.timeout.connect(self.start_preview)
         # Compile the remesher while the app is idle, so the first edit does not wait for it.
-        self.jobs.submit(warm_up)
+        self.compiling = True
+        self._compiled.connect(self._on_compiled)
+        self.jobs.submit(self._warm_up)
 
     @property
     def log(self) -> list[tuple[str, int]]:
@@ -153,6 +157,17 @@ class RemeshController(QObject):
         self.jobs.shutdown()
 
     # -- results ------------------------------------------------------------------------------
+
+    def _warm_up(self) -> None:  # on the worker thread
+        try:
+            warm_up()
+        finally:
+            self._compiled.emit()
+
+    def _on_compiled(self) -> None:
+        self.compiling = False
+        if self.jobs.busy:  # a job waited for the compiler: its bar now shows remeshing
+            self.activity.emit(True, 0.0, "")
 
     def _run(self, revision: int, job: Job) -> None:
         self.activity.emit(True, 0.0, "")

@@ -353,6 +353,25 @@ def test_ui_stays_responsive_while_the_bunny_remeshes(make_window, qtbot):
     assert max(gaps) < 0.1, f"event loop blocked for {max(gaps) * 1e3:.0f} ms"
 
 
+def test_the_remesh_bar_says_when_the_remesher_is_compiled_first(make_window, qtbot,
+                                                                 monkeypatch):
+    import threading
+
+    import app.gui.remesh_controller as rc
+
+    release = threading.Event()
+    monkeypatch.setattr(rc, "warm_up", lambda: release.wait(30))
+    window = make_window(small_session(0.25))
+    assert window.remesh.compiling
+    window.set_tool("line")
+    Drag(window).drag(70, 0)
+    assert window.remesh.start() is not None
+    assert window.remesh_bar.isVisibleTo(window) and window.remesh_bar.format() == "compiling…"
+    with qtbot.waitSignal(window.remesh_applied, timeout=60000):
+        release.set()
+    assert not window.remesh.compiling and window.remesh_bar.format() == "remesh %p%"
+
+
 def test_the_viewport_draws_into_a_native_window_what_render_draws(window, qtbot):
     """VTK draws the viewport straight into a native window (no framebuffer for Qt to
     compose), and what it draws is the model: the rose's colour fills its middle."""
