@@ -5,6 +5,7 @@ from __future__ import annotations
 import glob
 import math
 import os
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -399,27 +400,20 @@ def test_the_session_and_the_remesher_apply_the_same_setting_rules() -> None:
     """One rule each (marble_core.remesh_rules): the schema and RemeshSettings accept and
     refuse the same max_vertices and min_edge."""
     from marble_core.remesh_rules import MIN_REMESH_VERTICES
-    from marble_core.session import Remesh, SessionError
+    from marble_core.session import Remesh
+
+    def accepts(make: Callable[..., object], **settings: float) -> bool:
+        try:
+            make(max_edge=0.1, **settings)
+        except ValueError:  # SessionError is one
+            return False
+        return True
 
     for n in (MIN_REMESH_VERTICES - 1, MIN_REMESH_VERTICES):
-        session_ok = remesher_ok = True
-        try:
-            Remesh(max_edge=0.1, max_vertices=n)
-        except (SessionError, ValueError):
-            session_ok = False
-        try:
-            RemeshSettings(max_edge=0.1, max_vertices=n)
-        except ValueError:
-            remesher_ok = False
+        session_ok = accepts(Remesh, max_vertices=n)
+        remesher_ok = accepts(RemeshSettings, max_vertices=n)
         assert session_ok == remesher_ok == (n >= MIN_REMESH_VERTICES), n
     for min_edge in (0.049, 0.05):
-        session_ok = remesher_ok = True
-        try:
-            Remesh(max_edge=0.1, min_edge=min_edge)
-        except (SessionError, ValueError):
-            session_ok = False
-        try:
-            RemeshSettings(max_edge=0.1, min_edge=min_edge)
-        except ValueError:
-            remesher_ok = False
+        session_ok = accepts(Remesh, min_edge=min_edge)
+        remesher_ok = accepts(RemeshSettings, min_edge=min_edge)
         assert session_ok == remesher_ok == (min_edge < 0.05), min_edge

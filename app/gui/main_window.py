@@ -793,7 +793,7 @@ class MainWindow(QMainWindow):
             return
         frame = self.playback.tick(len(self.document.session.steps))
         if frame is None:
-            self._stop_play(was_playing=True)
+            self._stop_play()
             self.show_upto(None)
             return
         self.timeline.blockSignals(True)
@@ -802,8 +802,9 @@ class MainWindow(QMainWindow):
         self._timeline_text(frame.upto)
         self.show_upto(frame.upto, grow=frame.grow)
 
-    def _stop_play(self, was_playing: bool = False) -> None:
-        if not (self.playback.stop() or was_playing):
+    def _stop_play(self) -> None:
+        self.playback.stop()
+        if not self._play_timer.isActive():  # Play's controls show Play already
             return
         self._play_timer.stop()
         self.play_button.setText("▶ Play")
