@@ -1,14 +1,19 @@
 """Benchmark: what a frame of the real window costs, native viewport against pyvistaqt's.
 
 Opens the main window on the rose demo (1400×900, as a user's window) and times frames of its
-viewport: ``still`` (a full frame), ``moving`` (the interactive look of a drag or orbit) and
-``moving_without_axes`` (the same with the corner's axes widget off, to show what that widget
-costs). Each timed frame is ``render()`` plus the event loop's processing of it, so a
-framebuffer that Qt composes afterwards is counted. Every variant runs in its own process, in
+viewport: ``still`` (a full frame), ``moving`` (the interactive look of a drag or orbit, drawn at
+the viewport's moving resolution), ``moving_full_res`` (the same at full resolution) and
+``moving_without_axes`` (moving, with the corner's axes gizmo hidden, to show what it costs).
+Each timed frame is ``render()`` plus the event loop's processing of it, so a framebuffer that
+Qt composes afterwards is counted. Every variant runs in its own process, in
 turn, ``--runs`` times; the medians are printed as one JSON object::
 
-    {"viewport": [w, h], "native": {"still_ms", "moving_ms", "moving_without_axes_ms"},
+    {"viewport": [w, h], "native": {"still_ms", "moving_ms", "moving_full_res_ms",
+                                    "moving_without_axes_ms"},
      "qopenglwidget": {...}, "ratio_moving": qopenglwidget / native}
+
+With ``xdotool`` installed each run also drags a vortex by real pointer events and reports
+``drag_frame_ms`` (median interval between drawn frames) and ``drag_fps``.
 
 The ``qopenglwidget`` variant (pyvistaqt's ``QtInteractor``, what the window used before) runs
 only where pyvistaqt is installed. It needs a display: run it under ``xvfb-run``.
@@ -24,12 +29,14 @@ import argparse
 import importlib.util
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -68,10 +75,49 @@ def _measure(variant: str, frames: int) -> dict[str, object]:
     timed("still_ms")
     win.view.set_interactive(True)
     timed("moving_ms")
-    win.orientation_widget.Off()
+    scale = getattr(win.plotter, "set_render_scale", None)
+    if scale is not None:
+        scale(1.0)
+    timed("moving_full_res_ms")
+    if scale is not None:
+        scale(win.view.moving_scale)
+    axes = getattr(win, "axes", None)
+    if axes is not None:
+        axes.set_enabled(False)
     timed("moving_without_axes_ms")
+    if axes is not None:
+        axes.set_enabled(True)
+    win.view.set_interactive(False)
+    if shutil.which("xdotool"):
+        out.update(_xdotool_drag(qapp, win))
     win.shutdown()
     return out
+
+
+def _xdotool_drag(qapp: Any, win: Any) -> dict[str, float]:
+    """A vortex dragged by real X pointer events (``xdotool``, 200 moves 12 ms apart), as a
+    user's hand does it: the median interval between the frames the window drew."""
+    import numpy as np
+
+    win.set_tool("vortex")
+    stamps: list[float] = []
+    win.frame_rendered.connect(lambda: stamps.append(time.perf_counter()))
+    centre = win.plotter.mapToGlobal(win.plotter.rect().center())
+    x, y = centre.x() - 150, centre.y()
+    cmd = ["xdotool", "mousemove", str(x), str(y), "click", "1", "sleep", "0.3",
+           "mousemove", str(x), str(y), "mousedown", "1", "sleep", "0.2"]
+    for i in range(1, 201):
+        cmd += ["mousemove", str(x + (i * 3) % 300), str(y + i % 7), "sleep", "0.012"]
+    cmd += ["sleep", "0.3", "mouseup", "1"]
+    proc = subprocess.Popen(cmd)
+    deadline = time.perf_counter() + 60
+    while proc.poll() is None and time.perf_counter() < deadline:
+        qapp.processEvents()
+    proc.wait(10)
+    gaps = np.diff(stamps)
+    gaps = gaps[gaps < 0.5]  # the press's and release's pauses are no drag frames
+    ms = 1e3 * float(np.median(gaps)) if len(gaps) else float("nan")
+    return {"drag_frame_ms": round(ms, 2), "drag_fps": round(1e3 / ms, 1)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -97,7 +143,9 @@ def main(argv: list[str] | None = None) -> int:
     result: dict[str, object] = {"viewport": rows["native"][0]["viewport"], "runs": args.runs}
     for v, runs in rows.items():
         result[v] = {k: round(statistics.median(float(r[k]) for r in runs), 2)  # type: ignore
-                     for k in ("still_ms", "moving_ms", "moving_without_axes_ms")}
+                     for k in ("still_ms", "moving_ms", "moving_full_res_ms",
+                               "moving_without_axes_ms", "drag_frame_ms", "drag_fps")
+                     if all(k in r for r in runs)}
     if "qopenglwidget" in result:
         result["ratio_moving"] = round(result["qopenglwidget"]["moving_ms"]  # type: ignore
                                        / result["native"]["moving_ms"], 2)  # type: ignore

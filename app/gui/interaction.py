@@ -19,6 +19,7 @@ from vtkmodules.vtkInteractionStyle import vtkInteractorStyleTrackballCamera
 from marble_core.scene import Scene
 from marble_core.session import ObjectStep, Session, SphereStep, Step
 
+from .axes_gizmo import AxesGizmo
 from .engine import SceneEngine
 from .gestures import Gizmo, build_step, gizmos_of, hover_radius
 from .viewport import FrameTimes, MeshView, sphere_at
@@ -242,7 +243,8 @@ class MarbleStyle(vtkInteractorStyleTrackballCamera):
     The camera follows sculptors' habits (Blender, ZBrush): middle-drag orbits, Shift+middle pans,
     Alt+left orbits whatever tool is chosen, and the wheel zooms in fine steps
     (:attr:`WHEEL_STEP` a notch). VTK's single-key bindings (``w``, ``s``, ``e``, ``q``, ...) are
-    switched off: the window's actions own the keyboard. Escape cancels a drag.
+    switched off: the window's actions own the keyboard. Escape cancels a drag. Events in the
+    corner's :attr:`axes` gizmo (if set) are its: a click snaps the view, a drag orbits.
     """
 
     #: Zoom factor of one wheel notch (three notches zoom about 1.3x).
@@ -255,7 +257,10 @@ class MarbleStyle(vtkInteractorStyleTrackballCamera):
         self.on_interaction = on_interaction
         #: Called at every frame of a camera move (the window settles the view on a pause).
         self.on_motion: Callable[[], None] | None = None
+        #: The corner's axes gizmo (:class:`~.axes_gizmo.AxesGizmo`), offered events first.
+        self.axes: AxesGizmo | None = None
         self._dragging = False
+        self._on_axes = False
         self._middle = False
         self._wheel = False
         self.AddObserver("LeftButtonPressEvent", self._press)
@@ -298,6 +303,9 @@ class MarbleStyle(vtkInteractorStyleTrackballCamera):
         self._dragging = False
 
     def _press(self, *_: Any) -> None:
+        if self.axes is not None and not self._middle and self.axes.press(*self._pos()):
+            self._on_axes = True
+            return
         # Alt+left orbits with any tool: the trackball's left button rotates (Shift pans).
         if not self.GetInteractor().GetAltKey() and self.controller.press(*self._pos()):
             self._dragging = True
@@ -317,17 +325,43 @@ class MarbleStyle(vtkInteractorStyleTrackballCamera):
             self.OnLeftButtonUp()
 
     def _move(self, *_: Any) -> None:
+        if self._on_axes and self.axes is not None and self.axes.move(*self._pos()):
+            self.OnLeftButtonDown()  # the gizmo's drag orbits from here, as the trackball does
+            return
+        if self._on_axes and not (self.axes is not None and self.axes.orbiting):
+            return
         if self._dragging:
             if self.controller.active:
                 self.controller.move(*self._pos())
         else:
             self.OnMouseMove()
             if self.GetState() == 0:  # VTKIS_NONE: no orbit or pan under way
-                self.controller.hover(*self._pos())
+                self._hover(*self._pos())
             elif self.on_motion is not None:
                 self.on_motion()
 
+    def _hover(self, x: int, y: int) -> None:
+        if self.axes is not None:
+            over, changed = self.axes.hover(x, y)
+            if over:  # no brush circle under the gizmo
+                if self.controller.hovering:
+                    self.controller.clear_hover()  # renders
+                elif changed:
+                    self.controller.view.render()
+                return
+            if changed:
+                self.controller.view.render()
+        self.controller.hover(x, y)
+
     def _release(self, *_: Any) -> None:
+        if self._on_axes:
+            self._on_axes = False
+            orbited = self.axes is not None and self.axes.orbiting
+            if self.axes is not None:
+                self.axes.release(*self._pos())
+            if orbited:
+                self.OnLeftButtonUp()
+            return
         if self._dragging:
             self._dragging = False
             self.controller.release(*self._pos())

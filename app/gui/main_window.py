@@ -61,6 +61,7 @@ from marble_core.session import (
 )
 from marble_core.text import one_line, printable
 
+from .axes_gizmo import AxesGizmo
 from .commands import SessionCommand
 from .document import (
     Document,
@@ -198,17 +199,14 @@ class MainWindow(QMainWindow):
         self.plotter = NativeInteractor(central, multi_samples=multi_samples)
         self.proxies = ProxyBuilder()
         self.view = MeshView(self.plotter, multi_samples=multi_samples, proxies=self.proxies)
-        # The axes gizmo in a corner: clicking an axis snaps the view to it (VTK's widget, its
-        # result squared up to the named view: VTK keeps a rolled up vector).
-        self.orientation_widget = self.plotter.add_camera_orientation_widget()
-        self.orientation_widget.AnimateOff()
-        self.orientation_widget.AddObserver(
-            "EndInteractionEvent", lambda *_: QTimer.singleShot(0, self._square_up_view))
+        # The axes gizmo in a corner: clicking a ball looks along its axis, a drag orbits.
+        self.axes = AxesGizmo(self.plotter.render_window, self.plotter.camera, self.snap_view)
         self.controller = DragController(self.view, self.engine, self._commit_drag,
                                          lambda: self.tool_settings, on_frame=self._on_frame)
         self.controller.on_end = self._drag_ended
         self.controller.on_hover_end = self._show_gizmos
         self.style_ = MarbleStyle(self.controller)
+        self.style_.axes = self.axes
         self.style_.on_motion = self._moved
         self.plotter.iren.style = self.style_
         for key in list(getattr(self.plotter, "_key_press_event_callbacks", {})):
@@ -960,16 +958,6 @@ class MainWindow(QMainWindow):
         self.view.apply_view(self.document.session.view)
         self.view.render()
 
-    def _square_up_view(self) -> None:
-        """After the axes gizmo looked along an axis: that axis's named view (its up, the
-        model centred); a free rotation by dragging the gizmo is left as it is."""
-        side = -self.view.view_direction()
-        k = int(np.argmax(np.abs(side)))
-        if abs(side[k]) < 0.9999:
-            return
-        names = (("left", "right"), ("bottom", "top"), ("back", "front"))
-        self.view.snap_view(names[k][int(side[k] > 0)])
-
     def snap_view(self, name: str) -> None:
         """Look from the front, back, right, left, top or bottom (numpad 1/3/7, Ctrl: opposite)."""
         self.view.snap_view(name)
@@ -1314,6 +1302,7 @@ class MainWindow(QMainWindow):
                 pass
         self.settings.setValue("geometry", self.saveGeometry())
         self.section.shutdown()
+        self.axes.close()
         self.plotter.close()
 
 

@@ -21,6 +21,13 @@ from vtkmodules.qt import QVTKRenderWindowInteractor as _qvtk_module
 
 __all__ = ["NativeInteractor"]
 
+# OpenGL enums of the scaled frame's blit (VTK's wrappers take them as ints).
+_GL_DRAW_FRAMEBUFFER = 0x8CA9
+_GL_READ_FRAMEBUFFER = 0x8CA8
+_GL_BACK = 0x0405
+_GL_COLOR_BUFFER_BIT = 0x4000
+_GL_LINEAR = 0x2601
+
 if _qvtk_module.QVTKRWIBase != "QWidget":  # pragma: no cover - set by whoever imported VTK's Qt
     raise ImportError("VTK's Qt interactor must be based on QWidget for a native viewport")
 
@@ -81,6 +88,87 @@ class NativeInteractor(_qvtk_module.QVTKRenderWindowInteractor, BasePlotter):
         self.iren.add_observer("KeyPressEvent", self.key_press_event)
         self.reset_key_events()
         self._first_time = False  # pyvista: this plotter is set up and renders by itself
+        self.render_scale = 1.0
+        self._full_viewports: list[tuple[Any, tuple[float, ...]]] | None = None
+        self._blit_mode = render_window.GetFrameBlitMode()
+        # After every other StartEvent observer (the axes gizmo places its viewport there).
+        render_window.AddObserver("StartEvent", self._scale_viewports, -10.0)
+        render_window.AddObserver("EndEvent", self._present_scaled, -10.0)
+
+    def set_render_scale(self, scale: float) -> None:
+        """Draw the next frames at ``scale`` (0.25 to 1) of the viewport's resolution, scaled up
+        to it with linear filtering; 1 draws at full resolution.
+
+        While the user drags or orbits, Mesa's software rasteriser spends much of a frame on
+        the model's pixels: at 0.75 a moving frame of the rose costs about a tenth less here
+        (31 against 34 ms; the rest is the swap to the X server, at full size). Each frame is drawn into
+        the lower-left part of VTK's framebuffer (every renderer's viewport scaled) and blitted
+        to the window, then the viewports are put back, so picking and display coordinates
+        between frames are the full window's.
+        """
+        scale = min(max(float(scale), 0.25), 1.0)
+        if scale == self.render_scale:
+            return
+        self.render_scale = scale
+        rw = self.GetRenderWindow()
+        if scale < 1.0:
+            rw.SetFrameBlitModeToNoBlit()
+            rw.SwapBuffersOff()
+        else:
+            rw.SetFrameBlitMode(self._blit_mode)
+            rw.SwapBuffersOn()
+
+    def screenshot(self, *args: Any, **kwargs: Any) -> Any:  # type: ignore[override]
+        """pyvista's screenshot, always of a full-resolution frame (drawn first if the last
+        frame was a moving one)."""
+        scale = self.render_scale
+        if scale < 1.0:
+            self.set_render_scale(1.0)
+            self.render()
+        try:
+            return BasePlotter.screenshot(self, *args, **kwargs)
+        finally:
+            self.set_render_scale(scale)
+
+    def _scale_viewports(self, *_: Any) -> None:
+        if self.render_scale >= 1.0 or self._full_viewports is not None:
+            return
+        s = self.render_scale
+        renderers = self.GetRenderWindow().GetRenderers()
+        self._full_viewports = []
+        for i in range(renderers.GetNumberOfItems()):
+            ren = renderers.GetItemAsObject(i)
+            vp = tuple(ren.GetViewport())
+            self._full_viewports.append((ren, vp))
+            ren.SetViewport(vp[0] * s, vp[1] * s, vp[2] * s, vp[3] * s)
+
+    def _present_scaled(self, *_: Any) -> None:
+        if self._full_viewports is None:
+            return
+        for ren, vp in self._full_viewports:
+            ren.SetViewport(*vp)
+        self._full_viewports = None
+        rw = self.GetRenderWindow()
+        w, h = rw.GetSize()
+        s = self.render_scale
+        if s >= 1.0 or w <= 0 or h <= 0:
+            return
+        rw.MakeCurrent()
+        # From the framebuffer the renderers drew into this frame (VTK copies it to its display
+        # framebuffer only in Frame(), which would make the window one frame late).
+        source = rw.GetRenderFramebuffer()
+        source.Bind(_GL_READ_FRAMEBUFFER)
+        source.ActivateReadBuffer(0)
+        state = rw.GetState()
+        state.vtkglBindFramebuffer(_GL_DRAW_FRAMEBUFFER, 0)  # the window's own
+        state.vtkglDrawBuffer(_GL_BACK)
+        state.vtkglViewport(0, 0, w, h)
+        state.vtkglScissor(0, 0, w, h)
+        state.vtkglBlitFramebuffer(0, 0, max(round(w * s), 1), max(round(h * s), 1), 0, 0, w, h,
+                                   _GL_COLOR_BUFFER_BIT, _GL_LINEAR)
+        rw.SwapBuffersOn()
+        rw.Frame()  # no blit in this mode: the swap
+        rw.SwapBuffersOff()
 
     def render(self) -> None:  # type: ignore[override]
         """Draw the scene now (nothing after :meth:`close`)."""

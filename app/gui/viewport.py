@@ -34,6 +34,11 @@ from marble_core.render import (
 from .gestures import Gizmo
 from .lod import LOD_FACES, PROXY_FACES, Proxy, ProxyBuilder
 
+#: Resolution of moving frames in a native viewport (see ``NativeInteractor.set_render_scale``):
+#: about a tenth off a moving frame here, more when the model fills the view; on a model in
+#: motion the softer picture does not show, and the still frame after it is sharp.
+MOVING_SCALE = 0.75
+
 __all__ = ["MeshView", "GIZMO_COLOR", "FrameTimes"]
 
 GIZMO_COLOR = (0.10, 0.55, 0.95)
@@ -83,6 +88,9 @@ class MeshView:
         :meth:`set_clip_plane`.
     lod_faces : int
         Meshes of more triangles are drawn through a proxy while moving (0: never).
+    moving_scale : float
+        Resolution of moving frames, where the plotter can draw at a lower one
+        (:data:`MOVING_SCALE`; 1: full).
     proxies : ProxyBuilder or None
         Builds the proxies in the background (the window's); ``None``: on first use, inline.
     """
@@ -119,6 +127,7 @@ class MeshView:
         # Whether every shown face is closed / embedded: asked before every render.
         self._all_closed = self._all_embedded = False
         self.lod_faces = LOD_FACES
+        self.moving_scale = MOVING_SCALE
         self.proxies = proxies
         self._mesh_revision = 0
         self._lod_wanted = False
@@ -656,6 +665,9 @@ class MeshView:
             self.lod_index()
         elif not on:
             self.show_full()
+        set_scale = getattr(self.plotter, "set_render_scale", None)
+        if set_scale is not None:
+            set_scale(self.moving_scale if on and lod else 1.0)
         if on == self._interactive:
             return
         self._interactive = on

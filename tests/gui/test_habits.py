@@ -94,14 +94,90 @@ def test_numpad_keys_snap_to_the_axis_views(window, qtbot, key, ctrl, side, up, 
     assert np.allclose(view_up, up, atol=1e-9)
 
 
-def test_an_axes_gizmo_sits_in_a_corner(window):
-    widget = window.orientation_widget
-    assert widget.GetEnabled()
-    image = window.plotter.screenshot(None, return_img=True)
-    h, w = image.shape[:2]
-    corner = image[: h // 4, 3 * w // 4:].astype(int)
-    # The axes' red (X), green and yellow handles stand out of the pale background.
-    assert (np.abs(corner[..., 0] - corner[..., 1]) > 80).sum() > 50
+#: Pixels of each positive ball in the corner: +X red, +Y green, +Z blue (the negative balls
+#: are paler, the letters white).
+_BALL_PIXELS = {
+    "+x": lambda r, g, b: (r > 180) & (g < 110) & (b < 120),
+    "+y": lambda r, g, b: (g > 150) & (r < 160) & (b < 100),
+    "+z": lambda r, g, b: (b > 180) & (r < 110) & (g < 170),
+}
+
+
+def _ball_centres(window) -> dict[str, tuple[float, float]]:
+    """Display coordinates (origin bottom left) of the positive balls, found in the pixels."""
+    window.plotter.render()
+    image = window.plotter.screenshot(None, return_img=True).astype(int)
+    h = image.shape[0]
+    x0, y0, side = window.axes._viewport_pixels()
+    corner = image[h - (y0 + side):h - y0, x0:x0 + side]
+    out = {}
+    for name, test in _BALL_PIXELS.items():
+        rows, cols = np.nonzero(test(corner[..., 0], corner[..., 1], corner[..., 2]))
+        if len(rows) > 20:
+            out[name] = (x0 + cols.mean(), y0 + side - 1 - rows.mean())
+    return out
+
+
+def test_an_axes_gizmo_sits_in_a_corner_and_turns_with_the_camera(window):
+    assert window.axes.enabled
+    x0, y0, side = window.axes._viewport_pixels()
+    w, h = window.plotter.window_size
+    assert x0 + side > 0.9 * w and y0 + side > 0.9 * h, "the top right corner"
+    before = _ball_centres(window)
+    assert set(before) == {"+x", "+y", "+z"}
+    window.plotter.camera.Azimuth(40)  # an orbit about the screen's vertical
+    after = _ball_centres(window)
+    assert abs(after["+y"][1] - before["+y"][1]) < 3, "Y stays up"
+    assert np.hypot(*np.subtract(after["+x"], before["+x"])) > 10, "X turns"
+
+
+@pytest.mark.parametrize(("ball", "side", "up"), [
+    ("+x", (1, 0, 0), (0, 1, 0)), ("+y", (0, 1, 0), (0, 0, -1)), ("+z", (0, 0, 1), (0, 1, 0))])
+def test_clicking_an_axis_ball_looks_along_it(window, drag, ball, side, up):
+    window.set_tool("vortex")  # a click on the gizmo is no vortex
+    window.plotter.camera.Azimuth(20)  # no ball hides behind another
+    window.plotter.camera.Elevation(15)
+    window.plotter.camera.OrthogonalizeViewUp()
+    x, y = _ball_centres(window)[ball]
+    drag.press(x, y)
+    drag.release(x, y)
+    pos, focal, view_up = _camera(window)
+    b = window.view.bounds()
+    assert np.allclose(focal, (b[0] + b[1]) / 2)
+    assert np.allclose((pos - focal) / np.linalg.norm(pos - focal), side, atol=1e-9)
+    assert np.allclose(view_up, up, atol=1e-9), "the named view's up, not a rolled one"
+    assert len(window.document.session.steps) == 1
+
+
+def test_a_drag_on_the_axes_gizmo_orbits(window, drag):
+    window.set_tool("line")
+    x0, y0, side = window.axes._viewport_pixels()
+    pos, focal, _ = _camera(window)
+    x, y = x0 + 8, y0 + 8  # the square's corner: no ball there
+    drag.press(x, y)
+    for i in range(1, 6):
+        drag.move(x - 12 * i, y + 4 * i)
+    drag.release(x - 60, y + 20)
+    pos1, focal1, _ = _camera(window)
+    assert np.allclose(focal1, focal) and not np.allclose(pos1, pos)
+    assert np.linalg.norm(pos1 - focal1) == pytest.approx(np.linalg.norm(pos - focal), rel=1e-6)
+    d = (pos1 - focal1) / np.linalg.norm(pos1 - focal1)
+    assert np.max(np.abs(d)) < 0.999, "an orbit, not a snap"
+    assert len(window.document.session.steps) == 1, "no line drawn"
+    assert not window.controller.active
+
+
+def test_the_axes_gizmo_under_the_pointer_takes_the_brush_circle_away(window, drag):
+    window.set_tool("line")
+    cx, cy = drag.center()
+    drag.move(cx, cy)  # over the model: the brush circle
+    assert window.controller.hovering
+    x, y = _ball_centres(window)["+y"]
+    drag.move(x, y)
+    assert window.axes.hovered == "+y", "the ball under the pointer is lit"
+    assert not window.controller.hovering
+    drag.move(cx, cy)
+    assert window.axes.hovered is None and window.controller.hovering
 
 
 def test_the_side_dock_keeps_its_width_whatever_it_shows(make_window, qtbot):
@@ -184,23 +260,3 @@ def test_file_dialogs_start_in_the_sessions_folder_never_in_the_bundled_demos(
     assert Path(demo._last_dir()) == saved.parent
     fresh = make_window()  # a new scene, never saved
     assert Path(fresh.output_path(".mp4")).parent == home / "Pictures"
-
-
-def test_the_axes_gizmo_snap_is_squared_up_to_the_named_view(window, qtbot):
-    cam = window.plotter.camera
-    b = window.view.bounds()
-    center = (b[0] + b[1]) / 2
-    # what VTK's widget leaves after a click on +X: looking along the axis, the up rolled
-    cam.focal_point = tuple(center)
-    cam.position = tuple(center + (6.0, 0.0, 0.0))
-    cam.up = (0.0, 0.6, 0.8)
-    window.orientation_widget.InvokeEvent("EndInteractionEvent")
-    qtbot.waitUntil(lambda: np.allclose(window.plotter.camera.up, (0, 1, 0)), timeout=3000)
-    pos, focal, _ = _camera(window)
-    assert np.allclose((pos - focal) / np.linalg.norm(pos - focal), (1, 0, 0))
-    # a free rotation by dragging the gizmo stays as it is
-    cam.position = tuple(center + (4.0, 3.0, 2.0))
-    cam.up = (0.0, 0.0, 1.0)
-    window.orientation_widget.InvokeEvent("EndInteractionEvent")
-    qtbot.wait(50)
-    assert np.allclose(window.plotter.camera.up, (0, 0, 1))

@@ -391,6 +391,50 @@ def test_the_viewport_draws_into_a_native_window_what_render_draws(window, qtbot
     assert reddish > 0.5, f"the sphere's colour covers {reddish:.0%} of the middle"
 
 
+def _window_pixels(window) -> np.ndarray:
+    """What the X server shows in the viewport's native window (not VTK's framebuffers)."""
+    from PySide6.QtGui import QGuiApplication
+
+    QApplication.processEvents()
+    image = QGuiApplication.primaryScreen().grabWindow(window.plotter.winId()).toImage()
+    image = image.convertToFormat(image.Format.Format_RGB888)
+    w, h = image.width(), image.height()
+    rows = np.frombuffer(image.constBits(), np.uint8, count=image.bytesPerLine() * h)
+    return rows.reshape(h, image.bytesPerLine())[:, :3 * w].reshape(h, w, 3).astype(int)
+
+
+def _model_mask(image: np.ndarray) -> np.ndarray:
+    # the sphere's red against the pale background
+    return (image[..., 0] > image[..., 1] + 40) & (image[..., 0] > image[..., 2] + 20)
+
+
+def test_moving_frames_are_drawn_at_a_lower_resolution_and_show_this_frame(window):
+    """While moving, the viewport draws at ``moving_scale`` of its resolution, scaled up: the
+    window shows the same picture (the model where it is, not a corner of it enlarged), of
+    the frame just drawn (not the one before), and still frames are at full resolution."""
+    plotter, view = window.plotter, window.view
+    plotter.render()
+    still = _window_pixels(window)
+    view.set_interactive(True)
+    assert 0.25 <= plotter.render_scale == view.moving_scale < 1.0
+    plotter.render()
+    moving = _window_pixels(window)
+    a, b = _model_mask(still), _model_mask(moving)
+    assert a.sum() > 1000
+    assert (a & b).sum() / (a | b).sum() > 0.95, "the moving frame shows the still picture"
+    plotter.camera.Azimuth(90)  # a frame that differs from the one before
+    plotter.camera.Elevation(40)
+    plotter.render()
+    turned_moving = _model_mask(_window_pixels(window))
+    view.set_interactive(False)
+    assert plotter.render_scale == 1.0
+    plotter.render()
+    turned_still = _model_mask(_window_pixels(window))
+    overlap = (turned_moving & turned_still).sum() / (turned_moving | turned_still).sum()
+    assert overlap > 0.95, "the window shows the frame just drawn"
+    assert (turned_still != a).sum() > 500, "the turn changed the picture"
+
+
 def test_no_windows_or_plotters_leak(make_window):
     windows = [make_window() for _ in range(2)]
     for w in windows:
