@@ -115,13 +115,17 @@ def _ragged_arange(count: ArrayI) -> ArrayI:
 
 
 def intersecting_faces(points: ArrayF, faces: ArrayI,
-                       check: Callable[[], None] | None = None, *, any_only: bool = False
-                       ) -> Mask:
+                       check: Callable[[], None] | None = None, *, any_only: bool = False,
+                       groups: ArrayI | None = None) -> Mask:
     """Faces crossing another face of ``faces`` that shares no vertex with them.
 
     ``check`` (optional) is called between the stages (a cancellation hook: it may raise).
     With ``any_only`` the search stops at the first crossing pair (only ``.any()`` of the
-    result is then meaningful).
+    result is then meaningful). With ``groups`` ((F,) ints, -1 for none) faces of two different
+    groups are not tested against each other, and a face in a group only until some face of
+    its group crosses: every group that crosses itself (or a face without group) has a marked
+    face, not every crossing face is marked. The tangled core of a vortex is a pile of
+    thousands of faces that all cross each other (all their pairs take minutes); it takes one.
 
     Candidates are the pairs of faces in a common cell of a uniform grid (cells the mean
     face extent) with overlapping bounding boxes, each tested exactly: an edge of one
@@ -162,6 +166,11 @@ def intersecting_faces(points: ArrayF, faces: ArrayI,
     key, face = key[order], face[order]
     first = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
     size = np.diff(np.r_[first, key.size])
+    if groups is not None:
+        # Crowded cells first: a pile of crossing faces marks its group done before the rest
+        # of the group is tested pair by pair.
+        crowded = np.argsort(-size, kind="stable")
+        first, size = first[crowded], size[crowded]
     # Every pair within each cell, tested by compiled code a batch of cells at a time (cancel
     # is polled between batches; crowded cells cost time, never memory).
     pairs = size * (size - 1) // 2
@@ -169,13 +178,20 @@ def intersecting_faces(points: ArrayF, faces: ArrayI,
                                                         ) * _PAIR_BATCH)
     tri = np.ascontiguousarray(tri)
     faces = np.ascontiguousarray(faces, dtype=np.int64)
+    if groups is None:
+        group = np.full(len(faces), -1, np.int64)
+    else:
+        group = np.ascontiguousarray(groups, dtype=np.int64)
+        if group.shape != (len(faces),):
+            raise ValueError(f"groups must have shape ({len(faces)},), got {group.shape}")
+    group_hit = np.zeros(int(group.max(initial=-1)) + 1, dtype=bool)
     poll()
     for lo_c, hi_c in zip(np.r_[0, bounds], np.r_[bounds, len(first)], strict=True):
         if hi_c <= lo_c:
             continue
         poll()
         if K.cell_pair_hits(tri, faces, lo, hi, face, first, size, int(lo_c), int(hi_c), hit,
-                            any_only) and any_only:
+                            any_only, group, group_hit) and any_only:
             break
     return hit
 
@@ -383,8 +399,17 @@ def untangle(points: ArrayF, faces: ArrayI, max_edge: float, *,
     around = _grow(vmask, faces, 1)
     near_all = np.flatnonzero(around[faces].any(axis=1))
     check()
+    # Grouped by cluster (a face with vertices of one cluster only), so a tangled pile is
+    # known to cross at its first crossing.
+    near_faces = faces[near_all]
+    vlabel = np.where(vmask, label, -1)[near_faces]
+    top = vlabel.max(axis=1)
+    low = np.where(vlabel >= 0, vlabel, np.iinfo(np.int64).max).min(axis=1)
+    key = np.where((top >= 0) & (low == top), top, -1)
+    keys, group = np.unique(key, return_inverse=True)
+    group = group.ravel() - int(keys[0] == -1)  # ungrouped faces stay -1
     crossing = np.zeros(n, dtype=bool)
-    crossing[faces[near_all[intersecting_faces(points, faces[near_all], check)]].ravel()] = True
+    crossing[near_faces[intersecting_faces(points, near_faces, check, groups=group)].ravel()] = True
     for comp in np.unique(label[vmask & _grow(crossing, faces, 1)]):
         check()
         cluster = vmask & (label == comp)

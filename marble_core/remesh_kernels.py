@@ -1150,6 +1150,37 @@ def _vol_sign(w, x, y, z):
 
 
 @njit(cache=True, nogil=True)
+def _off_plane(t, s):
+    """Triangle ``s`` lies strictly on one side of the plane of triangle ``t`` (rows of 3
+    floats each), by a margin far above rounding: then they cannot cross. A cheap reject
+    before the exact edge tests (about 20 flops against their 72 square roots)."""
+    ax, ay, az = t[0, 0], t[0, 1], t[0, 2]
+    ux, uy, uz = t[1, 0] - ax, t[1, 1] - ay, t[1, 2] - az
+    vx, vy, vz = t[2, 0] - ax, t[2, 1] - ay, t[2, 2] - az
+    nx, ny, nz = _cross(ux, uy, uz, vx, vy, vz)
+    lu = math.sqrt(ux * ux + uy * uy + uz * uz)
+    lv = math.sqrt(vx * vx + vy * vy + vz * vz)
+    side = 0
+    for k in range(3):
+        px, py, pz = s[k, 0] - ax, s[k, 1] - ay, s[k, 2] - az
+        d = nx * px + ny * py + nz * pz
+        # Relative to the products the determinant is made of (not to |n|, which a sliver
+        # makes small while the rounding stays).
+        margin = 1e-9 * lu * lv * (math.sqrt(px * px + py * py + pz * pz) + lu + lv)
+        if d > margin:
+            sk = 1
+        elif d < -margin:
+            sk = -1
+        else:
+            return False
+        if side == 0:
+            side = sk
+        elif sk != side:
+            return False
+    return True
+
+
+@njit(cache=True, nogil=True)
 def _segment_hits(p0, p1, a, b, c):
     """The segment p0-p1 crosses the interior of triangle abc (strictly; touching is not)."""
     if _vol_sign(a, b, c, p0) * _vol_sign(a, b, c, p1) >= 0:
@@ -1161,20 +1192,37 @@ def _segment_hits(p0, p1, a, b, c):
 
 
 @njit(cache=True, nogil=True)
-def cell_pair_hits(tri, faces, lo, hi, cell_faces, first, size, start, stop, hit, any_only):
+def cell_pair_hits(tri, faces, lo, hi, cell_faces, first, size, start, stop, hit, any_only,
+                   group, group_hit):
     """Mark in ``hit`` the faces that cross another face sharing no vertex with them, among
     the pairs of faces listed in grid cells ``start:stop`` (``cell_faces[first[c]:first[c] +
     size[c]]``) whose bounding boxes overlap. ``tri``: (F, 3, 3) corners. With ``any_only``
-    it returns at the first crossing. Returns whether any pair crossed."""
+    it returns at the first crossing. Returns whether any pair crossed.
+
+    ``group`` (F,) sorts faces into groups (-1: none) and ``group_hit`` marks the groups known
+    to cross: a pair is skipped when each face is hit or in such a group, so a pile of crossing
+    faces costs one crossing, not all of its pairs; faces of two different groups are never
+    tested against each other."""
     found = False
     for c in range(start, stop):
         s0 = first[c]
         s1 = s0 + size[c]
         for p in range(s0, s1):
             i = cell_faces[p]
-            for q in range(p + 1, s1):
+            gi = group[i]
+            # Pairs are visited from their undone face (a done one is hit or in a crossing
+            # group): a cell whose faces are all done costs its length, not its pairs. A pair of
+            # two undone faces is visited once, from the first.
+            if hit[i] or (gi >= 0 and group_hit[gi]):
+                continue
+            for q in range(s0, s1):
+                if q == p:
+                    continue
                 j = cell_faces[q]
-                if hit[i] and hit[j]:
+                gj = group[j]
+                if q < p and not (hit[j] or (gj >= 0 and group_hit[gj])):
+                    continue
+                if gi >= 0 and gj >= 0 and gi != gj:
                     continue
                 if (lo[i, 0] > hi[j, 0] or lo[j, 0] > hi[i, 0] or lo[i, 1] > hi[j, 1]
                         or lo[j, 1] > hi[i, 1] or lo[i, 2] > hi[j, 2] or lo[j, 2] > hi[i, 2]):
@@ -1185,6 +1233,8 @@ def cell_pair_hits(tri, faces, lo, hi, cell_faces, first, size, start, stop, hit
                         if faces[i, x] == faces[j, y]:
                             shared = True
                 if shared:
+                    continue
+                if _off_plane(tri[i], tri[j]) or _off_plane(tri[j], tri[i]):
                     continue
                 cross = False
                 for k in range(3):
@@ -1197,7 +1247,12 @@ def cell_pair_hits(tri, faces, lo, hi, cell_faces, first, size, start, stop, hit
                 if cross:
                     hit[i] = True
                     hit[j] = True
+                    if gi >= 0:
+                        group_hit[gi] = True
+                    if gj >= 0:
+                        group_hit[gj] = True
                     found = True
                     if any_only:
                         return True
+                    break  # i is done: the undone faces after it are visited from themselves
     return found

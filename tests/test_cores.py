@@ -92,6 +92,67 @@ def test_a_few_huge_faces_among_many_small_ones_cost_bounded_memory(monkeypatch)
     np.testing.assert_array_equal(got, _mask(self_intersections(pts, faces), len(faces)))
 
 
+def _pile(n: int, center, radius: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` random triangles of about ``radius`` in a ball of ``radius``: a tangled core's
+    pile, where nearly every face crosses many others."""
+    rng = np.random.default_rng(seed)
+    corners = np.asarray(center) + rng.uniform(-radius, radius, (n, 3, 3))
+    return corners.reshape(-1, 3), np.arange(3 * n).reshape(n, 3)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_a_pile_of_crossing_faces_agrees_with_the_reference(seed):
+    # Random triangles straddle each other's planes at every angle, near and far: the cheap
+    # off-plane reject must never drop a pair that the exact edge tests find crossing.
+    sheet, sheet_faces = _sheet(n=15, shuffle=lambda x, y: np.hypot(x, y) < 0.4, seed=seed)
+    pile, pile_faces = _pile(300, (0.0, 0.0, 2.0), 0.05, seed)
+    slivers, sliver_faces = _pile(60, (0.0, 0.0, -2.0), 0.3, seed + 10)
+    slivers = slivers.reshape(-1, 3, 3)
+    slivers[:, 2] = slivers[:, 0] + 1e-7 * (slivers[:, 1] - slivers[:, 0])  # near-degenerate
+    pts = np.concatenate([sheet, pile, slivers.reshape(-1, 3)])
+    faces = np.concatenate([sheet_faces, len(sheet) + pile_faces,
+                            len(sheet) + len(pile) + sliver_faces])
+    got = cores.intersecting_faces(pts, faces)
+    ref = _mask(self_intersections(pts, faces), len(faces))
+    assert ref[len(sheet_faces):len(sheet_faces) + 300].mean() > 0.5, "a real pile"
+    np.testing.assert_array_equal(got, ref)
+
+
+def test_grouped_intersections_mark_each_crossing_group_and_only_crossing_faces():
+    sheet, sheet_faces = _sheet(n=15, shuffle=lambda x, y: np.hypot(x, y) < 0.4)
+    calm, calm_faces = _sheet(n=15)
+    calm = calm + (0.0, 0.0, -3.0)  # crosses nothing
+    pile, pile_faces = _pile(400, (0.0, 0.0, 3.0), 0.05, 1)
+    parts = [(sheet, sheet_faces), (calm, calm_faces), (pile, pile_faces)]
+    offsets = np.cumsum([0] + [len(p) for p, _ in parts])
+    pts = np.concatenate([p for p, _ in parts])
+    faces = np.concatenate([f + o for (_, f), o in zip(parts, offsets, strict=False)])
+    group = np.concatenate([np.full(len(f), g) for g, (_, f) in enumerate(parts)])
+    group[:5] = -1  # a few faces without a group are tested against everything
+    ref = _mask(self_intersections(pts, faces), len(faces))
+    got = cores.intersecting_faces(pts, faces, groups=group)
+    assert not (got & ~ref).any(), "every marked face really crosses"
+    for g in range(3):
+        assert got[group == g].any() == ref[group == g].any()
+    assert ref[group == 2].sum() > 100 and got[group == 2].sum() < ref[group == 2].sum(), \
+        "a crossing pile is known at its first crossings, not tested pair by pair"
+
+
+def test_a_tangle_beside_a_pile_is_untangled_and_the_pile_left():
+    # A shuffled sheet (a tangle with an orderly ring) and, apart, a pile of loose crossing
+    # triangles (no disk to retriangulate): the first is repaired, the second left alone.
+    sheet, sheet_faces = _sheet(n=25, shuffle=lambda x, y: np.hypot(x, y) < 0.45)
+    pile, pile_faces = _pile(500, (0.0, 0.0, 3.0), 0.05, 2)
+    pts = np.concatenate([sheet, pile])
+    faces = np.concatenate([sheet_faces, len(sheet) + pile_faces])
+    seeds = np.r_[cores.folded_faces(sheet, sheet_faces), np.ones(len(pile_faces), dtype=bool)]
+    out = cores.untangle(pts, faces, max_edge=0.5, seeds=seeds)
+    in_sheet = (out.faces < len(sheet)).all(axis=1)
+    assert out.cores == 1
+    assert len(self_intersections(pts, out.faces[in_sheet])) == 0
+    assert {tuple(f) for f in out.faces[~in_sheet]} == {tuple(f) for f in len(sheet) + pile_faces}
+
+
 def test_a_shuffled_middle_is_ordered_again():
     pts, faces = _sheet(n=25, shuffle=lambda x, y: np.hypot(x, y) < 0.45)
     out = cores.untangle(pts, faces, max_edge=0.5)
