@@ -63,30 +63,33 @@ def _measure(variant: str, frames: int) -> dict[str, object]:
         time.sleep(0.02)
     out: dict[str, object] = {"viewport": list(win.plotter.render_window.GetSize())}
 
-    def timed(label: str) -> None:
-        times = []
-        for _ in range(frames):
-            t0 = time.perf_counter()
-            win.plotter.render()
-            qapp.processEvents()
-            times.append(time.perf_counter() - t0)
-        out[label] = round(1e3 * float(np.median(times[3:])), 2)
-
-    timed("still_ms")
-    win.view.set_interactive(True)
-    timed("moving_ms")
     scale = getattr(win.plotter, "set_render_scale", None)
-    if scale is not None:
-        scale(1.0)
-    timed("moving_full_res_ms")
-    if scale is not None:
-        scale(win.view.moving_scale)
     axes = getattr(win, "axes", None)
-    if axes is not None:
-        axes.set_enabled(False)
-    timed("moving_without_axes_ms")
-    if axes is not None:
-        axes.set_enabled(True)
+
+    def look(name: str) -> None:
+        """Set up one of the timed looks (still, or a moving frame with one thing changed)."""
+        win.view.set_interactive(name != "still_ms")
+        if scale is not None:
+            scale(1.0 if name in ("still_ms", "moving_full_res_ms") else win.view.moving_scale)
+        if axes is not None:
+            axes.set_enabled(name != "moving_without_axes_ms")
+
+    # Round robin, a few frames of each look at a time: a drift of the host's load (or of the
+    # caches) then falls on every look alike, not on whichever was timed last.
+    names = ("still_ms", "moving_ms", "moving_full_res_ms", "moving_without_axes_ms")
+    times: dict[str, list[float]] = {name: [] for name in names}
+    for _ in range(max(frames // 4, 2)):
+        for name in names:
+            look(name)
+            for k in range(5):
+                t0 = time.perf_counter()
+                win.plotter.render()
+                qapp.processEvents()
+                if k:  # the first frame of a look pays for switching to it
+                    times[name].append(time.perf_counter() - t0)
+    for name in names:
+        out[name] = round(1e3 * float(np.median(times[name])), 2)
+    look("still_ms")
     win.view.set_interactive(False)
     if shutil.which("xdotool"):
         out.update(_xdotool_drag(qapp, win))
