@@ -100,11 +100,11 @@ class NativeInteractor(_qvtk_module.QVTKRenderWindowInteractor, BasePlotter):
         to it with linear filtering; 1 draws at full resolution.
 
         While the user drags or orbits, Mesa's software rasteriser spends much of a frame on
-        the model's pixels: at 0.75 a moving frame of the rose costs about a tenth less here
-        (31 against 34 ms; the rest is the swap to the X server, at full size). Each frame is drawn into
-        the lower-left part of VTK's framebuffer (every renderer's viewport scaled) and blitted
-        to the window, then the viewports are put back, so picking and display coordinates
-        between frames are the full window's.
+        the model's pixels: at 0.75 a moving frame of the rose costs a sixth less here (25
+        against 30 ms; most of the rest is the swap to the X server, at full size). Each frame
+        is drawn into the lower-left part of VTK's framebuffer (every renderer's viewport
+        scaled) and blitted to the window, then the viewports are put back, so picking and
+        display coordinates between frames are the full window's.
         """
         scale = min(max(float(scale), 0.25), 1.0)
         if scale == self.render_scale:

@@ -35,8 +35,8 @@ from .gestures import Gizmo
 from .lod import LOD_FACES, PROXY_FACES, Proxy, ProxyBuilder
 
 #: Resolution of moving frames in a native viewport (see ``NativeInteractor.set_render_scale``):
-#: about a tenth off a moving frame here, more when the model fills the view; on a model in
-#: motion the softer picture does not show, and the still frame after it is sharp.
+#: a sixth off a moving frame here, more when the model fills the view; on a model in motion
+#: the softer picture does not show, and the still frame after it is sharp.
 MOVING_SCALE = 0.75
 
 __all__ = ["MeshView", "GIZMO_COLOR", "FrameTimes"]
