@@ -154,8 +154,13 @@ def test_engine_timeline_hides_later_objects_and_grows_steps():
 def test_fast_normals_match_the_reference():
     engine = SceneEngine()
     engine.set_session(small_session(0.1))
-    normals = FastNormals(engine.faces, engine.n_vertices)(engine.points)
+    operator = FastNormals(engine.faces, engine.n_vertices)
+    normals = operator(engine.points)
     assert np.allclose(normals, vertex_normals(engine.points, engine.faces), atol=1e-5)
+    # The undo cache keeps one operator a revision: int32 gathers and the incidence matrix
+    # only (three gathers and a CSR entry of 4 + 4 bytes per corner), no int64 copies.
+    faces, n = len(engine.faces), engine.n_vertices
+    assert operator.nbytes <= 3 * 4 * faces + 3 * 8 * faces + 4 * (n + 1)
 
 
 def test_pattern_edit_recolours_without_retessellating():

@@ -55,25 +55,28 @@ class FastNormals:
         if len(f) and (f.min() < 0 or f.max() >= n_points):
             raise ValueError("face index out of range")
         self.n_points = int(n_points)
-        self._f = [np.ascontiguousarray(f[:, i]) for i in range(3)]
-        self._flat = f.ravel()
+        # int32 gathers: half the memory a cached revision keeps (the undo cache holds more of
+        # them), and np.take is no slower.
+        index = np.int32 if self.n_points < 2**31 else np.int64
+        self._f = [np.ascontiguousarray(f[:, i], dtype=index) for i in range(3)]
+        self._flat: np.ndarray | None = None
         self._matrix: Any = None
         try:
             import scipy.sparse as sp
 
             m = len(f)
             self._matrix = sp.csr_matrix(
-                (np.ones(3 * m, np.float32), (self._flat, np.repeat(np.arange(m), 3))),
+                (np.ones(3 * m, np.float32), (f.ravel(), np.repeat(np.arange(m), 3))),
                 shape=(self.n_points, m),
             )
         except ImportError:  # pragma: no cover - scipy is a dependency; bincount fallback
-            self._matrix = None
+            self._flat = f.ravel()
 
     @property
     def nbytes(self) -> int:
         """Memory held (for caches that are bounded in bytes)."""
         m = self._matrix
-        size = sum(a.nbytes for a in self._f) + self._flat.nbytes
+        size = sum(a.nbytes for a in self._f) + (0 if self._flat is None else self._flat.nbytes)
         if m is not None:
             size += m.data.nbytes + m.indices.nbytes + m.indptr.nbytes
         return size
@@ -101,6 +104,7 @@ class FastNormals:
         if self._matrix is not None:
             n = np.asarray(self._matrix @ fn, dtype=np.float32)
         else:  # pragma: no cover
+            assert self._flat is not None
             w = np.repeat(fn, 3, axis=0)
             n = np.stack(
                 [np.bincount(self._flat, weights=w[:, k], minlength=self.n_points)
