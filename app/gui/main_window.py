@@ -486,6 +486,11 @@ class MainWindow(QMainWindow):
                                    "A grid on the floor under the model", checkable=True)
         a["ground"].setChecked(True)
         view.addAction(a["ground"])
+        a["axes"] = self._action("&Axes Gizmo", self._set_axes_visible, None,
+                                 "The axes in the corner: click a ball to look along its axis",
+                                 checkable=True)
+        a["axes"].setChecked(True)
+        view.addAction(a["axes"])
         a["section"] = self._action("&Section Plane", self.set_section_plane, "Shift+S",
                                     "Cut the model with a plane and show its exact section",
                                     checkable=True)
@@ -573,6 +578,10 @@ class MainWindow(QMainWindow):
                   else np.array([rest.min(axis=0), rest.max(axis=0)]))
         self.view.set_ground(bounds)
         self.view.set_hint(self.EMPTY_HINT if empty else None)
+
+    def _set_axes_visible(self, on: bool) -> None:
+        self.axes.set_enabled(bool(on))
+        self.view.render()
 
     def _set_ground_visible(self, on: bool) -> None:
         self.view.show_ground = bool(on)

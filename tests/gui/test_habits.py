@@ -167,6 +167,22 @@ def test_a_drag_on_the_axes_gizmo_orbits(window, drag):
     assert not window.controller.active
 
 
+def test_the_view_menu_hides_the_axes_gizmo_and_its_corner_goes_to_the_tool(window, drag):
+    action = window.actions_by_name["axes"]
+    assert action in window.view_menu.actions()
+    assert action.isChecked() and _ball_centres(window)
+    action.trigger()
+    assert not window.axes.enabled and _ball_centres(window) == {}
+    window.set_tool("line")
+    x0, y0, side = window.axes._viewport_pixels()
+    drag.press(x0 + side / 2, y0 + side / 2)  # where a ball was: now the tool's press
+    drag.move(x0 + side / 2 - 40, y0 + side / 2 - 30)
+    drag.release(x0 + side / 2 - 40, y0 + side / 2 - 30)
+    assert len(window.document.session.steps) == 2, "a line was drawn from the corner"
+    action.trigger()
+    assert window.axes.enabled and set(_ball_centres(window)) == {"+x", "+y", "+z"}
+
+
 def test_the_axes_gizmo_under_the_pointer_takes_the_brush_circle_away(window, drag):
     window.set_tool("line")
     cx, cy = drag.center()
