@@ -90,7 +90,6 @@ def _measure(variant: str, frames: int) -> dict[str, object]:
     for name in names:
         out[name] = round(1e3 * float(np.median(times[name])), 2)
     look("still_ms")
-    win.view.set_interactive(False)
     if shutil.which("xdotool"):
         out.update(_xdotool_drag(qapp, win))
     win.shutdown()

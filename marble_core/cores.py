@@ -166,11 +166,10 @@ def intersecting_faces(points: ArrayF, faces: ArrayI,
     key, face = key[order], face[order]
     first = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
     size = np.diff(np.r_[first, key.size])
-    if groups is not None:
-        # Crowded cells first: a pile of crossing faces marks its group done before the rest
-        # of the group is tested pair by pair.
-        crowded = np.argsort(-size, kind="stable")
-        first, size = first[crowded], size[crowded]
+    # Crowded cells first: a pile of crossing faces is found (and, with groups, its group done)
+    # before the rest is tested pair by pair.
+    crowded = np.argsort(-size, kind="stable")
+    first, size = first[crowded], size[crowded]
     # Every pair within each cell, tested by compiled code a batch of cells at a time (cancel
     # is polled between batches; crowded cells cost time, never memory).
     pairs = size * (size - 1) // 2
@@ -178,6 +177,10 @@ def intersecting_faces(points: ArrayF, faces: ArrayI,
                                                         ) * _PAIR_BATCH)
     tri = np.ascontiguousarray(tri)
     faces = np.ascontiguousarray(faces, dtype=np.int64)
+    # Each face's plane once (normal and its two edge lengths), not once per pair it is in.
+    u, v = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    planes = np.ascontiguousarray(np.column_stack([
+        np.cross(u, v), np.linalg.norm(u, axis=1), np.linalg.norm(v, axis=1)]))
     if groups is None:
         group = np.full(len(faces), -1, np.int64)
     else:
@@ -190,8 +193,8 @@ def intersecting_faces(points: ArrayF, faces: ArrayI,
         if hi_c <= lo_c:
             continue
         poll()
-        if K.cell_pair_hits(tri, faces, lo, hi, face, first, size, int(lo_c), int(hi_c), hit,
-                            any_only, group, group_hit) and any_only:
+        if K.cell_pair_hits(tri, planes, faces, lo, hi, face, first, size, int(lo_c), int(hi_c),
+                            hit, any_only, group, group_hit) and any_only:
             break
     return hit
 
@@ -399,15 +402,13 @@ def untangle(points: ArrayF, faces: ArrayI, max_edge: float, *,
     around = _grow(vmask, faces, 1)
     near_all = np.flatnonzero(around[faces].any(axis=1))
     check()
-    # Grouped by cluster (a face with vertices of one cluster only), so a tangled pile is
-    # known to cross at its first crossing.
+    # Grouped by cluster (a face whose vertices in clusters are all in one; the label is the
+    # cluster's smallest vertex), so a tangled pile is known to cross at its first crossing.
     near_faces = faces[near_all]
     vlabel = np.where(vmask, label, -1)[near_faces]
     top = vlabel.max(axis=1)
-    low = np.where(vlabel >= 0, vlabel, np.iinfo(np.int64).max).min(axis=1)
-    key = np.where((top >= 0) & (low == top), top, -1)
-    keys, group = np.unique(key, return_inverse=True)
-    group = group.ravel() - int(keys[0] == -1)  # ungrouped faces stay -1
+    low = np.where(vlabel >= 0, vlabel, n).min(axis=1)
+    group = np.where((top >= 0) & (low == top), top, -1)
     crossing = np.zeros(n, dtype=bool)
     crossing[near_faces[intersecting_faces(points, near_faces, check, groups=group)].ravel()] = True
     for comp in np.unique(label[vmask & _grow(crossing, faces, 1)]):

@@ -719,8 +719,9 @@ def warm_up() -> float:
     # The exact intersection test (the cores step), on two crossing triangles.
     tri = np.array([[[0, 0, 0], [1, 0, 0], [0, 1, 0]],
                     [[0.2, 0.2, -1], [0.3, 0.2, 1], [0.2, 0.4, 1]]], dtype=np.float64)
-    K.cell_pair_hits(tri, np.array([[0, 1, 2], [3, 4, 5]]), tri.min(axis=1), tri.max(axis=1),
-                     np.array([0, 1]), np.array([0]), np.array([2]), 0, 1,
+    planes = np.zeros((2, 5))
+    K.cell_pair_hits(tri, planes, np.array([[0, 1, 2], [3, 4, 5]]), tri.min(axis=1),
+                     tri.max(axis=1), np.array([0, 1]), np.array([0]), np.array([2]), 0, 1,
                      np.zeros(2, dtype=bool), False, np.array([0, -1]), np.zeros(1, dtype=bool))
     K.folded_faces(np.array([[0, 1, 2]]), tri[0], 0.5)
     _WARM = True

@@ -1150,19 +1150,15 @@ def _vol_sign(w, x, y, z):
 
 
 @njit(cache=True, nogil=True)
-def _off_plane(t, s):
-    """Triangle ``s`` lies strictly on one side of the plane of triangle ``t`` (rows of 3
-    floats each), by a margin far above rounding: then they cannot cross. A cheap reject
-    before the exact edge tests (about 20 flops against their 72 square roots)."""
-    ax, ay, az = t[0, 0], t[0, 1], t[0, 2]
-    ux, uy, uz = t[1, 0] - ax, t[1, 1] - ay, t[1, 2] - az
-    vx, vy, vz = t[2, 0] - ax, t[2, 1] - ay, t[2, 2] - az
-    nx, ny, nz = _cross(ux, uy, uz, vx, vy, vz)
-    lu = math.sqrt(ux * ux + uy * uy + uz * uz)
-    lv = math.sqrt(vx * vx + vy * vy + vz * vz)
+def _off_plane(plane, a, s):
+    """Triangle ``s`` (rows of 3 floats) lies strictly on one side of the plane through ``a``
+    of a triangle whose ``plane`` is (normal, |u|, |v|) with u, v its edges from ``a``, by a
+    margin far above rounding: then they cannot cross. A cheap reject before the exact edge
+    tests (about 20 flops against their 72 square roots)."""
+    nx, ny, nz, lu, lv = plane[0], plane[1], plane[2], plane[3], plane[4]
     side = 0
     for k in range(3):
-        px, py, pz = s[k, 0] - ax, s[k, 1] - ay, s[k, 2] - az
+        px, py, pz = s[k, 0] - a[0], s[k, 1] - a[1], s[k, 2] - a[2]
         d = nx * px + ny * py + nz * pz
         # Relative to the products the determinant is made of (not to |n|, which a sliver
         # makes small while the rounding stays).
@@ -1192,11 +1188,12 @@ def _segment_hits(p0, p1, a, b, c):
 
 
 @njit(cache=True, nogil=True)
-def cell_pair_hits(tri, faces, lo, hi, cell_faces, first, size, start, stop, hit, any_only,
-                   group, group_hit):
+def cell_pair_hits(tri, planes, faces, lo, hi, cell_faces, first, size, start, stop, hit,
+                   any_only, group, group_hit):
     """Mark in ``hit`` the faces that cross another face sharing no vertex with them, among
     the pairs of faces listed in grid cells ``start:stop`` (``cell_faces[first[c]:first[c] +
-    size[c]]``) whose bounding boxes overlap. ``tri``: (F, 3, 3) corners. With ``any_only``
+    size[c]]``) whose bounding boxes overlap. ``tri``: (F, 3, 3) corners; ``planes``: (F, 5)
+    each face's normal (u x v, from its first corner) and edge lengths |u|, |v|. With ``any_only``
     it returns at the first crossing. Returns whether any pair crossed.
 
     ``group`` (F,) sorts faces into groups (-1: none) and ``group_hit`` marks the groups known
@@ -1234,7 +1231,8 @@ def cell_pair_hits(tri, faces, lo, hi, cell_faces, first, size, start, stop, hit
                             shared = True
                 if shared:
                     continue
-                if _off_plane(tri[i], tri[j]) or _off_plane(tri[j], tri[i]):
+                if (_off_plane(planes[i], tri[i, 0], tri[j])
+                        or _off_plane(planes[j], tri[j, 0], tri[i])):
                     continue
                 cross = False
                 for k in range(3):

@@ -14,10 +14,10 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-from vtkmodules.util.numpy_support import numpy_to_vtk
-from vtkmodules.vtkCommonCore import vtkPoints
-from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkPolyData
+import pyvista as pv
 from vtkmodules.vtkRenderingCore import vtkActor, vtkPolyDataMapper, vtkRenderer
+
+from .viewport import sphere_at
 
 __all__ = ["AXIS_VIEWS", "AxesGizmo"]
 
@@ -32,48 +32,21 @@ _SCALE = 1.32  # half the corner square, in axis lengths
 _DRAG_PIXELS = 3  # farther from the press than this: an orbit, not a click
 
 
-def _sphere(theta: int = 16, phi: int = 10) -> tuple[np.ndarray, np.ndarray]:
-    """Unit sphere points and triangles (a UV sphere, poles included)."""
-    t = np.linspace(0.0, 2 * np.pi, theta, endpoint=False)
-    p = np.linspace(0.0, np.pi, phi + 1)[1:-1]
-    ring = np.stack([np.outer(np.sin(p), np.cos(t)), np.outer(np.sin(p), np.sin(t)),
-                     np.repeat(np.cos(p)[:, None], theta, 1)], -1).reshape(-1, 3)
-    points = np.vstack([ring, [(0, 0, 1), (0, 0, -1)]])
-    top, bottom = len(ring), len(ring) + 1
-    j = np.arange(theta)
-    j1 = (j + 1) % theta
-    tris = [np.column_stack([np.full(theta, top), j, j1])]
-    for i in range(phi - 2):
-        a, b = i * theta + j, i * theta + j1
-        c, d = a + theta, b + theta
-        tris += [np.column_stack([a, c, b]), np.column_stack([b, c, d])]
-    last = (phi - 2) * theta
-    tris.append(np.column_stack([np.full(theta, bottom), last + j1, last + j]))
-    return points, np.vstack(tris)
-
-
-def _polydata(points: np.ndarray, cells: np.ndarray, colors: np.ndarray, lines: bool
-              ) -> vtkPolyData:
-    poly = vtkPolyData()
-    pts = vtkPoints()
-    pts.SetData(numpy_to_vtk(np.ascontiguousarray(points, dtype=np.float32), deep=True))
-    poly.SetPoints(pts)
-    arr = vtkCellArray()
-    n = cells.shape[1]
-    offsets = np.arange(0, n * len(cells) + 1, n, dtype=np.int64)
-    arr.SetData(numpy_to_vtk(offsets, deep=True),
-                numpy_to_vtk(np.ascontiguousarray(cells.ravel(), dtype=np.int64), deep=True))
-    if lines:
-        poly.SetLines(arr)
-    else:
-        poly.SetPolys(arr)
-    rgb = numpy_to_vtk(np.ascontiguousarray(colors, dtype=np.uint8), deep=True)
-    rgb.SetName("rgb")
-    poly.GetPointData().SetScalars(rgb)
+def _colored(poly: pv.PolyData, colors: np.ndarray) -> pv.PolyData:
+    """``poly`` with per-point RGB bytes as its active scalars (drawn as they are)."""
+    poly.point_data["rgb"] = np.ascontiguousarray(colors, dtype=np.uint8)
+    poly.point_data.active_scalars_name = "rgb"
     return poly
 
 
-def _actor(poly: vtkPolyData, line_width: float = 1.0) -> vtkActor:
+def _segments(points: np.ndarray, colors: np.ndarray) -> pv.PolyData:
+    """Line segments between consecutive pairs of ``points`` (2K, 3)."""
+    n = len(points) // 2
+    cells = np.column_stack([np.full(n, 2), 2 * np.arange(n), 2 * np.arange(n) + 1]).ravel()
+    return _colored(pv.PolyData(np.asarray(points, dtype=np.float64), lines=cells), colors)
+
+
+def _actor(poly: pv.PolyData, line_width: float = 1.0) -> vtkActor:
     mapper = vtkPolyDataMapper()
     mapper.SetInputData(poly)
     mapper.SetColorModeToDirectScalars()
@@ -121,24 +94,21 @@ class AxesGizmo:
         self.orbiting = False
         self._oriented: tuple[float, ...] | None = None
         self.names = [f"{s}{a}" for s in "+-" for a in "xyz"]
-        dirs = np.vstack([np.eye(3), -np.eye(3)])
-        self.centers = dirs.copy()
+        self.centers = np.vstack([np.eye(3), -np.eye(3)])
         self.radii = np.repeat(_RADIUS, 3)
         self._base = np.vstack([_COLORS, 0.45 * _COLORS + 0.55 * _BACK])
 
-        unit, tris = _sphere()
-        self._ball_points = len(unit)
-        points = (unit[None] * self.radii[:, None, None] + self.centers[:, None]).reshape(-1, 3)
-        faces = (tris[None] + (np.arange(6) * len(unit))[:, None, None]).reshape(-1, 3)
-        self._ball_poly = _polydata(points, faces, np.repeat(self._base, len(unit), 0), False)
+        balls = [sphere_at(c, r, theta=16, phi=10) for c, r in zip(self.centers, self.radii,
+                                                                      strict=True)]
+        self._ball_points = balls[0].n_points
+        self._ball_poly = _colored(pv.merge(balls, merge_points=False),
+                                   np.repeat(self._base, self._ball_points, 0))
         # Shafts to the positive balls only, as Blender's gizmo: the negative ones float.
-        shafts = np.vstack([np.zeros((3, 3)), np.eye(3) * (1 - _RADIUS[0])])
-        self._shaft_poly = _polydata(shafts, np.array([(0, 3), (1, 4), (2, 5)]),
-                                     np.vstack([_COLORS, _COLORS]), True)
-        # Letters X, Y, Z: line strokes on the positive balls, turned to face the camera on
+        shafts = np.column_stack([np.zeros((3, 3)), np.eye(3) * (1 - _RADIUS[0])]).reshape(-1, 3)
+        self._shaft_poly = _segments(shafts, np.repeat(_COLORS, 2, 0))
+        # Letters X, Y, Z: 8 line strokes on the positive balls, turned to face the camera on
         # every change of view (a text actor costs several ms a frame on llvmpipe).
-        self._letter_poly = _polydata(np.zeros((16, 3)), np.arange(16).reshape(8, 2),
-                                      np.full((16, 3), 255), True)
+        self._letter_poly = _segments(np.zeros((16, 3)), np.full((16, 3), 255))
 
         self.renderer = vtkRenderer()
         self.renderer.SetLayer(1)
@@ -216,10 +186,7 @@ class AxesGizmo:
         for axis, pairs in enumerate(strokes):
             c = self.centers[axis] + 1.05 * _RADIUS[0] * toward  # just in front of the ball
             points += [c + p for pair in pairs for p in pair]
-        points += [points[-1]] * (16 - len(points))  # 8 strokes in all: pad with a dot
-        self._letter_poly.GetPoints().SetData(
-            numpy_to_vtk(np.asarray(points, dtype=np.float32), deep=True))
-        self._letter_poly.Modified()
+        self._letter_poly.points = np.asarray(points)
 
     def _set_hovered(self, name: str | None) -> bool:
         """Highlight ``name``'s ball; True if that changed what is drawn."""
@@ -230,9 +197,7 @@ class AxesGizmo:
         if name is not None:
             k = self.names.index(name)
             colors[k] = 0.55 * colors[k] + 0.45 * 255.0
-        rgb = numpy_to_vtk(np.repeat(colors, self._ball_points, 0).astype(np.uint8), deep=True)
-        rgb.SetName("rgb")
-        self._ball_poly.GetPointData().SetScalars(rgb)
+        self._ball_poly.point_data["rgb"][:] = np.repeat(colors, self._ball_points, 0)
         self._ball_poly.Modified()
         return True
 

@@ -34,12 +34,12 @@ from marble_core.render import (
 from .gestures import Gizmo
 from .lod import LOD_FACES, PROXY_FACES, Proxy, ProxyBuilder
 
+__all__ = ["MeshView", "GIZMO_COLOR", "FrameTimes"]
+
 #: Resolution of moving frames in a native viewport (see ``NativeInteractor.set_render_scale``):
 #: a sixth off a moving frame here, more when the model fills the view; on a model in motion
 #: the softer picture does not show, and the still frame after it is sharp.
 MOVING_SCALE = 0.75
-
-__all__ = ["MeshView", "GIZMO_COLOR", "FrameTimes"]
 
 GIZMO_COLOR = (0.10, 0.55, 0.95)
 #: The ground grid: a little darker than the background. Opaque: a translucent grid costs a
