@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import gc
+
 import pytest
 
 
@@ -12,3 +14,12 @@ def _remesher_compiled() -> None:
     from marble_core.remesh import warm_up
 
     warm_up()
+
+
+def pytest_sessionfinish() -> None:
+    """Free the garbage that may hold an X render window while the X server still runs.
+
+    pytest-xvfb stops Xvfb in an ``atexit`` handler, before the interpreter's last collection;
+    a render window freed after that closes its display on a dead connection, and Xlib ends
+    the process with status 1 (tests/gui/test_teardown.py shows it)."""
+    gc.collect()

@@ -170,6 +170,23 @@ class NativeInteractor(_qvtk_module.QVTKRenderWindowInteractor, BasePlotter):
         rw.Frame()  # no blit in this mode: the swap
         rw.SwapBuffersOff()
 
+    def _drop_observers(self) -> None:
+        """Remove every observer of the render window, its renderers, interactor and style.
+
+        An observer is a Python callable that VTK holds: one that reaches back to its VTK
+        object (this plotter's bound methods, a lambda over the viewport) is a cycle Python's
+        collector cannot see, so a closed window's plotter, renderers and meshes would never
+        be freed."""
+        rw = self.GetRenderWindow()
+        iren = rw.GetInteractor()
+        style = iren.GetInteractorStyle() if iren is not None else None
+        renderers = rw.GetRenderers()
+        objects = [rw, iren, style]
+        objects += [renderers.GetItemAsObject(i) for i in range(renderers.GetNumberOfItems())]
+        for obj in objects:
+            if obj is not None:
+                obj.RemoveAllObservers()
+
     def render(self) -> None:  # type: ignore[override]
         """Draw the scene now (nothing after :meth:`close`)."""
         if getattr(self, "_closed", False):
@@ -181,6 +198,7 @@ class NativeInteractor(_qvtk_module.QVTKRenderWindowInteractor, BasePlotter):
         """Release the render window and the widget (idempotent)."""
         if getattr(self, "_closed", True):
             return
+        self._drop_observers()
         BasePlotter.close(self)
         _qvtk_module.QVTKRenderWindowInteractor.close(self)
         self._Iren = _Closed()

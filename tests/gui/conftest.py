@@ -65,10 +65,18 @@ def make_window(qtbot, tmp_path: Path) -> Iterator[Callable[..., object]]:
         return window
 
     yield make
+    from PySide6.QtCore import QCoreApplication, QEvent
+
     for window in windows:
         window.ask_save_changes = lambda: "discard"
         window.close()
         assert window.plotter._closed, "the plotter must be closed with its window"
+        window.deleteLater()
+    # Outside an event loop Qt never runs deferred deletes by itself: a closed window would
+    # live on with its connections, and its X render window with it, until after pytest-xvfb
+    # has stopped the server (the test_teardown module checks what that does).
+    QCoreApplication.sendPostedEvents(None, QEvent.Type.DeferredDelete)
+    windows.clear()
 
 
 @pytest.fixture
