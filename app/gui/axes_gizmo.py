@@ -265,6 +265,13 @@ class AxesGizmo:
         return True
 
     def close(self) -> None:
-        """Take the renderer out of the window."""
+        """Take the renderer out of the window and let go of the window (idempotent).
+
+        A closed main window's Python object can outlive it (held by what Qt still holds);
+        the render window must not, as its X display is closed only when it is freed."""
+        if self.render_window is None:
+            return
+        self.set_enabled(False)
         self.render_window.RemoveObserver(self._observer)
         self.render_window.RemoveRenderer(self.renderer)
+        self.render_window = None

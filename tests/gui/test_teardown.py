@@ -83,3 +83,15 @@ def test_the_process_ends_cleanly_when_the_x_server_stops_at_exit() -> None:
     assert "collected True" in done.stdout, done.stdout + done.stderr[-2000:]
     assert done.returncode == 0, done.stderr[-2000:]
     assert "XIO" not in done.stderr, done.stderr[-2000:]
+
+
+def test_a_closed_window_still_held_in_python_frees_its_render_window(window) -> None:
+    """Closed but not deleted (the test holds it, as Qt may): the X render window is freed at
+    the close, not when the window object is."""
+    render_window = window.plotter.GetRenderWindow()
+    window.close()
+    freed: list[bool] = []
+    render_window.AddObserver("DeleteEvent", lambda *_: freed.append(True))
+    del render_window
+    gc.collect()
+    assert freed, "something the closed window keeps still holds its render window"
