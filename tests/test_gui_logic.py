@@ -12,7 +12,14 @@ from testhelpers import small_session
 
 from app.gui.document import Document, append_step, move_step, remove_step, set_enabled
 from app.gui.engine import FastNormals, SceneEngine
-from app.gui.gestures import DEFAULTS, TOOLS, build_step, gizmos_of
+from app.gui.gestures import (
+    DEFAULTS,
+    REFERENCE_RADIUS,
+    TOOLS,
+    build_step,
+    gizmos_of,
+    hover_radius,
+)
 from marble_core.evaluate import NumpyBackend
 from marble_core.meshutil import vertex_normals
 from marble_core.session import (
@@ -65,6 +72,42 @@ def test_every_tool_maps_a_drag_to_its_step(kind, cls):
     elif kind == "object":
         assert step.shape.kind == "sphere" and step.shape.radius == pytest.approx(0.5)
     assert gizmos_of(step, 1.0), "every step has a gizmo"
+
+
+SCALED_CASES = [(kind, decay, scale) for scale in (50.0, 0.25)
+                for kind in ("line", "comb", "shell", "vortex", "wave", "weld")
+                for decay in (("exponential", "hyperbolic") if kind in ("line", "comb", "shell")
+                              else ("exponential",))]
+
+
+@pytest.mark.parametrize("kind, decay, scale", SCALED_CASES)
+def test_a_drag_on_a_scaled_model_makes_the_scaled_tool(kind, decay, scale):
+    """The same drag on the model scaled by ``s`` (an imported mesh in other units) deforms the
+    scaled points as the unscaled tool deforms the points, scaled: f_s(s x) = s f(x)."""
+    settings = {k: dict(v) for k, v in DEFAULTS.items()}
+    settings[kind]["decay"] = decay
+    if decay == "hyperbolic":
+        settings[kind]["lambda"] = 0.3
+    radius = 1.3
+    x = np.random.default_rng(7).uniform(-1.2, 1.2, (400, 3))
+    base = build_step(kind, P, D, V, scene_radius=radius, settings=settings).tool()
+    scaled = build_step(kind, np.multiply(P, scale), np.multiply(D, scale), V,
+                        scene_radius=radius * scale, settings=settings).tool()
+    expected = scale * base.forward(x)
+    got = scaled.forward(scale * x)
+    # Saved values keep 6 significant digits.
+    assert np.abs(got - expected).max() <= 1e-4 * scale * np.abs(expected).max()
+    assert hover_radius(kind, settings, radius * scale) == pytest.approx(
+        scale * hover_radius(kind, settings, radius), rel=1e-5)
+
+
+def test_defaults_are_those_of_a_scene_of_the_reference_radius():
+    for kind in ("line", "comb", "shell", "vortex", "wave"):
+        step = build_step(kind, P, D, V, scene_radius=REFERENCE_RADIUS)
+        for key, value in DEFAULTS[kind].items():
+            name = {"lambda": "lam"}.get(key, key)
+            got = getattr(step, name)
+            assert (got == [value] * len(got)) if isinstance(got, list) else got == value, key
 
 
 def test_defaults_feed_the_step_and_tiny_drags_make_nothing():

@@ -2,10 +2,10 @@
 
 Each primitive (sphere, torus, box, cylinder) under each tool alone, placed as a drag in the
 app places it, and random compositions of 2–4 tools with random placements (seeded), on
-primitives and on the closed bunny. For every case: converged within the edge bound, closed and
-manifold with each object's Euler characteristic, ``deformed == f(rest)`` against the float64
-reference, the volume within 0.5% of the exact one, triangle quality, and no surface crossing
-itself.
+primitives and on real meshes in their own units (closed bunny, spot, armadillo). For every
+case: converged within the edge bound, closed and manifold with each object's Euler
+characteristic, ``deformed == f(rest)`` against the float64 reference, the volume within
+0.5% of the exact one, triangle quality, and no surface crossing itself.
 
 The tools' singular points (a drop's centre, a spherical vortex's or shell's centre, where the
 map is unbounded) lie inside the model here, as the app places them, at least a small depth
@@ -135,10 +135,10 @@ def test_each_primitive_under_each_tool(shape, tool):
     _check(scene, remesh_scene(scene))
 
 
-# Known limit, measured: two strong welds, a line and a spherical vortex on a sphere leave 13% of
+# Known limit, measured: two strong welds, a line and a spherical vortex on a sphere leave 15% of
 # the triangles under 15° (rest triangles there are thin, 7° median, and the flips that would
 # mend M' would fold M), and one tangle. Strict: the case fails loudly once it passes.
-_KNOWN = {8: "quality: 87% of triangles >= 15 deg under two strong welds and a vortex"}
+_KNOWN = {8: "quality: 85% of triangles >= 15 deg under two strong welds and a vortex"}
 
 
 @pytest.mark.parametrize("seed", [pytest.param(k, marks=pytest.mark.xfail(
@@ -151,13 +151,16 @@ def test_random_compositions_of_two_to_four_tools(seed):
     _check(scene, remesh_scene(scene))
 
 
-@pytest.mark.parametrize("seed", range(2))
-def test_random_compositions_on_the_closed_bunny(seed):
+@pytest.mark.parametrize("model, seed", [("bunny-closed", 0), ("bunny-closed", 1), ("spot", 0),
+                                         ("spot", 1), ("armadillo", 0)])
+def test_random_compositions_on_real_meshes_in_their_own_units(model, seed):
+    """The armadillo is 230 units across: the app's tool defaults scale with the scene (with
+    unscaled ones, its line and wave crumpled it 23-fold and the remesh ran to max_vertices)."""
     import os
 
     from marble_core.mesh_io import read_mesh
 
-    path = os.path.join(os.path.dirname(__file__), "data", "models", "bunny-closed.obj")
+    path = os.path.join(os.path.dirname(__file__), "data", "models", f"{model}.obj")
     v = read_mesh(path).vertices
     size = 0.5 * float(np.linalg.norm(np.ptp(v, axis=0)))
     rng = np.random.default_rng(300 + seed)

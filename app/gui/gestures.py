@@ -20,7 +20,11 @@ primitive  ``center = P``; sphere radius ``L``, torus ``L`` and ``L / 3`` about 
 
 Everything else (``lambda``, ``decay``, ``spacing``, ``shape``, ``pattern``, ``frequency``,
 ``alpha`` of shell and vortex, the primitive's kind) comes from :data:`DEFAULTS`, which the
-properties panel edits while a tool is chosen.
+properties panel edits while a tool is chosen. Those are given for a scene of radius
+:data:`REFERENCE_RADIUS` (the unit sphere's) and scaled to the scene the drag is made in
+(:func:`scaled_settings`): an imported mesh in millimetres (the armadillo's radius is 114)
+gets a line whose decay spans the same share of the model as on the unit sphere, not a
+razor cut 1 mm wide, and a wave of the same number of bumps across it.
 """
 
 from __future__ import annotations
@@ -45,14 +49,16 @@ from marble_core.session import (
     WaveStep,
     WeldStep,
 )
-from marble_core.tools import MAX_LENGTH, MAX_RATE, MIN_LENGTH, frame_from_normal
+from marble_core.tools import MAX_LENGTH, MAX_RATE, MAX_SWIRL, MIN_LENGTH, frame_from_normal
 
 __all__ = [
     "DEFAULTS",
     "TOOLS",
     "Gizmo",
     "ToolInfo",
+    "REFERENCE_RADIUS",
     "build_step",
+    "scaled_settings",
     "step_dict",
     "default_settings",
     "gizmos_of",
@@ -97,6 +103,50 @@ DEFAULTS: dict[str, dict[str, Any]] = {
 }
 
 
+#: The scene radius (half the bounding box's diagonal) that :data:`DEFAULTS` are given for:
+#: the unit sphere's.
+REFERENCE_RADIUS = math.sqrt(3.0)
+
+
+def scaled_settings(kind: str, settings: dict[str, Any], scene_radius: float) -> dict[str, Any]:
+    """Tool ``kind``'s defaults for a scene of radius ``scene_radius``.
+
+    With ``k = scene_radius / REFERENCE_RADIUS`` every length scales by ``k``: an exponential
+    ``lambda`` (the decay per unit length, ``lambda ** x``) becomes ``lambda ** (1 / k)``, a
+    hyperbolic ``lambda``, the comb's ``spacing`` and the shell's and vortex's ``alpha`` (an
+    angle times a length) are multiplied by ``k``, the wave's ``frequency`` divided by it.
+    Each stays within the session's bounds (:mod:`marble_core.tools`), which only very small
+    scenes (radius under about 0.1: a wave's rate) or very large ones (over about 140: a
+    vortex's swirl) reach. A scene of the reference radius keeps the defaults as they are.
+
+    Examples
+    --------
+    >>> scaled_settings("line", {"lambda": 0.1, "decay": "exponential"}, REFERENCE_RADIUS)
+    {'lambda': 0.1, 'decay': 'exponential'}
+    >>> scaled_settings("wave", {"frequency": 6.0}, 10 * REFERENCE_RADIUS)["frequency"]
+    0.6
+    """
+    out = dict(settings)
+    k = max(float(scene_radius), MIN_LENGTH) / REFERENCE_RADIUS
+    if k == 1.0:
+        return out
+    if "lambda" in out:
+        lam = float(out["lambda"])
+        if out.get("decay", "exponential") == "exponential":
+            # Inside (0, 1) after the rounding that saves it, and a normal float32.
+            out["lambda"] = min(max(_round(lam ** (1.0 / k)), 1e-30), 0.999999)
+        else:
+            out["lambda"] = min(max(_round(lam * k), MIN_LENGTH), MAX_LENGTH)
+    if "spacing" in out:
+        out["spacing"] = min(max(_round(float(out["spacing"]) * k), MIN_LENGTH), MAX_LENGTH)
+    if kind in ("shell", "vortex") and "alpha" in out:
+        alpha = _round(float(out["alpha"]) * k)
+        out["alpha"] = math.copysign(min(abs(alpha), MAX_SWIRL), alpha)
+    if "frequency" in out:
+        out["frequency"] = min(_round(float(out["frequency"]) / k), MAX_RATE)
+    return out
+
+
 def default_settings() -> dict[str, dict[str, Any]]:
     """A fresh, independent copy of :data:`DEFAULTS` (one per window)."""
     return copy.deepcopy(DEFAULTS)
@@ -122,7 +172,7 @@ def build_step(
     drag: Sequence[float],
     view_dir: Sequence[float],
     *,
-    scene_radius: float = 1.0,
+    scene_radius: float = REFERENCE_RADIUS,
     settings: dict[str, dict[str, Any]] | None = None,
     drop_index: int = 0,
 ) -> Step | None:
@@ -139,13 +189,15 @@ def build_step(
     view_dir : (3,) floats
         Viewing direction, from the camera towards the focal point.
     scene_radius : float
-        Half the scene's bounding-box diagonal (scales the weld's twist and tiny-drag cut-off).
+        Half the scene's bounding-box diagonal: scales the defaults (:func:`scaled_settings`),
+        the weld's twist and the tiny-drag cut-off.
     settings : dict, optional
-        Per-tool defaults (:data:`DEFAULTS` when omitted).
+        Per-tool defaults (:data:`DEFAULTS` when omitted), for a scene of radius
+        :data:`REFERENCE_RADIUS`.
     drop_index : int
         Number of objects so far: picks the drop's colour from the marbling palette.
     """
-    s = (settings or DEFAULTS).get(kind, {})
+    s = scaled_settings(kind, (settings or DEFAULTS).get(kind, {}), scene_radius)
     p = np.asarray(press, dtype=np.float64)
     d = np.asarray(drag, dtype=np.float64)
     v = _unit(view_dir)
@@ -268,7 +320,7 @@ def hover_radius(kind: str, settings: dict[str, dict[str, Any]] | None, scale: f
     """Radius of the brush circle shown under the cursor before a press: how far the chosen
     tool reaches with its current defaults, at most half the scene radius ``scale`` (a drop
     or primitive: a small marker)."""
-    s = (settings or DEFAULTS).get(kind, {})
+    s = scaled_settings(kind, (settings or DEFAULTS).get(kind, {}), scale)
     if kind in ("line", "shell", "vortex"):
         return reach(s.get("lambda", 0.1 if kind == "line" else 0.3),
                      s.get("decay", "exponential"), cap=0.5 * scale)

@@ -134,6 +134,7 @@ class PropertiesPanel(QWidget):
         self._clear()
         self.index, self.step, self.defaults = -1, None, None
         self.title.setText("No step selected")
+        self.title.setToolTip("")
 
     def show_step(self, index: int, step: Step) -> None:
         """Edit ``step`` (``session.steps[index]``); keeps the editors when the type matches."""
@@ -146,6 +147,7 @@ class PropertiesPanel(QWidget):
         self._clear()
         self.index, self.step, self.defaults = index, step, None
         self.title.setText(f"Step {index + 1}: {step.type}")
+        self.title.setToolTip("")
         values = self._values_of(step)
         patterned = _has_pattern_editor(step)
         for name in _ORDER:
@@ -161,6 +163,8 @@ class PropertiesPanel(QWidget):
         self.index, self.step, self.defaults, self.defaults_kind = -1, None, defaults, kind
         info = TOOL_BY_KIND.get(kind)
         self.title.setText(f"{info.label if info else kind}: defaults for the next drag")
+        self.title.setToolTip("Given for a model of the unit sphere's size: the drag scales "
+                              "lengths (decay, spacing, wave period) to the scene's size")
         for name in _ORDER:
             if name in defaults and (name != "pattern" or kind == "wave"):
                 self._add_editor(name, defaults[name], self._default_changed)
