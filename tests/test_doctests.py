@@ -14,7 +14,7 @@ import opencl
 MODULES = sorted(
     name for package in (marble_core, opencl)
     for _, name, _ in pkgutil.walk_packages(package.__path__, package.__name__ + ".")
-)
+) + ["app.gui.gestures"]  # the gesture mapping is Qt-free
 
 
 @pytest.mark.parametrize("name", MODULES)

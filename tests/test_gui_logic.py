@@ -13,12 +13,14 @@ from testhelpers import small_session
 from app.gui.document import Document, append_step, move_step, remove_step, set_enabled
 from app.gui.engine import FastNormals, SceneEngine
 from app.gui.gestures import (
+    CENTRE_CLEARANCE,
     DEFAULTS,
     REFERENCE_RADIUS,
     TOOLS,
     build_step,
     gizmos_of,
     hover_radius,
+    surface_clearance,
 )
 from marble_core.evaluate import NumpyBackend
 from marble_core.meshutil import vertex_normals
@@ -99,6 +101,40 @@ def test_a_drag_on_a_scaled_model_makes_the_scaled_tool(kind, decay, scale):
     assert np.abs(got - expected).max() <= 1e-4 * scale * np.abs(expected).max()
     assert hover_radius(kind, settings, radius * scale) == pytest.approx(
         scale * hover_radius(kind, settings, radius), rel=1e-5)
+
+
+def _slab_distance(q: np.ndarray, thickness: float) -> np.ndarray:
+    """Exact distance to the planes z = 0 and z = -thickness (a thin part, seen from +z)."""
+    return np.minimum(np.abs(q[:, 2]), np.abs(q[:, 2] + thickness))
+
+
+@pytest.mark.parametrize("kind", ["vortex", "shell"])
+@pytest.mark.parametrize("thickness", [0.12, 0.3, 0.4, 0.8])
+def test_a_spherical_swirl_is_not_centred_next_to_a_thin_part_s_far_side(kind, thickness):
+    """Pressed on a slab from above with a drag of 0.3: the centre stays on the view ray
+    through the press, one radius behind it where that is clear of the surface, else at the
+    clearest depth (against the exact distance, sampled finely)."""
+    press, view = np.array([0.2, -0.1, 0.0]), np.array([0.0, 0.0, -1.0])
+    drag = np.array([0.3, 0.0, 0.0])
+    # The app's clearance: the nearest vertex of a fine grid on both faces of the slab.
+    g = np.linspace(-2, 2, 161)
+    xy = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+    pts = np.concatenate([np.c_[xy, np.zeros(len(xy))], np.c_[xy, np.full(len(xy), -thickness)]])
+    tri = np.arange(len(pts) - len(pts) % 3).reshape(-1, 3)  # faces only say which are used
+    step = build_step(kind, press, drag, view, clearance=surface_clearance(pts, tri))
+    centre = np.asarray(step.point)
+    r = step.radius
+    assert np.allclose(centre[:2], press[:2], atol=1e-6), "the centre is where the user pressed"
+    depth = press[2] - centre[2]
+    assert 0.25 * r - 1e-6 <= depth <= 2 * r + 1e-6
+    old = _slab_distance((press + r * view)[None], thickness)[0]
+    got = _slab_distance(centre[None], thickness)[0]
+    if old >= CENTRE_CLEARANCE * r:
+        assert depth == pytest.approx(r, abs=1e-6), "one radius behind when that is clear"
+    else:
+        ts = np.linspace(0.25, 2.0, 2001) * r
+        best = _slab_distance(press[None] + ts[:, None] * view, thickness).max()
+        assert got >= 0.9 * best and got > old
 
 
 def test_defaults_are_those_of_a_scene_of_the_reference_radius():

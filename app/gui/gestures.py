@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import copy
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -58,7 +58,9 @@ __all__ = [
     "ToolInfo",
     "REFERENCE_RADIUS",
     "build_step",
+    "centre_depth",
     "scaled_settings",
+    "surface_clearance",
     "step_dict",
     "default_settings",
     "gizmos_of",
@@ -147,6 +149,56 @@ def scaled_settings(kind: str, settings: dict[str, Any], scene_radius: float) ->
     return out
 
 
+#: A spherical swirl's centre one radius behind the press is kept while it is at least this
+#: share of the radius away from the surface.
+CENTRE_CLEARANCE = 0.5
+
+
+def centre_depth(press: np.ndarray, view_dir: np.ndarray, radius: float,
+                 clearance: Callable[[np.ndarray], np.ndarray] | None) -> float:
+    """How far behind ``press``, along ``view_dir``, a spherical shell or vortex is centred.
+
+    One ``radius`` behind (the strongest swirl, the sphere of that radius, passes through the
+    pressed point), unless that lies within ``CENTRE_CLEARANCE * radius`` of the surface
+    (``clearance``: distances to it), as it does under a thin part of a model (a rose's petal):
+    the swirl ``theta = D(d - r) / d`` winds the surface near its centre without bound, a
+    tangle no mesh resolves. Then the depth in ``[radius / 4, 2 radius]`` farthest from the
+    surface (the first of equals). Seen from the press, the centre is where the user pressed.
+
+    Examples
+    --------
+    >>> slab = lambda q: np.minimum(np.abs(q[:, 2]), np.abs(q[:, 2] + 1.0))  # z = 0 and -1
+    >>> centre_depth(np.zeros(3), np.array([0, 0, -1.0]), 0.4, slab)  # mid-slab is clear
+    0.4
+    >>> centre_depth(np.zeros(3), np.array([0, 0, -1.0]), 1.0, slab)  # not on its far side
+    2.0
+    """
+    if clearance is None:
+        return radius
+    p = np.asarray(press, dtype=np.float64)
+    v = np.asarray(view_dir, dtype=np.float64)
+    if float(clearance((p + radius * v)[None])[0]) >= CENTRE_CLEARANCE * radius:
+        return radius
+    depths = np.linspace(0.25, 2.0, 36) * radius
+    room = np.asarray(clearance(p[None] + depths[:, None] * v[None]), dtype=np.float64)
+    return float(depths[int(np.argmax(room))])
+
+
+def surface_clearance(points: np.ndarray, faces: np.ndarray, *, max_points: int = 100_000
+                      ) -> Callable[[np.ndarray], np.ndarray] | None:
+    """Distances to the surface ``(points, faces)`` as :func:`centre_depth` takes them: to the
+    nearest used vertex (at most ``max_points`` of them, evenly strided, so a press on a
+    large mesh does not wait for the tree); ``None`` for an empty mesh."""
+    from scipy.spatial import cKDTree
+
+    used = np.unique(np.asarray(faces))
+    if used.size == 0:
+        return None
+    stride = max(1, -(-used.size // max_points))
+    tree = cKDTree(np.asarray(points, dtype=np.float64)[used[::stride]])
+    return lambda q: tree.query(np.asarray(q, dtype=np.float64))[0]
+
+
 def default_settings() -> dict[str, dict[str, Any]]:
     """A fresh, independent copy of :data:`DEFAULTS` (one per window)."""
     return copy.deepcopy(DEFAULTS)
@@ -175,6 +227,7 @@ def build_step(
     scene_radius: float = REFERENCE_RADIUS,
     settings: dict[str, dict[str, Any]] | None = None,
     drop_index: int = 0,
+    clearance: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> Step | None:
     """The step a drag of tool ``kind`` defines (``None`` for a drag too short to mean one).
 
@@ -196,6 +249,9 @@ def build_step(
         :data:`REFERENCE_RADIUS`.
     drop_index : int
         Number of objects so far: picks the drop's colour from the marbling palette.
+    clearance : callable, optional
+        ``clearance(points (K, 3)) -> (K,)`` distances to the model's surface: places the
+        centre of a spherical shell or vortex (:func:`centre_depth`).
     """
     s = scaled_settings(kind, (settings or DEFAULTS).get(kind, {}), scene_radius)
     p = np.asarray(press, dtype=np.float64)
@@ -228,10 +284,9 @@ def build_step(
         shape = s.get("shape", "spherical")
         radius = _round(length)
         if shape == "spherical":
-            # The centre one radius behind the picked point: the strongest swirl (the sphere
-            # of that radius) passes through the point, and the centre, where the swirl is
-            # unbounded, lies inside the model rather than on its surface.
-            point = _vec(p + radius * v)
+            # On the view ray through the press (the swirl is centred where the user pressed,
+            # whatever the depth), away from the surface: there the swirl is unbounded.
+            point = _vec(p + centre_depth(p, v, radius, clearance) * v)
         return cls(shape=shape, point=point, direction=_vec(v), radius=radius,
                    alpha=s.get("alpha", 1.0), lam=s.get("lambda", 0.3), **extra)
     if kind == "wave":

@@ -21,7 +21,7 @@ from marble_core.session import ObjectStep, Session, SphereStep, Step
 
 from .axes_gizmo import AxesGizmo
 from .engine import SceneEngine
-from .gestures import Gizmo, build_step, gizmos_of, hover_radius
+from .gestures import Gizmo, build_step, gizmos_of, hover_radius, surface_clearance
 from .viewport import FrameTimes, MeshView, sphere_at
 
 __all__ = ["DragController", "MarbleStyle"]
@@ -71,6 +71,7 @@ class DragController:
         #: Milliseconds of the last preview frame, all of it (picking and gizmos included).
         self.last_frame_ms = 0.0
         self._last_xy = (0.0, 0.0)
+        self._clearance: Any = None
 
     def scene_radius(self) -> float:
         """Half the diagonal of the mesh bounds."""
@@ -88,6 +89,11 @@ class DragController:
         # the drag deforms (or a remesh of it shown meanwhile) must not change what it means.
         self.radius = self.scene_radius()
         self.bounds = self.view.bounds()
+        # Where a spherical swirl may be centred: away from the surface (gestures.centre_depth)
+        self._clearance = None
+        if self.kind in ("shell", "vortex") and \
+                self.settings().get(self.kind, {}).get("shape", "spherical") == "spherical":
+            self._clearance = surface_clearance(self.engine.points, self.engine.faces)
         self.step = None
         self.active = True
         self.view.set_interactive(True)
@@ -109,7 +115,7 @@ class DragController:
         n_objects = len(self.engine.scene.objects) if self.engine.scene else 0
         step = build_step(self.kind, self.press_point, drag, self.view_dir,
                           scene_radius=self.radius, settings=self.settings(),
-                          drop_index=n_objects)
+                          drop_index=n_objects, clearance=self._clearance)
         self.step = step
         surface = None
         tool = None if step is None or isinstance(step, ObjectStep) else step.tool()

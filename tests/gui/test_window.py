@@ -624,3 +624,50 @@ def test_opening_a_session_tessellates_and_reads_every_object_once(make_window, 
     assert window.engine.n_faces > 0 and len(window.engine.scene.objects) == 3
     assert sorted(tessellated) == ["mesh", "sphere", "torus"], tessellated
     assert len(files) == 1, files
+
+
+def _box_distance(q: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """Exact distance from points ``q`` to the surface of the box ``|x| <= half``."""
+    d = np.abs(q) - half
+    outside = np.linalg.norm(np.maximum(d, 0.0), axis=1)
+    return np.abs(outside + np.minimum(d.max(axis=1), 0.0))
+
+
+@pytest.mark.parametrize("kind", ["vortex", "shell"])
+def test_a_swirl_dragged_on_a_thin_part_is_centred_clear_of_its_far_side(make_window, kind):
+    """A plate 0.3 thick seen from above: the swirl's centre is on the ray through the press,
+    one radius behind it only where that is clear of the plate's faces."""
+    from app.gui.gestures import CENTRE_CLEARANCE
+    from marble_core.session import BoxShape, ObjectStep, Remesh, Session
+
+    half = np.array([1.5, 1.5, 0.15])
+    session = Session.new([ObjectStep(shape=BoxShape(center=(0, 0, 0), size=list(2 * half)),
+                                      color="#5c8fd6", name="plate")],
+                          remesh=Remesh(max_edge=0.04))
+    window = make_window(session)
+    window.plotter.view_xy()
+    window.view.render()
+    window.set_tool(kind)
+    drag = Drag(window)
+    view = window.view.view_direction()
+    x, y = drag.center()
+    press, hit = window.view.pick(x, y)
+    assert hit and press[2] == pytest.approx(0.15, abs=1e-3)
+    moved = 0
+    for dx in (30, 55, 90):
+        drag.drag(dx, 0)
+        step = window.document.session.steps[-1]
+        centre, r = np.asarray(step.point), step.radius
+        along = centre - press
+        assert np.linalg.norm(np.cross(along, view)) < 1e-4, "on the ray through the press"
+        old = _box_distance((press + r * view)[None], half)[0]
+        got = _box_distance(centre[None], half)[0]
+        if old >= CENTRE_CLEARANCE * r + 0.02:  # beyond the vertex-distance's error
+            assert along @ view == pytest.approx(r, abs=1e-5)
+        elif old < CENTRE_CLEARANCE * r - 0.02:
+            ts = np.linspace(0.25, 2.0, 2001) * r
+            best = _box_distance(press[None] + ts[:, None] * view, half).max()
+            assert got > old and got >= 0.8 * best, (r, old, got, best)
+            moved += 1
+        window.undo_stack.undo()
+    assert moved, "a drag whose centre one radius behind would lie near the far face"
