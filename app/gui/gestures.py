@@ -184,18 +184,23 @@ def centre_depth(press: np.ndarray, view_dir: np.ndarray, radius: float,
     return float(depths[int(np.argmax(room))])
 
 
-def surface_clearance(points: np.ndarray, faces: np.ndarray, *, max_points: int = 100_000
+def surface_clearance(points: np.ndarray, faces: np.ndarray, *, max_points: int = 20_000
                       ) -> Callable[[np.ndarray], np.ndarray] | None:
     """Distances to the surface ``(points, faces)`` as :func:`centre_depth` takes them: to the
-    nearest used vertex (at most ``max_points`` of them, evenly strided, so a press on a
-    large mesh does not wait for the tree); ``None`` for an empty mesh."""
+    nearest used vertex, of at most ``max_points`` sampled ones (built at a press: about
+    20 ms for 300k faces; their spacing, a few hundredths of the rose, is far below the half
+    radius the clearance is compared with); ``None`` for an empty mesh."""
     from scipy.spatial import cKDTree
 
-    used = np.unique(np.asarray(faces))
-    if used.size == 0:
+    points = np.asarray(points, dtype=np.float64)
+    used = np.zeros(len(points), dtype=bool)
+    used[np.asarray(faces).ravel()] = True
+    idx = np.flatnonzero(used)
+    if idx.size == 0:
         return None
-    stride = max(1, -(-used.size // max_points))
-    tree = cKDTree(np.asarray(points, dtype=np.float64)[used[::stride]])
+    if idx.size > max_points:  # a random sample: a stride aliases with a structured mesh
+        idx = idx[np.random.default_rng(0).random(idx.size) < max_points / idx.size]
+    tree = cKDTree(points[idx], balanced_tree=False)
     return lambda q: tree.query(np.asarray(q, dtype=np.float64))[0]
 
 
