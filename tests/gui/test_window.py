@@ -350,7 +350,12 @@ def test_ui_stays_responsive_while_the_bunny_remeshes(make_window, qtbot):
         with qtbot.waitSignal(window.remesh.jobs.cancelled, timeout=20000):
             window.remesh.cancel()
     assert len(gaps) > 10, "the remesh ran for a while with the event loop ticking"
-    assert max(gaps) < 0.1, f"event loop blocked for {max(gaps) * 1e3:.0f} ms"
+    # A worker that held the interpreter lock through a stage of the remesh would stall the
+    # ticks for seconds; on a shared 2-core host a single tick is now and then late by 100 ms
+    # (measured: 120-132 ms once in a run, with the 99th percentile at 60-70 ms), so the
+    # bounds are on the ticks' rate and on a stall a user would see, not on one late tick.
+    assert np.median(gaps) < 0.03, f"the event loop ticked every {np.median(gaps) * 1e3:.0f} ms"
+    assert max(gaps) < 0.5, f"event loop blocked for {max(gaps) * 1e3:.0f} ms"
 
 
 def test_the_remesh_bar_says_when_the_remesher_is_compiled_first(make_window, qtbot,
