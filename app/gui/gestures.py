@@ -59,6 +59,7 @@ __all__ = [
     "REFERENCE_RADIUS",
     "build_step",
     "centre_depth",
+    "centres_swirl",
     "scaled_settings",
     "surface_clearance",
     "step_dict",
@@ -132,21 +133,30 @@ def scaled_settings(kind: str, settings: dict[str, Any], scene_radius: float) ->
     k = max(float(scene_radius), MIN_LENGTH) / REFERENCE_RADIUS
     if k == 1.0:
         return out
+    def length(x: Any) -> float:
+        return min(max(_round(float(x) * k), MIN_LENGTH), MAX_LENGTH)
+
     if "lambda" in out:
         lam = float(out["lambda"])
         if out.get("decay", "exponential") == "exponential":
             # Inside (0, 1) after the rounding that saves it, and a normal float32.
             out["lambda"] = min(max(_round(lam ** (1.0 / k)), 1e-30), 0.999999)
         else:
-            out["lambda"] = min(max(_round(lam * k), MIN_LENGTH), MAX_LENGTH)
+            out["lambda"] = length(lam)
     if "spacing" in out:
-        out["spacing"] = min(max(_round(float(out["spacing"]) * k), MIN_LENGTH), MAX_LENGTH)
+        out["spacing"] = length(out["spacing"])
     if kind in ("shell", "vortex") and "alpha" in out:
         alpha = _round(float(out["alpha"]) * k)
         out["alpha"] = math.copysign(min(abs(alpha), MAX_SWIRL), alpha)
     if "frequency" in out:
         out["frequency"] = min(_round(float(out["frequency"]) / k), MAX_RATE)
     return out
+
+
+def centres_swirl(kind: str, settings: dict[str, Any]) -> bool:
+    """Whether a drag of ``kind`` with per-tool ``settings`` places a spherical swirl's centre
+    (:func:`centre_depth`: the caller then passes :func:`build_step` a ``clearance``)."""
+    return kind in ("shell", "vortex") and settings.get("shape", "spherical") == "spherical"
 
 
 #: A spherical swirl's centre one radius behind the press is kept while it is at least this
@@ -288,7 +298,7 @@ def build_step(
         extra = {"decay": s.get("decay", "exponential")} if kind == "shell" else {}
         shape = s.get("shape", "spherical")
         radius = _round(length)
-        if shape == "spherical":
+        if centres_swirl(kind, s):
             # On the view ray through the press (the swirl is centred where the user pressed,
             # whatever the depth), away from the surface: there the swirl is unbounded.
             point = _vec(p + centre_depth(p, v, radius, clearance) * v)

@@ -139,7 +139,7 @@ def run_release_bench(session: Any = None, backend: Any = None) -> dict[str, Any
 
     from .document import append_step
     from .engine import SceneEngine
-    from .gestures import build_step, surface_clearance
+    from .gestures import DEFAULTS, build_step, centres_swirl, surface_clearance
     from .remesh_state import remesh_job
 
     session = session or load_session(DEMO_SESSION)
@@ -173,7 +173,7 @@ def run_release_bench(session: Any = None, backend: Any = None) -> dict[str, Any
         step = build_step(kind, points[k], drag, view, scene_radius=radius,
                           drop_index=len(engine.scene.objects),
                           clearance=surface_clearance(points, engine.faces)
-                          if kind in ("shell", "vortex") else None)
+                          if centres_swirl(kind, DEFAULTS.get(kind, {})) else None)
         history.append(append_step(history[-1], step))
         seconds, jobs = show(history[-1])
         rows.append({"gesture": kind, "seconds": round(seconds, 3), "jobs": jobs,

@@ -21,7 +21,14 @@ from marble_core.session import ObjectStep, Session, SphereStep, Step
 
 from .axes_gizmo import AxesGizmo
 from .engine import SceneEngine
-from .gestures import Gizmo, build_step, gizmos_of, hover_radius, surface_clearance
+from .gestures import (
+    Gizmo,
+    build_step,
+    centres_swirl,
+    gizmos_of,
+    hover_radius,
+    surface_clearance,
+)
 from .viewport import FrameTimes, MeshView, sphere_at
 
 __all__ = ["DragController", "MarbleStyle"]
@@ -91,8 +98,7 @@ class DragController:
         self.bounds = self.view.bounds()
         # Where a spherical swirl may be centred: away from the surface (gestures.centre_depth)
         self._clearance = None
-        if self.kind in ("shell", "vortex") and \
-                self.settings().get(self.kind, {}).get("shape", "spherical") == "spherical":
+        if centres_swirl(self.kind, self.settings().get(self.kind, {})):
             self._clearance = surface_clearance(self.engine.points, self.engine.faces)
         self.step = None
         self.active = True
