@@ -41,13 +41,13 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _measure(variant: str, frames: int) -> dict[str, object]:
+def _measure(variant: str, frames: int, scene: str = "rose") -> dict[str, object]:
     import numpy as np
     from PySide6.QtWidgets import QApplication
 
     import app.gui.main_window as mw
     from app.demos import DEMO_SESSION
-    from marble_core.session import load_session
+    from marble_core.session import Remesh, load_session
 
     if variant == "qopenglwidget":
         from pyvistaqt import QtInteractor
@@ -55,13 +55,17 @@ def _measure(variant: str, frames: int) -> dict[str, object]:
         mw.NativeInteractor = lambda parent, multi_samples=0: QtInteractor(  # type: ignore
             parent, multi_samples=multi_samples, auto_update=False)
     qapp = QApplication.instance() or QApplication(sys.argv)
-    win = mw.MainWindow(load_session(DEMO_SESSION), auto_remesh=False)
+    session = load_session(DEMO_SESSION)
+    if scene == "rose-300k":  # the rose tessellated finely: about 300k triangles on screen
+        session = session.model_copy(update={"remesh": Remesh(max_edge=0.0108)})
+    win = mw.MainWindow(session, auto_remesh=False)
     win.resize(1400, 900)
     win.show()
     for _ in range(30):
         qapp.processEvents()
         time.sleep(0.02)
-    out: dict[str, object] = {"viewport": list(win.plotter.render_window.GetSize())}
+    out: dict[str, object] = {"viewport": list(win.plotter.render_window.GetSize()),
+                              "triangles": int(win.engine.n_faces)}
 
     scale = getattr(win.plotter, "set_render_scale", None)
     axes = getattr(win, "axes", None)
@@ -126,10 +130,13 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=3)
     parser.add_argument("--frames", type=int, default=20)
+    parser.add_argument("--scene", choices=["rose", "rose-300k"], default="rose",
+                        help="the rose demo as opened (23k triangles) or finely tessellated "
+                             "(about 300k)")
     parser.add_argument("--child", choices=["native", "qopenglwidget"], help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child:
-        print(json.dumps(_measure(args.child, args.frames)))
+        print(json.dumps(_measure(args.child, args.frames, args.scene)))
         return 0
     variants = ["native"]
     if importlib.util.find_spec("pyvistaqt") is not None:
@@ -139,10 +146,12 @@ def main(argv: list[str] | None = None) -> int:
     for _ in range(args.runs):
         for v in variants:  # alternated, so load changes hit both alike
             done = subprocess.run([sys.executable, __file__, "--child", v, "--frames",
-                                   str(args.frames)], cwd=ROOT, env=env, capture_output=True,
+                                   str(args.frames), "--scene", args.scene], cwd=ROOT, env=env, capture_output=True,
                                   text=True, timeout=600, check=True)
             rows[v].append(json.loads(done.stdout.strip().splitlines()[-1]))
-    result: dict[str, object] = {"viewport": rows["native"][0]["viewport"], "runs": args.runs}
+    result: dict[str, object] = {"viewport": rows["native"][0]["viewport"], "runs": args.runs,
+                                 "scene": args.scene,
+                                 "triangles": rows["native"][0]["triangles"]}
     for v, runs in rows.items():
         result[v] = {k: round(statistics.median(float(r[k]) for r in runs), 2)  # type: ignore
                      for k in ("still_ms", "moving_ms", "moving_full_res_ms",
