@@ -229,6 +229,37 @@ def _grow(vmask: Mask, faces: ArrayI, rings: int) -> Mask:
     return out
 
 
+class _VertexFaces:
+    """The faces around each vertex of a mesh (CSR), for growing rings locally."""
+
+    def __init__(self, faces: ArrayI, n: int) -> None:
+        self.faces = faces
+        self.n = n
+        self.face_of, self.start = K.vertex_faces(np.ascontiguousarray(faces, dtype=np.int64), n)
+
+    def near(self, verts: ArrayI, rings: int) -> ArrayI:
+        """Sorted ids of the faces touching ``verts`` grown by ``rings`` rings of faces: every
+        face that :func:`_grow` of ``verts`` by up to ``rings`` rings reads. Each ring walks
+        only the faces around the vertices the last ring added."""
+        vseen = np.zeros(self.n, dtype=bool)
+        fseen = np.zeros(len(self.faces), dtype=bool)
+        vseen[verts] = True
+        frontier = np.asarray(verts, dtype=np.int64)
+        for ring in range(rings + 1):
+            lo, hi = self.start[frontier], self.start[frontier + 1]
+            count = hi - lo
+            fs = self.face_of[np.repeat(lo, count) + _ragged_arange(count)]
+            fs = fs[~fseen[fs]]
+            fseen[fs] = True
+            if ring == rings:
+                break
+            vs = self.faces[fs].ravel()
+            vs = vs[~vseen[vs]]
+            vseen[vs] = True
+            frontier = np.unique(vs)
+        return np.flatnonzero(fseen)
+
+
 def _in_polygon(pts: ArrayF, poly: ArrayF) -> Mask:
     """Points strictly inside a simple 2D polygon (crossing number)."""
     a, b = poly, np.roll(poly, -1, axis=0)
@@ -247,19 +278,9 @@ def _orient(p: ArrayF, q: ArrayF, r: ArrayF) -> ArrayF:
 
 def _simple_polygon(poly: ArrayF) -> bool:
     """No two non-adjacent sides of a 2D polygon touch or cross."""
-    m = len(poly)
-    if m < 3:
+    if len(poly) < 3:
         return False
-    a, b = poly, np.roll(poly, -1, axis=0)
-    i, j = np.triu_indices(m, 2)
-    adjacent = (j - i == m - 1)
-    i, j = i[~adjacent], j[~adjacent]
-
-    d1 = _orient(a[i], b[i], a[j])
-    d2 = _orient(a[i], b[i], b[j])
-    d3 = _orient(a[j], b[j], a[i])
-    d4 = _orient(a[j], b[j], b[i])
-    return not np.any((d1 * d2 <= 0) & (d3 * d4 <= 0))
+    return bool(K.simple_polygon(np.ascontiguousarray(poly, dtype=np.float64)))
 
 
 def _thin(pts: ArrayF, fixed: ArrayF, spacing: float) -> NDArray[np.int64]:
@@ -411,37 +432,47 @@ def untangle(points: ArrayF, faces: ArrayI, max_edge: float, *,
     group = np.where((top >= 0) & (low == top), top, -1)
     crossing = np.zeros(n, dtype=bool)
     crossing[near_faces[intersecting_faces(points, near_faces, check, groups=group)].ravel()] = True
+    # Each cluster's rings run on the faces it can reach (every test below grows at most
+    # MAX_RINGS + CHECK_RINGS rings from it), not on the whole mesh: on a scene of 240k faces
+    # with a few dozen folded clusters, whole-mesh rings took seconds.
+    reach = MAX_RINGS + CHECK_RINGS
+    incidence = _VertexFaces(faces, n)
     for comp in np.unique(label[vmask & _grow(crossing, faces, 1)]):
         check()
         cluster = vmask & (label == comp)
-        region_v = _grow(cluster, faces, 1)
-        near = np.flatnonzero(region_v[faces].any(axis=1))
-        if not intersecting_faces(points, faces[near], check, any_only=True).any():
+        local = incidence.near(np.flatnonzero(cluster), reach)
+        lf = faces[local]
+        region_v = _grow(cluster, lf, 1)
+        near = np.flatnonzero(region_v[lf].any(axis=1))
+        if not intersecting_faces(points, lf[near], check, any_only=True).any():
             continue  # a fold, not a tangle
         done = False
         for rings in range(1, MAX_RINGS + 1):
             check()
             if rings > 1:
-                region_v = _grow(region_v, faces, 1)
-            region = np.flatnonzero(region_v[faces].all(axis=1))
+                region_v = _grow(region_v, lf, 1)
+            region = np.flatnonzero(region_v[lf].all(axis=1))
             if region.size > MAX_REGION_FACES:
                 break
-            new = _retriangulate(points, faces, region, max_edge)
+            new = _retriangulate(points, lf, region, max_edge)
             check()
             if new is None:
                 continue
-            outside = np.ones(len(faces), dtype=bool)
+            outside = np.ones(len(lf), dtype=bool)
             outside[region] = False
-            candidate = np.concatenate([faces[outside], new])
+            candidate = np.concatenate([lf[outside], new])
             core_v = np.zeros(n, dtype=bool)
             core_v[new.ravel()] = True
             around = _grow(core_v, candidate, CHECK_RINGS)
             check()
-            local = np.flatnonzero(around[candidate].any(axis=1))
-            if intersecting_faces(points, candidate[local], check, any_only=True).any():
+            checked = np.flatnonzero(around[candidate].any(axis=1))
+            if intersecting_faces(points, candidate[checked], check, any_only=True).any():
                 continue
+            keep = np.ones(len(faces), dtype=bool)
+            keep[local[region]] = False
+            faces = np.concatenate([faces[keep], new])
+            incidence = _VertexFaces(faces, n)
             replaced += region.size
-            faces = candidate
             cores += 1
             done = True
             break

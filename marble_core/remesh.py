@@ -724,6 +724,8 @@ def warm_up() -> float:
                      tri.max(axis=1), np.array([0, 1]), np.array([0]), np.array([2]), 0, 1,
                      np.zeros(2, dtype=bool), False, np.array([0, -1]), np.zeros(1, dtype=bool))
     K.folded_faces(np.array([[0, 1, 2]]), tri[0], 0.5)
+    K.simple_polygon(np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]))
+    K.vertex_faces(np.array([[0, 1, 2]]), 3)
     _WARM = True
     return time.perf_counter() - start
 

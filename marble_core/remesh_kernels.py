@@ -1188,6 +1188,57 @@ def _segment_hits(p0, p1, a, b, c):
 
 
 @njit(cache=True, nogil=True)
+def vertex_faces(faces, n):
+    """The faces around each of ``n`` vertices, by a counting sort: ``(face_of, start)`` with
+    the faces of vertex ``v`` in ``face_of[start[v]:start[v + 1]]``, increasing."""
+    start = np.zeros(n + 1, np.int64)
+    for f in range(faces.shape[0]):
+        for k in range(3):
+            start[faces[f, k] + 1] += 1
+    for v in range(n):
+        start[v + 1] += start[v]
+    fill = start[:n].copy()
+    face_of = np.empty(3 * faces.shape[0], np.int64)
+    for f in range(faces.shape[0]):
+        for k in range(3):
+            v = faces[f, k]
+            face_of[fill[v]] = f
+            fill[v] += 1
+    return face_of, start
+
+
+@njit(cache=True, nogil=True)
+def _orient2(px, py, qx, qy, rx, ry):
+    """Twice the signed area of the 2D triangle pqr (positive counter-clockwise)."""
+    return (qx - px) * (ry - py) - (qy - py) * (rx - px)
+
+
+@njit(cache=True, nogil=True)
+def simple_polygon(poly):
+    """No two non-adjacent sides of the closed 2D polygon ``poly`` (M, 2), M >= 3, touch or
+    cross (sides i and j touch when the orientations of each one's ends against the other are
+    both of opposite or zero sign)."""
+    m = poly.shape[0]
+    for i in range(m):
+        ax, ay = poly[i, 0], poly[i, 1]
+        bx, by = poly[(i + 1) % m, 0], poly[(i + 1) % m, 1]
+        for j in range(i + 2, m):
+            if i == 0 and j == m - 1:
+                continue  # the last side meets the first
+            cx, cy = poly[j, 0], poly[j, 1]
+            dx, dy = poly[(j + 1) % m, 0], poly[(j + 1) % m, 1]
+            d1 = _orient2(ax, ay, bx, by, cx, cy)
+            d2 = _orient2(ax, ay, bx, by, dx, dy)
+            if d1 * d2 > 0.0:
+                continue
+            d3 = _orient2(cx, cy, dx, dy, ax, ay)
+            d4 = _orient2(cx, cy, dx, dy, bx, by)
+            if d3 * d4 <= 0.0:
+                return False
+    return True
+
+
+@njit(cache=True, nogil=True)
 def cell_pair_hits(tri, planes, faces, lo, hi, cell_faces, first, size, start, stop, hit,
                    any_only, group, group_hit):
     """Mark in ``hit`` the faces that cross another face sharing no vertex with them, among

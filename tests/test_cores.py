@@ -60,6 +60,69 @@ def test_components_agree_with_scipy(seed):
     np.testing.assert_array_equal(smallest[label], label)
 
 
+def _simple_reference(poly):
+    """Every pair of non-adjacent sides tested by brute force, with exact rationals."""
+    from fractions import Fraction
+
+    m = len(poly)
+    q = [(Fraction(x), Fraction(y)) for x, y in poly]
+
+    def orient(p, a, b):
+        return (a[0] - p[0]) * (b[1] - p[1]) - (a[1] - p[1]) * (b[0] - p[0])
+
+    for i in range(m):
+        for j in range(i + 2, m):
+            if i == 0 and j == m - 1:
+                continue
+            a, b, c, d = q[i], q[(i + 1) % m], q[j], q[(j + 1) % m]
+            if (orient(a, b, c) * orient(a, b, d) <= 0
+                    and orient(c, d, a) * orient(c, d, b) <= 0):
+                return False
+    return True
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_simple_polygon_agrees_with_a_brute_force_reference(seed):
+    rng = np.random.default_rng(seed)
+    m = int(rng.integers(3, 12))
+    angle = np.sort(rng.uniform(0, 2 * np.pi, m))
+    radius = rng.uniform(0.2, 1.0, m)
+    poly = np.c_[radius * np.cos(angle), radius * np.sin(angle)]  # star-shaped: simple
+    if seed % 2:
+        poly = poly[rng.permutation(m)]  # mostly self-crossing
+    if seed % 5 == 0:
+        poly[int(rng.integers(m))] = poly[(int(rng.integers(m)))]  # a repeated corner
+    assert cores._simple_polygon(poly) == _simple_reference(poly)
+
+
+def test_simple_polygon_on_known_shapes():
+    square = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], dtype=float)
+    bowtie = np.array([[0, 0], [1, 1], [1, 0], [0, 1]], dtype=float)
+    touching = np.array([[0, 0], [2, 0], [2, 2], [1, 0], [0, 2]], dtype=float)  # a corner on a side
+    assert cores._simple_polygon(square)
+    assert not cores._simple_polygon(bowtie)
+    assert not cores._simple_polygon(touching)
+    assert not cores._simple_polygon(square[:2])
+
+
+@pytest.mark.parametrize("rings", [0, 1, 3])
+def test_local_rings_reach_every_face_the_whole_mesh_rings_read(rings):
+    rest, faces = icosphere((0, 0, 0), 1.0, 0.15)
+    n = len(rest)
+    rng = np.random.default_rng(rings)
+    seed_v = rng.choice(n, 3, replace=False)
+    mask = np.zeros(n, dtype=bool)
+    mask[seed_v] = True
+    grown = cores._grow(mask, faces, rings)
+    expected = np.flatnonzero(grown[faces].any(axis=1))
+    near = cores._VertexFaces(faces, n).near(seed_v, rings)
+    np.testing.assert_array_equal(near, expected)
+    face_of, start = cores.K.vertex_faces(faces, n)
+    for v in seed_v:
+        np.testing.assert_array_equal(face_of[start[v]:start[v + 1]],
+                                      np.flatnonzero((faces == v).any(axis=1)))
+
+
 def test_module_examples():
     result = doctest.testmod(cores)
     assert result.attempted > 0 and result.failed == 0
