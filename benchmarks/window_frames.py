@@ -145,9 +145,10 @@ def main(argv: list[str] | None = None) -> int:
     env = {**os.environ, "MARBLE_RECOVERY_DIR": tempfile.mkdtemp(prefix="marble-bench-")}
     for _ in range(args.runs):
         for v in variants:  # alternated, so load changes hit both alike
-            done = subprocess.run([sys.executable, __file__, "--child", v, "--frames",
-                                   str(args.frames), "--scene", args.scene], cwd=ROOT, env=env, capture_output=True,
-                                  text=True, timeout=600, check=True)
+            cmd = [sys.executable, __file__, "--child", v, "--frames", str(args.frames),
+                   "--scene", args.scene]
+            done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True,
+                                  timeout=600, check=True)
             rows[v].append(json.loads(done.stdout.strip().splitlines()[-1]))
     result: dict[str, object] = {"viewport": rows["native"][0]["viewport"], "runs": args.runs,
                                  "scene": args.scene,
