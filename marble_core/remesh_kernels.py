@@ -633,32 +633,36 @@ def collapse_candidates(hs, start, stop, F, opp, vhe, R, D, flags, weight, vn, c
 
 
 @njit(cache=True, nogil=True)
-def _target_ok(a, b, tr, td, tl, F, opp, vhe, R, D, labels, vn, max_edge, min_edge, cos_max,
-               f0, f1, hbuf, hbuf2, pr, pd):
+def _star_floors(fa, na, fb, nb, F, R, D):
+    """The quality floors of a collapse of a-b (fans ``fa[:na]``, ``fb[:nb]``): the worst
+    triangle of the star in M' and in M, capped at the limits a new triangle must meet."""
+    star_q = 1.0
+    star_r = 1.0
+    for fan, n in ((fa, na), (fb, nb)):
+        for i in range(n):
+            f = fan[i] // 3
+            star_q = min(star_q, _min_sin(D, F[f, 0], F[f, 1], F[f, 2]))
+            star_r = min(star_r, _min_sin(R, F[f, 0], F[f, 1], F[f, 2]))
+    return min(star_q, _COLLAPSE_MIN_SIN), min(star_r, _REST_MIN_SIN)
+
+
+@njit(cache=True, nogil=True)
+def _target_ok(a, b, tr, td, fa, na, fb, nb, ra, nra, rb, nrb, floor_q, floor_r, F, R, D,
+               vn, min_edge, cos_max, f0, f1, pr, pd):
     """Whether moving ``a`` and ``b`` to the target (``tr`` in M, ``td`` in M') keeps M and M'
     sound: no surviving face degenerates or turns too far, no triangle of M' drops below the
-    quality floor (unless its star already was), no new edge would be split again."""
+    quality floor (:func:`_star_floors`), no new edge would be split again. ``fa[:na]`` and
+    ``fb[:nb]``: the fans of a and b; ``ra[:nra]`` and ``rb[:nrb]``: their neighbours (what
+    does not change between the targets of one candidate is gathered once by the caller)."""
     # (The caller has checked the new edges' lengths and colours: _near_ok.)
     # Rows of the 3x3 corner buffers as typed integers: literal 0, 1, 2 in the calls below
     # would compile second copies of _tri_normal and _min_sin.
     r0 = a - a
     r1, r2 = r0 + 1, r0 + 2
-    # The worst triangle of the star now.
-    star_q = 1.0
-    star_r = 1.0
-    for v in (a, b):
-        n, _ = _fan(v, F, opp, vhe, hbuf)
-        for i in range(n):
-            f = hbuf[i] // 3
-            star_q = min(star_q, _min_sin(D, F[f, 0], F[f, 1], F[f, 2]))
-            star_r = min(star_r, _min_sin(R, F[f, 0], F[f, 1], F[f, 2]))
-    floor_q = min(star_q, _COLLAPSE_MIN_SIN)
-    floor_r = min(star_r, _REST_MIN_SIN)
     sx = sy = sz = 0.0
-    for v in (a, b):
-        n, _ = _fan(v, F, opp, vhe, hbuf)
+    for fan, n in ((fa, na), (fb, nb)):
         for i in range(n):
-            f = hbuf[i] // 3
+            f = fan[i] // 3
             if f == f0 or f == f1:
                 continue
             # Corners of the face with a or b replaced by the target.
@@ -695,10 +699,9 @@ def _target_ok(a, b, tr, td, tl, F, opp, vhe, R, D, labels, vn, max_edge, min_ed
     if ln > 0.0:
         sx, sy, sz = sx / ln, sy / ln, sz / ln
     # New edges from the target: none bent while long.
-    for v in (a, b):
-        n, closed = _neighbours(v, F, opp, vhe, hbuf, hbuf2)
+    for ring, n in ((ra, nra), (rb, nrb)):
         for i in range(n):
-            w = hbuf2[i]
+            w = ring[i]
             if w == a or w == b:
                 continue
             dist = math.sqrt((D[w, 0] - td[0]) ** 2 + (D[w, 1] - td[1]) ** 2
@@ -796,6 +799,9 @@ def apply_collapses(ea, eb, has_mid, mid_r, mid_d, mid_label, start, stop, F, op
     hbuf = np.empty(_FAN, np.int64)
     hbuf2 = np.empty(2 * _FAN, np.int64)
     nbuf = np.empty(2 * _FAN, np.int64)
+    cbuf = np.empty(2 * _FAN, np.int64)
+    fa = np.empty(_FAN, np.int64)
+    fb = np.empty(_FAN, np.int64)
     tr = np.empty(3)
     td = np.empty(3)
     pr = np.empty((3, 3))
@@ -840,7 +846,7 @@ def apply_collapses(ea, eb, has_mid, mid_r, mid_d, mid_label, start, stop, F, op
         if not (mid_ok or a_ok or b_ok):
             continue
         c = _org(F, _prv(h))
-        nc, c_closed = _neighbours(c, F, opp, vhe, hbuf, nbuf)
+        nc, c_closed = _neighbours(c, F, opp, vhe, hbuf, cbuf)
         if nc < (4 if c_closed else 3):
             continue
         f1 = -1
@@ -848,13 +854,16 @@ def apply_collapses(ea, eb, has_mid, mid_r, mid_d, mid_label, start, stop, F, op
         if h1 >= 0:
             f1 = h1 // 3
             d = _org(F, _prv(h1))
-            nd, d_closed = _neighbours(d, F, opp, vhe, hbuf, nbuf)
+            nd, d_closed = _neighbours(d, F, opp, vhe, hbuf, cbuf)
             if nd < (4 if d_closed else 3):
                 continue
         f0 = h // 3
         ca = _vertex_class(a, F, opp, vhe, R, flags, hbuf)
         cb = _vertex_class(b, F, opp, vhe, R, flags, hbuf)
         feat = _is_feature(h, F, opp, R)
+        nfa, _ = _fan(a, F, opp, vhe, fa)
+        nfb, _ = _fan(b, F, opp, vhe, fb)
+        floor_q, floor_r = _star_floors(fa, nfa, fb, nfb, F, R, D)
         # Targets in order: the midpoint, a's place (b moves), b's place (a moves).
         ok = False
         tl = labels[a]
@@ -879,8 +888,8 @@ def apply_collapses(ea, eb, has_mid, mid_r, mid_d, mid_label, start, stop, F, op
                 for k in range(3):
                     tr[k], td[k] = R[b, k], D[b, k]
                 tl = labels[b]
-            if _target_ok(a, b, tr, td, tl, F, opp, vhe, R, D, labels, vn, max_edge,
-                          min_edge, cos_max, f0, f1, hbuf, hbuf2, pr, pd):
+            if _target_ok(a, b, tr, td, fa, nfa, fb, nfb, nbuf, na, hbuf2, nb, floor_q,
+                          floor_r, F, R, D, vn, min_edge, cos_max, f0, f1, pr, pd):
                 ok = True
                 break
         if not ok:
