@@ -37,9 +37,13 @@ True
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -699,8 +703,9 @@ def warm_up() -> float:
     """Compile (or load from numba's cache) every kernel of the remesher; returns seconds.
 
     A remesh of a small stretched, labelled sphere runs every compiled path once. Call it in
-    a background worker at start-up so the first real remesh does not wait for the compiler
-    (about 30 s with an empty cache on a 2-core machine, 0.5 s to load the cache).
+    a background worker at start-up so the first real remesh does not wait for the compiler.
+    With an empty cache a second process compiles half of the kernels meanwhile (14-15 s in
+    all on a 2-core machine, against 18-24 s in one process); loading the cache takes 0.4 s.
     """
     from .primitives import icosphere, project_sphere
 
@@ -708,6 +713,14 @@ def warm_up() -> float:
     if _WARM:
         return 0.0  # this process has the kernels already
     start = time.perf_counter()
+    helper = _compile_helper() if K.cache_is_cold() else None
+    if helper is not None:
+        # Two processes compile half each; this one then loads the helper's half from the cache.
+        K.compile_kernels([k for k in K.SIGNATURES if k not in K.HELPER_KERNELS])
+        try:
+            helper.wait(timeout=300)
+        except subprocess.TimeoutExpired:
+            helper.kill()
     rest, faces = icosphere((0, 0, 0), 1.0, 0.6)
     stretch = np.array([1.6, 1.0, 0.7])
     for weighted in (False, True):
@@ -728,6 +741,23 @@ def warm_up() -> float:
     K.vertex_faces(np.array([[0, 1, 2]]), 3)
     _WARM = True
     return time.perf_counter() - start
+
+
+def _compile_helper() -> subprocess.Popen[bytes] | None:
+    """A process compiling :data:`~marble_core.remesh_kernels.HELPER_KERNELS` into numba's
+    cache (the same cache: this environment), or None where none can be started."""
+    if getattr(sys, "frozen", False):
+        return None  # sys.executable is the app itself, not an interpreter
+    root = str(Path(__file__).resolve().parents[1])
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [root] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p])}
+    code = ("from marble_core.remesh_kernels import HELPER_KERNELS, compile_kernels; "
+            "compile_kernels(HELPER_KERNELS)")
+    try:
+        return subprocess.Popen([sys.executable, "-c", code], env=env,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    except OSError:
+        return None
 
 
 def cores_note(cores: int, tangled: int) -> str:

@@ -1314,3 +1314,73 @@ def cell_pair_hits(tri, planes, faces, lo, hi, cell_faces, first, size, start, s
                         return True
                     break  # i is done: the undone faces after it are visited from themselves
     return found
+
+
+# --------------------------------------------------------------------------- compiling
+
+
+#: The argument types of every kernel as the remesher calls it (numba's type syntax), so they
+#: can be compiled before their first call, two processes at a time (:func:`compile_kernels`;
+#: tests/test_remesh_kernels.py checks that the calls use exactly these).
+SIGNATURES = {
+    "apply_collapses": "(int64[::1], int64[::1], bool[::1], float64[:, ::1], float64[:, ::1], "
+                       "int64[::1], int64, int64, int64[:, ::1], int64[::1], int64[::1], "
+                       "float64[:, ::1], float64[:, ::1], int64[::1], int32[::1], int8[::1], "
+                       "float64[::1], float64[:, ::1], bool[::1], float64, float64, float64, "
+                       "float64, uint8[::1])",
+    "apply_splits": "(int64[::1], int64[::1], int64, int64, float64[:, ::1], float64[:, ::1], "
+                    "int64[::1], int64[:, ::1], int64[::1], int64[::1], float64[:, ::1], "
+                    "float64[:, ::1], int32[::1], int64[::1], int32[::1], int8[::1], "
+                    "float64[::1], int64, int64, bool, uint8[::1])",
+    "cell_pair_hits": "(float64[:, :, ::1], float64[:, ::1], int64[:, ::1], float64[:, ::1], "
+                      "float64[:, ::1], int64[::1], int64[::1], int64[::1], int64, int64, "
+                      "bool[::1], bool, int64[::1], bool[::1])",
+    "collapse_candidates": "(int64[::1], int64, int64, int64[:, ::1], int64[::1], int64[::1], "
+                           "float64[:, ::1], float64[:, ::1], int8[::1], float64[::1], "
+                           "float64[:, ::1], int8[::1], float64, float64, float64, uint8[::1])",
+    "curvature_weights": "(int64[:, ::1], int64, int64[::1], float64[:, ::1], int64, float64, "
+                         "float64)",
+    "flip_sweep": "(int64[::1], int64, int64, int64[:, ::1], int64[::1], int64[::1], "
+                  "float64[:, ::1], float64[:, ::1], int64[::1], int8[::1], float64[:, ::1], "
+                  "bool[::1], uint8[::1], float64, float64, float64)",
+    "folded_faces": "(int64[:, ::1], float64[:, ::1], float64)",
+    "pin_nonmanifold": "(int64[:, ::1], int64, int64[::1], int64[::1], int64, int8[::1])",
+    "refresh_normals": "(int64[:, ::1], int64[::1], int64[::1], float64[:, ::1], "
+                       "float64[:, ::1], uint8[::1], int64, int64)",
+    "simple_polygon": "(float64[:, ::1],)",
+    "split_edges": "(int64[:, ::1], int64[::1], float64[:, ::1], bool[::1], int64[::1], int64, "
+                   "float64)",
+    "split_marks": "(int64[::1], int64, int64, int64[:, ::1], int64[::1], float64[:, ::1], "
+                   "float64[:, ::1], int64[::1], int32[::1], float64[::1], float64[:, ::1], "
+                   "float64, float64, float64, float64, int64, int64, bool[::1], int64[::1], "
+                   "int64, uint8[::1])",
+    "star": "(int64[::1], int64[:, ::1], int64[::1], int64[::1], bool[::1], int64)",
+    "vertex_faces": "(int64[:, ::1], int64)",
+    "vertex_normals": "(int64[:, ::1], int64, float64[:, ::1], int64)",
+}
+
+#: What a helper process compiles while the first compiles the rest: about half of the time
+#: (the collapse kernel alone is a quarter of it).
+HELPER_KERNELS = ("apply_collapses", "collapse_candidates", "cell_pair_hits", "folded_faces",
+                  "simple_polygon", "vertex_faces")
+
+
+def compile_kernels(names: tuple[str, ...] | list[str]) -> None:
+    """Compile (or load from numba's cache) the kernels ``names`` for :data:`SIGNATURES`."""
+    from numba.core.sigutils import normalize_signature
+
+    for name in names:
+        # As the argument types' tuple: numba keys its cache by the signature object given
+        # (a string here would be a different key from the tuple a call looks up).
+        args, _ = normalize_signature(SIGNATURES[name])
+        globals()[name].compile(tuple(args))
+
+
+def cache_is_cold() -> bool:
+    """Whether numba's cache holds no compiled collapse kernel for this source (a first use, or
+    the remesher changed): then compiling takes tens of seconds, worth a second process. False
+    when it cannot tell (numba's cache layout is not public API)."""
+    try:
+        return not apply_collapses._cache._cache_file._load_index()
+    except Exception:  # noqa: BLE001 - unknown numba internals: compile as before
+        return False

@@ -134,3 +134,51 @@ def test_the_star_of_vertices_is_their_edges_and_faces(open_mesh):
     around = np.isin(faces, verts).any(axis=1)  # opposite edges too: every edge of a star face
     want_links = h[canonical & (around[h // 3] | around[np.where(opp >= 0, opp, h) // 3])]
     np.testing.assert_array_equal(np.sort(links), want_links)
+
+
+def test_the_compile_table_is_every_kernel_as_the_remesher_calls_it():
+    """Each kernel was called (by the session's warm-up remesh) with exactly the argument types
+    of ``SIGNATURES``: a call with other types would compile a second copy at its first use,
+    and a kernel missing from the table would not be compiled ahead."""
+    import numba
+    from numba.core.sigutils import normalize_signature
+
+    from marble_core.remesh import warm_up
+
+    warm_up()
+    called = {name for name in dir(K)
+              if isinstance(getattr(K, name), numba.core.registry.CPUDispatcher)
+              and getattr(K, name).signatures and not name.startswith("_")}
+    assert called == set(K.SIGNATURES)
+    for name, sig in K.SIGNATURES.items():
+        args, _ = normalize_signature(sig)
+        assert getattr(K, name).signatures == [tuple(args)], name
+    assert set(K.HELPER_KERNELS) < set(K.SIGNATURES)
+
+
+def test_a_kernel_compiled_ahead_is_loaded_from_the_cache_by_a_later_call(tmp_path):
+    """What ``compile_kernels`` writes into numba's cache is what a call in another process
+    looks up (numba keys its cache by the signature object it was given)."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    ahead = ("from marble_core import remesh_kernels as K; "
+             "print(K.cache_is_cold()); K.compile_kernels(['simple_polygon'])")
+    later = ("import numpy as np\n"
+             "from numba.core import event\n"
+             "seen = []\n"
+             "class Listen(event.Listener):\n"
+             "    def on_start(self, e): seen.append(e.data['dispatcher'].py_func.__name__)\n"
+             "    def on_end(self, e): pass\n"
+             "event.register('numba:compile', Listen())\n"
+             "from marble_core import remesh_kernels as K\n"
+             "print(K.simple_polygon(np.array([[0.0, 0], [1, 0], [1, 1], [0, 1]])))\n"
+             "print('simple_polygon' in seen)\n")
+    first = subprocess.run([sys.executable, "-c", ahead], env=env, capture_output=True,
+                           text=True, timeout=300, check=True)
+    assert first.stdout.split() == ["True"]  # nothing compiled in this cache yet
+    second = subprocess.run([sys.executable, "-c", later], env=env, capture_output=True,
+                            text=True, timeout=300, check=True)
+    assert second.stdout.split() == ["True", "False"]  # the right answer, and no compile
