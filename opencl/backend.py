@@ -115,14 +115,16 @@ class _DeviceState:
 _STATES: dict[int, _DeviceState] = {}
 
 
-def _state(device: cl.Device) -> _DeviceState:
+def _state(device: cl.Device, private: bool = False) -> _DeviceState:
     key = int(device.int_ptr)
-    if key not in _STATES:
+    if private or key not in _STATES:
         try:
             context = cl.Context([device])
             queue = cl.CommandQueue(context)
         except cl.Error as exc:
             raise OpenCLError(f"cannot open OpenCL device {device.name.strip()!r}: {exc}") from None
+        if private:
+            return _DeviceState(device, context, queue)
         _STATES[key] = _DeviceState(device, context, queue)
     return _STATES[key]
 
@@ -180,6 +182,10 @@ class OpenCLBackend:
         GPU, else the first device.
     variant : {"auto", "vector", "scalar"}
         Kernel variant; ``"auto"`` takes ``"vector"`` on CPU devices, ``"scalar"`` elsewhere.
+    private : bool
+        Open a context, queue and kernel of its own instead of the device's shared ones: for a
+        backend used on another thread (a kernel's arguments are set and launched in two
+        calls, so two threads must not share one kernel object).
 
     Attributes
     ----------
@@ -200,14 +206,15 @@ class OpenCLBackend:
 
     name = "opencl"
 
-    def __init__(self, device: str | cl.Device | None = None, *, variant: Variant = "auto") -> None:
+    def __init__(self, device: str | cl.Device | None = None, *, variant: Variant = "auto",
+                 private: bool = False) -> None:
         t0 = time.perf_counter()
         dev, chosen = resolve_device_variant(device, variant)
         self.variant: str = chosen
         self.span = SPAN[chosen]
         self.device = dev
         self.device_name: str = dev.name.strip()
-        self._state = _state(dev)
+        self._state = _state(dev, private)
         self.context = self._state.context
         self.queue = self._state.queue
         self._kernel = self._state.kernel(chosen)

@@ -461,3 +461,26 @@ def test_undo_across_an_added_object_shows_the_kept_view_without_evaluating():
     ref2 = NumpyBackend().deform([*scene.tools, line.tool()], engine.rest,
                                  births[engine.owner])
     np.testing.assert_allclose(moved, ref2, rtol=0, atol=1e-9)
+
+
+def test_a_remesh_job_deforms_its_new_points_with_the_backend_it_is_given():
+    """The window gives its remesh jobs the worker's backend (OpenCL where the window deforms
+    on OpenCL): every new point goes through it, and the result is the numpy job's."""
+    from app.gui.remesh_state import remesh_job
+    from marble_core.evaluate import NumpyBackend
+
+    class Counting(NumpyBackend):
+        points = 0
+
+        def deform(self, tools, points, birth=None):
+            Counting.points += len(points)
+            return super().deform(tools, points, birth)
+
+    engine = SceneEngine()
+    engine.set_session(_two_object_session())
+    snap = engine.remesh_input()
+    counted = remesh_job(snap, Counting())(lambda f, m: None, lambda: False)
+    plain = remesh_job(snap)(lambda f, m: None, lambda: False)
+    assert Counting.points >= counted.splits > 0
+    np.testing.assert_array_equal(counted.rest, plain.rest)
+    np.testing.assert_array_equal(counted.faces, plain.faces)

@@ -522,3 +522,58 @@ def test_replay_reevaluates_without_changing_the_evaluator(which: str, vector: O
     assert ev.checkpoint_steps == steps
     np.testing.assert_array_equal(ev.set_tools(tools), before)
     np.testing.assert_allclose(before, NumpyBackend().deform(tools, pts), atol=1e-5)
+
+
+# ---------------------------------------------------------------------------------------------
+# the remesh worker's backend
+
+
+def test_a_worker_backend_deforms_on_a_private_context_beside_the_shared_one(
+        vector: OpenCLBackend) -> None:
+    """The window's remesh worker deforms on OpenCL with a context, queue and kernel of its
+    own (two threads must not share a kernel object); results as the shared backend's."""
+    import threading
+
+    from app.backends import WorkerBackend
+
+    worker = WorkerBackend(vector)
+    assert worker.name == "opencl"
+    tools = random_tools(6, seed=3)
+    rest = points(5_000, seed=2)
+    birth = np.random.default_rng(0).integers(0, 3, len(rest)).astype(np.int32)
+    ref = REF.deform(tools, rest, birth)
+    out: dict[str, np.ndarray] = {}
+
+    def run(name: str, backend: object) -> None:
+        for _ in range(20):  # interleaved launches on both contexts
+            out[name] = backend.deform(tools, rest, birth)  # type: ignore[attr-defined]
+
+    threads = [threading.Thread(target=run, args=("worker", worker)),
+               threading.Thread(target=run, args=("shared", vector))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert worker._opencl is not None and worker._opencl.context is not vector.context
+    assert worker._opencl._kernel is not vector._kernel
+    for name in ("worker", "shared"):
+        assert np.quantile(rel_errors(ref, out[name], rest), 0.999) <= 1e-5, name
+
+
+def test_a_worker_backend_goes_on_in_numpy_after_an_opencl_failure(
+        vector: OpenCLBackend, monkeypatch: pytest.MonkeyPatch) -> None:
+    from app.backends import WorkerBackend
+
+    worker = WorkerBackend(vector)
+    tools = random_tools(3, seed=5)
+    rest = points(100, seed=4)
+    worker.deform(tools, rest)
+
+    def broken(*_: object, **__: object) -> None:
+        raise cl.Error("CL_OUT_OF_RESOURCES")
+
+    monkeypatch.setattr(worker._opencl, "deform", broken)
+    got = worker.deform(tools, rest)
+    assert worker.name == "numpy" and "CL_OUT_OF_RESOURCES" in (worker.failure or "")
+    np.testing.assert_array_equal(got, REF.deform(tools, rest))  # the float64 reference
+    assert WorkerBackend(REF).name == "numpy"

@@ -135,15 +135,20 @@ def run_release_bench(session: Any = None, backend: Any = None) -> dict[str, Any
     from app.demos import DEMO_SESSION
     from marble_core.evaluate import NumpyBackend
     from marble_core.meshutil import vertex_normals
+    from marble_core.scene import Scene
     from marble_core.session import load_session
 
+    from ..backends import WorkerBackend, resolve_backend
     from .document import append_step
     from .engine import SceneEngine
     from .gestures import DEFAULTS, build_step, centres_swirl, surface_clearance
     from .remesh_state import remesh_job
 
     session = session or load_session(DEMO_SESSION)
-    engine = SceneEngine(backend or NumpyBackend())
+    if backend is None:  # as the window chooses it
+        backend = resolve_backend("auto")[0]
+    engine = SceneEngine(backend)
+    worker = WorkerBackend(backend)  # as the window's remesh worker deforms new points
 
     def show(s: Any) -> tuple[float, int]:
         t0 = time.perf_counter()
@@ -151,7 +156,7 @@ def run_release_bench(session: Any = None, backend: Any = None) -> dict[str, Any
         snap = engine.remesh_input()
         jobs = 0
         if snap["objects"]:
-            res = remesh_job(snap)(lambda f, m: None, lambda: False)
+            res = remesh_job(snap, worker)(lambda f, m: None, lambda: False)
             engine.apply_remesh(res.rest, res.faces, res.owner, snap["key"],
                                 snap["remeshed_for"])
             jobs = 1
@@ -159,18 +164,28 @@ def run_release_bench(session: Any = None, backend: Any = None) -> dict[str, Any
 
     show(session)  # the opened model, remeshed
     rng = np.random.default_rng(7)
+    # Each gesture is pressed where a point of the opened model's rest tessellation is now, so
+    # the script is the same whatever the remesher did before it (an index into the remeshed
+    # mesh would follow every change of the remesher or of float32 rounding elsewhere).
+    base = Scene.from_session(session).rest_mesh()
+    anchors = rng.choice(len(base.rest), len(GESTURES), replace=False)
     history = [session]
     rows = []
-    for kind, length in GESTURES:
+    for (kind, length), anchor in zip(GESTURES, anchors, strict=True):
         points = engine.points
         normals = vertex_normals(points, engine.faces)
         radius = float(np.linalg.norm(np.ptp(points, axis=0))) / 2
-        # a vertex of the surface (a remeshed mesh keeps unused vertices, with zero normals)
-        k = int(rng.choice(np.flatnonzero(np.linalg.norm(normals, axis=1) > 1e-12)))
+        scene = Scene.from_session(history[-1])
+        obj = scene.objects[int(base.object_id[anchor])]
+        press = NumpyBackend().deform(scene.tools[obj.birth:], base.rest[anchor:anchor + 1])[0]
+        # the view along the normal of the surface there (the nearest vertex in use: a remeshed
+        # mesh keeps unused vertices, with zero normals)
+        used = np.flatnonzero(np.linalg.norm(normals, axis=1) > 1e-12)
+        k = int(used[np.argmin(np.linalg.norm(points[used] - press, axis=1))])
         view = -normals[k]
         drag = np.cross(view, rng.normal(size=3))
         drag *= length * radius / np.linalg.norm(drag)
-        step = build_step(kind, points[k], drag, view, scene_radius=radius,
+        step = build_step(kind, press, drag, view, scene_radius=radius,
                           drop_index=len(engine.scene.objects),
                           clearance=surface_clearance(points, engine.faces)
                           if centres_swirl(kind, DEFAULTS.get(kind, {})) else None)

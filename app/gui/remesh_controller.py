@@ -11,10 +11,12 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
 from PySide6.QtCore import QObject, QTimer, Signal
 
 from marble_core.text import one_line
 
+from ..backends import WorkerBackend
 from .document import Document
 from .engine import SceneEngine
 from .interaction import DragController
@@ -70,6 +72,9 @@ class RemeshController(QObject):
         self.engine, self.document, self.drag, self._playing = engine, document, drag, playing
         self.auto = True
         self.tracker = RemeshTracker()
+        # The remesher's new points are deformed on the worker thread by a backend of its own
+        # (OpenCL with a private context when the window deforms on OpenCL).
+        self.worker_backend = WorkerBackend(engine.backend)
         self.jobs = BackgroundJobs("remesh", self)
         self.jobs.progress.connect(self._progress)
         self.jobs.finished.connect(self._finished)
@@ -119,7 +124,7 @@ class RemeshController(QObject):
         if not snapshot["objects"]:
             return None  # every object already shows its remesh for this history
         self.tracker.started(rev, snapshot["key"], snapshot["remeshed_for"])
-        self._run(rev, remesh_job(snapshot))
+        self._run(rev, remesh_job(snapshot, self.worker_backend))
         return rev
 
     def start_preview(self) -> int | None:
@@ -137,7 +142,7 @@ class RemeshController(QObject):
             return None
         snapshot = self.engine.remesh_input(preview=step)
         ticket = self.tracker.started_preview(snapshot["key"], snapshot["remeshed_for"], step)
-        self._run(ticket.revision, remesh_job(snapshot))
+        self._run(ticket.revision, remesh_job(snapshot, self.worker_backend))
         return ticket.revision
 
     def request_job(self, revision: int, job: Job, key: Any = None) -> None:
@@ -161,6 +166,7 @@ class RemeshController(QObject):
     def _warm_up(self) -> None:  # on the worker thread
         try:
             warm_up()
+            self.worker_backend.deform([], np.zeros((1, 3)))  # opens its OpenCL context here
         finally:
             self._compiled.emit()
 

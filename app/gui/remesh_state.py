@@ -163,19 +163,20 @@ def snapshot_job(snapshot: dict[str, Any]) -> RemeshJob:
                                              scene.min_edge))
 
 
-def remesh_job(snapshot: dict[str, Any]) -> Job:
+def remesh_job(snapshot: dict[str, Any], backend: Any = None) -> Job:
     """A job remeshing an engine snapshot (:meth:`SceneEngine.remesh_input`).
 
     It continues from the current (possibly already remeshed) rest mesh with the session's
     ``remesh`` settings, the scene's exact projections and the committed history, in the
     calling (worker) thread: the remesher's compiled kernels release the interpreter lock, so
-    the event loop keeps answering, and numba's compiled code stays loaded between jobs. The
-    result is the remesher's ``RemeshResult``.
+    the event loop keeps answering, and numba's compiled code stays loaded between jobs. New
+    points are deformed by ``backend`` (numpy when None; the window passes its worker's
+    :class:`~app.backends.WorkerBackend`). The result is the remesher's ``RemeshResult``.
     """
     payload = snapshot_job(snapshot)
 
     def job(progress: Callable[[float, str], None], cancel: Callable[[], bool]) -> Any:
-        return payload.run(progress=progress, cancel=cancel)
+        return payload.run(backend, progress=progress, cancel=cancel)
 
     return job
 
