@@ -1010,13 +1010,21 @@ def flip_sweep(hs, start, stop, F, opp, vhe, R, D, labels, flags, vn, dirty, tou
             continue
         if c == d or ((flags[a] | flags[b] | flags[c] | flags[d]) & PINNED):
             continue
+        # The new edge must not be split again (first: one distance rejects most edges).
+        lcd = _dist(D, c, d)
+        if lcd > max_edge:
+            continue
+        if lcd > 2.0 * min_edge:
+            cos = vn[c, 0] * vn[d, 0] + vn[c, 1] * vn[d, 1] + vn[c, 2] * vn[d, 2]
+            if cos < cos_max or labels[c] != labels[d]:
+                continue
         ax, ay, az = _unit3(vn[a, 0] + vn[b, 0] + vn[c, 0] + vn[d, 0],
                             vn[a, 1] + vn[b, 1] + vn[c, 1] + vn[d, 1],
                             vn[a, 2] + vn[b, 2] + vn[c, 2] + vn[d, 2])
         # The two triangles now, (a, b, c) and (b, a, d), and after, (a, d, c) and (d, b, c):
         # six sides and four normals between them.
         lab, lbc, lca = _dist(D, a, b), _dist(D, b, c), _dist(D, c, a)
-        lad, ldb, lcd = _dist(D, a, d), _dist(D, d, b), _dist(D, c, d)
+        lad, ldb = _dist(D, a, d), _dist(D, d, b)
         u1x, u1y, u1z = _tri_normal(D, a, b, c)
         u2x, u2y, u2z = _tri_normal(D, b, a, d)
         m1x, m1y, m1z = _tri_normal(D, a, d, c)
@@ -1031,14 +1039,6 @@ def flip_sweep(hs, start, stop, F, opp, vhe, R, D, labels, flags, vn, dirty, tou
         new_r = min(_min_sin(R, a, d, c), _min_sin(R, d, b, c))
         if new_r < min(old_r, _REST_MIN_SIN):
             continue
-        # The new edge must not be split again.
-        new_len = lcd
-        if new_len > max_edge:
-            continue
-        if new_len > 2.0 * min_edge:
-            cos = vn[c, 0] * vn[d, 0] + vn[c, 1] * vn[d, 1] + vn[c, 2] * vn[d, 2]
-            if cos < cos_max or labels[c] != labels[d]:
-                continue
         if _is_feature(h, F, opp, R):
             continue
         # Valence: a and b each lose an edge.
