@@ -577,3 +577,29 @@ def test_a_worker_backend_goes_on_in_numpy_after_an_opencl_failure(
     assert worker.name == "numpy" and "CL_OUT_OF_RESOURCES" in (worker.failure or "")
     np.testing.assert_array_equal(got, REF.deform(tools, rest))  # the float64 reference
     assert WorkerBackend(REF).name == "numpy"
+
+
+def test_the_window_remeshes_an_opened_session_as_the_command_line_does(
+        vector: OpenCLBackend) -> None:
+    """What the app shows is what ``info`` / ``render`` / ``export`` make: the window's first
+    remesh of an opened session (its worker's backend on a private context) is the command
+    line's ``remesh_scene`` on the same device, vertex for vertex."""
+    from app.backends import WorkerBackend
+    from app.demos import DEMO_SESSION
+    from app.gui.engine import SceneEngine
+    from app.gui.remesh_state import remesh_job
+    from marble_core.scene import Scene
+    from marble_core.scene_remesh import remesh_scene
+    from marble_core.session import load_session
+
+    # The rose: large enough that float32 and float64 deformations decide some edits apart
+    # (a remesh on numpy gives 44,925 vertices there, on OpenCL 44,919).
+    session = load_session(DEMO_SESSION)
+    engine = SceneEngine(vector)
+    engine.set_session(session)
+    snapshot = engine.remesh_input()
+    app_res = remesh_job(snapshot, WorkerBackend(vector))(lambda f, m: None, lambda: False)
+    cli_res = remesh_scene(Scene.from_session(session), vector)
+    assert app_res.splits > 0
+    np.testing.assert_array_equal(app_res.faces, cli_res.faces)
+    np.testing.assert_array_equal(app_res.rest, cli_res.rest)
