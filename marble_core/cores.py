@@ -436,10 +436,12 @@ def untangle(points: ArrayF, faces: ArrayI, max_edge: float, *,
     # MAX_RINGS + CHECK_RINGS rings from it), not on the whole mesh: on a scene of 240k faces
     # with a few dozen folded clusters, whole-mesh rings took seconds.
     reach = MAX_RINGS + CHECK_RINGS
-    incidence = _VertexFaces(faces, n)
+    incidence: _VertexFaces | None = None  # built at the first crossing cluster, if any
     for comp in np.unique(label[vmask & _grow(crossing, faces, 1)]):
         check()
         cluster = vmask & (label == comp)
+        if incidence is None:
+            incidence = _VertexFaces(faces, n)
         local = incidence.near(np.flatnonzero(cluster), reach)
         lf = faces[local]
         region_v = _grow(cluster, lf, 1)
@@ -471,7 +473,7 @@ def untangle(points: ArrayF, faces: ArrayI, max_edge: float, *,
             keep = np.ones(len(faces), dtype=bool)
             keep[local[region]] = False
             faces = np.concatenate([faces[keep], new])
-            incidence = _VertexFaces(faces, n)
+            incidence = None  # the face ids changed
             replaced += region.size
             cores += 1
             done = True

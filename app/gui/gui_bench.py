@@ -135,7 +135,6 @@ def run_release_bench(session: Any = None, backend: Any = None) -> dict[str, Any
     from app.demos import DEMO_SESSION
     from marble_core.evaluate import NumpyBackend
     from marble_core.meshutil import vertex_normals
-    from marble_core.scene import Scene
     from marble_core.session import load_session
 
     from ..backends import WorkerBackend, resolve_backend
@@ -167,7 +166,7 @@ def run_release_bench(session: Any = None, backend: Any = None) -> dict[str, Any
     # Each gesture is pressed where a point of the opened model's rest tessellation is now, so
     # the script is the same whatever the remesher did before it (an index into the remeshed
     # mesh would follow every change of the remesher or of float32 rounding elsewhere).
-    base = Scene.from_session(session).rest_mesh()
+    base = engine.scene.rest_mesh()
     anchors = rng.choice(len(base.rest), len(GESTURES), replace=False)
     history = [session]
     rows = []
@@ -175,7 +174,7 @@ def run_release_bench(session: Any = None, backend: Any = None) -> dict[str, Any
         points = engine.points
         normals = vertex_normals(points, engine.faces)
         radius = float(np.linalg.norm(np.ptp(points, axis=0))) / 2
-        scene = Scene.from_session(history[-1])
+        scene = engine.scene  # of history[-1], as shown
         obj = scene.objects[int(base.object_id[anchor])]
         press = NumpyBackend().deform(scene.tools[obj.birth:], base.rest[anchor:anchor + 1])[0]
         # the view along the normal of the surface there (the nearest vertex in use: a remeshed
