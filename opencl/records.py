@@ -48,6 +48,7 @@ name                  index  meaning
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -111,26 +112,28 @@ def _set(row: np.ndarray, name: str, values: Sequence[float] | np.ndarray) -> No
     row[start:start + len(values)] = values
 
 
+#: A projection ``F`` whose offset depends on the origin: (index of ``F_O``, ``F``, extra,
+#: period or None); see :meth:`_Template.at`.
+_Projection = tuple[int, np.ndarray, float, "float | None"]
+
+
 def _proj(
     row: np.ndarray,
+    projections: list[_Projection],
     name: str,
     f: np.ndarray,
-    a: np.ndarray,
     extra: float = 0.0,
     period: float | None = None,
 ) -> None:
-    """Set ``F`` and ``F_O = extra - a . F``.
+    """Set ``F`` and record how ``F_O = extra - a . F`` follows from the origin.
 
     The kernel's ``p . F + F_O`` is then ``(p - a) . F + extra``. Where the kernel uses the
     projection only through a function of ``period`` (a sine, the rake's tines), ``F_O`` is
-    reduced modulo ``period`` here in float64: a far tool point or a large phase would
-    otherwise leave float32 no digits for the point's own part.
+    reduced modulo ``period`` in float64: a far tool point or a large phase would otherwise
+    leave float32 no digits for the point's own part.
     """
     _set(row, name + "X", f)
-    offset = extra - float(a @ f)
-    if period is not None:
-        offset = math.remainder(offset, period)
-    row[FIELDS[name + "O"]] = offset
+    projections.append((FIELDS[name + "O"], f, float(extra), period))
 
 
 def _decay(row: np.ndarray, tool: Line | Shell, scale: float) -> float:
@@ -146,13 +149,104 @@ def _decay(row: np.ndarray, tool: Line | Shell, scale: float) -> float:
     return tool.alpha * tool.lam / scale
 
 
-def _frame(row: np.ndarray, a: np.ndarray, m: np.ndarray, u: np.ndarray, v: np.ndarray,
-           scale: float = 1.0, u_period: float | None = None) -> None:
+def _frame(row: np.ndarray, projections: list[_Projection], m: np.ndarray, u: np.ndarray,
+           v: np.ndarray, scale: float = 1.0, u_period: float | None = None) -> None:
     _set(row, "MX", m)
     _set(row, "UX", u)
     _set(row, "VX", v)
-    _proj(row, "FU", u / scale, a, period=u_period)
-    _proj(row, "FV", v / scale, a)
+    _proj(row, projections, "FU", u / scale, period=u_period)
+    _proj(row, projections, "FV", v / scale)
+
+
+class _Template:
+    """A tool's record without its origin: every field but ``A`` and the projections'
+    offsets, which :meth:`at` fills in for an origin. Frames and logarithms are computed once
+    per tool (:func:`_template` caches them), not once per evaluation."""
+
+    __slots__ = ("point", "projections", "row")
+
+    def __init__(self, row: np.ndarray, point: np.ndarray,
+                 projections: list[_Projection]) -> None:
+        row.setflags(write=False)
+        point.setflags(write=False)
+        self.row, self.point, self.projections = row, point, tuple(projections)
+
+    def at(self, origin: np.ndarray, enabled: bool) -> np.ndarray:
+        """The float64 record for points shifted by ``origin``."""
+        row = self.row.copy()
+        row[FIELDS["ENABLED"]] = 1.0 if enabled else 0.0
+        a = self.point - origin
+        row[FIELDS["AX"]:FIELDS["AX"] + 3] = a
+        for index, f, extra, period in self.projections:
+            offset = extra - float(a @ f)
+            row[index] = offset if period is None else math.remainder(offset, period)
+        return row
+
+
+def _build_template(tool: Tool) -> _Template:
+    row = np.zeros(RECORD_SIZE, dtype=np.float64)
+    projections: list[_Projection] = []
+    code = TYPE_CODES.get(getattr(tool, "type", ""))
+    if code is None or not isinstance(tool, Tool):
+        raise TypeError(f"cannot pack {tool!r}: not a marbling tool")
+    row[FIELDS["TYPE"]] = code
+    if isinstance(tool, SphereInsertion):
+        row[FIELDS["RADIUS"]] = tool.radius
+        row[FIELDS["RADIUS3"]] = tool.radius**3
+        return _Template(row, np.array(tool.center, dtype=np.float64), projections)
+    located: Any = tool  # every tool but the insertion has a point and a direction
+    m = np.asarray(located.direction, dtype=np.float64)
+    if isinstance(tool, Line):  # Line and Comb
+        k = 1.0
+        u_period = None
+        _, u, v = frame_from_normal(m)
+        if isinstance(tool, Comb):
+            k = float(tool.spacing)
+            if tool.layout == "rake":
+                row[FIELDS["VARIANT"]] = 1.0
+                u, v = tool.rake_frame()
+                u_period = 1.0  # the kernel's tri(s1) = s1 - rint(s1)
+        _frame(row, projections, m, u, v, k, u_period)
+        row[FIELDS["COEF"]] = _decay(row, tool, k)
+    elif isinstance(tool, (Shell, Weld)):  # Shell, Vortex and Weld: rotations about (A, m)
+        _, u, v = frame_from_normal(m)
+        _frame(row, projections, m, u, v)
+        _proj(row, projections, "FM", m)
+        if isinstance(tool, Weld):
+            row[FIELDS["COEF"]] = tool.twist / (2.0 * math.pi)
+        else:
+            if isinstance(tool, Vortex) and tool.decay != "exponential":  # pragma: no cover
+                raise ValueError("vortex supports only exponential decay")
+            row[FIELDS["RADIUS"]] = tool.radius
+            row[FIELDS["VARIANT"]] = 1.0 if tool.shape == "cylindrical" else 0.0
+            row[FIELDS["COEF"]] = _decay(row, tool, 1.0) / (2.0 * math.pi)
+    elif isinstance(tool, Wave):
+        n, u, v = tool.frame()
+        _set(row, "MX", n)
+        _set(row, "UX", u)
+        _set(row, "VX", v)
+        assert tool.phase is not None
+        amp = list(tool.amplitude) + [0.0, 0.0]
+        f = list(tool.frequency) + [0.0, 0.0]
+        ph = list(tool.phase) + [0.0, 0.0]
+        row[FIELDS["AMP0"]], row[FIELDS["AMP1"]] = amp[0], amp[1]
+        # sinpi has period 2: phases and planar offsets are reduced modulo 2
+        if tool.pattern == "rings":
+            row[FIELDS["VARIANT"]] = 1.0
+            _proj(row, projections, "FU", u * (f[0] / math.pi))
+            _proj(row, projections, "FV", v * (f[0] / math.pi))
+            row[FIELDS["PHI"]] = math.remainder(ph[0] / math.pi, 2.0)
+        else:
+            _proj(row, projections, "FU", u * (f[0] / math.pi), ph[0] / math.pi, period=2.0)
+            _proj(row, projections, "FV", v * (f[1] / math.pi), ph[1] / math.pi, period=2.0)
+    else:  # pragma: no cover - TYPE_CODES covers every tool class
+        raise TypeError(f"cannot pack {tool!r}")
+    return _Template(row, np.array(located.point, dtype=np.float64), projections)
+
+
+#: The tool's :class:`_Template`, cached by value (tools are frozen dataclasses of tuples and
+#: floats; a template is about 400 bytes).
+_template = functools.lru_cache(maxsize=4096)(_build_template)
 
 
 def pack_tool(
@@ -179,68 +273,7 @@ def pack_tool(
     TypeError
         ``tool`` is not one of the seven tool types.
     """
-    row = np.zeros(RECORD_SIZE, dtype=np.float64)
-    o = np.asarray(origin, dtype=np.float64)
-    code = TYPE_CODES.get(getattr(tool, "type", ""))
-    if code is None or not isinstance(tool, Tool):
-        raise TypeError(f"cannot pack {tool!r}: not a marbling tool")
-    row[FIELDS["TYPE"]] = code
-    row[FIELDS["ENABLED"]] = 1.0 if enabled else 0.0
-    if isinstance(tool, SphereInsertion):
-        _set(row, "AX", np.asarray(tool.center) - o)
-        row[FIELDS["RADIUS"]] = tool.radius
-        row[FIELDS["RADIUS3"]] = tool.radius**3
-        return row
-    located: Any = tool  # every tool but the insertion has a point and a direction
-    a = np.asarray(located.point, dtype=np.float64) - o
-    _set(row, "AX", a)
-    m = np.asarray(located.direction, dtype=np.float64)
-    if isinstance(tool, Line):  # Line and Comb
-        k = 1.0
-        u_period = None
-        _, u, v = frame_from_normal(m)
-        if isinstance(tool, Comb):
-            k = float(tool.spacing)
-            if tool.layout == "rake":
-                row[FIELDS["VARIANT"]] = 1.0
-                u, v = tool.rake_frame()
-                u_period = 1.0  # the kernel's tri(s1) = s1 - rint(s1)
-        _frame(row, a, m, u, v, k, u_period)
-        row[FIELDS["COEF"]] = _decay(row, tool, k)
-    elif isinstance(tool, (Shell, Weld)):  # Shell, Vortex and Weld: rotations about (A, m)
-        _, u, v = frame_from_normal(m)
-        _frame(row, a, m, u, v)
-        _proj(row, "FM", m, a)
-        if isinstance(tool, Weld):
-            row[FIELDS["COEF"]] = tool.twist / (2.0 * math.pi)
-        else:
-            if isinstance(tool, Vortex) and tool.decay != "exponential":  # pragma: no cover
-                raise ValueError("vortex supports only exponential decay")
-            row[FIELDS["RADIUS"]] = tool.radius
-            row[FIELDS["VARIANT"]] = 1.0 if tool.shape == "cylindrical" else 0.0
-            row[FIELDS["COEF"]] = _decay(row, tool, 1.0) / (2.0 * math.pi)
-    elif isinstance(tool, Wave):
-        n, u, v = tool.frame()
-        _set(row, "MX", n)
-        _set(row, "UX", u)
-        _set(row, "VX", v)
-        assert tool.phase is not None
-        amp = list(tool.amplitude) + [0.0, 0.0]
-        f = list(tool.frequency) + [0.0, 0.0]
-        ph = list(tool.phase) + [0.0, 0.0]
-        row[FIELDS["AMP0"]], row[FIELDS["AMP1"]] = amp[0], amp[1]
-        # sinpi has period 2: phases and planar offsets are reduced modulo 2
-        if tool.pattern == "rings":
-            row[FIELDS["VARIANT"]] = 1.0
-            _proj(row, "FU", u * (f[0] / math.pi), a)
-            _proj(row, "FV", v * (f[0] / math.pi), a)
-            row[FIELDS["PHI"]] = math.remainder(ph[0] / math.pi, 2.0)
-        else:
-            _proj(row, "FU", u * (f[0] / math.pi), a, ph[0] / math.pi, period=2.0)
-            _proj(row, "FV", v * (f[1] / math.pi), a, ph[1] / math.pi, period=2.0)
-    else:  # pragma: no cover - TYPE_CODES covers every tool class
-        raise TypeError(f"cannot pack {tool!r}")
-    return row
+    return _template(tool).at(np.asarray(origin, dtype=np.float64), bool(enabled))
 
 
 def pack_tools(
@@ -269,16 +302,18 @@ def pack_tools(
         enabled = [True] * len(tools)
     if len(enabled) != len(tools):
         raise ValueError(f"enabled has {len(enabled)} entries for {len(tools)} tools")
-    out = np.zeros((len(tools), RECORD_SIZE), dtype=np.float32)
+    o = np.asarray(origin, dtype=np.float64)
+    rows = np.zeros((len(tools), RECORD_SIZE), dtype=np.float64)
     for i, (tool, on) in enumerate(zip(tools, enabled, strict=True)):
-        row = pack_tool(tool, enabled=bool(on), origin=origin)
-        # Session values are bounded so that this cannot happen (tools.py); a tool built past
-        # the bounds must not become an inf in float32 ("overflow in cast") and a silent no-op.
-        if not np.all(np.abs(row) <= _FLOAT32_MAX):
-            raise ValueError(f"cannot pack tool {i} ({tool.type}): a parameter does not fit "
-                             f"float32 (see the bounds in marble_core.tools)")
-        out[i] = row
-    return out
+        rows[i] = _template(tool).at(o, bool(on))
+    # Session values are bounded so that this cannot happen (tools.py); a tool built past
+    # the bounds must not become an inf in float32 ("overflow in cast") and a silent no-op.
+    bad = ~np.all(np.abs(rows) <= _FLOAT32_MAX, axis=1)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise ValueError(f"cannot pack tool {i} ({tools[i].type}): a parameter does not fit "
+                         f"float32 (see the bounds in marble_core.tools)")
+    return rows.astype(np.float32)
 
 
 _FLOAT32_MAX = float(np.finfo(np.float32).max)

@@ -314,6 +314,33 @@ def test_records_layout_and_enabled_flag() -> None:
         pack_tools([object()])  # type: ignore[list-item]
 
 
+def test_record_projections_follow_the_origin() -> None:
+    """Packed once per tool and shifted per call: every projection ``(P - o) . F + F_O(o)`` of
+    a world point P is the same for any origin o (modulo the period where the kernel uses
+    one: the rake's tines 1, the planar wave's sines 2), and A is the tool point minus o."""
+    tools = random_tools(40, seed=5) + [Comb(A, M, 0.5, 0.3, spacing=0.25, layout="rake",
+                                             spine=(1, 0, 0))]
+    world = np.array([0.7, -0.4, 1.9])
+    origins = [np.zeros(3), np.array([0.3, -1.2, 2.5]), np.array([-4.0, 0.5, 0.25])]
+    packs = [pack_tools(tools, origin=o).astype(np.float64) for o in origins]
+    for name in ("FU", "FV", "FM"):
+        x = FIELDS[name + "X"]
+        for o, rec in zip(origins, packs, strict=True):
+            has = np.array([name != "FM" or t.type in ("shell", "vortex", "weld") for t in tools])
+            proj = ((world - o) * rec[:, x:x + 3]).sum(axis=1) + rec[:, x + 3]
+            base = ((world - origins[0]) * packs[0][:, x:x + 3]).sum(axis=1) + packs[0][:, x + 3]
+            d = (proj - base)[has]
+            np.testing.assert_allclose(d - np.rint(d), 0.0, atol=2e-5)
+    for o, rec in zip(origins, packs, strict=True):
+        for t, row in zip(tools, rec, strict=True):
+            anchor = t.center if isinstance(t, SphereInsertion) else t.point
+            np.testing.assert_allclose(row[FIELDS["AX"]:FIELDS["AX"] + 3],
+                                       np.asarray(anchor) - o, atol=2e-6)
+    # A second packing (the per-tool cache) gives the same rows, alone or in any order.
+    again = pack_tools(tools[::-1], origin=origins[1])[::-1]
+    assert np.array_equal(again, pack_tools(tools, origin=origins[1]))
+
+
 def test_disabled_records_are_skipped(backend: OpenCLBackend) -> None:
     tools = random_tools(10, seed=11)
     enabled = [i % 3 != 1 for i in range(10)]
