@@ -26,7 +26,10 @@ _GL_DRAW_FRAMEBUFFER = 0x8CA9
 _GL_READ_FRAMEBUFFER = 0x8CA8
 _GL_BACK = 0x0405
 _GL_COLOR_BUFFER_BIT = 0x4000
-_GL_LINEAR = 0x2601
+# Nearest, not linear: as sharp as the still frame (which has no multisampling either) and,
+# in Mesa's software blit, about 5 ms a frame cheaper at 926x788 (linear: 30-33 ms per drag
+# frame of the rose against 26 ms, measured in turn).
+_GL_NEAREST = 0x2600
 
 if _qvtk_module.QVTKRWIBase != "QWidget":  # pragma: no cover - set by whoever imported VTK's Qt
     raise ImportError("VTK's Qt interactor must be based on QWidget for a native viewport")
@@ -97,7 +100,7 @@ class NativeInteractor(_qvtk_module.QVTKRenderWindowInteractor, BasePlotter):
 
     def set_render_scale(self, scale: float) -> None:
         """Draw the next frames at ``scale`` (0.25 to 1) of the viewport's resolution, scaled up
-        to it with linear filtering; 1 draws at full resolution.
+        to it (nearest pixel: no blur); 1 draws at full resolution.
 
         While the user drags or orbits, Mesa's software rasteriser spends much of a frame on
         the model's pixels: at 0.75 a moving frame of the rose costs a sixth less here (25
@@ -165,7 +168,7 @@ class NativeInteractor(_qvtk_module.QVTKRenderWindowInteractor, BasePlotter):
         state.vtkglViewport(0, 0, w, h)
         state.vtkglScissor(0, 0, w, h)
         state.vtkglBlitFramebuffer(0, 0, max(round(w * s), 1), max(round(h * s), 1), 0, 0, w, h,
-                                   _GL_COLOR_BUFFER_BIT, _GL_LINEAR)
+                                   _GL_COLOR_BUFFER_BIT, _GL_NEAREST)
         rw.SwapBuffersOn()
         rw.Frame()  # no blit in this mode: the swap
         rw.SwapBuffersOff()
