@@ -13,7 +13,8 @@ turn, ``--runs`` times; the medians are printed as one JSON object::
      "qopenglwidget": {...}, "ratio_moving": qopenglwidget / native}
 
 With ``xdotool`` installed each run also drags a vortex by real pointer events and reports
-``drag_frame_ms`` (median interval between drawn frames) and ``drag_fps``.
+``drag_frame_ms`` (median interval between drawn frames) and ``drag_fps``, then orbits the
+camera with the middle button the same way (``orbit_frame_ms``, ``orbit_fps``).
 
 The ``qopenglwidget`` variant (pyvistaqt's ``QtInteractor``, what the window used before) runs
 only where pyvistaqt is installed. It needs a display: run it under ``xvfb-run``.
@@ -101,29 +102,50 @@ def _measure(variant: str, frames: int, scene: str = "rose") -> dict[str, object
 
 
 def _xdotool_drag(qapp: Any, win: Any) -> dict[str, float]:
-    """A vortex dragged by real X pointer events (``xdotool``, 200 moves 12 ms apart), as a
-    user's hand does it: the median interval between the frames the window drew."""
+    """A vortex dragged, then the camera orbited (middle button), by real X pointer events
+    (``xdotool``, 200 moves 12 ms apart each), as a user's hand does it: the median interval
+    between the frames the window drew, for each."""
+    win.set_tool("vortex")
+    out = _pointer_frames(qapp, win, ["click", "1", "sleep", "0.3"], "1", camera=False)
+    out = {"drag_frame_ms": out["frame_ms"], "drag_fps": out["fps"]}
+    orbit = _pointer_frames(qapp, win, [], "2", camera=True)
+    out.update({"orbit_frame_ms": orbit["frame_ms"], "orbit_fps": orbit["fps"]})
+    return out
+
+
+def _pointer_frames(qapp: Any, win: Any, before: list[str], button: str, *, camera: bool
+                    ) -> dict[str, float]:
+    """Frames drawn while ``xdotool`` presses ``button`` and moves the pointer: tool-drag
+    frames (the window's ``frame_rendered``) or, for the camera, every render of the window."""
     import numpy as np
 
-    win.set_tool("vortex")
     stamps: list[float] = []
-    win.frame_rendered.connect(lambda: stamps.append(time.perf_counter()))
+
+    def stamp(*_: Any) -> None:
+        stamps.append(time.perf_counter())
+
+    rw = win.plotter.render_window
+    tag = rw.AddObserver("EndEvent", stamp) if camera else win.frame_rendered.connect(stamp)
     centre = win.plotter.mapToGlobal(win.plotter.rect().center())
     x, y = centre.x() - 150, centre.y()
-    cmd = ["xdotool", "mousemove", str(x), str(y), "click", "1", "sleep", "0.3",
-           "mousemove", str(x), str(y), "mousedown", "1", "sleep", "0.2"]
+    cmd = ["xdotool", "mousemove", str(x), str(y), *before,
+           "mousemove", str(x), str(y), "mousedown", button, "sleep", "0.2"]
     for i in range(1, 201):
         cmd += ["mousemove", str(x + (i * 3) % 300), str(y + i % 7), "sleep", "0.012"]
-    cmd += ["sleep", "0.3", "mouseup", "1"]
+    cmd += ["sleep", "0.3", "mouseup", button, "sleep", "0.3"]
     proc = subprocess.Popen(cmd)
     deadline = time.perf_counter() + 60
     while proc.poll() is None and time.perf_counter() < deadline:
         qapp.processEvents()
     proc.wait(10)
+    if camera:
+        rw.RemoveObserver(tag)
+    else:
+        win.frame_rendered.disconnect(stamp)
     gaps = np.diff(stamps)
-    gaps = gaps[gaps < 0.5]  # the press's and release's pauses are no drag frames
+    gaps = gaps[gaps < 0.5]  # the press's and release's pauses are no moving frames
     ms = 1e3 * float(np.median(gaps)) if len(gaps) else float("nan")
-    return {"drag_frame_ms": round(ms, 2), "drag_fps": round(1e3 / ms, 1)}
+    return {"frame_ms": round(ms, 2), "fps": round(1e3 / ms, 1)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -156,7 +178,8 @@ def main(argv: list[str] | None = None) -> int:
     for v, runs in rows.items():
         result[v] = {k: round(statistics.median(float(r[k]) for r in runs), 2)  # type: ignore
                      for k in ("still_ms", "moving_ms", "moving_full_res_ms",
-                               "moving_without_axes_ms", "drag_frame_ms", "drag_fps")
+                               "moving_without_axes_ms", "drag_frame_ms", "drag_fps",
+                               "orbit_frame_ms", "orbit_fps")
                      if all(k in r for r in runs)}
     if "qopenglwidget" in result:
         result["ratio_moving"] = round(result["qopenglwidget"]["moving_ms"]  # type: ignore
