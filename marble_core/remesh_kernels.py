@@ -318,40 +318,73 @@ def build(F: np.ndarray, nv: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     Half-edges with no unique twin (a non-manifold edge, or two faces that disagree in
     orientation) become boundaries and their end points are pinned.
     """
-    F = np.asarray(F, dtype=np.int64)
-    nh = 3 * len(F)
-    a = F.ravel()
-    b = F[:, [1, 2, 0]].ravel()
-    n = np.int64(max(nv, 1))
-    key = a * n + b
-    order = np.argsort(key, kind="stable")
-    sk = key[order]
-    flags = np.zeros(nv, np.int8)
-    dup = np.zeros(nh, dtype=bool)
-    if nh:
-        same = sk[1:] == sk[:-1]
-        dup[order[1:][same]] = True
-        dup[order[:-1][same]] = True
-    rkey = b * n + a
-    pos = np.searchsorted(sk, rkey)
-    pos = np.minimum(pos, max(nh - 1, 0))
-    found = (sk[pos] == rkey) if nh else np.zeros(0, bool)
-    opp = np.where(found, order[pos] if nh else pos, -1).astype(np.int64)
-    bad = dup.copy()
-    if nh:
-        bad |= found & dup[np.maximum(opp, 0)]
-    opp[bad] = -1
-    if nh:
-        sym = opp >= 0
-        back = np.full(nh, -1, np.int64)
-        back[sym] = opp[opp[sym]]
-        lost = sym & (back != np.arange(nh))
-        opp[lost] = -1
-        bad |= lost
-    flags[a[bad]] |= PINNED
-    flags[b[bad]] |= PINNED
-    vhe = np.full(nv, -1, np.int64)
-    vhe[a] = np.arange(nh, dtype=np.int64)
+    return half_edges(np.ascontiguousarray(F, dtype=np.int64).reshape(-1, 3), int(nv))
+
+
+@njit(cache=True, nogil=True)
+def half_edges(F, nv):
+    """:func:`build` in linear time: each half-edge a -> b finds its twin among b's leaving
+    half-edges and its duplicates among a's (a table of them per vertex, by counting sort).
+    The twin is the lowest-numbered b -> a; ``vhe[v]`` the highest-numbered half-edge leaving
+    ``v``. (Element loops and ``np.empty`` only: each other numpy call would add to the
+    compile time.)"""
+    nh = 3 * F.shape[0]
+    org = np.empty(nh, np.int64)
+    dst = np.empty(nh, np.int64)
+    for f in range(F.shape[0]):
+        for k in range(3):
+            org[3 * f + k] = F[f, k]
+            dst[3 * f + k] = F[f, (k + 1) % 3]
+    start = np.empty(nv + 1, np.int64)
+    fill = np.empty(nv, np.int64)
+    flags = np.empty(nv, np.int8)
+    vhe = np.empty(nv, np.int64)
+    for v in range(nv + 1):
+        start[v] = 0
+    for h in range(nh):
+        start[org[h] + 1] += 1
+    for v in range(nv):
+        start[v + 1] += start[v]
+        fill[v] = start[v]
+        flags[v] = 0
+        vhe[v] = -1
+    out_dst = np.empty(nh, np.int64)  # per vertex, its leaving half-edges' ends, increasing h
+    out_h = np.empty(nh, np.int64)
+    for h in range(nh):
+        a = org[h]
+        out_h[fill[a]] = h
+        out_dst[fill[a]] = dst[h]
+        fill[a] += 1
+    opp = np.empty(nh, np.int64)
+    state = np.empty(nh, np.int8)  # 1: a duplicate key, 2: also bad (a duplicate twin), 4: lost
+    for h in range(nh):
+        a, b = org[h], dst[h]
+        opp[h] = -1
+        state[h] = 0
+        for i in range(start[a], start[a + 1]):
+            if out_dst[i] == b and out_h[i] != h:
+                state[h] = 1
+                break
+        for i in range(start[b], start[b + 1]):
+            if out_dst[i] == a:
+                opp[h] = out_h[i]
+                break
+    for h in range(nh):
+        if state[h] & 1 or (opp[h] >= 0 and state[opp[h]] & 1):
+            state[h] |= 2
+    for h in range(nh):
+        if state[h] & 2:
+            opp[h] = -1
+    for h in range(nh):
+        if opp[h] >= 0 and opp[opp[h]] != h:
+            state[h] |= 4
+    for h in range(nh):
+        if state[h] & 4:
+            opp[h] = -1
+        if state[h] & 6:
+            flags[org[h]] |= PINNED
+            flags[dst[h]] |= PINNED
+        vhe[org[h]] = h
     return opp, vhe, flags
 
 
@@ -1344,6 +1377,7 @@ SIGNATURES = {
                   "float64[:, ::1], float64[:, ::1], int64[::1], int8[::1], float64[:, ::1], "
                   "bool[::1], uint8[::1], float64, float64, float64)",
     "folded_faces": "(int64[:, ::1], float64[:, ::1], float64)",
+    "half_edges": "(int64[:, ::1], int64)",
     "pin_nonmanifold": "(int64[:, ::1], int64, int64[::1], int64[::1], int64, int8[::1])",
     "refresh_normals": "(int64[:, ::1], int64[::1], int64[::1], float64[:, ::1], "
                        "float64[:, ::1], uint8[::1], int64, int64)",

@@ -103,6 +103,65 @@ def test_inconsistent_orientation_becomes_a_boundary_and_pins():
     assert flags[0] & K.PINNED and flags[1] & K.PINNED and not flags[2] and not flags[3]
 
 
+def _build_reference(F: np.ndarray, nv: int):
+    """The twin table by sorting (the remesher's numpy code before it was compiled)."""
+    F = np.asarray(F, dtype=np.int64)
+    nh = 3 * len(F)
+    a, b = F.ravel(), F[:, [1, 2, 0]].ravel()
+    n = np.int64(max(nv, 1))
+    key = a * n + b
+    order = np.argsort(key, kind="stable")
+    sk = key[order]
+    flags = np.zeros(nv, np.int8)
+    dup = np.zeros(nh, dtype=bool)
+    same = sk[1:] == sk[:-1]
+    dup[order[1:][same]] = True
+    dup[order[:-1][same]] = True
+    rkey = b * n + a
+    pos = np.minimum(np.searchsorted(sk, rkey), nh - 1)
+    found = sk[pos] == rkey
+    opp = np.where(found, order[pos], -1).astype(np.int64)
+    bad = dup | (found & dup[np.maximum(opp, 0)])
+    opp[bad] = -1
+    sym = opp >= 0
+    back = np.full(nh, -1, np.int64)
+    back[sym] = opp[opp[sym]]
+    lost = sym & (back != np.arange(nh))
+    opp[lost] = -1
+    bad |= lost
+    flags[a[bad]] |= K.PINNED
+    flags[b[bad]] |= K.PINNED
+    vhe = np.full(nv, -1, np.int64)
+    vhe[a] = np.arange(nh, dtype=np.int64)
+    return opp, vhe, flags
+
+
+@pytest.mark.parametrize("case", ["sphere", "open", "nonmanifold", "flipped", "random"])
+def test_the_twin_table_is_the_sorting_reference(case):
+    """The compiled, linear-time table equals the one found by sorting the half-edge keys, on
+    closed and open meshes, a vertex shared by two fans, faces turned the wrong way, an edge of
+    three faces and random faces with repeated and degenerate edges."""
+    rest, faces = icosphere((0, 0, 0), 1.0, 0.2)
+    rng = np.random.default_rng(11)
+    nv = len(rest)
+    if case == "open":
+        faces = faces[rest[faces].mean(axis=1)[:, 2] < 0.4]
+    elif case == "nonmanifold":
+        faces = np.concatenate([faces, faces[:3, ::-1] + 0, [[0, 1, nv]]])
+        nv += 1
+    elif case == "flipped":
+        pick = rng.random(len(faces)) < 0.05
+        faces = np.where(pick[:, None], faces[:, ::-1], faces)
+    elif case == "random":
+        nv = 30
+        faces = rng.integers(0, nv, (400, 3))
+    got = K.build(faces, nv)
+    want = _build_reference(faces, nv)
+    for g, w, name in zip(got, want, ("opp", "vhe", "flags"), strict=True):
+        np.testing.assert_array_equal(g, w, err_msg=name)
+    assert case in ("sphere", "open") or (got[2] & K.PINNED).any()
+
+
 @pytest.mark.parametrize("open_mesh", [False, True])
 def test_the_star_of_vertices_is_their_edges_and_faces(open_mesh):
     """Collapse candidates come from the edges around touched vertices: each edge with an end
