@@ -261,14 +261,45 @@ class _VertexFaces:
 
 
 def _in_polygon(pts: ArrayF, poly: ArrayF) -> Mask:
-    """Points strictly inside a simple 2D polygon (crossing number)."""
+    """Points strictly inside a simple 2D polygon (crossing number).
+
+    Each side is tested only against the points in its band of y (found by sorting the points
+    by y): a horizontal line meets a few sides, so the work is about the points times that
+    few, not points times sides (a loop of hundreds of sides around thousands of points).
+    """
     a, b = poly, np.roll(poly, -1, axis=0)
-    x, y = pts[:, None, 0], pts[:, None, 1]
-    straddle = (a[None, :, 1] > y) != (b[None, :, 1] > y)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        xc = a[None, :, 0] + (y - a[None, :, 1]) * (b[None, :, 0] - a[None, :, 0]) / (
-            b[None, :, 1] - a[None, :, 1])
-    return (np.count_nonzero(straddle & (x < xc), axis=1) % 2) == 1
+    inside = np.zeros(len(pts), dtype=bool)
+    if not len(pts) or not len(poly):
+        return inside
+    order = np.argsort(pts[:, 1], kind="stable")
+    ys = pts[order, 1]
+    # A side straddles y where (a_y > y) != (b_y > y), i.e. min(a_y, b_y) <= y < max(...).
+    lo = np.searchsorted(ys, np.minimum(a[:, 1], b[:, 1]), side="left")
+    hi = np.searchsorted(ys, np.maximum(a[:, 1], b[:, 1]), side="left")
+    count = np.maximum(hi - lo, 0)
+    if not count.any():
+        return inside
+    side = np.repeat(np.arange(len(poly)), count)
+    point = order[np.repeat(lo, count) + _ragged_arange(count)]
+    y, ax, ay, bx, by = pts[point, 1], a[side, 0], a[side, 1], b[side, 0], b[side, 1]
+    xc = ax + (y - ay) * (bx - ax) / (by - ay)
+    crossings = np.bincount(point[pts[point, 0] < xc], minlength=len(pts))
+    return (crossings % 2) == 1
+
+
+def _near_any(pts: ArrayF, centres: ArrayF, radii: ArrayF) -> Mask:
+    """Points closer than ``radii[j]`` to some ``centres[j]`` (a k-d tree finds the
+    candidates, a little beyond each radius; the test itself is the exact one)."""
+    near = np.zeros(len(pts), dtype=bool)
+    if not len(pts) or not len(centres):
+        return near
+    pairs = cKDTree(centres).sparse_distance_matrix(
+        cKDTree(pts), float(radii.max()) * (1 + 1e-9), output_type="ndarray")
+    centre, point = pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)
+    keep = pairs["v"] <= radii[centre] * (1 + 1e-9)
+    centre, point = centre[keep], point[keep]
+    near[point[np.linalg.norm(pts[point] - centres[centre], axis=1) < radii[centre]]] = True
+    return near
 
 
 def _orient(p: ArrayF, q: ArrayF, r: ArrayF) -> ArrayF:
@@ -343,7 +374,7 @@ def _retriangulate(points: ArrayF, faces: ArrayI, region: ArrayI, max_edge: floa
     # Keep the loop's sides Delaunay edges: no point in the disk on a side as diameter.
     a, b = poly, np.roll(poly, -1, axis=0)
     mid, rad = 0.5 * (a + b), 0.5 * np.linalg.norm(b - a, axis=1)
-    enc = (np.linalg.norm(ip[:, None] - mid[None], axis=2) < 1.05 * rad[None]).any(axis=1)
+    enc = _near_any(ip, mid, 1.05 * rad)
     cand = np.flatnonzero(inside & ~enc)
     keep = cand[_thin(ip[cand], poly, SPACING * max_edge)]
     dropped = np.setdiff1d(cand, keep)

@@ -95,6 +95,34 @@ def test_simple_polygon_agrees_with_a_brute_force_reference(seed):
     assert cores._simple_polygon(poly) == _simple_reference(poly)
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_point_in_polygon_and_near_sides_agree_with_dense_references(seed):
+    """The banded crossing number and the k-d tree's near test give what the dense
+    all-points-times-all-sides versions give, on winding star polygons with points on the
+    vertices' heights and on the circles themselves."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(3, 300))
+    t = np.sort(rng.uniform(0, 2 * np.pi, n))
+    r = rng.uniform(0.3, 1.0, n)
+    poly = np.column_stack([r * np.cos(t), r * np.sin(t)])
+    pts = rng.uniform(-1.1, 1.1, (int(rng.integers(0, 2000)), 2))
+    if len(pts):
+        pts[: min(len(pts), n), 1] = poly[: min(len(pts), n), 1]  # ties with vertex heights
+    a, b = poly, np.roll(poly, -1, axis=0)
+    x, y = pts[:, None, 0], pts[:, None, 1]
+    straddle = (a[None, :, 1] > y) != (b[None, :, 1] > y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xc = a[None, :, 0] + (y - a[None, :, 1]) * (b[None, :, 0] - a[None, :, 0]) / (
+            b[None, :, 1] - a[None, :, 1])
+    want = (np.count_nonzero(straddle & (x < xc), axis=1) % 2) == 1
+    np.testing.assert_array_equal(cores._in_polygon(pts, poly), want)
+    mid, rad = 0.5 * (a + b), 0.5 * np.linalg.norm(b - a, axis=1)
+    if len(pts):  # a point exactly on a circle is not inside it
+        pts[-1] = mid[0] + np.array([rad[0], 0.0])
+    dense = (np.linalg.norm(pts[:, None] - mid[None], axis=2) < rad[None]).any(axis=1)
+    np.testing.assert_array_equal(cores._near_any(pts, mid, rad), dense)
+
+
 def test_simple_polygon_on_known_shapes():
     square = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], dtype=float)
     bowtie = np.array([[0, 0], [1, 1], [1, 0], [0, 1]], dtype=float)
