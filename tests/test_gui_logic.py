@@ -370,6 +370,9 @@ def test_undo_to_a_remeshed_revision_shows_its_remesh_at_once():
     assert engine.needs_remesh() == []
     np.testing.assert_array_equal(engine.rest, first[0])
     np.testing.assert_array_equal(engine.faces, first[1])
+    # Kept at half the size (int32 faces), shown as the engine's int64 again.
+    assert engine.faces.dtype == np.int64
+    assert {item[1].dtype for item in engine.cache._items.values()} == {np.dtype(np.int32)}
     # The kept points are what the scene's f makes of the rest points (float64 reference).
     from marble_core.scene import Scene
 

@@ -176,6 +176,15 @@ def _object_keys(session: Session, scene: Scene) -> list[Any]:
             for o in scene.objects]
 
 
+def compact_faces(faces: np.ndarray) -> np.ndarray:
+    """``faces`` as int32 when every index fits (half the memory of a kept revision's faces;
+    :meth:`SceneEngine._assemble` and :meth:`SceneEngine._restore_view` widen them again)."""
+    faces = np.asarray(faces)
+    if faces.dtype != np.int32 and (not faces.size or int(faces.max()) < 2**31 - 1):
+        return faces.astype(np.int32)
+    return faces
+
+
 class MeshCache:
     """Least-recently-used store of remeshed rest meshes, bounded in bytes.
 
@@ -185,7 +194,7 @@ class MeshCache:
     remesh already seen, without evaluating it again when its points are there.
     """
 
-    def __init__(self, max_bytes: int = 256 * 2**20) -> None:
+    def __init__(self, max_bytes: int = 384 * 2**20) -> None:
         from collections import OrderedDict
 
         self.max_bytes = int(max_bytes)
@@ -211,8 +220,9 @@ class MeshCache:
 
     def put(self, key: Any, rest: np.ndarray, faces: np.ndarray,
             points: np.ndarray | None = None) -> None:
-        """Store an entry, dropping the least recently used ones beyond ``max_bytes``."""
-        self.put_item(key, (rest, faces, points))
+        """Store an entry, dropping the least recently used ones beyond ``max_bytes`` (faces
+        kept as :func:`compact_faces`)."""
+        self.put_item(key, (rest, compact_faces(faces), points))
 
     def put_item(self, key: Any, item: tuple[Any, ...]) -> None:
         """Store any tuple of arrays (and objects with ``nbytes``) under ``key``."""
@@ -450,13 +460,14 @@ class SceneEngine:
         """Cache everything shown (mesh, colours, points, normals and the normals operator),
         so going back to this history costs no tessellation, evaluation or set-up."""
         self.cache.put_item(self._view_key(eff), (
-            self.rest, self.faces, self.owner, self.colors, self.face_owner,
+            self.rest, compact_faces(self.faces), self.owner, self.colors, self.face_owner,
             self._closed_faces, np.float64(self._rest_volume), self._normals,
             self.points.copy(), self.normals.copy()))
 
     def _restore_view(self, view: tuple[Any, ...], eff: list[Any]) -> None:
-        (self.rest, self.faces, self.owner, self.colors, self.face_owner, self._closed_faces,
+        (self.rest, faces, self.owner, self.colors, self.face_owner, self._closed_faces,
          rest_volume, self._normals, points, normals) = view
+        self.faces = faces.astype(np.int64)
         self.points, self.normals = points.copy(), normals.copy()  # the view stays as kept
         self._rest_volume = float(rest_volume)
         self._remeshed_for = list(eff)
