@@ -337,10 +337,31 @@ class MainWindow(QMainWindow):
         wide = tuple(width >= w for w in self.STATUS_WIDE)
         if wide != getattr(self, "_status_wide", None):  # the labels change at thresholds only
             self._status_wide = wide
-            for label, show in zip((self.eval_label, self.device_label, self.mesh_label), wide,
-                                   strict=True):
-                label.setVisible(show)
+            self._fit_message(self.statusBar().currentMessage())
             self._update_status(force=True)
+
+    def _fit_message(self, message: str) -> None:
+        """Show the status bar's optional labels (timing, device, mesh size) that the window's
+        width allows, dropping them in that order while ``message`` would not fit beside them
+        (a tool's hint is longer than a remesh report); all come back when it goes."""
+        sb = self.statusBar()
+        optional = (self.eval_label, self.device_label, self.mesh_label)
+        show = list(getattr(self, "_status_wide", (True, True, True)))
+        if message:
+            need = sb.fontMetrics().horizontalAdvance(message) + 24  # the message's margins
+            spacing = max(sb.layout().spacing(), 0) + 8
+            fixed = sum(w.sizeHint().width() + spacing for w in
+                        (self.volume_label, self.remesh_bar, self.remesh_cancel)
+                        if w is self.volume_label or not w.isHidden())
+            for i in range(len(optional)):
+                used = fixed + sum(w.sizeHint().width() + spacing
+                                   for w, on in zip(optional, show, strict=True) if on)
+                if need + used <= sb.width():
+                    break
+                show[i] = False
+        for label, on in zip(optional, show, strict=True):
+            if label.isHidden() == on:
+                label.setVisible(on)
 
     def _build_status_bar(self) -> None:
         sb = self.statusBar()
@@ -362,6 +383,7 @@ class MainWindow(QMainWindow):
         sb.addPermanentWidget(self.remesh_cancel)
         self.remesh_bar.hide()
         self.remesh_cancel.hide()
+        sb.messageChanged.connect(self._fit_message)
 
     def _action(self, text: str, slot: Any, shortcut: Any = None, tip: str = "",
                 checkable: bool = False) -> QAction:

@@ -591,6 +591,36 @@ def test_a_small_window_keeps_the_viewport_and_whole_status_messages(make_window
     assert window.mesh_label.isVisible() and "vertices" in window.mesh_label.text()
 
 
+@pytest.mark.parametrize("width", [1000, 1100, 1400])
+def test_a_tools_hint_is_shown_whole_and_the_labels_come_back(make_window, qtbot, width):
+    """A tool's hint (longer than a remesh report) is never cut off: the optional labels
+    (timing, device, mesh size) step aside while it is shown and come back after."""
+    window = make_window(load_session(ROSE))
+    window.resize(width, 800)
+    qtbot.waitUntil(lambda: window.width() == width, timeout=5000)
+    # The labels as long as a user's: a remeshed model on an OpenCL device's full name.
+    window.engine.backend.device_name = "pthread-AMD EPYC 7B13 64-Core Processor"
+    window.engine.remeshed = True
+    window._update_status(force=True)
+    QApplication.processEvents()
+    before = [w.isVisible() for w in (window.eval_label, window.device_label,
+                                      window.mesh_label)]
+    window.set_tool("vortex")  # shows the vortex's hint in the status bar
+    message = window.statusBar().currentMessage()
+    assert message.startswith("Vortex")
+    QApplication.processEvents()
+    sb = window.statusBar()
+    shown = [w for w in (window.mesh_label, window.volume_label, window.eval_label,
+                         window.device_label) if w.isVisible()]
+    assert window.volume_label in shown
+    room = min(w.geometry().left() for w in shown)
+    assert sb.fontMetrics().horizontalAdvance(message) + 16 <= room, (message, room)
+    sb.clearMessage()
+    QApplication.processEvents()
+    assert [w.isVisible() for w in (window.eval_label, window.device_label,
+                                    window.mesh_label)] == before
+
+
 def test_opening_a_session_tessellates_and_reads_every_object_once(make_window, tmp_path,
                                                                     monkeypatch):
     import shutil
