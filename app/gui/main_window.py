@@ -348,14 +348,21 @@ class MainWindow(QMainWindow):
         optional = (self.eval_label, self.device_label, self.mesh_label)
         show = list(getattr(self, "_status_wide", (True, True, True)))
         if message:
-            need = sb.fontMetrics().horizontalAdvance(message) + 24  # the message's margins
-            spacing = max(sb.layout().spacing(), 0) + 8
-            fixed = sum(w.sizeHint().width() + spacing for w in
-                        (self.volume_label, self.remesh_bar, self.remesh_cancel)
+            # The message is drawn left of the permanent widgets, which keep their widths: the
+            # labels their texts', the progress bar its most (it expands), plus the layout's
+            # spacing and the size grip.
+            need = sb.fontMetrics().horizontalAdvance(message) + 16 + 24
+            spacing = max(sb.layout().spacing(), 0)
+
+            def width(w: QWidget) -> int:
+                return (w.maximumWidth() if w is self.remesh_bar else w.sizeHint().width()) \
+                    + spacing
+
+            fixed = sum(width(w) for w in (self.volume_label, self.remesh_bar,
+                                           self.remesh_cancel)
                         if w is self.volume_label or not w.isHidden())
             for i in range(len(optional)):
-                used = fixed + sum(w.sizeHint().width() + spacing
-                                   for w, on in zip(optional, show, strict=True) if on)
+                used = fixed + sum(width(w) for w, on in zip(optional, show, strict=True) if on)
                 if need + used <= sb.width():
                     break
                 show[i] = False
@@ -851,8 +858,10 @@ class MainWindow(QMainWindow):
         # bar says so instead of sitting at 0 %.
         compiling = self.remesh.compiling
         self.remesh_bar.setFormat("compiling…" if compiling else "remesh %p%")
-        self.remesh_bar.setVisible(busy)
-        self.remesh_cancel.setVisible(busy)
+        if self.remesh_bar.isHidden() == busy:  # the bar takes room from the message
+            self.remesh_bar.setVisible(busy)
+            self.remesh_cancel.setVisible(busy)
+            self._fit_message(self.statusBar().currentMessage())
         self.remesh_bar.setValue(int(round(fraction * 100)) if busy else 0)
         self.remesh_bar.setToolTip("compiling the remesher (once per installation; the remesh "
                                    "follows)" if compiling else message)

@@ -615,6 +615,15 @@ def test_a_tools_hint_is_shown_whole_and_the_labels_come_back(make_window, qtbot
     assert window.volume_label in shown
     room = min(w.geometry().left() for w in shown)
     assert sb.fontMetrics().horizontalAdvance(message) + 16 <= room, (message, room)
+    # A remesh starting meanwhile shows its bar and Cancel: the hint still fits.
+    window._remesh_activity(True, 0.19, "remeshing")
+    QApplication.processEvents()
+    shown = [w for w in (window.mesh_label, window.volume_label, window.eval_label,
+                         window.device_label, window.remesh_bar) if w.isVisible()]
+    assert window.remesh_bar in shown
+    room = min(w.geometry().left() for w in shown)
+    assert sb.fontMetrics().horizontalAdvance(message) + 16 <= room, (message, room)
+    window._remesh_activity(False, 1.0, "")
     sb.clearMessage()
     QApplication.processEvents()
     assert [w.isVisible() for w in (window.eval_label, window.device_label,
