@@ -288,16 +288,14 @@ def _in_polygon(pts: ArrayF, poly: ArrayF) -> Mask:
 
 
 def _near_any(pts: ArrayF, centres: ArrayF, radii: ArrayF) -> Mask:
-    """Points closer than ``radii[j]`` to some ``centres[j]`` (a k-d tree finds the
-    candidates, a little beyond each radius; the test itself is the exact one)."""
+    """Points closer than ``radii[j]`` to some ``centres[j]`` (a k-d tree finds the pairs
+    within the largest radius, a little beyond it; the test itself is the exact one)."""
     near = np.zeros(len(pts), dtype=bool)
     if not len(pts) or not len(centres):
         return near
     pairs = cKDTree(centres).sparse_distance_matrix(
         cKDTree(pts), float(radii.max()) * (1 + 1e-9), output_type="ndarray")
     centre, point = pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)
-    keep = pairs["v"] <= radii[centre] * (1 + 1e-9)
-    centre, point = centre[keep], point[keep]
     near[point[np.linalg.norm(pts[point] - centres[centre], axis=1) < radii[centre]]] = True
     return near
 

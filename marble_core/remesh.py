@@ -704,8 +704,8 @@ def warm_up() -> float:
 
     A remesh of a small stretched, labelled sphere runs every compiled path once. Call it in
     a background worker at start-up so the first real remesh does not wait for the compiler.
-    With an empty cache a second process compiles half of the kernels meanwhile (14-15 s in
-    all on a 2-core machine, against 18-24 s in one process); loading the cache takes 0.4 s.
+    With an empty cache a second process compiles half of the kernels meanwhile (11-17 s in
+    all on a 2-core machine, against 18-28 s in one process); loading the cache takes 0.3-0.6 s.
     """
     from .primitives import icosphere, project_sphere
 
