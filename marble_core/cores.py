@@ -59,7 +59,7 @@ from scipy.spatial import Delaunay, QhullError, cKDTree
 from marble_core import meshutil as mu
 from marble_core import remesh_kernels as K
 
-__all__ = ["Untangled", "folded_faces", "intersecting_faces", "untangle"]
+__all__ = ["TooManyPairs", "Untangled", "folded_faces", "intersecting_faces", "untangle"]
 
 ArrayF = NDArray[np.float64]
 ArrayI = NDArray[np.int64]
@@ -79,6 +79,18 @@ SPACING = 0.45
 _CELLS_PER_FACE = 8
 #: Candidate pairs generated and tested at a time.
 _PAIR_BATCH = 25_000
+#: The cores step's work bounds. Cores are local: around the clusters of a converged mesh there
+#: are tens of thousands of faces and about 25 candidate pairs per face (1.0M pairs at most on
+#: the demos). A mesh folded over a large part of it (refinement stopped at ``max_vertices``
+#: under thousands of singular swirls: 4M faces, half of them folded, faces 30 times
+#: ``max_edge``) is no core; its exact intersection test would take hours and gigabytes, so it
+#: is left as it is and its clusters are reported as tangled.
+MAX_CHECKED_FACES = 400_000
+MAX_PAIRS = 100_000_000
+
+
+class TooManyPairs(RuntimeError):
+    """:func:`intersecting_faces` would test more candidate pairs than its ``max_pairs``."""
 
 
 @dataclass(frozen=True)
@@ -92,7 +104,9 @@ class Untangled:
     cores : int
         Cores replaced.
     failed : int
-        Tangled clusters that no region around them could repair (left as they were).
+        Tangled clusters that no region around them could repair (left as they were); beyond
+        the work bounds (:data:`MAX_CHECKED_FACES`, :data:`MAX_PAIRS`) every folded cluster,
+        left unchecked.
     faces_replaced : int
         Faces removed from the input (the new cores have fewer).
     """
@@ -116,7 +130,7 @@ def _ragged_arange(count: ArrayI) -> ArrayI:
 
 def intersecting_faces(points: ArrayF, faces: ArrayI,
                        check: Callable[[], None] | None = None, *, any_only: bool = False,
-                       groups: ArrayI | None = None) -> Mask:
+                       groups: ArrayI | None = None, max_pairs: int | None = None) -> Mask:
     """Faces crossing another face of ``faces`` that shares no vertex with them.
 
     ``check`` (optional) is called between the stages (a cancellation hook: it may raise).
@@ -129,7 +143,8 @@ def intersecting_faces(points: ArrayF, faces: ArrayI,
 
     Candidates are the pairs of faces in a common cell of a uniform grid (cells the mean
     face extent) with overlapping bounding boxes, each tested exactly: an edge of one
-    triangle through the other, both ways.
+    triangle through the other, both ways. With ``max_pairs``, :class:`TooManyPairs` is raised
+    before testing when the cells hold more pairs (memory stays linear in the faces either way).
     """
     hit = np.zeros(len(faces), dtype=bool)
     if len(faces) < 2:
@@ -173,8 +188,13 @@ def intersecting_faces(points: ArrayF, faces: ArrayI,
     # Every pair within each cell, tested by compiled code a batch of cells at a time (cancel
     # is polled between batches; crowded cells cost time, never memory).
     pairs = size * (size - 1) // 2
-    bounds = np.searchsorted(np.cumsum(pairs), np.arange(1, 1 + int(pairs.sum()) // _PAIR_BATCH
-                                                        ) * _PAIR_BATCH)
+    total = int(pairs.sum())
+    if max_pairs is not None and total > max_pairs:
+        raise TooManyPairs(f"{total:,} candidate pairs among {len(faces):,} faces")
+    # A batch ends where the running pair count passes a multiple of _PAIR_BATCH (one bound per
+    # cell at most: an array of pairs.sum() // _PAIR_BATCH bounds asked for terabytes).
+    batch = np.cumsum(pairs) // _PAIR_BATCH
+    bounds = np.flatnonzero(batch[1:] != batch[:-1]) + 1
     tri = np.ascontiguousarray(tri)
     faces = np.ascontiguousarray(faces, dtype=np.int64)
     # Each face's plane once (normal and its two edge lengths), not once per pair it is in.
@@ -197,6 +217,11 @@ def intersecting_faces(points: ArrayF, faces: ArrayI,
                             hit, any_only, group, group_hit) and any_only:
             break
     return hit
+
+
+def _clusters(label: ArrayI, vmask: Mask) -> int:
+    """Number of clusters of the vertices in ``vmask`` (labelled by :func:`_components`)."""
+    return int(np.unique(label[vmask]).size)
 
 
 def _components(edges: ArrayI, n: int) -> ArrayI:
@@ -430,6 +455,10 @@ def untangle(points: ArrayF, faces: ArrayI, max_edge: float, *,
     Returns
     -------
     Untangled
+        Where the clusters' surroundings hold more than :data:`MAX_CHECKED_FACES` faces or
+        :data:`MAX_PAIRS` candidate pairs (no local core: a mesh folded over a large part of
+        it), the faces as they were and every cluster counted in ``failed``; a cluster or a
+        new core whose own test is over :data:`MAX_PAIRS` is not repaired.
     """
     faces = np.asarray(faces, dtype=np.int64)
     points = np.asarray(points, dtype=np.float64)
@@ -455,12 +484,18 @@ def untangle(points: ArrayF, faces: ArrayI, max_edge: float, *,
     # Grouped by cluster (a face whose vertices in clusters are all in one; the label is the
     # cluster's smallest vertex), so a tangled pile is known to cross at its first crossing.
     near_faces = faces[near_all]
+    if len(near_faces) > MAX_CHECKED_FACES:
+        return Untangled(faces, failed=_clusters(label, vmask))  # no core: see MAX_PAIRS
     vlabel = np.where(vmask, label, -1)[near_faces]
     top = vlabel.max(axis=1)
     low = np.where(vlabel >= 0, vlabel, n).min(axis=1)
     group = np.where((top >= 0) & (low == top), top, -1)
     crossing = np.zeros(n, dtype=bool)
-    crossing[near_faces[intersecting_faces(points, near_faces, check, groups=group)].ravel()] = True
+    try:
+        hit = intersecting_faces(points, near_faces, check, groups=group, max_pairs=MAX_PAIRS)
+    except TooManyPairs:
+        return Untangled(faces, failed=_clusters(label, vmask))
+    crossing[near_faces[hit].ravel()] = True
     # Each cluster's rings run on the faces it can reach (every test below grows at most
     # MAX_RINGS + CHECK_RINGS rings from it), not on the whole mesh: on a scene of 240k faces
     # with a few dozen folded clusters, whole-mesh rings took seconds.
@@ -475,8 +510,13 @@ def untangle(points: ArrayF, faces: ArrayI, max_edge: float, *,
         lf = faces[local]
         region_v = _grow(cluster, lf, 1)
         near = np.flatnonzero(region_v[lf].any(axis=1))
-        if not intersecting_faces(points, lf[near], check, any_only=True).any():
-            continue  # a fold, not a tangle
+        try:
+            if not intersecting_faces(points, lf[near], check, any_only=True,
+                                      max_pairs=MAX_PAIRS).any():
+                continue  # a fold, not a tangle
+        except TooManyPairs:
+            failed += 1
+            continue
         done = False
         for rings in range(1, MAX_RINGS + 1):
             check()
@@ -497,8 +537,12 @@ def untangle(points: ArrayF, faces: ArrayI, max_edge: float, *,
             around = _grow(core_v, candidate, CHECK_RINGS)
             check()
             checked = np.flatnonzero(around[candidate].any(axis=1))
-            if intersecting_faces(points, candidate[checked], check, any_only=True).any():
-                continue
+            try:
+                if intersecting_faces(points, candidate[checked], check, any_only=True,
+                                      max_pairs=MAX_PAIRS).any():
+                    continue
+            except TooManyPairs:
+                continue  # not known to be free of crossings: not taken
             keep = np.ones(len(faces), dtype=bool)
             keep[local[region]] = False
             faces = np.concatenate([faces[keep], new])

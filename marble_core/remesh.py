@@ -402,6 +402,14 @@ class _Remesher:
         remap[idx] = np.arange(idx.size)
         return self.R[idx].copy(), self.D[idx].copy(), remap[f], self.owner[idx].copy()
 
+    def release(self) -> None:
+        """Drop the half-edge arrays once :meth:`live` has compacted them: the cores step
+        after it needs the memory (at ``max_vertices`` they are about 0.6 GB)."""
+        for name in ("R", "D", "vn", "weight", "F", "opp", "vhe", "owner", "labels", "gen",
+                     "flags", "touched"):
+            old = getattr(self, name)
+            setattr(self, name, np.zeros((0,) + old.shape[1:], dtype=old.dtype))
+
     # ---------------------------------------------------------------- phases
 
     def normals(self) -> ArrayF:
@@ -655,6 +663,7 @@ def remesh(
                       cancel, max_passes, label)
     passes, converged = state.run()
     rest_out, deformed_out, faces_out, owner_out = state.live()
+    state.release()
     cores = tangled = 0
     if untangle and len(faces_out):
         state.report(state._fraction, "untangling singular cores")

@@ -422,3 +422,81 @@ def test_a_remeshed_core_remeshes_again_after_the_vortex_changes(vortex_sphere):
     assert abs(mu.signed_volume(again.deformed, again.faces) / (4 / 3 * np.pi) - 1) < 5e-3
     q = _min_angles_deg(again.deformed, again.faces)
     assert q.min() > 0 and np.mean(q >= 15) >= 0.95
+
+
+def test_pair_batches_cost_memory_per_cell_not_per_pair(monkeypatch):
+    # One crowded cell of a pile holds 1.1M pairs; batches of one pair each used to ask for an
+    # array of pairs.sum() // _PAIR_BATCH bounds (31.9 TiB on 2,500 swirls).
+    import tracemalloc
+
+    pts, faces = _pile(1500, (0.0, 0.0, 0.0), 0.05, seed=1)
+    monkeypatch.setattr(cores, "_PAIR_BATCH", 1)
+    monkeypatch.setattr(cores, "_CELLS_PER_FACE", 1)  # the grid coarsens to one cell
+    tracemalloc.start()
+    got = cores.intersecting_faces(pts, faces)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    np.testing.assert_array_equal(got, _mask(self_intersections(pts, faces), len(faces)))
+    assert peak < 4e6, peak  # an array of 1.1M int64 bounds alone would be 9 MB
+
+
+def test_too_many_pairs_is_refused_before_testing():
+    pts, faces = _pile(300, (0.0, 0.0, 0.0), 0.05, seed=2)
+    with pytest.raises(cores.TooManyPairs, match="candidate pairs among 300 faces"):
+        cores.intersecting_faces(pts, faces, max_pairs=1000)
+    assert cores.intersecting_faces(pts, faces, max_pairs=10**9).any()
+
+
+@pytest.mark.parametrize("bound", ["MAX_CHECKED_FACES", "MAX_PAIRS"])
+def test_a_mesh_folded_beyond_the_work_bounds_is_left_and_reported(monkeypatch, bound):
+    # Two tangled sheets side by side: within the bounds both are repaired; beyond them (a mesh
+    # folded over most of it is no core) the faces stay as they were and both clusters are
+    # reported, in bounded time.
+    a, fa = _sheet(shuffle=lambda x, y: np.hypot(x, y) < 0.5, seed=3)
+    b, fb = _sheet(shuffle=lambda x, y: np.hypot(x, y) < 0.5, seed=4)
+    pts = np.concatenate([a, b + (5.0, 0.0, 0.0)])
+    faces = np.concatenate([fa, fb + len(a)])
+    assert cores.untangle(pts, faces, max_edge=0.6).cores == 2
+    monkeypatch.setattr(cores, bound, 50)
+    out = cores.untangle(pts, faces, max_edge=0.6)
+    assert (out.cores, out.failed) == (0, 2)
+    np.testing.assert_array_equal(out.faces, faces)
+
+
+def test_thousands_of_singular_swirls_remesh_in_bounded_memory():
+    # 2,500 small spherical vortices centred on and near a sphere: every centre on the surface
+    # swirls it without bound, so refinement runs to max_vertices and folds the mesh over
+    # itself nearly everywhere. The remesh and its cores step must end with a closed, manifold,
+    # f-consistent mesh in memory linear in it. (At the default 2M vertices the cores step asked
+    # for terabytes: the unit tests above hold its bounds; this holds the whole path at 20k.)
+    import json
+    import tracemalloc
+
+    from marble_core.scene import Scene
+    from marble_core.scene_remesh import remesh_scene
+    from marble_core.session import loads_session
+    from opencl import OpenCLBackend
+
+    rng = np.random.default_rng(0)
+    centres = rng.normal(size=(2500, 3))
+    centres *= rng.uniform(0.9, 1.1, (2500, 1)) / np.linalg.norm(centres, axis=1, keepdims=True)
+    axes = rng.normal(size=(2500, 3))
+    steps = [{"type": "object", "color": "#d94f70",
+              "shape": {"kind": "sphere", "center": [0, 0, 0], "radius": 1.0}}]
+    steps += [{"type": "vortex", "shape": "spherical", "point": c.tolist(),
+               "direction": m.tolist(), "radius": 0.05, "alpha": 0.5, "lambda": 0.1}
+              for c, m in zip(centres, axes, strict=True)]
+    session = loads_session(json.dumps({
+        "format": "marble-session", "version": 1, "steps": steps,
+        "remesh": {"max_edge": 0.05, "max_vertices": 20_000}}))
+    scene = Scene.from_session(session)
+    backend = OpenCLBackend()
+    tracemalloc.start()
+    res = remesh_scene(scene, backend)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert res.stopped_by_max_vertices and len(res.rest) <= 20_000
+    assert mu.is_closed(res.faces) and mu.is_manifold_oriented(res.faces)
+    np.testing.assert_allclose(res.deformed, backend.deform(scene.tools, res.rest),
+                               atol=1e-4)
+    assert peak < 2_000 * len(res.rest) + 20e6, peak  # about 1.7 kB per vertex here
