@@ -185,6 +185,10 @@ def remesh_message(seconds: float, res: Any) -> str:
     """The status bar's line after a remesh (``res``: a :class:`RemeshResult`)."""
     from marble_core.remesh import cores_note
 
+    # A remesh stopped at max_vertices has left edges longer than max_edge: say so, or the
+    # unresolved surface looks like the remesher's best.
+    stopped = (f"; stopped at max_vertices ({len(res.rest):,} vertices): edges longer than "
+               "max_edge are left" if getattr(res, "stopped_by_max_vertices", False) else "")
     return (f"remeshed in {seconds:.2f} s: {getattr(res, 'splits', 0)} splits, "
             f"{getattr(res, 'collapses', 0)} collapses"
-            + cores_note(getattr(res, "cores", 0), getattr(res, "tangled", 0)))
+            + cores_note(getattr(res, "cores", 0), getattr(res, "tangled", 0)) + stopped)

@@ -135,5 +135,10 @@ def test_remesh_status_message_names_untangled_and_tangled_cores():
     assert "2 singular cores untangled" in text and "1 tangled core left" in text
     one = remesh_message(1.5, SimpleNamespace(splits=1, collapses=0, cores=1, tangled=2))
     assert "1 singular core untangled" in one and "2 tangled cores left" in one
+    stopped = remesh_message(2.0, SimpleNamespace(splits=5, collapses=0, cores=0, tangled=0,
+                                                  stopped_by_max_vertices=True,
+                                                  rest=[None] * 20_000))
+    assert stopped.endswith("; stopped at max_vertices (20,000 vertices): edges longer than "
+                            "max_edge are left")
 
 
