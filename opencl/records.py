@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 from collections.abc import Sequence
 from typing import Any
 
@@ -178,7 +179,8 @@ class _Template:
         a = self.point - origin
         row[FIELDS["AX"]:FIELDS["AX"] + 3] = a
         for index, f, extra, period in self.projections:
-            offset = extra - float(a @ f)
+            # Summed in this order, as pack_tools does for whole histories (bit for bit).
+            offset = extra - (a[0] * f[0] + a[1] * f[1] + a[2] * f[2])
             row[index] = offset if period is None else math.remainder(offset, period)
         return row
 
@@ -303,9 +305,18 @@ def pack_tools(
     if len(enabled) != len(tools):
         raise ValueError(f"enabled has {len(enabled)} entries for {len(tools)} tools")
     o = np.asarray(origin, dtype=np.float64)
-    rows = np.zeros((len(tools), RECORD_SIZE), dtype=np.float64)
-    for i, (tool, on) in enumerate(zip(tools, enabled, strict=True)):
-        rows[i] = _template(tool).at(o, bool(on))
+    stack = _stack(tuple(tools))
+    rows = stack.rows.copy()
+    rows[:, FIELDS["ENABLED"]] = np.asarray(enabled, dtype=bool)
+    a = stack.points - o
+    rows[:, FIELDS["AX"]:FIELDS["AX"] + 3] = a
+    # Each projection's offset as _Template.at computes it, for every tool at once.
+    ax = a[stack.tool]
+    offset = stack.extra - (ax[:, 0] * stack.f[:, 0] + ax[:, 1] * stack.f[:, 1]
+                            + ax[:, 2] * stack.f[:, 2])
+    periodic = stack.periodic
+    offset[periodic] = _remainder(offset[periodic], stack.period[periodic])
+    rows[stack.tool, stack.index] = offset
     # Session values are bounded so that this cannot happen (tools.py); a tool built past
     # the bounds must not become an inf in float32 ("overflow in cast") and a silent no-op.
     bad = ~np.all(np.abs(rows) <= _FLOAT32_MAX, axis=1)
@@ -317,3 +328,60 @@ def pack_tools(
 
 
 _FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+class _Stack:
+    """The templates of a tool history stacked: their rows and points, and every projection
+    as (tool, field, F, extra, period) columns, so :func:`pack_tools` shifts a history of
+    thousands of tools to an origin with a few array operations (a Python loop over the tools
+    took 3.7 s of a 14 s remesh under 2,500 tools: once per batch of new points)."""
+
+    __slots__ = ("extra", "f", "index", "period", "periodic", "points", "rows", "tool", "tools")
+
+    def __init__(self, tools: tuple[Tool, ...]) -> None:
+        templates = [_template(t) for t in tools]
+        self.tools = tools  # held: the cache key is their identities
+        self.rows = np.array([t.row for t in templates]).reshape(len(tools), RECORD_SIZE)
+        self.points = np.array([t.point for t in templates], dtype=np.float64).reshape(-1, 3)
+        projections = [(i, *p) for i, t in enumerate(templates) for p in t.projections]
+        self.tool = np.array([p[0] for p in projections], dtype=np.int64)
+        self.index = np.array([p[1] for p in projections], dtype=np.int64)
+        self.f = np.array([p[2] for p in projections], dtype=np.float64).reshape(-1, 3)
+        self.extra = np.array([p[3] for p in projections], dtype=np.float64)
+        self.period = np.array([np.nan if p[4] is None else p[4] for p in projections],
+                               dtype=np.float64)
+        self.periodic = ~np.isnan(self.period)
+
+
+_STACKS: dict[tuple[int, ...], _Stack] = {}
+_STACKS_KEPT = 8
+_STACKS_LOCK = threading.Lock()  # the window's thread and its remesh worker both pack
+
+
+def _stack(tools: tuple[Tool, ...]) -> _Stack:
+    """The :class:`_Stack` of ``tools``, cached by the tools' identities (tools are frozen:
+    the same objects are the same values; the entry holds them, so no id is reused while it
+    is cached). The remesher packs the same history once per batch of new points."""
+    key = tuple(map(id, tools))
+    with _STACKS_LOCK:
+        found = _STACKS.pop(key, None)
+    if found is None:
+        found = _Stack(tools)
+    with _STACKS_LOCK:
+        while len(_STACKS) >= _STACKS_KEPT:
+            _STACKS.pop(next(iter(_STACKS)))
+        _STACKS[key] = found  # most recently used last
+    return found
+
+
+def _remainder(x: np.ndarray, period: np.ndarray) -> np.ndarray:
+    """``math.remainder`` elementwise: ``x - n * period`` with ``n`` the integer nearest
+    ``x / period``, ties to even; exact, as ``fmod`` is and the step by one period after it."""
+    r = np.fmod(x, period)
+    half = 0.5 * period
+    r = np.where(r > half, r - period, np.where(r < -half, r + period, r))
+    tie = np.abs(r) == half
+    if tie.any():  # the rare exact half: ties go to an even quotient, as math.remainder's
+        r[tie] = [math.remainder(float(v), float(p)) for v, p in zip(x[tie], period[tie],
+                                                                       strict=True)]
+    return r

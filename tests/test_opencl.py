@@ -341,6 +341,28 @@ def test_record_projections_follow_the_origin() -> None:
     assert np.array_equal(again, pack_tools(tools, origin=origins[1]))
 
 
+def test_a_history_packs_as_its_tools_one_by_one() -> None:
+    """The stacked packing of a whole history equals each tool's own record (float64 before
+    the cast, bit for bit), for origins far and near, disabled steps, and histories that share
+    tools; the IEEE remainder of the periodic offsets equals ``math.remainder``, ties included."""
+    import math
+
+    from opencl.records import _remainder, pack_tool
+
+    tools = random_tools(60, seed=8) + [Comb(A, M, 0.5, 0.3, spacing=0.25, layout="rake",
+                                             spine=(1, 0, 0))]
+    enabled = [i % 4 != 2 for i in range(len(tools))]
+    for o in (np.zeros(3), np.array([123.25, -7.5, 0.125]), np.array([-0.3, 0.9, 40.0])):
+        for history, on in ((tools, enabled), (tools[5:30], enabled[5:30])):
+            want = np.array([pack_tool(t, enabled=e, origin=o) for t, e in zip(history, on,
+                                                                               strict=True)])
+            assert np.array_equal(pack_tools(history, on, origin=o), want.astype(np.float32))
+    x = np.array([2.5, -2.5, 3.5, 1.0, 7.25, -1e9 + 0.3, 0.0, 5.0, 3.0, -3.0])
+    p = np.array([2.0, 2.0, 2.0, 2.0, 2.0, 2.0, 1.0, 2.0, 2.0, 2.0])
+    assert [float(v) for v in _remainder(x, p)] == [math.remainder(a, b) for a, b in zip(x, p,
+                                                                                     strict=True)]
+
+
 def test_disabled_records_are_skipped(backend: OpenCLBackend) -> None:
     tools = random_tools(10, seed=11)
     enabled = [i % 3 != 1 for i in range(10)]
