@@ -205,6 +205,47 @@ def bunny_case(name: str) -> tuple[Any, list[Tool], float]:
     return mesh, tools, 0.01 * diag
 
 
+def small_tools_session(n: int, *, singular: bool = False, seed: int = 0,
+                        max_edge: float = 0.05, max_vertices: int | None = None) -> Any:
+    """A unit sphere under ``n`` small tools pressed at random points on and near it (the
+    memory cases of the remesh bench): lines, combs, shells and spherical vortices in turn,
+    each reaching about a tenth of the radius; ``singular``: spherical vortices only, strong
+    enough that each one centred on the surface swirls it without bound, so refinement runs to
+    ``max_vertices`` (the session's, 2,000,000 by default). Returns a ``Session``."""
+    import json
+
+    from marble_core.session import loads_session
+
+    rng = np.random.default_rng(seed)
+    centres = rng.normal(size=(n, 3))
+    centres *= rng.uniform(0.9, 1.1, (n, 1)) / np.linalg.norm(centres, axis=1, keepdims=True)
+    axes = rng.normal(size=(n, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    steps: list[dict[str, Any]] = [{"type": "object", "color": "#d94f70", "shape": {
+        "kind": "sphere", "center": [0, 0, 0], "radius": 1.0}}]
+    for i, (c, m) in enumerate(zip(centres.tolist(), axes.tolist(), strict=True)):
+        kind = "vortex" if singular else ("line", "comb", "shell", "vortex")[i % 4]
+        if kind in ("line", "comb"):
+            step = {"type": kind, "point": c, "direction": m, "alpha": 0.01, "lambda": 0.05}
+            if kind == "comb":
+                step["spacing"] = 0.1
+        else:
+            step = {"type": kind, "shape": "spherical", "point": c, "direction": m,
+                    "radius": 0.05, "alpha": 0.5 if singular else 0.05,
+                    "lambda": 0.1 if singular else 0.02}
+        steps.append(step)
+    remesh: dict[str, Any] = {"max_edge": max_edge}
+    if max_vertices is not None:
+        remesh["max_vertices"] = max_vertices
+    return loads_session(json.dumps({"format": "marble-session", "version": 1,
+                                     "remesh": remesh, "steps": steps}))
+
+
+#: Cases of many small tools (rows of the remesh bench): name, tools, singular.
+SMALL_TOOL_CASES = (("sphere + 5,000 small tools", 5000, False),
+                    ("sphere + 2,500 singular swirls", 2500, True))
+
+
 def remesh_bunny_case(backend: DeformBackend | None = None, case: str = "vortex"
                       ) -> tuple[Any, list[Tool], Any, Any]:
     """Remesh :func:`bunny_case`; returns the mesh, tools, settings and the result."""
@@ -354,6 +395,17 @@ def run_remesh_bench(backend: DeformBackend | None = None, *, quick: bool = Fals
                    else None)
             rows.append(_remesh_row(f"bunny-closed + {case}", bunny.faces, res, ref, clock,
                                     mem.peak_mb, compiled))
+        for name, count, singular in SMALL_TOOL_CASES:
+            scene = Scene.from_session(small_tools_session(count, singular=singular))
+            mesh = scene.evaluate(backend)
+            clock = PollClock()
+            with PeakMemory() as mem:
+                res = remesh_scene(scene, backend, mesh=mesh, cancel=clock)
+            # (No reference where refinement runs to max_vertices: pymeshlab would remesh a
+            # different, unresolved surface.)
+            ref = (pymeshlab_seconds(mesh.points, mesh.faces, scene.max_edge)
+                   if reference and not singular else None)
+            rows.append(_remesh_row(name, mesh.faces, res, ref, clock, mem.peak_mb, compiled))
     return rows
 
 
@@ -376,6 +428,7 @@ def _remesh_row(case: str, faces_in: np.ndarray, res: Any, ref: float | None,
         **compiled,
         "peak_mb": peak_mb,
         "converged": bool(res.converged),
+        "stopped_by_max_vertices": bool(res.stopped_by_max_vertices),
         "cores": int(res.cores),
         "tangled": int(res.tangled),
         "max_poll_gap_ms": round(clock.max_gap * 1e3, 1),

@@ -469,26 +469,14 @@ def test_thousands_of_singular_swirls_remesh_in_bounded_memory():
     # itself nearly everywhere. The remesh and its cores step must end with a closed, manifold,
     # f-consistent mesh in memory linear in it. (At the default 2M vertices the cores step asked
     # for terabytes: the unit tests above hold its bounds; this holds the whole path at 20k.)
-    import json
     import tracemalloc
 
+    from app.bench import small_tools_session
     from marble_core.scene import Scene
     from marble_core.scene_remesh import remesh_scene
-    from marble_core.session import loads_session
     from opencl import OpenCLBackend
 
-    rng = np.random.default_rng(0)
-    centres = rng.normal(size=(2500, 3))
-    centres *= rng.uniform(0.9, 1.1, (2500, 1)) / np.linalg.norm(centres, axis=1, keepdims=True)
-    axes = rng.normal(size=(2500, 3))
-    steps = [{"type": "object", "color": "#d94f70",
-              "shape": {"kind": "sphere", "center": [0, 0, 0], "radius": 1.0}}]
-    steps += [{"type": "vortex", "shape": "spherical", "point": c.tolist(),
-               "direction": m.tolist(), "radius": 0.05, "alpha": 0.5, "lambda": 0.1}
-              for c, m in zip(centres, axes, strict=True)]
-    session = loads_session(json.dumps({
-        "format": "marble-session", "version": 1, "steps": steps,
-        "remesh": {"max_edge": 0.05, "max_vertices": 20_000}}))
+    session = small_tools_session(2500, singular=True, max_vertices=20_000)
     scene = Scene.from_session(session)
     backend = OpenCLBackend()
     tracemalloc.start()

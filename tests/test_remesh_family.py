@@ -194,3 +194,29 @@ def test_singular_points_on_the_surface_are_reported(shape, tool):
         for o in scene.objects:
             f = res.faces[res.owner[res.faces[:, 0]] == o.id]
             assert len(self_intersections(res.deformed, f)) == 0
+
+
+def test_a_thousand_small_tools_on_a_sphere_keep_every_guarantee():
+    # A long history of small strokes (lines, combs, shells and vortices in turn, each reaching
+    # a tenth of the radius): the remesh converges, closed and manifold, f-consistent, within
+    # max_edge, with the sphere's exact volume (every tool preserves it) and memory linear in
+    # the mesh.
+    import tracemalloc
+
+    from app.bench import small_tools_session
+    from opencl import OpenCLBackend
+
+    scene = Scene.from_session(small_tools_session(1000, max_edge=0.07, seed=3))
+    backend = OpenCLBackend()
+    tracemalloc.start()
+    res = remesh_scene(scene, backend)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert res.converged and len(scene.tools) == 1000
+    assert mu.is_closed(res.faces) and mu.is_manifold_oriented(res.faces)
+    assert mu.euler_characteristic(len(res.rest), res.faces) == 2
+    np.testing.assert_allclose(res.deformed, backend.deform(scene.tools, res.rest), atol=1e-4)
+    assert _edges_len(res.deformed, res.faces).max() <= scene.max_edge * (1 + 1e-9)
+    exact = 4.0 / 3.0 * np.pi
+    assert abs(mu.signed_volume(res.deformed, res.faces) - exact) < 0.005 * exact
+    assert peak < 2_000 * len(res.rest) + 20e6, peak
