@@ -221,7 +221,7 @@ def intersecting_faces(points: ArrayF, faces: ArrayI,
 
 def _clusters(label: ArrayI, vmask: Mask) -> int:
     """Number of clusters of the vertices in ``vmask`` (labelled by :func:`_components`)."""
-    return int(np.unique(label[vmask]).size)
+    return int(mu.unique_ints(label[vmask]).size)
 
 
 def _components(edges: ArrayI, n: int) -> ArrayI:
@@ -281,7 +281,7 @@ class _VertexFaces:
             vs = self.faces[fs].ravel()
             vs = vs[~vseen[vs]]
             vseen[vs] = True
-            frontier = np.unique(vs)
+            frontier = mu.unique_ints(vs)
         return np.flatnonzero(fseen)
 
 
@@ -374,8 +374,8 @@ def _retriangulate(points: ArrayF, faces: ArrayI, region: ArrayI, max_edge: floa
     if len(loops) != 1:
         return None
     loop = loops[0]
-    used = np.unique(sub)
-    if mu.euler_characteristic(len(points), sub) != 1 or len(np.unique(loop)) != len(loop):
+    used = mu.unique_ints(sub)
+    if mu.euler_characteristic(len(points), sub) != 1 or len(mu.unique_ints(loop)) != len(loop):
         return None
     lp = points[loop]
     area = 0.5 * np.cross(lp, np.roll(lp, -1, axis=0)).sum(axis=0)
@@ -428,7 +428,7 @@ def _retriangulate(points: ArrayF, faces: ArrayI, region: ArrayI, max_edge: floa
             return None
         # Fill the gaps: bring back the dropped point nearest to each long face's centroid.
         _, near = cKDTree(ip[dropped]).query(xy[tri[long]].mean(axis=1))
-        back = np.unique(dropped[near])
+        back = mu.unique_ints(dropped[near])
         keep = np.union1d(keep, back)
         dropped = np.setdiff1d(dropped, back)
     return None
@@ -457,8 +457,9 @@ def untangle(points: ArrayF, faces: ArrayI, max_edge: float, *,
     Untangled
         Where the clusters' surroundings hold more than :data:`MAX_CHECKED_FACES` faces or
         :data:`MAX_PAIRS` candidate pairs (no local core: a mesh folded over a large part of
-        it), the faces as they were and every cluster counted in ``failed``; a cluster or a
-        new core whose own test is over :data:`MAX_PAIRS` is not repaired.
+        it), the faces as they were and every cluster counted in ``failed`` (one, when the
+        folded faces alone are more than the bound); a cluster or a new core whose own test
+        is over :data:`MAX_PAIRS` is not repaired.
     """
     faces = np.asarray(faces, dtype=np.int64)
     points = np.asarray(points, dtype=np.float64)
@@ -468,6 +469,10 @@ def untangle(points: ArrayF, faces: ArrayI, max_edge: float, *,
     check()
     if not seeds.any():
         return Untangled(faces)
+    if np.count_nonzero(seeds) > MAX_CHECKED_FACES:
+        # Folded over much of the mesh: beyond the bound before its surroundings are grown
+        # and its clusters labelled (seconds at millions of faces), reported as one tangle.
+        return Untangled(faces, failed=1)
     vmask = np.zeros(n, dtype=bool)
     vmask[faces[seeds].ravel()] = True
     vmask = _grow(vmask, faces, 2)
@@ -501,7 +506,7 @@ def untangle(points: ArrayF, faces: ArrayI, max_edge: float, *,
     # with a few dozen folded clusters, whole-mesh rings took seconds.
     reach = MAX_RINGS + CHECK_RINGS
     incidence: _VertexFaces | None = None  # built at the first crossing cluster, if any
-    for comp in np.unique(label[vmask & _grow(crossing, faces, 1)]):
+    for comp in mu.unique_ints(label[vmask & _grow(crossing, faces, 1)]):
         check()
         cluster = vmask & (label == comp)
         if incidence is None:

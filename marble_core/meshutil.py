@@ -25,9 +25,22 @@ __all__ = [
     "surface_area",
     "triangulate_polygons",
     "unique_edges",
+    "unique_ints",
     "vertex_normals",
     "weld_vertices",
 ]
+
+
+def unique_ints(values: np.ndarray) -> np.ndarray:
+    """The sorted distinct values of an integer array (``np.unique(values)``), by one sort.
+
+    numpy 2.4's ``np.unique`` hashes integer arrays: 15 s for 11.5M edge keys of a large range
+    on these machines, against 0.2 s to sort them (20 ms against 0.3 ms at 10k).
+    """
+    s = np.sort(np.asarray(values).ravel())
+    if s.size < 2:
+        return s
+    return s[np.concatenate(([True], s[1:] != s[:-1]))]
 
 
 def _as_faces(faces: np.ndarray) -> np.ndarray:
@@ -147,7 +160,7 @@ def is_manifold_oriented(faces: np.ndarray, *, check_vertices: bool = True) -> b
         return False
     n = int(f.max()) + 1
     directed = _edge_keys(_directed_edges(f), n)
-    if np.unique(directed).size != directed.size:
+    if unique_ints(directed).size != directed.size:
         return False
     _, counts = edge_face_counts(f)
     if np.any(counts > 2):

@@ -51,6 +51,7 @@ from numpy.typing import NDArray
 
 from marble_core import remesh_kernels as K
 from marble_core.cores import untangle as untangle_cores
+from marble_core.meshutil import unique_ints
 from marble_core.remesh_rules import MIN_REMESH_VERTICES, default_min_edge, min_edge_fits
 
 __all__ = [
@@ -98,6 +99,7 @@ _FLIP_CHUNK = 5_000
 _NORMAL_CHUNK = 50_000
 # New rest points per evaluate call (bounds memory and the time between polls).
 _BATCH = 16_384
+_MIN_BATCH = 256
 # Normal-driven (angle, colour and fold) splits stop at this generation of midpoints: where f
 # crumples the surface (near a vortex axis) the normals never settle. A crease of f (a weld's
 # plane) is followed down to edges of 2 * min_edge, never resolved further.
@@ -285,6 +287,10 @@ class _Remesher:
         self.cancel_cb = cancel
         self.max_passes = int(max_passes)
         self._fraction = 0.0
+        # New points a call of evaluate: fewer where the callback says one point costs more (a
+        # long history; cancel is polled between calls). Fixed per call of remesh, so the same
+        # input gives the same batches, and the same float32 origins on OpenCL.
+        self.batch = int(min(_BATCH, max(_MIN_BATCH, getattr(evaluate, "batch", _BATCH))))
         self.cos_max = math.cos(math.radians(settings.max_angle))
         self.cos_min = math.cos(math.radians(settings.min_angle))
         size = float(np.linalg.norm(np.ptp(rest, axis=0))) if n else 0.0
@@ -348,13 +354,14 @@ class _Remesher:
     def new_points(self, rest_pts: ArrayF, owner: NDArray[np.int32]
                    ) -> tuple[ArrayF, ArrayF, ArrayI]:
         """Project new rest points, map them through f and label them, in batches of at most
-        ``_BATCH`` points (cancel is polled between batches)."""
+        ``self.batch`` points (cancel is polled between batches)."""
         k = len(rest_pts)
         out_r = np.empty((k, 3))
         out_d = np.empty((k, 3))
         out_l = np.zeros(k, np.int64)
-        for lo in range(0, k, _BATCH):
-            hi = min(k, lo + _BATCH)
+        lo = 0
+        while lo < k:
+            hi = min(k, lo + self.batch)
             p, o = rest_pts[lo:hi], owner[lo:hi]
             if self.project is not None:
                 p = np.asarray(self.project(p, o), dtype=np.float64)
@@ -366,6 +373,7 @@ class _Remesher:
             if self.label_cb is not None:
                 out_l[lo:hi] = self.labels_of(p, o)
             self.check()
+            lo = hi
         return out_r, out_d, out_l
 
     # ---------------------------------------------------------------- storage
@@ -625,7 +633,8 @@ def remesh(
         Object id of each vertex; edges never join two objects.
     evaluate : callable
         ``evaluate(rest_points (K, 3), owner (K,)) -> (K, 3)``: maps new rest points through
-        their objects' later tools. Called once per round.
+        their objects' later tools. Called once per round, in batches of at most 16,384 points,
+        or of its ``batch`` attribute where it has one (fewer where a point costs more).
     settings : RemeshSettings
     project : callable, optional
         ``project(rest_points, owner) -> rest_points`` on the exact primitive surfaces; identity
@@ -705,7 +714,7 @@ def _long_edges(deformed: ArrayF, faces: ArrayI, max_edge: float,
             keys.append(lo * np.int64(len(deformed)) + hi)
         if check is not None:
             check()
-    return int(np.unique(np.concatenate(keys)).size) if keys else 0
+    return int(unique_ints(np.concatenate(keys)).size) if keys else 0
 
 
 def warm_up() -> float:

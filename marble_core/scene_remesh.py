@@ -41,6 +41,9 @@ __all__ = ["RemeshJob", "evaluate_callback", "pattern_label", "project_callback"
            "remesh_scene"]
 
 
+_POINT_TOOLS = 1 << 22
+
+
 def evaluate_callback(tools: Sequence[Tool], births: np.ndarray,
                       backend: DeformBackend | None = None) -> Evaluate:
     """The ``evaluate`` callback: points of object ``o`` through ``tools[births[o]:]``."""
@@ -51,6 +54,10 @@ def evaluate_callback(tools: Sequence[Tool], births: np.ndarray,
     def evaluate(points: ArrayF, owner: NDArray[np.int32]) -> ArrayF:
         return np.asarray(backend.deform(tools, points, births[owner]), dtype=np.float64)
 
+    # Points per call for the remesher: about 4M point-tool evaluations (7 ms on PoCL's CPU
+    # device), so a history of thousands of tools still lets cancel be polled often; every
+    # history of up to 256 tools keeps the remesher's full batch.
+    evaluate.batch = max(1, _POINT_TOOLS // max(len(tools), 1))  # type: ignore[attr-defined]
     return evaluate
 
 

@@ -457,9 +457,15 @@ def test_a_mesh_folded_beyond_the_work_bounds_is_left_and_reported(monkeypatch, 
     pts = np.concatenate([a, b + (5.0, 0.0, 0.0)])
     faces = np.concatenate([fa, fb + len(a)])
     assert cores.untangle(pts, faces, max_edge=0.6).cores == 2
-    monkeypatch.setattr(cores, bound, 50)
+    folded = int(cores.folded_faces(pts, faces).sum())
+    # The faces bound above the folded faces (their surroundings are more), the pairs one low.
+    monkeypatch.setattr(cores, bound, folded if bound == "MAX_CHECKED_FACES" else 50)
     out = cores.untangle(pts, faces, max_edge=0.6)
     assert (out.cores, out.failed) == (0, 2)
+    np.testing.assert_array_equal(out.faces, faces)
+    monkeypatch.setattr(cores, "MAX_CHECKED_FACES", folded - 1)  # fewer than the folded faces
+    out = cores.untangle(pts, faces, max_edge=0.6)
+    assert (out.cores, out.failed) == (0, 1)
     np.testing.assert_array_equal(out.faces, faces)
 
 

@@ -348,3 +348,13 @@ def test_expand_polygons_strips() -> None:
     assert np.all(mu.face_normals(pts, tri)[:, 2] < 0) or np.all(
         mu.face_normals(pts, tri)[:, 2] > 0
     )
+
+
+@pytest.mark.parametrize("size", [0, 1, 2, 7, 1000, 100_000])
+def test_unique_ints_equals_numpys_unique(size):
+    rng = np.random.default_rng(size)
+    for values in (rng.integers(-5, 5, size), rng.integers(0, 4 * 10**12, size),
+                   rng.integers(0, 50, (size, 3))):
+        got = mu.unique_ints(values)
+        np.testing.assert_array_equal(got, np.unique(values))
+        assert got.dtype == values.dtype

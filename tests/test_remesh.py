@@ -417,3 +417,34 @@ def test_the_session_and_the_remesher_apply_the_same_setting_rules() -> None:
         session_ok = accepts(Remesh, min_edge=min_edge)
         remesher_ok = accepts(RemeshSettings, min_edge=min_edge)
         assert session_ok == remesher_ok == (min_edge < 0.05), min_edge
+
+
+def test_new_points_are_evaluated_in_the_callbacks_batches():
+    # A callback that says a point is costly (a long history) gets smaller calls, so cancel
+    # is polled between them; the result is the same mesh.
+    rest, deformed, faces, evaluate, project, _ = _twisted_sphere()
+    settings = RemeshSettings(max_edge=0.1)
+    sizes: list[int] = []
+
+    def small(p, o):
+        sizes.append(len(p))
+        return evaluate(p, o)
+
+    small.batch = 300
+    got = remesh(rest, deformed, faces, np.zeros(len(rest), np.int32), small, settings,
+                 project=project)
+    want = remesh(rest, deformed, faces, np.zeros(len(rest), np.int32), evaluate, settings,
+                  project=project)
+    assert max(sizes) == 300 and len(sizes) > 3
+    np.testing.assert_array_equal(got.faces, want.faces)
+    np.testing.assert_array_equal(got.deformed, want.deformed)
+
+
+def test_a_long_history_asks_for_smaller_batches():
+    from marble_core.scene_remesh import evaluate_callback
+    from marble_core.tools import Line
+
+    line = Line(point=(0, 0, 0), direction=(1, 0, 0), alpha=0.1, lam=0.2)
+    assert evaluate_callback([line] * 14, np.zeros(1, np.int32)).batch >= 16_384
+    long = evaluate_callback([line] * 5000, np.zeros(1, np.int32))
+    assert 256 <= long.batch <= 1000

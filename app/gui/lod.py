@@ -26,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from marble_core.meshutil import unique_ints
+
 from .engine import FastNormals
 from .jobs import ChildProcess, JobLane
 
@@ -63,14 +65,14 @@ def simplify(points: np.ndarray, faces: np.ndarray, target: int = PROXY_FACES
     pts = np.asarray(points, dtype=np.float64)
     tri = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     if len(tri) <= target:
-        used = np.unique(tri)
+        used = unique_ints(tri)
         remap = np.zeros(len(pts), np.int64)
         remap[used] = np.arange(len(used))
         return used, remap[tri]
     out_pts, out_tri = fast_simplification.simplify(
         pts.astype(np.float32), tri.astype(np.int32), target_reduction=1.0 - target / len(tri))
     # Snap every proxy vertex to the mesh's nearest used vertex: on the surface, with ids.
-    used = np.unique(tri)
+    used = unique_ints(tri)
     _, nearest = cKDTree(pts[used]).query(np.asarray(out_pts, dtype=np.float64))
     ids = used[np.asarray(nearest, dtype=np.int64)]
     index, inverse = np.unique(ids, return_inverse=True)
