@@ -41,7 +41,7 @@ __all__ = ["RemeshJob", "evaluate_callback", "pattern_label", "project_callback"
            "remesh_scene"]
 
 
-_POINT_TOOLS = 1 << 22
+_POINT_TOOLS = 1 << 23
 
 
 def evaluate_callback(tools: Sequence[Tool], births: np.ndarray,
@@ -54,9 +54,10 @@ def evaluate_callback(tools: Sequence[Tool], births: np.ndarray,
     def evaluate(points: ArrayF, owner: NDArray[np.int32]) -> ArrayF:
         return np.asarray(backend.deform(tools, points, births[owner]), dtype=np.float64)
 
-    # Points per call for the remesher: about 4M point-tool evaluations (7 ms on PoCL's CPU
-    # device), so a history of thousands of tools still lets cancel be polled often; every
-    # history of up to 256 tools keeps the remesher's full batch.
+    # Points per call for the remesher: about 8M point-tool evaluations (15 ms on PoCL's CPU
+    # device), so a history of thousands of tools still lets cancel be polled often (5,000
+    # tools: 1,677 points a call, longest gap 150 -> 43 ms; half that was 18% slower, the
+    # launches' fixed cost); every history of up to 512 tools keeps the full batch.
     evaluate.batch = max(1, _POINT_TOOLS // max(len(tools), 1))  # type: ignore[attr-defined]
     return evaluate
 

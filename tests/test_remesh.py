@@ -447,4 +447,4 @@ def test_a_long_history_asks_for_smaller_batches():
     line = Line(point=(0, 0, 0), direction=(1, 0, 0), alpha=0.1, lam=0.2)
     assert evaluate_callback([line] * 14, np.zeros(1, np.int32)).batch >= 16_384
     long = evaluate_callback([line] * 5000, np.zeros(1, np.int32))
-    assert 256 <= long.batch <= 1000
+    assert 256 <= long.batch <= 2000
