@@ -351,18 +351,19 @@ class _Remesher:
             self.progress_cb(self._fraction, message)
         self.check()
 
-    def new_points(self, rest_pts: ArrayF, owner: NDArray[np.int32]
-                   ) -> tuple[ArrayF, ArrayF, ArrayI]:
-        """Project new rest points, map them through f and label them, in batches of at most
-        ``self.batch`` points (cancel is polled between batches)."""
-        k = len(rest_pts)
+    def new_points(self, ea: ArrayI, eb: ArrayI) -> tuple[ArrayF, ArrayF, ArrayI]:
+        """The midpoints of rest edges ``ea``-``eb``: projected, mapped through f and labelled,
+        in batches of at most ``self.batch`` points (cancel is polled between batches; each
+        batch's midpoints are made there, not all at once: at 2M splits that was 150 MB)."""
+        k = len(ea)
         out_r = np.empty((k, 3))
         out_d = np.empty((k, 3))
         out_l = np.zeros(k, np.int64)
         lo = 0
         while lo < k:
             hi = min(k, lo + self.batch)
-            p, o = rest_pts[lo:hi], owner[lo:hi]
+            a, b = ea[lo:hi], eb[lo:hi]
+            p, o = 0.5 * (self.R[a] + self.R[b]), self.owner[a]
             if self.project is not None:
                 p = np.asarray(self.project(p, o), dtype=np.float64)
             self.check()
@@ -381,8 +382,12 @@ class _Remesher:
     def grow(self, vertices: int, faces: int) -> None:
         """Make room for ``vertices`` more vertices and ``faces`` more faces."""
         need_v, need_f = self.nv + vertices, self.nf + faces
+        # Never beyond what max_vertices allows (rows of deleted vertices count: a split needs
+        # room below it, and adds at most two faces): at 2M vertices the 1.5x growth left up to
+        # 1M rows and 2M faces unused, 200 MB.
+        room = max(self.s.max_vertices - need_v, 0)
         if need_v > len(self.R):
-            cap = max(need_v, len(self.R) * 3 // 2)
+            cap = max(need_v, min(len(self.R) * 3 // 2, need_v + room))
             for name, fill in (("R", 0.0), ("D", 0.0), ("owner", 0), ("labels", 0),
                                ("gen", 0), ("weight", 1.0), ("vhe", -1), ("flags", 0),
                                ("touched", K.ALL), ("vn", 0.0)):
@@ -391,7 +396,7 @@ class _Remesher:
                 new[: self.nv] = old[: self.nv]
                 setattr(self, name, new)
         if need_f > len(self.F):
-            cap = max(need_f, len(self.F) * 3 // 2)
+            cap = max(need_f, min(len(self.F) * 3 // 2, need_f + 2 * room))
             new = np.full((cap, 3), -1, np.int64)
             new[: self.nf] = self.F[: self.nf]
             self.F = new
@@ -445,7 +450,7 @@ class _Remesher:
             vn = self.normals()
             faces = self.around(K.SPLIT, K.STAR_FACES)
             mark = np.zeros(3 * self.nf, dtype=bool)
-            marked, m = np.empty(2 * faces.size + 16, np.int64), 0
+            marked, m = np.empty(faces.size + 16, np.int64), 0  # grown by the kernel if need be
             for lo in range(0, faces.size, _NORMAL_CHUNK):
                 marked, m = K.split_marks(
                     faces, lo, min(faces.size, lo + _NORMAL_CHUNK), self.F, self.opp, self.R,
@@ -467,9 +472,9 @@ class _Remesher:
                 self.stopped = True
                 if ea.size == 0:
                     break
-            mr, md, ml = self.new_points(0.5 * (self.R[ea] + self.R[eb]), self.owner[ea])
-            self.grow(ea.size, 2 * ea.size)
+            self.grow(ea.size, 2 * ea.size)  # first: the old arrays go before the points come
             self.check()
+            mr, md, ml = self.new_points(ea, eb)
             for lo in range(0, ea.size, _SPLIT_CHUNK):
                 self.nf, self.nv, done = K.apply_splits(
                     ea, eb, lo, min(ea.size, lo + _SPLIT_CHUNK), mr, md, ml, self.F, self.opp,
@@ -477,10 +482,12 @@ class _Remesher:
                     self.weight, self.nf, self.nv, self.keep_new, self.touched)
                 total += done
                 self.check()
+            count = ea.size
+            del faces, ea, eb, el, eh, mark, marked, mr, md, ml, order  # not alive next round
             # Flips around the new vertices before the next round: bisecting the longest edge
             # of a thin triangle of M' makes a short edge that a collapse would undo.
             self.flip_phase(sweeps=2)
-            self.report(base + span * (1 - 0.6 ** (r + 1)), f"split {ea.size} edges")
+            self.report(base + span * (1 - 0.6 ** (r + 1)), f"split {count} edges")
         self.splits += total
         return total
 
@@ -524,8 +531,7 @@ class _Remesher:
         ml = np.zeros(ea.size, np.int64)
         m = np.flatnonzero(em)
         if m.size:
-            mr[m], md[m], ml[m] = self.new_points(
-                0.5 * (self.R[ea[m]] + self.R[eb[m]]), self.owner[ea[m]])
+            mr[m], md[m], ml[m] = self.new_points(ea[m], eb[m])
         moved = np.zeros(self.nv, dtype=bool)
         total = 0
         for lo in range(0, ea.size, _COLLAPSE_CHUNK):
