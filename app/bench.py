@@ -241,7 +241,7 @@ def small_tools_session(n: int, *, singular: bool = False, seed: int = 0,
                                      "remesh": remesh, "steps": steps}))
 
 
-#: Cases of many small tools (rows of the remesh bench): name, tools, singular.
+#: Cases of many small tools (rows of the remesh bench): name, tool count, singular.
 SMALL_TOOL_CASES = (("sphere + 5,000 small tools", 5000, False),
                     ("sphere + 2,500 singular swirls", 2500, True))
 

@@ -219,6 +219,15 @@ def intersecting_faces(points: ArrayF, faces: ArrayI,
     return hit
 
 
+def _crosses(points: ArrayF, faces: ArrayI, check: Callable[[], None]) -> bool | None:
+    """Whether some face of ``faces`` crosses another; None beyond :data:`MAX_PAIRS`."""
+    try:
+        return bool(intersecting_faces(points, faces, check, any_only=True,
+                                       max_pairs=MAX_PAIRS).any())
+    except TooManyPairs:
+        return None
+
+
 def _clusters(label: ArrayI, vmask: Mask) -> int:
     """Number of clusters of the vertices in ``vmask`` (labelled by :func:`_components`)."""
     return int(mu.unique_ints(label[vmask]).size)
@@ -515,13 +524,12 @@ def untangle(points: ArrayF, faces: ArrayI, max_edge: float, *,
         lf = faces[local]
         region_v = _grow(cluster, lf, 1)
         near = np.flatnonzero(region_v[lf].any(axis=1))
-        try:
-            if not intersecting_faces(points, lf[near], check, any_only=True,
-                                      max_pairs=MAX_PAIRS).any():
-                continue  # a fold, not a tangle
-        except TooManyPairs:
+        crosses = _crosses(points, lf[near], check)
+        if crosses is None:  # over the bound: not repaired
             failed += 1
             continue
+        if not crosses:
+            continue  # a fold, not a tangle
         done = False
         for rings in range(1, MAX_RINGS + 1):
             check()
@@ -542,12 +550,8 @@ def untangle(points: ArrayF, faces: ArrayI, max_edge: float, *,
             around = _grow(core_v, candidate, CHECK_RINGS)
             check()
             checked = np.flatnonzero(around[candidate].any(axis=1))
-            try:
-                if intersecting_faces(points, candidate[checked], check, any_only=True,
-                                      max_pairs=MAX_PAIRS).any():
-                    continue
-            except TooManyPairs:
-                continue  # not known to be free of crossings: not taken
+            if _crosses(points, candidate[checked], check) is not False:
+                continue  # it crosses, or is not known not to: not taken
             keep = np.ones(len(faces), dtype=bool)
             keep[local[region]] = False
             faces = np.concatenate([faces[keep], new])

@@ -248,6 +248,11 @@ class RemeshResult:
 # --------------------------------------------------------------------------- the driver
 
 
+#: The per-vertex arrays of :class:`_Remesher` and the value of a row not yet used.
+_VERTEX_ARRAYS = (("R", 0.0), ("D", 0.0), ("owner", 0), ("labels", 0), ("gen", 0),
+                  ("weight", 1.0), ("vhe", -1), ("flags", 0), ("touched", K.ALL), ("vn", 0.0))
+
+
 class _Remesher:
     """State of one :func:`remesh` call: the half-edge arrays of
     :mod:`marble_core.remesh_kernels`, grown by splits, compacted at the end."""
@@ -388,9 +393,7 @@ class _Remesher:
         room = max(self.s.max_vertices - need_v, 0)
         if need_v > len(self.R):
             cap = max(need_v, min(len(self.R) * 3 // 2, need_v + room))
-            for name, fill in (("R", 0.0), ("D", 0.0), ("owner", 0), ("labels", 0),
-                               ("gen", 0), ("weight", 1.0), ("vhe", -1), ("flags", 0),
-                               ("touched", K.ALL), ("vn", 0.0)):
+            for name, fill in _VERTEX_ARRAYS:
                 old = getattr(self, name)
                 new = np.full((cap,) + old.shape[1:], fill, dtype=old.dtype)
                 new[: self.nv] = old[: self.nv]
@@ -418,8 +421,7 @@ class _Remesher:
     def release(self) -> None:
         """Drop the half-edge arrays once :meth:`live` has compacted them: the cores step
         after it needs the memory (at ``max_vertices`` they are about 0.6 GB)."""
-        for name in ("R", "D", "vn", "weight", "F", "opp", "vhe", "owner", "labels", "gen",
-                     "flags", "touched"):
+        for name in [name for name, _ in _VERTEX_ARRAYS] + ["F", "opp"]:
             old = getattr(self, name)
             setattr(self, name, np.zeros((0,) + old.shape[1:], dtype=old.dtype))
 

@@ -39,7 +39,7 @@ from marble_core.evaluate import (
 from marble_core.tools import Tool, Weld
 
 from .device import OpenCLError, select_device
-from .records import RECORD_SIZE, layout_defines, pack_tool, pack_tools
+from .records import RECORD_SIZE, layout_defines, pack_tools
 
 __all__ = ["OpenCLBackend", "OpenCLEvaluator", "Variant", "build_program", "kernel_source"]
 
@@ -419,8 +419,8 @@ class OpenCLEvaluator(IncrementalEvaluator):
         records = np.zeros((k, RECORD_SIZE), dtype=np.float32)
         keep = min(first_changed, len(self._records), k)
         records[:keep] = self._records[:keep]
-        for i in range(keep, k):
-            records[i] = pack_tool(tools[i], enabled=enabled[i], origin=self._origin)
+        if k > keep:  # one stacked packing: opening a long history packs thousands of tools
+            records[keep:] = pack_tools(tools[keep:], enabled[keep:], origin=self._origin)
         self._records = records
         if k > self._record_cap:
             self._record_cap = max(k, 2 * self._record_cap)

@@ -50,7 +50,6 @@ from __future__ import annotations
 
 import functools
 import math
-import threading
 from collections.abc import Sequence
 from typing import Any
 
@@ -114,7 +113,7 @@ def _set(row: np.ndarray, name: str, values: Sequence[float] | np.ndarray) -> No
 
 
 #: A projection ``F`` whose offset depends on the origin: (index of ``F_O``, ``F``, extra,
-#: period or None); see :meth:`_Template.at`.
+#: period or None); see :meth:`_Stack.at`.
 _Projection = tuple[int, np.ndarray, float, "float | None"]
 
 
@@ -159,33 +158,68 @@ def _frame(row: np.ndarray, projections: list[_Projection], m: np.ndarray, u: np
     _proj(row, projections, "FV", v / scale)
 
 
-class _Template:
-    """A tool's record without its origin: every field but ``A`` and the projections'
-    offsets, which :meth:`at` fills in for an origin. Frames and logarithms are computed once
-    per tool (:func:`_template` caches them), not once per evaluation."""
+class _Stack:
+    """Records of tools without their origin: every field but ``A`` and the projections'
+    offsets, which :meth:`at` fills in for an origin, for all the tools at once. Frames and
+    logarithms are computed once per tool (:func:`_template` caches a tool's own stack), and a
+    history's stack once (:func:`_stack`), not once per evaluation: a Python loop over the
+    tools took 3.7 s of a 14 s remesh under 2,500 tools (once per batch of new points).
 
-    __slots__ = ("point", "projections", "row")
+    ``rows`` and ``points`` per tool; per projection (see :func:`_proj`) its tool, field, ``F``,
+    extra offset and period (NaN: none)."""
 
-    def __init__(self, row: np.ndarray, point: np.ndarray,
-                 projections: list[_Projection]) -> None:
-        row.setflags(write=False)
-        point.setflags(write=False)
-        self.row, self.point, self.projections = row, point, tuple(projections)
+    __slots__ = ("extra", "f", "index", "period", "periodic", "points", "rows", "tool")
 
-    def at(self, origin: np.ndarray, enabled: bool) -> np.ndarray:
-        """The float64 record for points shifted by ``origin``."""
-        row = self.row.copy()
-        row[FIELDS["ENABLED"]] = 1.0 if enabled else 0.0
-        a = self.point - origin
-        row[FIELDS["AX"]:FIELDS["AX"] + 3] = a
-        for index, f, extra, period in self.projections:
-            # Summed in this order, as pack_tools does for whole histories (bit for bit).
-            offset = extra - (a[0] * f[0] + a[1] * f[1] + a[2] * f[2])
-            row[index] = offset if period is None else math.remainder(offset, period)
-        return row
+    def __init__(self, rows: np.ndarray, points: np.ndarray, tool: np.ndarray,
+                 index: np.ndarray, f: np.ndarray, extra: np.ndarray,
+                 period: np.ndarray) -> None:
+        self.rows, self.points = rows.reshape(-1, RECORD_SIZE), points.reshape(-1, 3)
+        self.tool, self.index, self.f = tool, index, f.reshape(-1, 3)
+        self.extra, self.period = extra, period
+        self.periodic = ~np.isnan(period)
+
+    @classmethod
+    def of_tool(cls, row: np.ndarray, point: np.ndarray,
+                projections: list[_Projection]) -> _Stack:
+        """The stack of one tool's template row, point and projections."""
+        return cls(row, point, np.zeros(len(projections), np.int64),
+                   np.array([p[0] for p in projections], dtype=np.int64),
+                   np.array([p[1] for p in projections], dtype=np.float64),
+                   np.array([p[2] for p in projections], dtype=np.float64),
+                   np.array([np.nan if p[3] is None else p[3] for p in projections],
+                            dtype=np.float64))
+
+    @classmethod
+    def join(cls, stacks: Sequence[_Stack]) -> _Stack:
+        """The stacks one after the other (a history of tools)."""
+        if not stacks:
+            return cls(np.zeros((0, RECORD_SIZE)), np.zeros((0, 3)), *(
+                np.zeros(0, dtype) for dtype in (np.int64, np.int64, np.float64, np.float64,
+                                                 np.float64)))
+        count = np.array([len(t.tool) for t in stacks], dtype=np.int64)
+        rows = np.array([len(t.rows) for t in stacks], dtype=np.int64)
+        first = np.repeat(np.cumsum(rows) - rows, count)  # each projection's tool's row
+        return cls(np.concatenate([t.rows for t in stacks]),
+                   np.concatenate([t.points for t in stacks]),
+                   np.concatenate([t.tool for t in stacks]) + first,
+                   *(np.concatenate([getattr(t, k) for t in stacks])
+                     for k in ("index", "f", "extra", "period")))
+
+    def at(self, origin: np.ndarray, enabled: Sequence[bool]) -> np.ndarray:
+        """The float64 records for points shifted by ``origin``."""
+        rows = self.rows.copy()
+        rows[:, FIELDS["ENABLED"]] = np.asarray(enabled, dtype=bool)
+        a = self.points - origin
+        rows[:, FIELDS["AX"]:FIELDS["AX"] + 3] = a
+        ax = a[self.tool]
+        offset = self.extra - (ax[:, 0] * self.f[:, 0] + ax[:, 1] * self.f[:, 1]
+                               + ax[:, 2] * self.f[:, 2])
+        offset[self.periodic] = _remainder(offset[self.periodic], self.period[self.periodic])
+        rows[self.tool, self.index] = offset
+        return rows
 
 
-def _build_template(tool: Tool) -> _Template:
+def _build_template(tool: Tool) -> _Stack:
     row = np.zeros(RECORD_SIZE, dtype=np.float64)
     projections: list[_Projection] = []
     code = TYPE_CODES.get(getattr(tool, "type", ""))
@@ -195,7 +229,7 @@ def _build_template(tool: Tool) -> _Template:
     if isinstance(tool, SphereInsertion):
         row[FIELDS["RADIUS"]] = tool.radius
         row[FIELDS["RADIUS3"]] = tool.radius**3
-        return _Template(row, np.array(tool.center, dtype=np.float64), projections)
+        return _Stack.of_tool(row, np.array(tool.center, dtype=np.float64), projections)
     located: Any = tool  # every tool but the insertion has a point and a direction
     m = np.asarray(located.direction, dtype=np.float64)
     if isinstance(tool, Line):  # Line and Comb
@@ -243,10 +277,10 @@ def _build_template(tool: Tool) -> _Template:
             _proj(row, projections, "FV", v * (f[1] / math.pi), ph[1] / math.pi, period=2.0)
     else:  # pragma: no cover - TYPE_CODES covers every tool class
         raise TypeError(f"cannot pack {tool!r}")
-    return _Template(row, np.array(located.point, dtype=np.float64), projections)
+    return _Stack.of_tool(row, np.array(located.point, dtype=np.float64), projections)
 
 
-#: The tool's :class:`_Template`, cached by value (tools are frozen dataclasses of tuples and
+#: The tool's own :class:`_Stack`, cached by value (tools are frozen dataclasses of tuples and
 #: floats; a template is about 400 bytes).
 _template = functools.lru_cache(maxsize=4096)(_build_template)
 
@@ -275,7 +309,7 @@ def pack_tool(
     TypeError
         ``tool`` is not one of the seven tool types.
     """
-    return _template(tool).at(np.asarray(origin, dtype=np.float64), bool(enabled))
+    return _template(tool).at(np.asarray(origin, dtype=np.float64), (bool(enabled),))[0]
 
 
 def pack_tools(
@@ -305,18 +339,7 @@ def pack_tools(
     if len(enabled) != len(tools):
         raise ValueError(f"enabled has {len(enabled)} entries for {len(tools)} tools")
     o = np.asarray(origin, dtype=np.float64)
-    stack = _stack(tuple(tools))
-    rows = stack.rows.copy()
-    rows[:, FIELDS["ENABLED"]] = np.asarray(enabled, dtype=bool)
-    a = stack.points - o
-    rows[:, FIELDS["AX"]:FIELDS["AX"] + 3] = a
-    # Each projection's offset as _Template.at computes it, for every tool at once.
-    ax = a[stack.tool]
-    offset = stack.extra - (ax[:, 0] * stack.f[:, 0] + ax[:, 1] * stack.f[:, 1]
-                            + ax[:, 2] * stack.f[:, 2])
-    periodic = stack.periodic
-    offset[periodic] = _remainder(offset[periodic], stack.period[periodic])
-    rows[stack.tool, stack.index] = offset
+    rows = _stack(tuple(tools)).at(o, enabled)
     # Session values are bounded so that this cannot happen (tools.py); a tool built past
     # the bounds must not become an inf in float32 ("overflow in cast") and a silent no-op.
     bad = ~np.all(np.abs(rows) <= _FLOAT32_MAX, axis=1)
@@ -330,48 +353,33 @@ def pack_tools(
 _FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
-class _Stack:
-    """The templates of a tool history stacked: their rows and points, and every projection
-    as (tool, field, F, extra, period) columns, so :func:`pack_tools` shifts a history of
-    thousands of tools to an origin with a few array operations (a Python loop over the tools
-    took 3.7 s of a 14 s remesh under 2,500 tools: once per batch of new points)."""
+class _Ids:
+    """A history as a cache key by its tools' identities (tools are frozen: the same objects
+    are the same values; the key holds them, so no id is reused while it is cached). Hashing
+    5,000 tools by value at every call cost more than the packing."""
 
-    __slots__ = ("extra", "f", "index", "period", "periodic", "points", "rows", "tool", "tools")
+    __slots__ = ("ids", "tools")
 
     def __init__(self, tools: tuple[Tool, ...]) -> None:
-        templates = [_template(t) for t in tools]
-        self.tools = tools  # held: the cache key is their identities
-        self.rows = np.array([t.row for t in templates]).reshape(len(tools), RECORD_SIZE)
-        self.points = np.array([t.point for t in templates], dtype=np.float64).reshape(-1, 3)
-        projections = [(i, *p) for i, t in enumerate(templates) for p in t.projections]
-        self.tool = np.array([p[0] for p in projections], dtype=np.int64)
-        self.index = np.array([p[1] for p in projections], dtype=np.int64)
-        self.f = np.array([p[2] for p in projections], dtype=np.float64).reshape(-1, 3)
-        self.extra = np.array([p[3] for p in projections], dtype=np.float64)
-        self.period = np.array([np.nan if p[4] is None else p[4] for p in projections],
-                               dtype=np.float64)
-        self.periodic = ~np.isnan(self.period)
+        self.tools, self.ids = tools, tuple(map(id, tools))
+
+    def __hash__(self) -> int:
+        return hash(self.ids)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, _Ids) and self.ids == other.ids
 
 
-_STACKS: dict[tuple[int, ...], _Stack] = {}
-_STACKS_KEPT = 8
-_STACKS_LOCK = threading.Lock()  # the window's thread and its remesh worker both pack
+@functools.lru_cache(maxsize=8)
+def _history(key: _Ids) -> _Stack:
+    return _Stack.join([_template(t) for t in key.tools])
 
 
 def _stack(tools: tuple[Tool, ...]) -> _Stack:
-    """The :class:`_Stack` of ``tools``, cached by the tools' identities (tools are frozen:
-    the same objects are the same values; the entry holds them, so no id is reused while it
-    is cached). The remesher packs the same history once per batch of new points."""
-    key = tuple(map(id, tools))
-    with _STACKS_LOCK:
-        found = _STACKS.pop(key, None)
-    if found is None:
-        found = _Stack(tools)
-    with _STACKS_LOCK:
-        while len(_STACKS) >= _STACKS_KEPT:
-            _STACKS.pop(next(iter(_STACKS)))
-        _STACKS[key] = found  # most recently used last
-    return found
+    """The :class:`_Stack` of a history: one tool's own (a drag's changed step: no history
+    cache entry for it), else the history's, cached by identity (the remesher packs the same
+    history once per batch of new points)."""
+    return _template(tools[0]) if len(tools) == 1 else _history(_Ids(tools))
 
 
 def _remainder(x: np.ndarray, period: np.ndarray) -> np.ndarray:
