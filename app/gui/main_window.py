@@ -1144,16 +1144,24 @@ class MainWindow(QMainWindow):
         self.statusBar().showMessage(f"wrote {path} ({w}×{h})", 4000)
         return out
 
+    def export_format(self) -> str:
+        """The suffix the export dialog starts with: the format last exported (UI state, kept
+        in QSettings), else OBJ."""
+        value = str(self.settings.value("export_format", ".obj") or ".obj")
+        return value if value in EXPORT_FILTERS else ".obj"
+
     def export_dialog(self) -> None:
-        """File → Export Mesh…"""
+        """File → Export Mesh… (the default name and the selected filter name one format)."""
+        suffix = self.export_format()
         path, chosen = QFileDialog.getSaveFileName(self, "Export mesh",
-                                                   self.output_path(".obj", pictures=False),
-                                                   ";;".join(EXPORT_FILTERS.values()))
+                                                   self.output_path(suffix, pictures=False),
+                                                   ";;".join(EXPORT_FILTERS.values()),
+                                                   EXPORT_FILTERS[suffix])
         if not path:
             return
         if Path(path).suffix.lower() not in EXPORT_FILTERS:
-            suffix = next((s for s, f in EXPORT_FILTERS.items() if f == chosen), ".vtp")
-            path += suffix
+            # A name typed without a known suffix gets the chosen filter's; a typed one wins.
+            path += next((s for s, f in EXPORT_FILTERS.items() if f == chosen), suffix)
         self.export_mesh(path)
 
     def export_mesh(self, path: str | Path) -> Path | None:
@@ -1171,6 +1179,7 @@ class MainWindow(QMainWindow):
         except Exception as exc:  # noqa: BLE001
             self.report_error("Cannot export", one_line(exc))
             return None
+        self.settings.setValue("export_format", p.suffix.lower())
         self.statusBar().showMessage(f"wrote {p}", 4000)
         return p
 

@@ -226,6 +226,33 @@ def test_export_mesh_formats(window, tmp_path):
     assert window.export_mesh(tmp_path / "model.xyz") is None and window.errors
 
 
+def test_export_dialog_names_one_format_and_remembers_the_last(window, tmp_path, monkeypatch):
+    from PySide6.QtWidgets import QFileDialog
+
+    from app.gui.main_window import EXPORT_FILTERS
+
+    asked = []
+    answer = {"path": "", "filter": ""}
+
+    def fake(parent, caption, directory, filters, selected=""):
+        asked.append((Path(directory).suffix, selected))
+        return answer["path"], answer["filter"]
+
+    monkeypatch.setattr(QFileDialog, "getSaveFileName", staticmethod(fake))
+    window.export_dialog()  # cancelled
+    assert asked[-1] == (".obj", EXPORT_FILTERS[".obj"]), "the name and the filter agree"
+    answer.update(path=str(tmp_path / "piece"), filter=EXPORT_FILTERS[".stl"])
+    window.export_dialog()  # no suffix typed: the chosen filter's
+    assert (tmp_path / "piece.stl").stat().st_size > 0
+    window.export_dialog()
+    assert asked[-1] == (".stl", EXPORT_FILTERS[".stl"]), "the last format exported"
+    answer.update(path=str(tmp_path / "typed.ply"), filter=EXPORT_FILTERS[".stl"])
+    window.export_dialog()  # a typed suffix wins over the filter
+    assert (tmp_path / "typed.ply").is_file() and not (tmp_path / "typed.ply.stl").exists()
+    window.export_dialog()
+    assert asked[-1] == (".ply", EXPORT_FILTERS[".ply"])
+
+
 def test_timeline_and_play(make_window, qtbot):
     session = append_step(small_session(), build_step("weld", (0, 0, 0), (0, 0.8, 0),
                                                       (0, 0, -1)))
