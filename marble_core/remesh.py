@@ -270,6 +270,7 @@ class _Remesher:
         cancel: Callable[[], bool] | None,
         max_passes: int,
         label: Label | None = None,
+        refined: Callable[[RemeshResult], None] | None = None,
     ) -> None:
         rest = np.asarray(rest, dtype=np.float64)
         deformed = np.asarray(deformed, dtype=np.float64)
@@ -290,6 +291,7 @@ class _Remesher:
         self.s = settings
         self.progress_cb = progress
         self.cancel_cb = cancel
+        self.refined_cb = refined
         self.max_passes = int(max_passes)
         self._fraction = 0.0
         # New points a call of evaluate: fewer where the callback says one point costs more (a
@@ -583,6 +585,15 @@ class _Remesher:
         self.flips += total
         return total
 
+    def show_refined(self) -> None:
+        """Hand the mesh after the first split phase to the ``refined`` callback."""
+        assert self.refined_cb is not None
+        rest, deformed, faces, owner = self.live()
+        self.refined_cb(RemeshResult(rest=rest, deformed=deformed, faces=faces, owner=owner,
+                                     splits=self.splits, flips=self.flips, passes=1,
+                                     stopped_by_max_vertices=self.stopped))
+        self.check()
+
     def run(self) -> tuple[int, bool]:
         """Split, collapse and flip passes until one changes nothing."""
         converged = False
@@ -595,6 +606,8 @@ class _Remesher:
                                                      0.15 * 0.5 ** p)
             self.keep_new = p >= 2  # from the third split phase on (see _KEEP)
             split = self.split_phase(base, 0.6 * span)
+            if p == 0 and split and self.refined_cb is not None:
+                self.show_refined()
             if self.stopped:
                 break
             # Collapses and flips enable each other: alternate until neither finds work.
@@ -628,6 +641,7 @@ def remesh(
     cancel: Callable[[], bool] | None = None,
     max_passes: int = 50,
     untangle: bool = True,
+    refined: Callable[[RemeshResult], None] | None = None,
 ) -> RemeshResult:
     """Adaptively remesh a deformed mesh and its rest mesh together.
 
@@ -662,6 +676,13 @@ def remesh(
         At the end, retriangulate the cores where ``M'`` crosses itself because ``f`` swirls
         without bound (a vortex or shell axis through the surface; see
         :func:`marble_core.cores.untangle`). The points stay; only the connectivity changes.
+    refined : callable, optional
+        ``refined(result)``, called once (on the calling thread) with the mesh after the first
+        split phase, when it split anything: a progressive display can show it while the
+        rest runs (on the demos and the app's incremental remeshes it comes after 20-40% of
+        the time). It is compact, f-consistent, closed and manifold like the final mesh, its
+        edges of M' within ``max_edge`` (unless stopped), but not yet cleaned up: short edges
+        not collapsed, singular cores not untangled, ``converged`` False.
 
     Returns
     -------
@@ -677,7 +698,7 @@ def remesh(
     """
     start = time.perf_counter()
     state = _Remesher(rest, deformed, faces, owner, evaluate, settings, project, progress,
-                      cancel, max_passes, label)
+                      cancel, max_passes, label, refined)
     passes, converged = state.run()
     rest_out, deformed_out, faces_out, owner_out = state.live()
     state.release()

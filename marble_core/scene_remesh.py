@@ -153,7 +153,7 @@ class RemeshJob:
                    patterns=[o.pattern for o in scene.objects], settings=settings)
 
     def run(self, backend: DeformBackend | None = None, **kw: Any) -> RemeshResult:
-        """Remesh (``kw``: ``progress``, ``cancel``, ``max_passes`` of
+        """Remesh (``kw``: ``progress``, ``cancel``, ``max_passes``, ``refined`` of
         :func:`~marble_core.remesh.remesh`); new points are evaluated with ``backend``."""
         return remesh(self.rest, self.deformed, self.faces, self.owner,
                       evaluate_callback(self.tools, self.births, backend), self.settings,

@@ -331,6 +331,39 @@ def test_progress_and_cancel():
     assert len(calls) == 1
 
 
+def test_the_first_refinement_is_handed_over_before_the_clean_up():
+    """``refined`` gets the mesh after the first split phase once: already closed, manifold,
+    f-consistent and within max_edge; the clean-up after it still changes it, and the final
+    result is the one a remesh without the callback returns."""
+    rest, deformed, faces, evaluate, project, tools = _twisted_sphere()
+    settings = RemeshSettings(max_edge=0.12, min_edge=0.03)
+    owner = np.zeros(len(rest), np.int32)
+    seen, progress = [], []
+    res = remesh(rest, deformed, faces, owner, evaluate, settings, project=project,
+                 progress=lambda fr, msg: progress.append(fr),
+                 refined=lambda r: seen.append((r, len(progress))))
+    assert len(seen) == 1
+    first, at = seen[0]
+    assert 0 < at < len(progress), "handed over while the remesh runs"
+    assert mu.is_closed(first.faces) and mu.is_manifold_oriented(first.faces)
+    assert mu.euler_characteristic(len(first.rest), first.faces) == 2
+    np.testing.assert_allclose(first.deformed, NumpyBackend().deform(tools, first.rest),
+                               atol=1e-9)
+    assert _edges_len(first.deformed, first.faces).max() <= settings.max_edge * (1 + 1e-12)
+    assert not first.converged and first.splits > 0 and first.collapses == 0
+    assert res.collapses > 0 and len(res.faces) != len(first.faces), "cleaned up after it"
+    plain = remesh(rest, deformed, faces, owner, evaluate, settings, project=project)
+    np.testing.assert_array_equal(plain.faces, res.faces)
+    np.testing.assert_array_equal(plain.rest, res.rest)
+    # Nothing to split: no hand-over (a coarsening only).
+    fine, ffaces = icosphere((0, 0, 0), 1.0, 0.05)
+    again = []
+    remesh(fine, fine, ffaces, np.zeros(len(fine), np.int32), lambda p, o: p,
+           RemeshSettings(max_edge=0.3), project=lambda p, o: project_sphere(p, (0, 0, 0), 1.0),
+           refined=again.append)
+    assert again == []
+
+
 def test_max_vertices_stops_refinement():
     rest, deformed, faces, evaluate, project, _ = _twisted_sphere()
     res = remesh(rest, deformed, faces, np.zeros(len(rest), np.int32), evaluate,

@@ -810,7 +810,7 @@ class SceneEngine:
 
     def apply_remesh(
         self, rest: np.ndarray, faces: np.ndarray, owner: np.ndarray, key: Any = None,
-        remeshed_for: dict[int, Any] | None = None,
+        remeshed_for: dict[int, Any] | None = None, *, refined_only: bool = False,
     ) -> bool:
         """Replace the rest meshes of the remeshed objects (those in ``owner``); returns False
         if stale.
@@ -818,7 +818,9 @@ class SceneEngine:
         ``key`` is the topology key of the job's input; a result for other objects is dropped.
         ``remeshed_for`` maps each object to the effective history it was remeshed for
         (:meth:`remesh_input`'s ``remeshed_for``; default: the current one); results are kept
-        in :attr:`cache` under it.
+        in :attr:`cache` under it. ``refined_only``: a remesh's first refinement
+        (:func:`~marble_core.remesh.remesh`'s ``refined``), shown but never cached, and its
+        objects still need their remesh.
         """
         if self.scene is None or self.session is None:
             return False
@@ -841,6 +843,8 @@ class SceneEngine:
             part = (rest[vid], local[faces[face_owner == oid]])
             new_parts[oid] = part
             eff = current[oid] if remeshed_for is None else remeshed_for.get(oid)
+            if refined_only:
+                eff = None  # not final: neither cached nor counted as this history's remesh
             self._remeshed_for[oid] = eff
             if eff is not None:
                 self.cache.put((self._obj_keys[oid], eff), *part)

@@ -124,9 +124,10 @@ def run_release_bench(session: Any = None, backend: Any = None) -> dict[str, Any
     built as a drag makes it (pressed on the model's surface, seen from outside), committed as
     the window commits it, and the background remesh job run and applied; ``seconds`` is the
     time from the release to the remeshed model in the engine (the viewport's upload and render,
-    timed by :func:`run_gui_bench`, come on top). Then every step is undone and redone once:
-    ``undo_seconds`` / ``redo_seconds`` to a revision whose remesh is cached, with ``jobs`` the
-    remesh jobs that needed (0 when the cache served it).
+    timed by :func:`run_gui_bench`, come on top), ``refined_seconds`` to its first refinement
+    shown in the engine (None when the remesh split nothing). Then every step is undone and
+    redone once: ``undo_seconds`` / ``redo_seconds`` to a revision whose remesh is cached, with
+    ``jobs`` the remesh jobs that needed (0 when the cache served it).
     """
     import time
 
@@ -149,13 +150,21 @@ def run_release_bench(session: Any = None, backend: Any = None) -> dict[str, Any
     engine = SceneEngine(backend)
     worker = WorkerBackend(backend)  # as the window's remesh worker deforms new points
 
+    refined_at: list[float] = []
+
     def show(s: Any) -> tuple[float, int]:
         t0 = time.perf_counter()
+        refined_at.clear()
         engine.set_session(s)
         snap = engine.remesh_input()
         jobs = 0
         if snap["objects"]:
-            res = remesh_job(snap, worker)(lambda f, m: None, lambda: False)
+            def refined(r: Any) -> None:  # as the window shows it (on its thread, here inline)
+                engine.apply_remesh(r.rest, r.faces, r.owner, snap["key"],
+                                    snap["remeshed_for"], refined_only=True)
+                refined_at.append(time.perf_counter() - t0)
+
+            res = remesh_job(snap, worker, refined)(lambda f, m: None, lambda: False)
             engine.apply_remesh(res.rest, res.faces, res.owner, snap["key"],
                                 snap["remeshed_for"])
             jobs = 1
@@ -190,8 +199,9 @@ def run_release_bench(session: Any = None, backend: Any = None) -> dict[str, Any
                           if centres_swirl(kind, DEFAULTS.get(kind, {})) else None)
         history.append(append_step(history[-1], step))
         seconds, jobs = show(history[-1])
-        rows.append({"gesture": kind, "seconds": round(seconds, 3), "jobs": jobs,
-                     "vertices": engine.n_vertices})
+        rows.append({"gesture": kind, "seconds": round(seconds, 3),
+                     "refined_seconds": round(refined_at[0], 3) if refined_at else None,
+                     "jobs": jobs, "vertices": engine.n_vertices})
     undo, redo = [], []
     for s in reversed(history[:-1]):
         undo.append(show(s))
@@ -200,6 +210,8 @@ def run_release_bench(session: Any = None, backend: Any = None) -> dict[str, Any
     return {
         "scene": "fig8-rose", "gestures": rows,
         "max_seconds": max(r["seconds"] for r in rows),
+        "max_refined_seconds": max((r["refined_seconds"] for r in rows
+                                    if r["refined_seconds"] is not None), default=None),
         "undo_seconds": round(max(t for t, _ in undo), 3),
         "undo_jobs": sum(j for _, j in undo),
         "redo_seconds": round(max(t for t, _ in redo), 3),

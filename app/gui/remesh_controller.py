@@ -48,6 +48,10 @@ class RemeshController(QObject):
         A committed remesh was shown (its revision).
     preview_applied(int)
         A remesh of the drag was shown (its negative revision).
+    refined_shown(int)
+        A job's first refinement was shown while the rest of its remesh runs (its revision;
+        ``mesh_replaced`` or ``preview_replaced`` came with it). It is never cached: the
+        job's result replaces it.
     activity(bool, float, str)
         Busy or not, progress fraction and message (the status bar's bar); while the remesher
         is still being compiled (the first use in an environment) :attr:`compiling` is True.
@@ -59,9 +63,11 @@ class RemeshController(QObject):
     preview_replaced = Signal(object)
     applied = Signal(int)
     preview_applied = Signal(int)
+    refined_shown = Signal(int)
     activity = Signal(bool, float, str)
     message = Signal(str, int)
     _compiled = Signal()
+    _refined = Signal(int, object)  # emitted on the worker thread: queued to this one
 
     COMMIT_DELAY_MS = 300
     PAUSE_DELAY_MS = 150
@@ -81,6 +87,8 @@ class RemeshController(QObject):
         self.jobs.failed.connect(self._failed)
         self.jobs.cancelled.connect(lambda rev: self._ended("cancelled", rev))
         self.jobs.dropped.connect(lambda rev: self._ended("dropped", rev))
+        self._refined.connect(self._show_refined)
+        self._delivered: int | None = None  # the revision of the last outcome handled
         self._commit_timer = QTimer(self, singleShot=True, interval=self.COMMIT_DELAY_MS)
         self._commit_timer.timeout.connect(self.start)
         self._pause_timer = QTimer(self, singleShot=True, interval=self.PAUSE_DELAY_MS)
@@ -124,7 +132,7 @@ class RemeshController(QObject):
         if not snapshot["objects"]:
             return None  # every object already shows its remesh for this history
         self.tracker.started(rev, snapshot["key"], snapshot["remeshed_for"])
-        self._run(rev, remesh_job(snapshot, self.worker_backend))
+        self._run(rev, remesh_job(snapshot, self.worker_backend, self._hand_over(rev)))
         return rev
 
     def start_preview(self) -> int | None:
@@ -142,7 +150,8 @@ class RemeshController(QObject):
             return None
         snapshot = self.engine.remesh_input(preview=step)
         ticket = self.tracker.started_preview(snapshot["key"], snapshot["remeshed_for"], step)
-        self._run(ticket.revision, remesh_job(snapshot, self.worker_backend))
+        self._run(ticket.revision, remesh_job(snapshot, self.worker_backend,
+                                              self._hand_over(ticket.revision)))
         return ticket.revision
 
     def request_job(self, revision: int, job: Job, key: Any = None) -> None:
@@ -183,7 +192,36 @@ class RemeshController(QObject):
         if self.tracker.is_current(rev, self.document.revision):
             self.activity.emit(True, fraction, message)
 
+    def _hand_over(self, revision: int) -> Callable[[Any], None]:
+        """The ``refined`` callback of a job for ``revision`` (called on the worker thread)."""
+        return lambda res: self._refined.emit(revision, res)
+
+    def _show_refined(self, rev: int, res: Any) -> None:
+        """Show a job's first refinement where its result would be applied now (the
+        committed model, or the drag it previews); never cached, never held."""
+        ticket = self.tracker.ticket_of(rev)
+        if ticket is None or rev == self._delivered or not self.jobs.is_current(rev):
+            return
+        if rev < 0:
+            if not (self.drag.active and self.drag.step == ticket.step):
+                return
+        elif self.drag.active or self._playing() or rev != self.document.revision:
+            return
+        try:
+            shown = self.engine.apply_remesh(res.rest, res.faces, res.owner, ticket.key,
+                                             ticket.remeshed_for, refined_only=True)
+        except Exception:  # noqa: BLE001 - the job's own result decides what is shown
+            return
+        if not shown:
+            return
+        if rev < 0:
+            self.preview_replaced.emit(ticket.step)
+        else:
+            self.mesh_replaced.emit()
+        self.refined_shown.emit(rev)
+
     def _finished(self, outcome: JobOutcome) -> None:
+        self._delivered = outcome.revision
         ticket = self.tracker.ticket_of(outcome.revision)
         verdict = self.tracker.verdict(
             outcome, document_revision=self.document.revision, dragging=self.drag.active,

@@ -163,7 +163,8 @@ def snapshot_job(snapshot: dict[str, Any]) -> RemeshJob:
                                              scene.min_edge))
 
 
-def remesh_job(snapshot: dict[str, Any], backend: Any = None) -> Job:
+def remesh_job(snapshot: dict[str, Any], backend: Any = None,
+               refined: Callable[[Any], None] | None = None) -> Job:
     """A job remeshing an engine snapshot (:meth:`SceneEngine.remesh_input`).
 
     It continues from the current (possibly already remeshed) rest mesh with the session's
@@ -171,12 +172,14 @@ def remesh_job(snapshot: dict[str, Any], backend: Any = None) -> Job:
     calling (worker) thread: the remesher's compiled kernels release the interpreter lock, so
     the event loop keeps answering, and numba's compiled code stays loaded between jobs. New
     points are deformed by ``backend`` (numpy when None; the window passes its worker's
-    :class:`~app.backends.WorkerBackend`). The result is the remesher's ``RemeshResult``.
+    :class:`~app.backends.WorkerBackend`). The result is the remesher's ``RemeshResult``;
+    ``refined(result)`` gets its first refinement on the worker thread (see
+    :func:`marble_core.remesh.remesh`).
     """
     payload = snapshot_job(snapshot)
 
     def job(progress: Callable[[float, str], None], cancel: Callable[[], bool]) -> Any:
-        return payload.run(backend, progress=progress, cancel=cancel)
+        return payload.run(backend, progress=progress, cancel=cancel, refined=refined)
 
     return job
 

@@ -110,6 +110,8 @@ def test_gui_bench_reports_every_scene_and_stage(monkeypatch):
                                   release_session=bud)
     release = doc["release_to_remesh"]
     assert len(release["gestures"]) >= 10 and all(r["jobs"] == 1 for r in release["gestures"])
+    refined = [r for r in release["gestures"] if r["refined_seconds"] is not None]
+    assert refined and all(0 < r["refined_seconds"] <= r["seconds"] for r in refined)
     rows = {r["scene"]: r for r in doc["gui"]}
     assert set(rows) == {"rose", "rose-remeshed"}
     assert rows["rose-remeshed"]["triangles"] > rows["rose"]["triangles"]

@@ -342,6 +342,49 @@ def test_remesh_results_are_applied_and_stale_ones_dropped(make_window, qtbot):
     assert window.engine.n_vertices > 3
 
 
+def test_a_remesh_shows_its_first_refinement_then_its_result(make_window, qtbot):
+    """The first refinement is shown while the remesh runs (f of its rest points, never
+    cached: the object still needs its remesh); the job's result then replaces it. A
+    refinement of a job no longer wanted is not shown."""
+    from marble_core.evaluate import NumpyBackend
+
+    window = make_window(small_session(0.25))
+    window.set_tool("vortex")
+    Drag(window).drag(70, 30)
+    engine = window.engine
+    faces_before = engine.n_faces
+    seen = []
+
+    def on_refined(rev):
+        tools = [t for t, on in zip(engine.tools, engine.enabled, strict=True) if on]
+        ref = NumpyBackend().deform(tools, engine.rest, np.zeros(len(engine.rest), np.int32))
+        seen.append((rev, engine.n_faces, window.view.poly.n_cells, engine.needs_remesh(),
+                     float(np.abs(points_of(window) - ref).max()), engine.faces.copy()))
+
+    outcomes = []
+    window.remesh.refined_shown.connect(on_refined)
+    window.remesh.jobs.finished.connect(outcomes.append)
+    with qtbot.waitSignal(window.remesh_applied, timeout=60000):
+        rev = window.remesh.start()
+    assert len(seen) == 1
+    srev, faces, cells, needs, err, refined_faces = seen[0]
+    assert srev == rev and faces != faces_before and cells == faces
+    assert needs == [0], "a refinement is not the remesh of this history"
+    assert err < 1e-5
+    final = outcomes[-1].result
+    assert not np.array_equal(refined_faces, final.faces), "the clean-up came after it"
+    assert engine.needs_remesh() == [], "the result replaced it"
+    np.testing.assert_array_equal(engine.rest, final.rest)
+    np.testing.assert_array_equal(engine.faces, final.faces)
+    shown = engine.rest.copy()
+    res = type("R", (), {"rest": np.zeros((3, 3)), "faces": np.array([[0, 1, 2]]),
+                         "owner": np.zeros(3, np.int32)})()
+    window.remesh._show_refined(rev, res)  # its job's outcome was already handled
+    window.remesh._show_refined(rev + 7, res)  # never requested
+    np.testing.assert_array_equal(engine.rest, shown)
+    assert len(seen) == 1
+
+
 def test_ui_stays_responsive_while_the_bunny_remeshes(make_window, qtbot):
     from PySide6.QtCore import QTimer
 
