@@ -541,10 +541,22 @@ def test_a_paused_drag_shows_its_remesh_and_release_keeps_it(make_window, qtbot,
         pass  # the opened model is remeshed first
     window.set_tool(kind)
     committed_rest = window.engine.rest.copy()
+    engine = window.engine
+    refined = []
+
+    def on_refined(rev):  # the preview's first refinement, shown while its remesh runs
+        step = window.controller.step
+        tools = [*[t for t, on in zip(engine.tools, engine.enabled, strict=True) if on],
+                 step.tool()]
+        ref = NumpyBackend().deform(tools, engine.rest, np.zeros(len(engine.rest), np.int32))
+        refined.append((rev, len(engine.rest), float(np.abs(points_of(window) - ref).max())))
+
+    window.remesh.refined_shown.connect(on_refined)
     with qtbot.waitSignal(window.preview_remeshed, timeout=120_000):
         drag.drag(70, 25, release=False)  # then the cursor pauses
     assert window.controller.active, "the drag goes on"
-    engine = window.engine
+    assert len(refined) == 1 and refined[0][0] < 0 and refined[0][2] < 1e-5
+    assert refined[0][1] != len(committed_rest)
     assert len(engine.rest) != len(committed_rest), "the preview was remeshed"
     # What the viewport shows is f of the new rest mesh with the dragged step appended.
     step = window.controller.step
