@@ -281,6 +281,8 @@ class SceneEngine:
         self.scene: Scene | None = None
         self.topology_version = 0
         self.remeshed = False
+        # Showing a remesh's first refinement (its result not in yet).
+        self.refining = False
         self.stats = EngineStats()
         self._key: tuple[Any, ...] | None = None
         self.rest = np.zeros((0, 3))
@@ -472,6 +474,7 @@ class SceneEngine:
         self._rest_volume = float(rest_volume)
         self._remeshed_for = list(eff)
         self.remeshed = True
+        self.refining = False
         self._evaluator = None  # _set_history below builds one for these rest points
         self.birth = np.zeros(0, np.int32)
         self.topology_version += 1
@@ -520,6 +523,7 @@ class SceneEngine:
             colors[sl] = pattern_colors(o.pattern, o.color, rest[sl])
         self._set_rest(rest, faces, owner, colors)
         self.remeshed = any(k is not None for k in self._remeshed_for)
+        self.refining = False
 
     def _use_cached_remeshes(self) -> bool:
         """Swap in cached remeshes of objects whose effective history has one; True if any."""
@@ -850,6 +854,7 @@ class SceneEngine:
                 self.cache.put((self._obj_keys[oid], eff), *part)
         self._assemble(new_parts)
         self.remeshed = True
+        self.refining = refined_only
         self._set_history(self.session)
         self._evaluate_committed()
         return True

@@ -635,7 +635,8 @@ class MainWindow(QMainWindow):
         narrow = self.width() < self.STATUS_WIDE[1]  # short labels leave room for messages
         self.mesh_label.setText((f"{e.n_faces:,} faces" if narrow else
                                  f"{e.n_vertices:,} vertices · {e.n_faces:,} faces")
-                                + (" · remeshed" if e.remeshed else ""))
+                                + (" · refining" if e.refining else
+                                   " · remeshed" if e.remeshed else ""))
         vol, rest = e.volumes()
         if rest:
             change = f"({(vol / rest - 1) * 100:+.3f}%)"

@@ -358,8 +358,10 @@ def test_a_remesh_shows_its_first_refinement_then_its_result(make_window, qtbot)
     def on_refined(rev):
         tools = [t for t, on in zip(engine.tools, engine.enabled, strict=True) if on]
         ref = NumpyBackend().deform(tools, engine.rest, np.zeros(len(engine.rest), np.int32))
+        window._update_status(force=True)
         seen.append((rev, engine.n_faces, window.view.poly.n_cells, engine.needs_remesh(),
-                     float(np.abs(points_of(window) - ref).max()), engine.faces.copy()))
+                     float(np.abs(points_of(window) - ref).max()), engine.faces.copy(),
+                     window.mesh_label.text()))
 
     outcomes = []
     window.remesh.refined_shown.connect(on_refined)
@@ -367,7 +369,8 @@ def test_a_remesh_shows_its_first_refinement_then_its_result(make_window, qtbot)
     with qtbot.waitSignal(window.remesh_applied, timeout=60000):
         rev = window.remesh.start()
     assert len(seen) == 1
-    srev, faces, cells, needs, err, refined_faces = seen[0]
+    srev, faces, cells, needs, err, refined_faces, label = seen[0]
+    assert label.endswith("· refining"), label
     assert srev == rev and faces != faces_before and cells == faces
     assert needs == [0], "a refinement is not the remesh of this history"
     assert err < 1e-5
@@ -376,6 +379,8 @@ def test_a_remesh_shows_its_first_refinement_then_its_result(make_window, qtbot)
     assert engine.needs_remesh() == [], "the result replaced it"
     np.testing.assert_array_equal(engine.rest, final.rest)
     np.testing.assert_array_equal(engine.faces, final.faces)
+    window._update_status(force=True)
+    assert window.mesh_label.text().endswith("· remeshed")
     shown = engine.rest.copy()
     res = type("R", (), {"rest": np.zeros((3, 3)), "faces": np.array([[0, 1, 2]]),
                          "owner": np.zeros(3, np.int32)})()
