@@ -846,9 +846,9 @@ class SceneEngine:
             local[vid] = np.arange(vid.size)
             part = (rest[vid], local[faces[face_owner == oid]])
             new_parts[oid] = part
-            eff = current[oid] if remeshed_for is None else remeshed_for.get(oid)
-            if refined_only:
-                eff = None  # not final: neither cached nor counted as this history's remesh
+            # A first refinement is not final: neither cached nor this history's remesh.
+            eff = (None if refined_only else current[oid] if remeshed_for is None
+                   else remeshed_for.get(oid))
             self._remeshed_for[oid] = eff
             if eff is not None:
                 self.cache.put((self._obj_keys[oid], eff), *part)

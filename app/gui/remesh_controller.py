@@ -192,6 +192,12 @@ class RemeshController(QObject):
         if self.tracker.is_current(rev, self.document.revision):
             self.activity.emit(True, fraction, message)
 
+    def _now(self) -> dict[str, Any]:
+        """The window's state that decides what a result does (:meth:`RemeshTracker.decide`)."""
+        return {"document_revision": self.document.revision, "dragging": self.drag.active,
+                "playing": self._playing(), "drag_step": self.drag.step,
+                "topology_key": self.engine.topology_key}
+
     def _hand_over(self, revision: int) -> Callable[[Any], None]:
         """The ``refined`` callback of a job for ``revision`` (called on the worker thread)."""
         return lambda res: self._refined.emit(revision, res)
@@ -202,10 +208,7 @@ class RemeshController(QObject):
         ticket = self.tracker.ticket_of(rev)
         if ticket is None or rev == self._delivered or not self.jobs.is_current(rev):
             return
-        if rev < 0:
-            if not (self.drag.active and self.drag.step == ticket.step):
-                return
-        elif self.drag.active or self._playing() or rev != self.document.revision:
+        if self.tracker.decide(rev, **self._now()) not in (Verdict.APPLY, Verdict.PREVIEW):
             return
         try:
             shown = self.engine.apply_remesh(res.rest, res.faces, res.owner, ticket.key,
@@ -223,10 +226,7 @@ class RemeshController(QObject):
     def _finished(self, outcome: JobOutcome) -> None:
         self._delivered = outcome.revision
         ticket = self.tracker.ticket_of(outcome.revision)
-        verdict = self.tracker.verdict(
-            outcome, document_revision=self.document.revision, dragging=self.drag.active,
-            playing=self._playing(), drag_step=self.drag.step,
-            topology_key=self.engine.topology_key)
+        verdict = self.tracker.verdict(outcome, **self._now())
         res = outcome.result
         if verdict is Verdict.HOLD:
             return

@@ -95,24 +95,31 @@ class RemeshTracker:
         return revision == document_revision or (
             revision < 0 and self.ticket is not None and revision == self.ticket.revision)
 
+    def decide(self, revision: int, *, document_revision: int, dragging: bool, playing: bool,
+               drag_step: Any, topology_key: Any) -> Verdict:
+        """What a result for ``revision`` would do now, the phase left as it is (a job's first
+        refinement is shown where this is APPLY or PREVIEW; :meth:`verdict` for an outcome)."""
+        ticket = self.ticket_of(revision)
+        if revision < 0:
+            if ticket is None:
+                return Verdict.DROP
+            if not dragging:
+                return Verdict.CACHE if ticket.key == topology_key else Verdict.DROP
+            return Verdict.PREVIEW if drag_step == ticket.step else Verdict.DROP
+        if dragging or playing:
+            return Verdict.HOLD
+        return Verdict.APPLY if revision == document_revision else Verdict.DROP
+
     def verdict(self, outcome: JobOutcome, *, document_revision: int, dragging: bool,
                 playing: bool, drag_step: Any, topology_key: Any) -> Verdict:
         """Decide what a finished job's ``outcome`` does (and move to the next phase)."""
-        ticket = self.ticket_of(outcome.revision)
-        if outcome.revision < 0:
-            step = ticket.step if ticket is not None else None
-            if ticket is None:
-                verdict = Verdict.DROP
-            elif not dragging:
-                verdict = Verdict.CACHE if ticket.key == topology_key else Verdict.DROP
-            else:
-                verdict = Verdict.PREVIEW if drag_step == step else Verdict.DROP
-        elif dragging or playing:
-            self.held, self._held_ticket = outcome, ticket
+        verdict = self.decide(outcome.revision, document_revision=document_revision,
+                              dragging=dragging, playing=playing, drag_step=drag_step,
+                              topology_key=topology_key)
+        if verdict is Verdict.HOLD:
+            self.held, self._held_ticket = outcome, self.ticket_of(outcome.revision)
             self.phase = Phase.HELD
-            return Verdict.HOLD
-        else:
-            verdict = Verdict.APPLY if outcome.revision == document_revision else Verdict.DROP
+            return verdict
         if self._held_ticket is not None and self._held_ticket.revision == outcome.revision:
             self._held_ticket = None  # decided
         if self.phase is not Phase.HELD:
