@@ -117,10 +117,31 @@ class Untangled:
     faces_replaced: int = 0
 
 
-def folded_faces(points: ArrayF, faces: ArrayI, cos: float = FOLD_COS) -> Mask:
-    """Faces whose normal turns from one of their corners' vertex normals beyond ``acos(cos)``."""
-    return K.folded_faces(np.ascontiguousarray(faces, dtype=np.int64),
-                          np.ascontiguousarray(points, dtype=np.float64), float(cos))
+# Faces per compiled call between two calls of ``check`` (about 10 ms each).
+_FACE_CHUNK = 500_000
+
+
+def folded_faces(points: ArrayF, faces: ArrayI, cos: float = FOLD_COS, *,
+                 check: Callable[[], None] | None = None) -> Mask:
+    """Faces whose normal turns from one of their corners' vertex normals beyond ``acos(cos)``
+    (``check`` is called between chunks: at 4M faces this is 0.3 s)."""
+    check = check or (lambda: None)
+    f = np.ascontiguousarray(faces, dtype=np.int64)
+    p = np.ascontiguousarray(points, dtype=np.float64)
+    vn = np.zeros_like(p)
+    for lo in range(0, len(f), _FACE_CHUNK):
+        K.normal_sums(f, p, lo, min(len(f), lo + _FACE_CHUNK), vn)
+        check()
+    for lo in range(0, len(vn), _FACE_CHUNK):
+        part = vn[lo:lo + _FACE_CHUNK]
+        ln = np.sqrt(part[:, 0] ** 2 + part[:, 1] ** 2 + part[:, 2] ** 2)
+        np.divide(part, ln[:, None], out=part, where=ln[:, None] > 0.0)
+        check()
+    out = np.zeros(len(f), dtype=bool)
+    for lo in range(0, len(f), _FACE_CHUNK):
+        K.folded_faces(f, p, vn, float(cos), lo, min(len(f), lo + _FACE_CHUNK), out)
+        check()
+    return out
 
 
 def _ragged_arange(count: ArrayI) -> ArrayI:
@@ -474,7 +495,8 @@ def untangle(points: ArrayF, faces: ArrayI, max_edge: float, *,
     points = np.asarray(points, dtype=np.float64)
     n = len(points)
     check = check or (lambda: None)
-    seeds = folded_faces(points, faces) if seeds is None else np.asarray(seeds, dtype=bool)
+    seeds = (folded_faces(points, faces, check=check) if seeds is None
+             else np.asarray(seeds, dtype=bool))
     check()
     if not seeds.any():
         return Untangled(faces)

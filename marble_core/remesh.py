@@ -50,8 +50,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from marble_core import remesh_kernels as K
+from marble_core.cores import folded_faces
 from marble_core.cores import untangle as untangle_cores
-from marble_core.meshutil import unique_ints
 from marble_core.remesh_rules import MIN_REMESH_VERTICES, default_min_edge, min_edge_fits
 
 __all__ = [
@@ -97,6 +97,11 @@ _SPLIT_CHUNK = 20_000
 _COLLAPSE_CHUNK = 2_000
 _FLIP_CHUNK = 5_000
 _NORMAL_CHUNK = 50_000
+_CLOSURE_CHUNK = 200_000  # faces popped by the split closure a call
+# Entries per call of a chunked sort pass (about 10 ms), and the size below which one numpy
+# sort is quicker than its passes (and short enough between polls).
+_SORT_CHUNK = 1 << 18
+_SORT_DIRECT = 1 << 17
 # New rest points per evaluate call (bounds memory and the time between polls).
 _BATCH = 16_384
 _MIN_BATCH = 256
@@ -396,29 +401,50 @@ class _Remesher:
         if need_v > len(self.R):
             cap = max(need_v, min(len(self.R) * 3 // 2, need_v + room))
             for name, fill in _VERTEX_ARRAYS:
-                old = getattr(self, name)
-                new = np.full((cap,) + old.shape[1:], fill, dtype=old.dtype)
-                new[: self.nv] = old[: self.nv]
-                setattr(self, name, new)
+                setattr(self, name, self.regrown(getattr(self, name), cap, self.nv, fill))
         if need_f > len(self.F):
             cap = max(need_f, min(len(self.F) * 3 // 2, need_f + 2 * room))
-            new = np.full((cap, 3), -1, np.int64)
-            new[: self.nf] = self.F[: self.nf]
-            self.F = new
-            opp = np.full(3 * cap, -1, np.int64)
-            opp[: 3 * self.nf] = self.opp[: 3 * self.nf]
-            self.opp = opp
+            self.F = self.regrown(self.F, cap, self.nf, -1)
+            self.opp = self.regrown(self.opp, 3 * cap, 3 * self.nf, -1)
+
+    def regrown(self, old: NDArray[Any], cap: int, n: int, fill: Any) -> NDArray[Any]:
+        """``old``'s first ``n`` rows in a new array of ``cap`` rows, the rest ``fill``, in
+        chunks with polls between them (the arrays at 4M faces are 0.6 GB: 0.4 s to copy)."""
+        new = np.empty((cap,) + old.shape[1:], dtype=old.dtype)
+        for lo in range(0, cap, _SORT_CHUNK):
+            hi = min(cap, lo + _SORT_CHUNK)
+            if lo < n:
+                new[lo:min(n, hi)] = old[lo:min(n, hi)]
+            if hi > n:
+                new[max(lo, n):hi] = fill
+            self.check()
+        return new
 
     def live(self) -> tuple[ArrayF, ArrayF, ArrayI, NDArray[np.int32]]:
         """Compact copies: rest, deformed, faces and owner."""
-        f = self.F[: self.nf]
-        f = f[f[:, 0] >= 0]
+        # In chunks with polls between them: at 4M faces this took 0.3 s.
+        parts = []
         used = np.zeros(self.nv, dtype=bool)
-        used[f.ravel()] = True
+        for lo in range(0, self.nf, _SORT_CHUNK):
+            f = self.F[lo:min(self.nf, lo + _SORT_CHUNK)]
+            f = f[f[:, 0] >= 0]
+            used[f.ravel()] = True
+            parts.append(f)
+            self.check()
         idx = np.flatnonzero(used)
+        del used
         remap = np.full(self.nv, -1, np.int64)
         remap[idx] = np.arange(idx.size)
-        return self.R[idx].copy(), self.D[idx].copy(), remap[f], self.owner[idx].copy()
+        faces = np.empty((sum(len(f) for f in parts), 3), np.int64)
+        at = 0
+        while parts:
+            f = parts.pop(0)
+            faces[at:at + len(f)] = remap[f]
+            at += len(f)
+            self.check()
+        del remap
+        return (_gathered(self.R, idx, self.check), _gathered(self.D, idx, self.check), faces,
+                _gathered(self.owner, idx, self.check))
 
     def release(self) -> None:
         """Drop the half-edge arrays once :meth:`live` has compacted them: the cores step
@@ -454,7 +480,9 @@ class _Remesher:
             vn = self.normals()
             faces = self.around(K.SPLIT, K.STAR_FACES)
             mark = np.zeros(3 * self.nf, dtype=bool)
-            marked, m = np.empty(faces.size + 16, np.int64), 0  # grown by the kernel if need be
+            # Room for every half-edge of the faces: split_marks then never grows it (a copy of
+            # millions between two polls); the closure may.
+            marked, m = np.empty(3 * faces.size + 16, np.int64), 0
             for lo in range(0, faces.size, _NORMAL_CHUNK):
                 marked, m = K.split_marks(
                     faces, lo, min(faces.size, lo + _NORMAL_CHUNK), self.F, self.opp, self.R,
@@ -462,10 +490,16 @@ class _Remesher:
                     self.cos_max, self.rest_floor, _MAX_ANGLE_GENERATION,
                     _MAX_LENGTH_GENERATION, mark, marked, m, self.touched)
                 self.check()
-            ea, eb, el, eh = K.split_edges(self.F, self.opp, self.R, mark, marked, m,
-                                           self.rest_floor)
-            order = np.lexsort((eh, -el))  # longest in M first, ties in half-edge order
-            ea, eb = ea[order], eb[order]
+            ea, eb, el, eh = self.split_edges(mark, marked, m)
+            # Longest in M first, ties in half-edge order (rest lengths are positive: their
+            # bits order as they do, inverted for descending; in place, in chunks: a fresh
+            # array of millions takes tens of ms to touch).
+            key = el.view(np.uint64)
+            for lo in range(0, key.size, _SORT_CHUNK):
+                np.invert(key[lo:lo + _SORT_CHUNK], out=key[lo:lo + _SORT_CHUNK])
+                self.check()
+            order = _sorted_order([eh.view(np.uint64), key], self.check)
+            ea, eb = _gathered(ea, order, self.check), _gathered(eb, order, self.check)
             self.touched[: self.nv] &= ~K.SPLIT
             self.check()
             if ea.size == 0:
@@ -487,13 +521,40 @@ class _Remesher:
                 total += done
                 self.check()
             count = ea.size
-            del faces, ea, eb, el, eh, mark, marked, mr, md, ml, order  # not alive next round
+            del faces, ea, eb, el, eh, key, mark, marked, mr, md, ml, order  # not alive next round
             # Flips around the new vertices before the next round: bisecting the longest edge
             # of a thin triangle of M' makes a short edge that a collapse would undo.
             self.flip_phase(sweeps=2)
             self.report(base + span * (1 - 0.6 ** (r + 1)), f"split {count} edges")
         self.splits += total
         return total
+
+    def split_edges(self, mark: NDArray[np.bool_], marked: ArrayI, m: int
+                    ) -> tuple[ArrayI, ArrayI, ArrayF, ArrayI]:
+        """The edges of a round's marked half-edges ``marked[:m]``, closed: their ends, rest
+        lengths and half-edges (:func:`~marble_core.remesh_kernels.split_closure`, then
+        :func:`~marble_core.remesh_kernels.split_list`), in calls of bounded work."""
+        stack, top = np.empty(2 * m + 16, np.int64), 0
+        for lo in range(0, m, _SORT_CHUNK):
+            h = marked[lo:min(m, lo + _SORT_CHUNK)]
+            sides = np.stack([h // 3, self.opp[h] // 3], axis=1).ravel()  # both, in order
+            sides = sides[sides >= 0]  # (a boundary's missing twin: -1 // 3 is -1)
+            stack[top:top + sides.size] = sides
+            top += sides.size
+            self.check()
+        while top > 0:
+            marked, m, stack, top = K.split_closure(self.F, self.opp, self.R, mark, marked, m,
+                                                    stack, top, _CLOSURE_CHUNK, self.rest_floor)
+            self.check()
+        del stack
+        ea, eb, eh = (np.empty(m, np.int64) for _ in range(3))
+        el = np.empty(m)
+        n = 0
+        for lo in range(0, m, _NORMAL_CHUNK):
+            n = K.split_list(self.F, self.opp, self.R, mark, marked, lo, min(m, lo + _NORMAL_CHUNK),
+                             ea, eb, el, eh, n)
+            self.check()
+        return ea[:n], eb[:n], el[:n], eh[:n]
 
     def collapse_pass(self) -> int:
         """Collapse short and flat edges, shortest first, where every check passes; rounds
@@ -561,7 +622,12 @@ class _Remesher:
             parts.append(K.star(verts[lo:lo + _SPLIT_CHUNK], self.F, self.opp, self.vhe,
                                 seen, what))
             self.check()
-        return np.sort(np.concatenate(parts)) if parts else np.zeros(0, np.int64)
+        if not parts:
+            return np.zeros(0, np.int64)
+        found = sum(p.size for p in parts)
+        # ``seen`` marks exactly what star returned: its nonzeros are those, sorted, and
+        # cheaper to read than a sort of many (0.2 s at 4M faces, between two polls).
+        return np.flatnonzero(seen) if 16 * found > seen.size else np.sort(np.concatenate(parts))
 
     def flip_phase(self, sweeps: int = _FLIP_SWEEPS) -> int:
         """Sweeps of edge flips that raise the minimum angle of M', until none is left (or
@@ -729,9 +795,49 @@ def remesh(
     return result
 
 
+def _sorted_order(keys: list[NDArray[np.uint64]], check: Callable[[], None], *,
+                  direct: int | None = None) -> ArrayI:
+    """``np.lexsort(keys)`` (the last key primary, a stable sort), in passes of bounded work
+    with ``check`` between them: one sort of 5M split candidates took 0.4 s, a gap in the
+    polls of ``cancel``. A stable LSD radix sort of 16-bit digits gives the same order; up to
+    ``direct`` keys (default ``_SORT_DIRECT``), numpy sorts them at once."""
+    n = keys[0].size
+    if n <= (_SORT_DIRECT if direct is None else direct):
+        return np.lexsort(keys).astype(np.int64, copy=False)
+    order, out = np.empty(n, np.int64), np.empty(n, np.int64)
+    for lo in range(0, n, _SORT_CHUNK):
+        order[lo:lo + _SORT_CHUNK] = np.arange(lo, min(n, lo + _SORT_CHUNK))
+        check()
+    for key in keys:
+        key = np.ascontiguousarray(key)
+        counts = np.zeros((4, 1 << 16), np.int64)
+        for lo in range(0, n, _SORT_CHUNK):
+            K.radix_counts(key, lo, min(n, lo + _SORT_CHUNK), counts)
+            check()
+        for d in range(4):
+            if counts[d].max() == n:  # one digit everywhere: the pass would change nothing
+                continue
+            offsets = np.concatenate([[0], np.cumsum(counts[d][:-1])])
+            for lo in range(0, n, _SORT_CHUNK):
+                K.radix_scatter(key, order, lo, min(n, lo + _SORT_CHUNK), 16 * d, offsets, out)
+                check()
+            order, out = out, order
+    return order
+
+
+def _gathered(values: NDArray[Any], order: ArrayI, check: Callable[[], None]) -> NDArray[Any]:
+    """``values[order]``, in chunks with ``check`` between them."""
+    out = np.empty((order.size,) + values.shape[1:], values.dtype)
+    for lo in range(0, order.size, _SORT_CHUNK):
+        out[lo:lo + _SORT_CHUNK] = values[order[lo:lo + _SORT_CHUNK]]
+        check()
+    return out
+
+
 def _long_edges(deformed: ArrayF, faces: ArrayI, max_edge: float,
                 check: Callable[[], None] | None = None) -> int:
     """Number of edges of M' longer than ``max_edge`` (``check`` is called between chunks)."""
+    poll = check or (lambda: None)
     keys = []
     for lo_f in range(0, len(faces), _NORMAL_CHUNK):
         f = faces[lo_f:lo_f + _NORMAL_CHUNK]
@@ -741,9 +847,19 @@ def _long_edges(deformed: ArrayF, faces: ArrayI, max_edge: float,
         if long.any():
             lo, hi = np.minimum(a[long], b[long]), np.maximum(a[long], b[long])
             keys.append(lo * np.int64(len(deformed)) + hi)
-        if check is not None:
-            check()
-    return int(unique_ints(np.concatenate(keys)).size) if keys else 0
+        poll()
+    if not keys:
+        return 0
+    # Distinct keys, by a sort in passes: a remesh stopped at max_vertices has millions.
+    key = np.concatenate(keys).view(np.uint64)
+    del keys
+    key = _gathered(key, _sorted_order([key], poll), poll)
+    distinct = 1
+    for lo in range(1, key.size, _SORT_CHUNK):
+        hi = min(key.size, lo + _SORT_CHUNK)
+        distinct += int(np.count_nonzero(key[lo:hi] != key[lo - 1:hi - 1]))
+        poll()
+    return distinct
 
 
 def warm_up() -> float:
@@ -783,9 +899,10 @@ def warm_up() -> float:
     K.cell_pair_hits(tri, planes, np.array([[0, 1, 2], [3, 4, 5]]), tri.min(axis=1),
                      tri.max(axis=1), np.array([0, 1]), np.array([0]), np.array([2]), 0, 1,
                      np.zeros(2, dtype=bool), False, np.array([0, -1]), np.zeros(1, dtype=bool))
-    K.folded_faces(np.array([[0, 1, 2]]), tri[0], 0.5)
+    folded_faces(tri[0], np.array([[0, 1, 2]]), 0.5)
     K.simple_polygon(np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]))
     K.vertex_faces(np.array([[0, 1, 2]]), 3)
+    _sorted_order([np.arange(3, dtype=np.uint64)], lambda: None, direct=0)  # the radix kernels
     _WARM = True
     return time.perf_counter() - start
 

@@ -42,7 +42,7 @@ _FLIP_GAIN = math.radians(0.5)
 # midpoints onto existing vertices.
 _REST_MIN_QUALITY = math.radians(1.0)
 # Rest triangles thinner than this are split along their longest rest edge (see
-# split_edges).
+# split_closure).
 _CLOSURE_SIN = math.sin(math.radians(25.0))
 _COLLAPSE_MIN_SIN = math.sin(_COLLAPSE_MIN_QUALITY)
 _REST_MIN_SIN = math.sin(_REST_MIN_QUALITY)
@@ -192,10 +192,17 @@ def _vertex_normal(v, F, opp, vhe, P, hbuf):
 
 
 @njit(cache=True, nogil=True)
-def vertex_normals(F, nf, P, nv):
-    """(nv, 3) unit vertex normals of the live faces (area-weighted face normals)."""
-    out = np.zeros((nv, 3))
-    for f in range(nf):
+def normal_sums(F, P, start, stop, out):
+    """Add the area-weighted normals of the live faces ``start:stop`` of ``F`` to their
+    corners' rows of ``out`` (:func:`vertex_normals` in parts, before its normalisation)."""
+    _normal_sums(F, P, start, stop, out)
+
+
+@njit(cache=True, nogil=True)
+def _normal_sums(F, P, start, stop, out):
+    # (Called by both kernels: a kernel calling another compiles it for a second signature,
+    # its literal arguments' types.)
+    for f in range(start, stop):
         if F[f, 0] < 0:
             continue
         x, y, z = _tri_normal(P, F[f, 0], F[f, 1], F[f, 2])
@@ -204,6 +211,13 @@ def vertex_normals(F, nf, P, nv):
             out[v, 0] += x
             out[v, 1] += y
             out[v, 2] += z
+
+
+@njit(cache=True, nogil=True)
+def vertex_normals(F, nf, P, nv):
+    """(nv, 3) unit vertex normals of the live faces (area-weighted face normals)."""
+    out = np.zeros((nv, 3))
+    _normal_sums(F, P, 0, nf, out)
     for v in range(nv):
         ln = math.sqrt(out[v, 0] ** 2 + out[v, 1] ** 2 + out[v, 2] ** 2)
         if ln > 0.0:
@@ -214,13 +228,11 @@ def vertex_normals(F, nf, P, nv):
 
 
 @njit(cache=True, nogil=True)
-def folded_faces(F, D, cos):
-    """Faces of ``F`` whose normal makes more than ``acos(cos)`` with one of their corners'
-    vertex normals (as :func:`marble_core.cores.folded_faces`, compiled)."""
-    nf = F.shape[0]
-    vn = vertex_normals(F, nf, D, D.shape[0])
-    out = np.zeros(nf, np.bool_)
-    for f in range(nf):
+def folded_faces(F, D, vn, cos, start, stop, out):
+    """Mark in ``out`` the faces ``start:stop`` of ``F`` whose normal makes more than
+    ``acos(cos)`` with one of their corners' unit vertex normals ``vn`` (as
+    :func:`marble_core.cores.folded_faces`, compiled)."""
+    for f in range(start, stop):
         x, y, z = _tri_normal(D, F[f, 0], F[f, 1], F[f, 2])
         ln = math.sqrt(x * x + y * y + z * z)
         if ln <= 0.0:
@@ -229,7 +241,6 @@ def folded_faces(F, D, cos):
             v = F[f, k]
             if x * vn[v, 0] + y * vn[v, 1] + z * vn[v, 2] < cos * ln:
                 out[f] = True
-    return out
 
 
 @njit(cache=True, nogil=True)
@@ -396,7 +407,7 @@ def split_marks(faces, start, stop, F, opp, R, D, labels, gen, weight, vn, max_e
                 cos_max, rest_floor, max_angle_gen, max_length_gen, mark, marked, m, touched):
     """Mark the half-edges to split this round among ``faces[start:stop]`` (all faces, or
     those around touched vertices), in ``mark`` (per half-edge) and ``marked[:m]`` (the list,
-    as set); returns ``(marked, m)``. :func:`split_edges` then closes and lists them.
+    as set); returns ``(marked, m)``. :func:`split_closure` then closes them.
 
     An edge is split when its (measured) length in M' exceeds ``max_edge``, or while it is
     longer than ``2 * min_edge``, when the vertex normals across it differ by more than
@@ -462,26 +473,21 @@ def split_marks(faces, start, stop, F, opp, R, D, labels, gen, weight, vn, max_e
 
 
 @njit(cache=True, nogil=True)
-def split_edges(F, opp, R, mark, marked, m, rest_floor):
-    """The edges of :func:`split_marks`' half-edges, closed: (a, b) pairs, their rest
-    lengths and half-edges (the caller splits the longest first, ties in half-edge order)."""
+def split_closure(F, opp, R, mark, marked, m, stack, top, budget, rest_floor):
+    """Close :func:`split_marks`' half-edges: at most ``budget`` faces popped from ``stack``
+    (``stack[:top]``: the faces on both sides of every marked half-edge, in order); returns
+    ``(marked, m, stack, top)``, done when ``top`` is 0. :func:`split_list` then lists them."""
     # Longest-edge closure (Rivara) on thin rest triangles: a face thinner than
     # _CLOSURE_ANGLE in M with a split edge also bisects its longest rest edge, so repeated
     # splits never thin a rest triangle towards collinear corners (whose later midpoints would
     # land on existing vertices). Faces of good shape may be split along any edge: where f
     # shears, that lets M' be refined evenly without forced cuts that collapses would undo.
-    stack = np.empty(2 * m + 16, np.int64)
-    top = 0
-    for i in range(m):
-        h = marked[i]
-        stack[top] = h // 3
-        top += 1
-        t = opp[h]
-        if t >= 0:
-            stack[top] = t // 3
-            top += 1
-    while top > 0:
+    # The budget keeps a call short (cancel is polled between calls): the closure of a round
+    # at 4M faces visited 20M faces in one call, 1.3 s.
+    popped = 0
+    while top > 0 and popped < budget:
         top -= 1
+        popped += 1
         f = stack[top]
         if _min_sin(R, F[f, 0], F[f, 1], F[f, 2]) >= _CLOSURE_SIN:
             continue
@@ -506,23 +512,51 @@ def split_edges(F, opp, R, mark, marked, m, rest_floor):
                 stack = _grown(stack, top)
             stack[top] = t // 3
             top += 1
-    # One entry per edge (a half-edge stands for its twin too) with its rest length.
-    ea = np.empty(m, np.int64)
-    eb = np.empty(m, np.int64)
-    el = np.empty(m)
-    eh = np.empty(m, np.int64)
-    i = 0
-    for j in range(m):
+    return marked, m, stack, top
+
+
+@njit(cache=True, nogil=True)
+def split_list(F, opp, R, mark, marked, start, stop, ea, eb, el, eh, n):
+    """List the edges of ``marked[start:stop]`` (closed by :func:`split_closure`) from entry
+    ``n`` of ``ea``, ``eb`` (ends), ``el`` (rest length) and ``eh`` (half-edge); returns the
+    new count. One entry per edge: a half-edge stands for its twin too (the caller splits the
+    longest first, ties in half-edge order)."""
+    for j in range(start, stop):
         h = marked[j]
         t = opp[h]
         if t >= 0 and mark[t] and t < h:
             continue
         a, b = _org(F, h), _dst(F, h)
-        ea[i], eb[i], eh[i] = a, b, h
-        el[i] = math.sqrt((R[b, 0] - R[a, 0]) ** 2 + (R[b, 1] - R[a, 1]) ** 2
+        ea[n], eb[n], eh[n] = a, b, h
+        el[n] = math.sqrt((R[b, 0] - R[a, 0]) ** 2 + (R[b, 1] - R[a, 1]) ** 2
                           + (R[b, 2] - R[a, 2]) ** 2)
-        i += 1
-    return ea[:i], eb[:i], el[:i], eh[:i]
+        n += 1
+    return n
+
+
+_DIGIT = np.uint64(0xFFFF)
+
+
+@njit(cache=True, nogil=True)
+def radix_counts(key, start, stop, counts):
+    """Add the 16-bit digits of ``key[start:stop]`` to ``counts[d]`` (digit ``d`` from the
+    least significant) for :func:`radix_scatter`."""
+    for i in range(start, stop):
+        k = key[i]
+        for d in range(4):
+            counts[d, (k >> np.uint64(16 * d)) & _DIGIT] += 1
+
+
+@njit(cache=True, nogil=True)
+def radix_scatter(key, order, start, stop, shift, offsets, out):
+    """One stable pass of an LSD radix sort: ``order[start:stop]`` to ``out`` by the digit of
+    ``key`` at bit ``shift``, ``offsets`` (next slot per digit) advanced."""
+    s = np.uint64(shift)
+    for i in range(start, stop):
+        j = order[i]
+        d = (key[j] >> s) & _DIGIT
+        out[offsets[d]] = j
+        offsets[d] += 1
 
 
 @njit(cache=True, nogil=True)
@@ -1376,14 +1410,20 @@ SIGNATURES = {
     "flip_sweep": "(int64[::1], int64, int64, int64[:, ::1], int64[::1], int64[::1], "
                   "float64[:, ::1], float64[:, ::1], int64[::1], int8[::1], float64[:, ::1], "
                   "bool[::1], uint8[::1], float64, float64, float64)",
-    "folded_faces": "(int64[:, ::1], float64[:, ::1], float64)",
+    "folded_faces": "(int64[:, ::1], float64[:, ::1], float64[:, ::1], float64, int64, int64, "
+                    "bool[::1])",
     "half_edges": "(int64[:, ::1], int64)",
+    "normal_sums": "(int64[:, ::1], float64[:, ::1], int64, int64, float64[:, ::1])",
     "pin_nonmanifold": "(int64[:, ::1], int64, int64[::1], int64[::1], int64, int8[::1])",
+    "radix_counts": "(uint64[::1], int64, int64, int64[:, ::1])",
+    "radix_scatter": "(uint64[::1], int64[::1], int64, int64, int64, int64[::1], int64[::1])",
     "refresh_normals": "(int64[:, ::1], int64[::1], int64[::1], float64[:, ::1], "
                        "float64[:, ::1], uint8[::1], int64, int64)",
     "simple_polygon": "(float64[:, ::1],)",
-    "split_edges": "(int64[:, ::1], int64[::1], float64[:, ::1], bool[::1], int64[::1], int64, "
-                   "float64)",
+    "split_closure": "(int64[:, ::1], int64[::1], float64[:, ::1], bool[::1], int64[::1], "
+                     "int64, int64[::1], int64, int64, float64)",
+    "split_list": "(int64[:, ::1], int64[::1], float64[:, ::1], bool[::1], int64[::1], int64, "
+                  "int64, int64[::1], int64[::1], float64[::1], int64[::1], int64)",
     "split_marks": "(int64[::1], int64, int64, int64[:, ::1], int64[::1], float64[:, ::1], "
                    "float64[:, ::1], int64[::1], int32[::1], float64[::1], float64[:, ::1], "
                    "float64, float64, float64, float64, int64, int64, bool[::1], int64[::1], "

@@ -241,6 +241,83 @@ def test_judging_only_around_changes_decides_as_judging_everything(monkeypatch, 
     np.testing.assert_array_equal(whole.rest, local.rest)
 
 
+def _swirled_sphere(max_vertices=None):
+    """A sphere under a spherical vortex centred on its surface, strong enough to swirl it
+    without bound (its core folds; refinement stops at ``max_vertices`` if given)."""
+    from marble_core.tools import Vortex
+
+    rest, faces = icosphere((0, 0, 0), 1.0, 0.15)
+    tools = [Vortex((0, 0, 1.0), (0.3, 0.2, 1.0), 0.3, 1.5, 0.3, shape="spherical")]
+    be = NumpyBackend()
+
+    def ev(p, o):
+        return be.deform(tools, p)
+
+    kw = {} if max_vertices is None else {"max_vertices": max_vertices}
+    return (rest, ev(rest, None), faces, np.zeros(len(rest), np.int32), ev,
+            RemeshSettings(max_edge=0.08, **kw)), {
+                "project": lambda p, o: project_sphere(p, (0, 0, 0), 1.0)}
+
+
+@pytest.mark.parametrize("case", ["sphere", "open grid", "labels", "swirl", "swirl stopped"])
+def test_work_in_bounded_chunks_changes_nothing(monkeypatch, case):
+    """The split closure, the sorts of split candidates and long edges, the gathers, the array
+    growth, the compaction and the fold test run in chunks with ``cancel`` polled between
+    them (at 4M faces single steps held the polls off for 2 s). Chunks of a few entries must
+    give the result of the default chunks bit for bit, with more polls."""
+    from marble_core import cores
+    from marble_core import remesh as RM
+
+    if case.startswith("swirl"):
+        args, kw = _swirled_sphere(4000 if case == "swirl stopped" else None)
+    else:
+        (rest, d, faces, ev, settings), kw = _region_case(case)
+        args = (rest, d, faces, np.zeros(len(rest), np.int32), ev, settings)
+
+    def run():
+        polls = []
+        res = remesh(*args, **kw, cancel=lambda: polls.append(1) and False)
+        return res, len(polls)
+
+    ref, ref_polls = run()
+    for name, size in [("_CLOSURE_CHUNK", 3), ("_SORT_CHUNK", 37), ("_SORT_DIRECT", 0),
+                       ("_NORMAL_CHUNK", 41)]:
+        monkeypatch.setattr(RM, name, size)
+    monkeypatch.setattr(cores, "_FACE_CHUNK", 29)
+    res, polls = run()
+    assert polls > 2 * ref_polls
+    for field in ("rest", "deformed", "faces", "owner"):
+        np.testing.assert_array_equal(getattr(res, field), getattr(ref, field), err_msg=field)
+    assert (res.splits, res.collapses, res.flips, res.passes, res.long_edges, res.cores,
+            res.tangled, res.stopped_by_max_vertices) == (
+        ref.splits, ref.collapses, ref.flips, ref.passes, ref.long_edges, ref.cores,
+        ref.tangled, ref.stopped_by_max_vertices)
+    # The long-edge count against a plain reference (many where refinement stopped).
+    lengths = _edges_len(res.deformed, res.faces)
+    assert res.long_edges == int(np.count_nonzero(lengths > args[5].max_edge))
+    if case == "swirl stopped":
+        assert res.stopped_by_max_vertices and res.long_edges > 100
+    if case == "swirl":
+        assert cores.folded_faces(res.deformed, res.faces).sum() == cores.folded_faces(
+            ref.deformed, ref.faces).sum()
+
+
+def test_the_chunked_sort_is_numpys_lexsort():
+    """The remesher's sort in passes (a stable LSD radix sort) gives ``np.lexsort``'s order:
+    several keys, many ties, keys using all 64 bits."""
+    from marble_core.remesh import _sorted_order
+
+    rng = np.random.default_rng(7)
+    for n in (1, 5, 1000, 70_000):
+        low = rng.permutation(3 * n)[:n].astype(np.uint64)
+        high = rng.choice(rng.integers(0, 2**63, max(n // 10, 1), dtype=np.uint64) * 2 + 1, n)
+        tied = rng.integers(0, 3, n).astype(np.uint64)
+        for keys in ([tied], [low, tied], [tied, high], [low, high, tied]):
+            want = np.lexsort(keys)
+            np.testing.assert_array_equal(_sorted_order(keys, lambda: None, direct=0), want)
+            np.testing.assert_array_equal(_sorted_order(keys, lambda: None), want)
+
+
 def test_creases_whatever_the_half_edge_order():
     """A 90-degree fold is a feature edge whichever of its faces comes first; a flat pair is
     not; a boundary edge always is."""
