@@ -672,7 +672,9 @@ class _Remesher:
                                                      0.15 * 0.5 ** p)
             self.keep_new = p >= 2  # from the third split phase on (see _KEEP)
             split = self.split_phase(base, 0.6 * span)
-            if p == 0 and split and self.refined_cb is not None:
+            # Not when refinement stopped at max_vertices: the result follows at once, and a
+            # display would take up to 4M faces twice.
+            if p == 0 and split and self.refined_cb is not None and not self.stopped:
                 self.show_refined()
             if self.stopped:
                 break
@@ -744,11 +746,12 @@ def remesh(
         :func:`marble_core.cores.untangle`). The points stay; only the connectivity changes.
     refined : callable, optional
         ``refined(result)``, called once (on the calling thread) with the mesh after the first
-        split phase, when it split anything: a progressive display can show it while the
-        rest runs (on the demos and the app's incremental remeshes it comes after 20-40% of
-        the time). It is compact, f-consistent, closed and manifold like the final mesh, its
-        edges of M' within ``max_edge`` (unless stopped), but not yet cleaned up: short edges
-        not collapsed, singular cores not untangled, ``converged`` False.
+        split phase, when it split anything and did not stop at ``max_vertices`` (the result
+        then follows at once): a progressive display can show it while the rest runs (on the
+        demos and the app's incremental remeshes it comes after 20-40% of the time). It is
+        compact, f-consistent, closed and manifold like the final mesh, its edges of M' within
+        ``max_edge``, but not yet cleaned up: short edges not collapsed, singular cores not
+        untangled, ``converged`` False.
 
     Returns
     -------

@@ -443,9 +443,12 @@ def test_the_first_refinement_is_handed_over_before_the_clean_up():
 
 def test_max_vertices_stops_refinement():
     rest, deformed, faces, evaluate, project, _ = _twisted_sphere()
+    handed = []
     res = remesh(rest, deformed, faces, np.zeros(len(rest), np.int32), evaluate,
-                 RemeshSettings(max_edge=0.03, max_vertices=len(rest) + 500), project=project)
+                 RemeshSettings(max_edge=0.03, max_vertices=len(rest) + 500), project=project,
+                 refined=handed.append)
     assert res.stopped_by_max_vertices and not res.converged
+    assert handed == [], "no refinement where the result follows at once"
     assert len(res.rest) <= len(rest) + 500
     assert mu.is_closed(res.faces) and mu.is_manifold_oriented(res.faces)
 

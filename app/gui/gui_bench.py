@@ -129,6 +129,8 @@ def run_release_bench(session: Any = None, backend: Any = None) -> dict[str, Any
     redone once: ``undo_seconds`` / ``redo_seconds`` to a revision whose remesh is cached, with
     ``jobs`` the remesh jobs that needed (0 when the cache served it).
     """
+    import queue
+    import threading
     import time
 
     import numpy as np
@@ -159,14 +161,27 @@ def run_release_bench(session: Any = None, backend: Any = None) -> dict[str, Any
         snap = engine.remesh_input()
         jobs = 0
         if snap["objects"]:
-            def refined(r: Any) -> None:  # as the window shows it (on its thread, here inline)
-                engine.apply_remesh(r.rest, r.faces, r.owner, snap["key"],
-                                    snap["remeshed_for"], refined_only=True)
-                refined_at.append(time.perf_counter() - t0)
+            # As the window runs it: the job on a worker thread, its first refinement and its
+            # result applied on this one (the refinement's apply overlaps the job's rest).
+            handed: queue.Queue[tuple[str, Any]] = queue.Queue()
+            job = remesh_job(snap, worker, lambda r: handed.put(("refined", r)))
 
-            res = remesh_job(snap, worker, refined)(lambda f, m: None, lambda: False)
-            engine.apply_remesh(res.rest, res.faces, res.owner, snap["key"],
-                                snap["remeshed_for"])
+            def work() -> None:
+                try:
+                    handed.put(("result", job(lambda f, m: None, lambda: False)))
+                except BaseException as exc:  # noqa: BLE001 - re-raised on this thread
+                    handed.put(("error", exc))
+
+            threading.Thread(target=work, name="remesh-bench", daemon=True).start()
+            while True:
+                what, r = handed.get()
+                if what == "error":
+                    raise r
+                engine.apply_remesh(r.rest, r.faces, r.owner, snap["key"],
+                                    snap["remeshed_for"], refined_only=what == "refined")
+                if what == "result":
+                    break
+                refined_at.append(time.perf_counter() - t0)
             jobs = 1
         return time.perf_counter() - t0, jobs
 
