@@ -86,6 +86,10 @@ Progress = Callable[[float, str], None]
 # by more than 30° (and boundary edges) are features: never flipped, a vertex on a feature
 # line slides only along it, corners never move.
 
+# A first refinement is handed over early, after the first split round that brings the
+# splits to this fraction of the input's vertices (then again when the phase ends): the first
+# round of an incremental remesh does most of the phase's splits in 40-60% of its time.
+_EARLY_REFINED = 0.1
 # Split rounds per split phase (one batched evaluate each).
 _SPLIT_ROUNDS = 200
 # Collapse rounds per pass (each judges only around the last round's collapses).
@@ -297,6 +301,8 @@ class _Remesher:
         self.progress_cb = progress
         self.cancel_cb = cancel
         self.refined_cb = refined
+        self.shown_splits = 0  # splits in the last refinement handed over
+        self.handed = 0  # refinements handed over
         self.max_passes = int(max_passes)
         self._fraction = 0.0
         # New points a call of evaluate: fewer where the callback says one point costs more (a
@@ -469,10 +475,13 @@ class _Remesher:
             self.weight[: self.nv] = K.curvature_weights(
                 self.F, self.nf, self.opp, self.D, self.nv, *_CURVATURE_CLAMP)
 
-    def split_phase(self, base: float, span: float) -> int:
-        """Split rounds until no edge qualifies (one batched ``evaluate`` a round)."""
+    def split_phase(self, base: float, span: float, first: bool = False) -> int:
+        """Split rounds until no edge qualifies (one batched ``evaluate`` a round); in the
+        ``first`` phase, a refinement is handed over once enough is split (see
+        :func:`remesh`'s ``refined``)."""
         s = self.s
         total = 0
+        early = _EARLY_REFINED * self.nv
         for r in range(_SPLIT_ROUNDS):
             if self.stopped:
                 break
@@ -526,6 +535,9 @@ class _Remesher:
             # of a thin triangle of M' makes a short edge that a collapse would undo.
             self.flip_phase(sweeps=2)
             self.report(base + span * (1 - 0.6 ** (r + 1)), f"split {count} edges")
+            if first and self.handed == 0 and total >= early and not self.stopped \
+                    and self.refined_cb is not None:
+                self.show_refined(self.splits + total)
         self.splits += total
         return total
 
@@ -651,12 +663,13 @@ class _Remesher:
         self.flips += total
         return total
 
-    def show_refined(self) -> None:
-        """Hand the mesh after the first split phase to the ``refined`` callback."""
+    def show_refined(self, splits: int) -> None:
+        """Hand the current mesh, ``splits`` made, to the ``refined`` callback."""
         assert self.refined_cb is not None
         rest, deformed, faces, owner = self.live()
+        self.shown_splits, self.handed = splits, self.handed + 1
         self.refined_cb(RemeshResult(rest=rest, deformed=deformed, faces=faces, owner=owner,
-                                     splits=self.splits, flips=self.flips, passes=1,
+                                     splits=splits, flips=self.flips, passes=1,
                                      stopped_by_max_vertices=self.stopped))
         self.check()
 
@@ -671,11 +684,12 @@ class _Remesher:
             base, span = (0.0, 0.8) if p == 0 else (0.8 + 0.15 * (1 - 0.5 ** (p - 1)),
                                                      0.15 * 0.5 ** p)
             self.keep_new = p >= 2  # from the third split phase on (see _KEEP)
-            split = self.split_phase(base, 0.6 * span)
+            split = self.split_phase(base, 0.6 * span, first=p == 0)
             # Not when refinement stopped at max_vertices: the result follows at once, and a
             # display would take up to 4M faces twice.
-            if p == 0 and split and self.refined_cb is not None and not self.stopped:
-                self.show_refined()
+            if p == 0 and self.splits > self.shown_splits and self.refined_cb is not None \
+                    and not self.stopped:
+                self.show_refined(self.splits)
             if self.stopped:
                 break
             # Collapses and flips enable each other: alternate until neither finds work.
@@ -745,13 +759,15 @@ def remesh(
         without bound (a vortex or shell axis through the surface; see
         :func:`marble_core.cores.untangle`). The points stay; only the connectivity changes.
     refined : callable, optional
-        ``refined(result)``, called once (on the calling thread) with the mesh after the first
-        split phase, when it split anything and did not stop at ``max_vertices`` (the result
-        then follows at once): a progressive display can show it while the rest runs (on the
-        demos and the app's incremental remeshes it comes after 20-40% of the time). It is
-        compact, f-consistent, closed and manifold like the final mesh, its edges of M' within
-        ``max_edge``, but not yet cleaned up: short edges not collapsed, singular cores not
-        untangled, ``converged`` False.
+        ``refined(result)``, called on the calling thread with the mesh refined so far, at
+        most twice: after the first split round that brings the splits to a tenth of the
+        input's vertices, and after the first split phase when it split anything since; never
+        where refinement stopped at ``max_vertices`` (the result then follows at once). A
+        progressive display can show them while the rest runs: on the app's incremental
+        remeshes the first comes after 5-25% of the time, the second after 20-40%. Each is
+        compact, f-consistent, closed and manifold like the final mesh, but not yet cleaned
+        up: short edges not collapsed, singular cores not untangled, ``converged`` False; the
+        one after the phase has every edge of M' within ``max_edge``.
 
     Returns
     -------

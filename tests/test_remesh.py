@@ -409,25 +409,30 @@ def test_progress_and_cancel():
 
 
 def test_the_first_refinement_is_handed_over_before_the_clean_up():
-    """``refined`` gets the mesh after the first split phase once: already closed, manifold,
-    f-consistent and within max_edge; the clean-up after it still changes it, and the final
-    result is the one a remesh without the callback returns."""
+    """``refined`` gets the mesh refined so far twice: after the first split round that
+    splits a tenth of the input's vertices, and after the first split phase. Each is closed,
+    manifold and f-consistent; the second has every edge within max_edge; the clean-up after
+    them still changes the mesh, and the final result is the one a remesh without the callback
+    returns."""
     rest, deformed, faces, evaluate, project, tools = _twisted_sphere()
     settings = RemeshSettings(max_edge=0.12, min_edge=0.03)
     owner = np.zeros(len(rest), np.int32)
     seen, progress = [], []
     res = remesh(rest, deformed, faces, owner, evaluate, settings, project=project,
-                 progress=lambda fr, msg: progress.append(fr),
+                 progress=lambda fr, msg: progress.append(msg),
                  refined=lambda r: seen.append((r, len(progress))))
-    assert len(seen) == 1
-    first, at = seen[0]
-    assert 0 < at < len(progress), "handed over while the remesh runs"
-    assert mu.is_closed(first.faces) and mu.is_manifold_oriented(first.faces)
-    assert mu.euler_characteristic(len(first.rest), first.faces) == 2
-    np.testing.assert_allclose(first.deformed, NumpyBackend().deform(tools, first.rest),
-                               atol=1e-9)
+    assert len(seen) == 2
+    (early, at_early), (first, at) = seen
+    assert 0 < at_early < at < len(progress), "handed over while the remesh runs"
+    assert progress[at_early - 1].startswith("split "), "after a split round"
+    assert 0.1 * len(rest) <= early.splits < first.splits == res.splits
+    for r in (early, first):
+        assert mu.is_closed(r.faces) and mu.is_manifold_oriented(r.faces)
+        assert mu.euler_characteristic(len(r.rest), r.faces) == 2
+        np.testing.assert_allclose(r.deformed, NumpyBackend().deform(tools, r.rest), atol=1e-9)
+        assert not r.converged and r.collapses == 0
+    assert _edges_len(early.deformed, early.faces).max() > settings.max_edge, "not done yet"
     assert _edges_len(first.deformed, first.faces).max() <= settings.max_edge * (1 + 1e-12)
-    assert not first.converged and first.splits > 0 and first.collapses == 0
     assert res.collapses > 0 and len(res.faces) != len(first.faces), "cleaned up after it"
     plain = remesh(rest, deformed, faces, owner, evaluate, settings, project=project)
     np.testing.assert_array_equal(plain.faces, res.faces)

@@ -368,26 +368,26 @@ def test_a_remesh_shows_its_first_refinement_then_its_result(make_window, qtbot)
     window.remesh.jobs.finished.connect(outcomes.append)
     with qtbot.waitSignal(window.remesh_applied, timeout=60000):
         rev = window.remesh.start()
-    assert len(seen) == 1
-    srev, faces, cells, needs, err, refined_faces, label = seen[0]
-    assert label.endswith("· refining"), label
-    assert srev == rev and faces != faces_before and cells == faces
-    assert needs == [0], "a refinement is not the remesh of this history"
-    assert err < 1e-5
+    assert 1 <= len(seen) <= 2  # early (after a split round) and after the split phase
+    for srev, faces, cells, needs, err, _, label in seen:
+        assert label.endswith("· refining"), label
+        assert srev == rev and faces != faces_before and cells == faces
+        assert needs == [0], "a refinement is not the remesh of this history"
+        assert err < 1e-5
     final = outcomes[-1].result
-    assert not np.array_equal(refined_faces, final.faces), "the clean-up came after it"
+    assert not np.array_equal(seen[-1][5], final.faces), "the clean-up came after them"
     assert engine.needs_remesh() == [], "the result replaced it"
     np.testing.assert_array_equal(engine.rest, final.rest)
     np.testing.assert_array_equal(engine.faces, final.faces)
     window._update_status(force=True)
     assert window.mesh_label.text().endswith("· remeshed")
-    shown = engine.rest.copy()
+    shown, shown_count = engine.rest.copy(), len(seen)
     res = type("R", (), {"rest": np.zeros((3, 3)), "faces": np.array([[0, 1, 2]]),
                          "owner": np.zeros(3, np.int32)})()
     window.remesh._show_refined(rev, res)  # its job's outcome was already handled
     window.remesh._show_refined(rev + 7, res)  # never requested
     np.testing.assert_array_equal(engine.rest, shown)
-    assert len(seen) == 1
+    assert len(seen) == shown_count
 
 
 def test_ui_stays_responsive_while_the_bunny_remeshes(make_window, qtbot):
@@ -560,8 +560,8 @@ def test_a_paused_drag_shows_its_remesh_and_release_keeps_it(make_window, qtbot,
     with qtbot.waitSignal(window.preview_remeshed, timeout=120_000):
         drag.drag(70, 25, release=False)  # then the cursor pauses
     assert window.controller.active, "the drag goes on"
-    assert len(refined) == 1 and refined[0][0] < 0 and refined[0][2] < 1e-5
-    assert refined[0][1] != len(committed_rest)
+    assert 1 <= len(refined) <= 2
+    assert all(rev < 0 and err < 1e-5 and n != len(committed_rest) for rev, n, err in refined)
     assert len(engine.rest) != len(committed_rest), "the preview was remeshed"
     # What the viewport shows is f of the new rest mesh with the dragged step appended.
     step = window.controller.step
