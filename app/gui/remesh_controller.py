@@ -90,7 +90,10 @@ class RemeshController(QObject):
         self._refined.connect(self._show_refined)
         self._delivered: int | None = None  # the revision of the last outcome handled
         self._commit_timer = QTimer(self, singleShot=True, interval=self.COMMIT_DELAY_MS)
-        self._commit_timer.timeout.connect(self.start)
+        self._commit_timer.timeout.connect(self._changes_paused)
+        self._burst = False  # changes came while the commit timer ran
+        self._after_preview = False  # a commit waits for the preview remesh of its state
+        self._stopped = False
         self._pause_timer = QTimer(self, singleShot=True, interval=self.PAUSE_DELAY_MS)
         self._pause_timer.timeout.connect(self.start_preview)
         # Compile the remesher while the app is idle, so the first edit does not wait for it.
@@ -106,9 +109,39 @@ class RemeshController(QObject):
     # -- when --------------------------------------------------------------------------------
 
     def schedule(self) -> None:
-        """The document changed: remesh it once the changes pause."""
-        if self.auto:
-            self._commit_timer.start()
+        """The document changed: remesh it at once (after this event's own handling), or,
+        in a burst of changes (typing, a slider), once they pause for ``COMMIT_DELAY_MS``.
+
+        A release used to wait out the delay too: 0.3 s of every release's time to the
+        remeshed model. In a burst, the job started at its head is cancelled at its second
+        change, so it does not compete with the edits' own evaluations."""
+        if not self.auto:
+            return
+        if self._commit_timer.isActive():
+            if not self._burst:
+                self._burst = True
+                self.jobs.cancel()
+        else:
+            self._burst = False
+            QTimer.singleShot(0, self, self._start_at_once)  # dropped if this object goes
+        self._commit_timer.start()
+
+    def _start_at_once(self) -> None:
+        if self._burst or self._stopped:
+            return  # the burst's end starts it, or the window closed
+        ticket = self.tracker.ticket
+        if ticket is not None and ticket.revision < 0 and self.jobs.busy:
+            # A paused drag's preview remesh still runs: where it is of the state just
+            # committed, its result is cached for it; starting over would throw it away.
+            if ticket.remeshed_for == self.engine.remesh_input()["remeshed_for"]:
+                self._after_preview = True
+                return
+        self.start()
+
+    def _changes_paused(self) -> None:
+        if self._burst:
+            self._burst = False
+            self.start()
 
     def drag_moved(self) -> None:
         """A drag frame was drawn: remesh its preview once the cursor pauses."""
@@ -168,6 +201,8 @@ class RemeshController(QObject):
         """Stop the timers and the worker (the window closes)."""
         self._commit_timer.stop()
         self._pause_timer.stop()
+        self._burst = self._after_preview = False
+        self._stopped = True
         self.jobs.shutdown()
 
     # -- results ------------------------------------------------------------------------------
@@ -265,5 +300,9 @@ class RemeshController(QObject):
     def _ended(self, what: str, rev: int) -> None:
         busy = self.jobs.busy
         self.tracker.ended(what, rev, busy)
+        if self._after_preview and not busy:
+            self._after_preview = False
+            if self.start() is not None:  # what the preview's result left to remesh
+                return
         if not busy:
             self.activity.emit(False, 1.0, "")

@@ -576,6 +576,129 @@ def test_a_paused_drag_shows_its_remesh_and_release_keeps_it(make_window, qtbot,
     np.testing.assert_array_equal(engine.rest, remeshed)
 
 
+def _opened(make_window, qtbot, monkeypatch, delay_ms):
+    """A window that remeshes on its own (commit delay ``delay_ms``), its opened model
+    remeshed and the delay after the opening out."""
+    from app.gui.remesh_controller import RemeshController
+
+    monkeypatch.setattr(RemeshController, "COMMIT_DELAY_MS", delay_ms)
+    window = make_window(auto_remesh=True)
+    with qtbot.waitSignal(window.remesh_applied, timeout=120_000):
+        pass
+    qtbot.waitUntil(lambda: not window.remesh._commit_timer.isActive(), timeout=delay_ms + 5000)
+    return window
+
+
+def test_a_release_is_remeshed_at_once_not_after_the_commit_delay(make_window, qtbot,
+                                                                  monkeypatch):
+    """A single change (a drag's release) starts its remesh at once, not once the commit
+    delay is out; the delay's end does not start a second job."""
+    window = _opened(make_window, qtbot, monkeypatch, 5000)
+    window.set_tool("line")
+    Drag(window).drag(60, 20)
+    rev = window.document.revision
+    timer = window.remesh._commit_timer
+    assert timer.isActive()
+    qtbot.waitUntil(lambda: window.remesh.tracker.ticket.revision == rev, timeout=4000)
+    assert timer.isActive(), "requested before the delay was out"
+    with qtbot.waitSignal(window.remesh_applied, timeout=60_000) as applied:
+        pass
+    assert applied.args == [rev]
+    qtbot.waitUntil(lambda: not timer.isActive(), timeout=10_000)
+    qtbot.wait(50)  # (events the timer's end may have posted)
+    assert [r for _, r in window.remesh.log if r == rev] == [rev], "one job"
+    assert window.engine.needs_remesh() == []
+
+
+def test_a_burst_of_changes_is_remeshed_once_it_pauses(make_window, qtbot, monkeypatch):
+    """The job started by a burst's first change is cancelled at its second (it would compete
+    with the edits' evaluations); the burst's last state is remeshed once the changes pause."""
+    import threading
+
+    from app.gui import remesh_controller
+    from app.gui.jobs import JobCancelled
+
+    window = _opened(make_window, qtbot, monkeypatch, 1500)
+    gate = threading.Event()  # holds the jobs, which still answer a cancel
+    real = remesh_controller.remesh_job
+
+    def gated(snapshot, backend=None, refined=None):
+        job = real(snapshot, backend, refined)
+
+        def run(progress, cancel):
+            while not gate.wait(0.01):
+                if cancel():
+                    raise JobCancelled()
+            return job(progress, cancel)
+        return run
+
+    monkeypatch.setattr(remesh_controller, "remesh_job", gated)
+    window.set_tool("line")
+    drag = Drag(window)
+    try:
+        drag.drag(60, 20)
+        first = window.document.revision
+        qtbot.waitUntil(lambda: window.remesh.tracker.ticket.revision == first, timeout=10_000)
+        drag.drag(-40, 30)
+        last = window.document.revision
+        assert last != first
+        # Cancelled while the burst's delay runs, not superseded at its end.
+        qtbot.waitUntil(lambda: ("cancelled", first) in window.remesh.log, timeout=10_000)
+        assert window.remesh._commit_timer.isActive()
+        assert window.remesh.tracker.ticket.revision == first, "the next waits for the pause"
+    finally:
+        gate.set()
+    with qtbot.waitSignal(window.remesh_applied, timeout=60_000) as applied:
+        pass
+    assert applied.args == [last]
+    assert [what for what, r in window.remesh.log if r == first] == ["cancelled"]
+    assert window.engine.needs_remesh() == []
+
+
+def test_a_release_while_its_preview_remeshes_waits_for_that_remesh(make_window, qtbot,
+                                                                     monkeypatch):
+    """Released where the drag paused while the paused state's remesh still runs: the commit
+    waits for that remesh (cached for the committed history) instead of starting over."""
+    import threading
+
+    from app.gui import remesh_controller
+
+    window = _opened(make_window, qtbot, monkeypatch, 300)
+    gate = threading.Event()  # holds the preview's job until the release is handled
+    real = remesh_controller.remesh_job
+
+    def gated(snapshot, backend=None, refined=None):
+        job = real(snapshot, backend, refined)
+        return lambda progress, cancel: gate.wait(30) and job(progress, cancel)
+
+    monkeypatch.setattr(remesh_controller, "remesh_job", gated)
+    waited = []
+    at_once = window.remesh._start_at_once
+
+    def spy():
+        at_once()
+        waited.append(window.remesh._after_preview)
+
+    monkeypatch.setattr(window.remesh, "_start_at_once", spy)
+    window.set_tool("vortex")
+    drag = Drag(window)
+    try:
+        drag.drag(70, 25, release=False)
+        rev = window.remesh.start_preview()  # (the pause; its job waits at the gate)
+        assert rev is not None and rev < 0
+        x, y = drag.center()
+        drag.release(x + 70, y + 25)  # where it paused: the same step
+        committed = window.document.revision
+        qtbot.waitUntil(lambda: waited == [True], timeout=10_000)
+    finally:
+        gate.set()
+    qtbot.waitUntil(lambda: ("cached", rev) in window.remesh.log, timeout=60_000)
+    qtbot.waitUntil(lambda: not window.remesh.jobs.busy, timeout=60_000)
+    assert window.engine.needs_remesh() == [], "the preview's remesh is the commit's"
+    assert committed not in [r for _, r in window.remesh.log], "no job of its own"
+    assert not window.remesh._after_preview
+
+
 ROSE = Path(__file__).resolve().parents[2] / "assets" / "sessions" / "fig8-rose.marble.json"
 
 
