@@ -27,6 +27,8 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
+    from marble_core.evaluate import DeformBackend
+    from marble_core.remesh import RemeshResult
     from marble_core.scene_remesh import RemeshJob
 
     from .jobs import Job, JobOutcome
@@ -170,8 +172,8 @@ def snapshot_job(snapshot: dict[str, Any]) -> RemeshJob:
                                              scene.min_edge))
 
 
-def remesh_job(snapshot: dict[str, Any], backend: Any = None,
-               refined: Callable[[Any], None] | None = None) -> Job:
+def remesh_job(snapshot: dict[str, Any], backend: DeformBackend | None = None,
+               refined: Callable[[RemeshResult], None] | None = None) -> Job:
     """A job remeshing an engine snapshot (:meth:`SceneEngine.remesh_input`).
 
     It continues from the current (possibly already remeshed) rest mesh with the session's
@@ -180,7 +182,7 @@ def remesh_job(snapshot: dict[str, Any], backend: Any = None,
     the event loop keeps answering, and numba's compiled code stays loaded between jobs. New
     points are deformed by ``backend`` (numpy when None; the window passes its worker's
     :class:`~app.backends.WorkerBackend`). The result is the remesher's ``RemeshResult``;
-    ``refined(result)`` gets its first refinement on the worker thread (see
+    ``refined(result)`` gets its refinements on the worker thread (see
     :func:`marble_core.remesh.remesh`).
     """
     payload = snapshot_job(snapshot)
