@@ -88,7 +88,8 @@ Progress = Callable[[float, str], None]
 
 # A first refinement is handed over early, after the first split round that brings the
 # splits to this fraction of the input's vertices (then again when the phase ends): the first
-# round of an incremental remesh does most of the phase's splits in 40-60% of its time.
+# round of an incremental remesh does most of the phase's splits, and its points are in after
+# 3-12% of the remesh's time (its flips take most of the round's).
 _EARLY_REFINED = 0.1
 # Split rounds per split phase (one batched evaluate each).
 _SPLIT_ROUNDS = 200
@@ -531,13 +532,15 @@ class _Remesher:
                 self.check()
             count = ea.size
             del faces, ea, eb, el, eh, key, mark, marked, mr, md, ml, order  # not alive next round
-            # Flips around the new vertices before the next round: bisecting the longest edge
-            # of a thin triangle of M' makes a short edge that a collapse would undo.
-            self.flip_phase(sweeps=2)
             self.report(base + span * (1 - 0.6 ** (r + 1)), f"split {count} edges")
+            # Before this round's flips: on the app's incremental remeshes they take most of
+            # the round's time, and the surface shown has the new points either way.
             if first and self.handed == 0 and total >= early and not self.stopped \
                     and self.refined_cb is not None:
                 self.show_refined(self.splits + total)
+            # Flips around the new vertices before the next round: bisecting the longest edge
+            # of a thin triangle of M' makes a short edge that a collapse would undo.
+            self.flip_phase(sweeps=2)
         self.splits += total
         return total
 
@@ -761,10 +764,11 @@ def remesh(
     refined : callable, optional
         ``refined(result)``, called on the calling thread with the mesh refined so far, at
         most twice: after the first split round that brings the splits to a tenth of the
-        input's vertices, and after the first split phase when it split anything since; never
-        where refinement stopped at ``max_vertices`` (the result then follows at once). A
-        progressive display can show them while the rest runs: on the app's incremental
-        remeshes the first comes after 5-25% of the time, the second after 20-40%. Each is
+        input's vertices (before that round's flips), and after the first split phase when it
+        split anything since; never where refinement stopped at ``max_vertices`` (the result
+        then follows at once). A progressive display can show them while the rest runs: on
+        the app's incremental remeshes the first comes after 3-12% of the time, the second
+        after 20-40%. Each is
         compact, f-consistent, closed and manifold like the final mesh, but not yet cleaned
         up: short edges not collapsed, singular cores not untangled, ``converged`` False; the
         one after the phase has every edge of M' within ``max_edge``.
