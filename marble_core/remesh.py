@@ -727,6 +727,7 @@ def remesh(
     max_passes: int = 50,
     untangle: bool = True,
     refined: Callable[[RemeshResult], None] | None = None,
+    local_order: bool = False,
 ) -> RemeshResult:
     """Adaptively remesh a deformed mesh and its rest mesh together.
 
@@ -772,6 +773,14 @@ def remesh(
         compact, f-consistent, closed and manifold like the final mesh, but not yet cleaned
         up: short edges not collapsed, singular cores not untangled, ``converged`` False; the
         one after the phase has every edge of M' within ``max_edge``.
+    local_order : bool
+        Number the result's vertices along a space-filling (Morton) curve of M' and its faces
+        by their lowest vertex (the faces of untangled cores after them), so neighbours lie
+        close in memory. For a result that will be
+        remeshed again (the app's incremental remeshes): the compiled kernels' accesses follow
+        the numbering, and a remeshed mesh's own (its new points appended as made) made the
+        next remesh 5-40% slower on the app's captured jobs. Costs a few sorts and gathers
+        (about 80 ms at 240k faces).
 
     Returns
     -------
@@ -791,6 +800,9 @@ def remesh(
     passes, converged = state.run()
     rest_out, deformed_out, faces_out, owner_out = state.live()
     state.release()
+    if local_order:
+        rest_out, deformed_out, faces_out, owner_out = _local_order(
+            rest_out, deformed_out, faces_out, owner_out, state.check)
     cores = tangled = 0
     if untangle and len(faces_out):
         state.report(state._fraction, "untangling singular cores")
@@ -848,11 +860,52 @@ def _sorted_order(keys: list[NDArray[np.uint64]], check: Callable[[], None], *,
     return order
 
 
+def _morton(points: ArrayF, lo: ArrayF, span: ArrayF) -> NDArray[np.uint64]:
+    """Morton codes of ``points`` (21 bits an axis over the box ``lo``, ``lo + span``)."""
+    q = ((points - lo) / span * ((1 << 21) - 1)).astype(np.uint64)
+    code = np.zeros(len(points), np.uint64)
+    for axis in range(3):
+        x = q[:, axis]
+        for shift, mask in ((32, 0x1F00000000FFFF), (16, 0x1F0000FF0000FF),
+                            (8, 0x100F00F00F00F00F), (4, 0x10C30C30C30C30C3),
+                            (2, 0x1249249249249249)):
+            x = (x | (x << np.uint64(shift))) & np.uint64(mask)
+        code |= x << np.uint64(axis)
+    return code
+
+
+def _local_order(rest: ArrayF, deformed: ArrayF, faces: ArrayI, owner: NDArray[np.int32],
+                 check: Callable[[], None]) -> tuple[ArrayF, ArrayF, ArrayI, NDArray[np.int32]]:
+    """The mesh renumbered: vertices along the Morton curve of ``deformed``, faces by their
+    lowest vertex (in chunks with ``check`` between them, as every step at 4M faces)."""
+    if len(rest) == 0:
+        return rest, deformed, faces, owner
+    lo = deformed.min(axis=0)
+    span = np.maximum(deformed.max(axis=0) - lo, 1e-300)
+    codes = np.empty(len(rest), np.uint64)
+    for at in range(0, len(rest), _SORT_CHUNK):
+        codes[at:at + _SORT_CHUNK] = _morton(deformed[at:at + _SORT_CHUNK], lo, span)
+        check()
+    order = _sorted_order([codes], check)
+    del codes
+    inverse = np.empty(len(order), np.int64)
+    inverse[order] = np.arange(len(order))
+    check()
+    renumbered = _gathered(inverse, faces.ravel(), check).reshape(-1, 3)
+    low = np.minimum(np.minimum(renumbered[:, 0], renumbered[:, 1]),
+                     renumbered[:, 2]).view(np.uint64)  # (min(axis=1): 3x the time)
+    check()
+    by_low = _sorted_order([low], check)
+    return (_gathered(rest, order, check), _gathered(deformed, order, check),
+            _gathered(renumbered, by_low, check), _gathered(owner, order, check))
+
+
 def _gathered(values: NDArray[Any], order: ArrayI, check: Callable[[], None]) -> NDArray[Any]:
     """``values[order]``, in chunks with ``check`` between them."""
     out = np.empty((order.size,) + values.shape[1:], values.dtype)
     for lo in range(0, order.size, _SORT_CHUNK):
-        out[lo:lo + _SORT_CHUNK] = values[order[lo:lo + _SORT_CHUNK]]
+        # (np.take: a third of fancy indexing's time on rows of 3 here)
+        np.take(values, order[lo:lo + _SORT_CHUNK], axis=0, out=out[lo:lo + _SORT_CHUNK])
         check()
     return out
 

@@ -270,6 +270,7 @@ def test_work_in_bounded_chunks_changes_nothing(monkeypatch, case):
 
     if case.startswith("swirl"):
         args, kw = _swirled_sphere(4000 if case == "swirl stopped" else None)
+        kw["local_order"] = case == "swirl stopped"  # its sorts and gathers in chunks too
     else:
         (rest, d, faces, ev, settings), kw = _region_case(case)
         args = (rest, d, faces, np.zeros(len(rest), np.int32), ev, settings)
@@ -300,6 +301,38 @@ def test_work_in_bounded_chunks_changes_nothing(monkeypatch, case):
     if case == "swirl":
         assert cores.folded_faces(res.deformed, res.faces).sum() == cores.folded_faces(
             ref.deformed, ref.faces).sum()
+
+
+def test_local_order_numbers_the_same_mesh_along_a_morton_curve():
+    """``local_order`` renumbers the result (vertices along the Morton curve of M', faces by
+    their lowest vertex) and changes nothing else: the same vertices and faces as without it,
+    up to the renumbering."""
+    from marble_core.remesh import _morton
+
+    rest, deformed, faces, evaluate, project, _ = _twisted_sphere()
+    args = (rest, deformed, faces, np.zeros(len(rest), np.int32), evaluate,
+            RemeshSettings(max_edge=0.12, min_edge=0.03))
+    plain = remesh(*args, project=project)
+    local = remesh(*args, project=project, local_order=True)
+    assert plain.cores == local.cores == 0
+    assert (local.splits, local.collapses, local.flips) == (
+        plain.splits, plain.collapses, plain.flips)
+    lo = local.deformed.min(axis=0)
+    codes = _morton(local.deformed, lo, local.deformed.max(axis=0) - lo)
+    assert (np.diff(codes.astype(np.float64)) >= 0).all()
+    assert (np.diff(local.faces.min(axis=1)) >= 0).all()
+    assert not (np.diff(plain.faces.min(axis=1)) >= 0).all(), "a renumbering happened"
+    # The same rows, permuted: match them by their rest points.
+    a, b = np.lexsort(plain.rest.T), np.lexsort(local.rest.T)
+    np.testing.assert_array_equal(plain.rest[a], local.rest[b])
+    np.testing.assert_array_equal(plain.deformed[a], local.deformed[b])
+    to_plain = np.empty(len(b), np.int64)
+    to_plain[b] = a
+    def canonical(f):  # each face from its lowest corner (orientation kept), then sorted
+        k = np.argmin(f, axis=1)[:, None]
+        f = np.take_along_axis(f, (k + np.arange(3)) % 3, axis=1)
+        return f[np.lexsort(f.T[::-1])]
+    np.testing.assert_array_equal(canonical(to_plain[local.faces]), canonical(plain.faces))
 
 
 def test_the_chunked_sort_is_numpys_lexsort():

@@ -195,22 +195,19 @@ def run_release_bench(session: Any = None, backend: Any = None) -> dict[str, Any
     history = [session]
     rows = []
     for (kind, length), anchor in zip(GESTURES, anchors, strict=True):
-        points = engine.points
-        normals = vertex_normals(points, engine.faces)
-        radius = float(np.linalg.norm(np.ptp(points, axis=0))) / 2
         scene = engine.scene  # of history[-1], as shown
-        obj = scene.objects[int(base.object_id[anchor])]
-        press = NumpyBackend().deform(scene.tools[obj.birth:], base.rest[anchor:anchor + 1])[0]
-        # the view along the normal of the surface there (the nearest vertex in use: a remeshed
-        # mesh keeps unused vertices, with zero normals)
-        used = np.flatnonzero(np.linalg.norm(normals, axis=1) > 1e-12)
-        k = int(used[np.argmin(np.linalg.norm(points[used] - press, axis=1))])
-        view = -normals[k]
+        # Pressed, viewed and sized on the opened tessellation as the history deforms it now,
+        # not on the remeshed mesh shown: then no remesher change alters the script's tools
+        # (the view along the nearest remeshed vertex's normal did, and every later gesture).
+        points = NumpyBackend().deform(scene.tools, base.rest, base.birth)
+        normals = vertex_normals(points, base.faces)
+        radius = float(np.linalg.norm(np.ptp(points, axis=0))) / 2
+        press, view = points[anchor], -normals[anchor]
         drag = np.cross(view, rng.normal(size=3))
         drag *= length * radius / np.linalg.norm(drag)
         step = build_step(kind, press, drag, view, scene_radius=radius,
                           drop_index=len(engine.scene.objects),
-                          clearance=surface_clearance(points, engine.faces)
+                          clearance=surface_clearance(points, base.faces)
                           if centres_swirl(kind, DEFAULTS.get(kind, {})) else None)
         history.append(append_step(history[-1], step))
         seconds, jobs = show(history[-1])

@@ -188,7 +188,9 @@ def remesh_job(snapshot: dict[str, Any], backend: DeformBackend | None = None,
     payload = snapshot_job(snapshot)
 
     def job(progress: Callable[[float, str], None], cancel: Callable[[], bool]) -> Any:
-        return payload.run(backend, progress=progress, cancel=cancel, refined=refined)
+        # (Numbered for locality: the next incremental remesh starts from this result.)
+        return payload.run(backend, progress=progress, cancel=cancel, refined=refined,
+                           local_order=True)
 
     return job
 
