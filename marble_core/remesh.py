@@ -105,7 +105,7 @@ _NORMAL_CHUNK = 50_000
 _CLOSURE_CHUNK = 200_000  # faces popped by the split closure a call
 # Entries per call of a chunked sort pass (about 10 ms), and the size below which one numpy
 # sort is quicker than its passes (and short enough between polls).
-_SORT_CHUNK = 1 << 18
+_SORT_CHUNK = 1 << 17
 _SORT_DIRECT = 1 << 17
 # New rest points per evaluate call (bounds memory and the time between polls).
 _BATCH = 16_384
@@ -775,8 +775,8 @@ def remesh(
         one after the phase has every edge of M' within ``max_edge``.
     local_order : bool
         Number the result's vertices along a space-filling (Morton) curve of M' and its faces
-        by their lowest vertex (the faces of untangled cores after them), so neighbours lie
-        close in memory. For a result that will be
+        by their lowest vertex (the result without it, renumbered), so neighbours lie close in
+        memory. For a result that will be
         remeshed again (the app's incremental remeshes): the compiled kernels' accesses follow
         the numbering, and a remeshed mesh's own (its new points appended as made) made the
         next remesh 5-40% slower on the app's captured jobs. Costs a few sorts and gathers
@@ -800,9 +800,6 @@ def remesh(
     passes, converged = state.run()
     rest_out, deformed_out, faces_out, owner_out = state.live()
     state.release()
-    if local_order:
-        rest_out, deformed_out, faces_out, owner_out = _local_order(
-            rest_out, deformed_out, faces_out, owner_out, state.check)
     cores = tangled = 0
     if untangle and len(faces_out):
         state.report(state._fraction, "untangling singular cores")
@@ -810,6 +807,9 @@ def remesh(
         faces_out, cores, tangled = fixed.faces, fixed.cores, fixed.failed
         state.check()
     long_edges = _long_edges(deformed_out, faces_out, settings.max_edge, state.check)
+    if local_order:  # last: the mesh is the one without it, renumbered
+        rest_out, deformed_out, faces_out, owner_out = _local_order(
+            rest_out, deformed_out, faces_out, owner_out, state.check)
     result = RemeshResult(
         rest=rest_out,
         deformed=deformed_out,
@@ -842,6 +842,7 @@ def _sorted_order(keys: list[NDArray[np.uint64]], check: Callable[[], None], *,
     order, out = np.empty(n, np.int64), np.empty(n, np.int64)
     for lo in range(0, n, _SORT_CHUNK):
         order[lo:lo + _SORT_CHUNK] = np.arange(lo, min(n, lo + _SORT_CHUNK))
+        out[lo:lo + _SORT_CHUNK] = 0  # touched here: a scatter's first chunk faulted it all in
         check()
     for key in keys:
         key = np.ascontiguousarray(key)
@@ -880,8 +881,10 @@ def _local_order(rest: ArrayF, deformed: ArrayF, faces: ArrayI, owner: NDArray[n
     lowest vertex (in chunks with ``check`` between them, as every step at 4M faces)."""
     if len(rest) == 0:
         return rest, deformed, faces, owner
-    lo = deformed.min(axis=0)
-    span = np.maximum(deformed.max(axis=0) - lo, 1e-300)
+    # Per column: min(axis=0) of (N, 3) rows took 9x the time (67 ms at 2M vertices).
+    lo = np.array([deformed[:, k].min() for k in range(3)])
+    span = np.maximum(np.array([deformed[:, k].max() for k in range(3)]) - lo, 1e-300)
+    check()
     codes = np.empty(len(rest), np.uint64)
     for at in range(0, len(rest), _SORT_CHUNK):
         codes[at:at + _SORT_CHUNK] = _morton(deformed[at:at + _SORT_CHUNK], lo, span)
@@ -889,12 +892,15 @@ def _local_order(rest: ArrayF, deformed: ArrayF, faces: ArrayI, owner: NDArray[n
     order = _sorted_order([codes], check)
     del codes
     inverse = np.empty(len(order), np.int64)
-    inverse[order] = np.arange(len(order))
-    check()
+    for at in range(0, len(order), _SORT_CHUNK):
+        inverse[order[at:at + _SORT_CHUNK]] = np.arange(at, min(len(order), at + _SORT_CHUNK))
+        check()
     renumbered = _gathered(inverse, faces.ravel(), check).reshape(-1, 3)
-    low = np.minimum(np.minimum(renumbered[:, 0], renumbered[:, 1]),
-                     renumbered[:, 2]).view(np.uint64)  # (min(axis=1): 3x the time)
-    check()
+    low = np.empty(len(renumbered), np.uint64)
+    for at in range(0, len(renumbered), _SORT_CHUNK):
+        r = renumbered[at:at + _SORT_CHUNK]  # (np.minimum of columns: min(axis=1) took 3x)
+        low[at:at + _SORT_CHUNK] = np.minimum(np.minimum(r[:, 0], r[:, 1]), r[:, 2])
+        check()
     by_low = _sorted_order([low], check)
     return (_gathered(rest, order, check), _gathered(deformed, order, check),
             _gathered(renumbered, by_low, check), _gathered(owner, order, check))

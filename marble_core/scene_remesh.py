@@ -153,8 +153,12 @@ class RemeshJob:
                    patterns=[o.pattern for o in scene.objects], settings=settings)
 
     def run(self, backend: DeformBackend | None = None, **kw: Any) -> RemeshResult:
-        """Remesh (``kw``: ``progress``, ``cancel``, ``max_passes``, ``refined`` of
-        :func:`~marble_core.remesh.remesh`); new points are evaluated with ``backend``."""
+        """Remesh (``kw``: ``progress``, ``cancel``, ``max_passes``, ``refined``,
+        ``local_order`` of :func:`~marble_core.remesh.remesh`); new points are evaluated with
+        ``backend``. The result is numbered for locality unless ``local_order=False``: the
+        app remeshes its results again, and the command line's must be the app's, vertex for
+        vertex."""
+        kw.setdefault("local_order", True)
         return remesh(self.rest, self.deformed, self.faces, self.owner,
                       evaluate_callback(self.tools, self.births, backend), self.settings,
                       project=project_callback(self.shapes), label=pattern_label(self.patterns),

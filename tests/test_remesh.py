@@ -303,20 +303,25 @@ def test_work_in_bounded_chunks_changes_nothing(monkeypatch, case):
             ref.deformed, ref.faces).sum()
 
 
-def test_local_order_numbers_the_same_mesh_along_a_morton_curve():
+@pytest.mark.parametrize("case", ["weld", "swirl"])
+def test_local_order_numbers_the_same_mesh_along_a_morton_curve(case):
     """``local_order`` renumbers the result (vertices along the Morton curve of M', faces by
     their lowest vertex) and changes nothing else: the same vertices and faces as without it,
-    up to the renumbering."""
+    up to the renumbering (also where the cores step acted: it runs before)."""
     from marble_core.remesh import _morton
 
-    rest, deformed, faces, evaluate, project, _ = _twisted_sphere()
-    args = (rest, deformed, faces, np.zeros(len(rest), np.int32), evaluate,
-            RemeshSettings(max_edge=0.12, min_edge=0.03))
-    plain = remesh(*args, project=project)
-    local = remesh(*args, project=project, local_order=True)
-    assert plain.cores == local.cores == 0
-    assert (local.splits, local.collapses, local.flips) == (
-        plain.splits, plain.collapses, plain.flips)
+    if case == "swirl":
+        args, kw = _swirled_sphere()
+    else:
+        rest, deformed, faces, evaluate, project, _ = _twisted_sphere()
+        args = (rest, deformed, faces, np.zeros(len(rest), np.int32), evaluate,
+                RemeshSettings(max_edge=0.12, min_edge=0.03))
+        kw = {"project": project}
+    plain = remesh(*args, **kw)
+    local = remesh(*args, **kw, local_order=True)
+    assert (plain.cores + plain.tangled > 0) == (case == "swirl"), "the cores step acted"
+    assert (local.splits, local.collapses, local.flips, local.cores, local.tangled) == (
+        plain.splits, plain.collapses, plain.flips, plain.cores, plain.tangled)
     lo = local.deformed.min(axis=0)
     codes = _morton(local.deformed, lo, local.deformed.max(axis=0) - lo)
     assert (np.diff(codes.astype(np.float64)) >= 0).all()

@@ -188,9 +188,7 @@ def remesh_job(snapshot: dict[str, Any], backend: DeformBackend | None = None,
     payload = snapshot_job(snapshot)
 
     def job(progress: Callable[[float, str], None], cancel: Callable[[], bool]) -> Any:
-        # (Numbered for locality: the next incremental remesh starts from this result.)
-        return payload.run(backend, progress=progress, cancel=cancel, refined=refined,
-                           local_order=True)
+        return payload.run(backend, progress=progress, cancel=cancel, refined=refined)
 
     return job
 
