@@ -120,6 +120,7 @@ class RemeshController(QObject):
         if self._commit_timer.isActive():
             if not self._burst:
                 self._burst = True
+                self._after_preview = False  # the burst's end starts what is left
                 self.jobs.cancel()
         else:
             self._burst = False
