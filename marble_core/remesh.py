@@ -41,7 +41,7 @@ import os
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -302,8 +302,7 @@ class _Remesher:
         self.progress_cb = progress
         self.cancel_cb = cancel
         self.refined_cb = refined
-        self.shown_splits = 0  # splits in the last refinement handed over
-        self.handed = 0  # refinements handed over
+        self.shown_splits = 0  # splits in the last refinement handed over (0: none yet)
         self.max_passes = int(max_passes)
         self._fraction = 0.0
         # New points a call of evaluate: fewer where the callback says one point costs more (a
@@ -418,13 +417,11 @@ class _Remesher:
         """``old``'s first ``n`` rows in a new array of ``cap`` rows, the rest ``fill``, in
         chunks with polls between them (the arrays at 4M faces are 0.6 GB: 0.4 s to copy)."""
         new = np.empty((cap,) + old.shape[1:], dtype=old.dtype)
-        for lo in range(0, cap, _SORT_CHUNK):
-            hi = min(cap, lo + _SORT_CHUNK)
+        for lo, hi in _spans(cap, self.check):
             if lo < n:
                 new[lo:min(n, hi)] = old[lo:min(n, hi)]
             if hi > n:
                 new[max(lo, n):hi] = fill
-            self.check()
         return new
 
     def live(self) -> tuple[ArrayF, ArrayF, ArrayI, NDArray[np.int32]]:
@@ -432,12 +429,11 @@ class _Remesher:
         # In chunks with polls between them: at 4M faces this took 0.3 s.
         parts = []
         used = np.zeros(self.nv, dtype=bool)
-        for lo in range(0, self.nf, _SORT_CHUNK):
-            f = self.F[lo:min(self.nf, lo + _SORT_CHUNK)]
+        for lo, hi in _spans(self.nf, self.check):
+            f = self.F[lo:hi]
             f = f[f[:, 0] >= 0]
             used[f.ravel()] = True
             parts.append(f)
-            self.check()
         idx = np.flatnonzero(used)
         del used
         remap = np.full(self.nv, -1, np.int64)
@@ -505,9 +501,8 @@ class _Remesher:
             # bits order as they do, inverted for descending; in place, in chunks: a fresh
             # array of millions takes tens of ms to touch).
             key = el.view(np.uint64)
-            for lo in range(0, key.size, _SORT_CHUNK):
-                np.invert(key[lo:lo + _SORT_CHUNK], out=key[lo:lo + _SORT_CHUNK])
-                self.check()
+            for lo, hi in _spans(key.size, self.check):
+                np.invert(key[lo:hi], out=key[lo:hi])
             order = _sorted_order([eh.view(np.uint64), key], self.check)
             ea, eb = _gathered(ea, order, self.check), _gathered(eb, order, self.check)
             self.touched[: self.nv] &= ~K.SPLIT
@@ -535,7 +530,7 @@ class _Remesher:
             self.report(base + span * (1 - 0.6 ** (r + 1)), f"split {count} edges")
             # Before this round's flips: on the app's incremental remeshes they take most of
             # the round's time, and the surface shown has the new points either way.
-            if first and self.handed == 0 and total >= early and not self.stopped \
+            if first and self.shown_splits == 0 and total >= early and not self.stopped \
                     and self.refined_cb is not None:
                 self.show_refined(self.splits + total)
             # Flips around the new vertices before the next round: bisecting the longest edge
@@ -550,13 +545,12 @@ class _Remesher:
         lengths and half-edges (:func:`~marble_core.remesh_kernels.split_closure`, then
         :func:`~marble_core.remesh_kernels.split_list`), in calls of bounded work."""
         stack, top = np.empty(2 * m + 16, np.int64), 0
-        for lo in range(0, m, _SORT_CHUNK):
-            h = marked[lo:min(m, lo + _SORT_CHUNK)]
+        for lo, hi in _spans(m, self.check):
+            h = marked[lo:hi]
             sides = np.stack([h // 3, self.opp[h] // 3], axis=1).ravel()  # both, in order
             sides = sides[sides >= 0]  # (a boundary's missing twin: -1 // 3 is -1)
             stack[top:top + sides.size] = sides
             top += sides.size
-            self.check()
         while top > 0:
             marked, m, stack, top = K.split_closure(self.F, self.opp, self.R, mark, marked, m,
                                                     stack, top, _CLOSURE_CHUNK, self.rest_floor)
@@ -565,10 +559,8 @@ class _Remesher:
         ea, eb, eh = (np.empty(m, np.int64) for _ in range(3))
         el = np.empty(m)
         n = 0
-        for lo in range(0, m, _NORMAL_CHUNK):
-            n = K.split_list(self.F, self.opp, self.R, mark, marked, lo, min(m, lo + _NORMAL_CHUNK),
-                             ea, eb, el, eh, n)
-            self.check()
+        for lo, hi in _spans(m, self.check, _NORMAL_CHUNK):
+            n = K.split_list(self.F, self.opp, self.R, mark, marked, lo, hi, ea, eb, el, eh, n)
         return ea[:n], eb[:n], el[:n], eh[:n]
 
     def collapse_pass(self) -> int:
@@ -670,7 +662,7 @@ class _Remesher:
         """Hand the current mesh, ``splits`` made, to the ``refined`` callback."""
         assert self.refined_cb is not None
         rest, deformed, faces, owner = self.live()
-        self.shown_splits, self.handed = splits, self.handed + 1
+        self.shown_splits = splits
         self.refined_cb(RemeshResult(rest=rest, deformed=deformed, faces=faces, owner=owner,
                                      splits=splits, flips=self.flips, passes=1,
                                      stopped_by_max_vertices=self.stopped))
@@ -769,17 +761,16 @@ def remesh(
         split anything since; never where refinement stopped at ``max_vertices`` (the result
         then follows at once). A progressive display can show them while the rest runs: on
         the app's incremental remeshes the first comes after 3-12% of the time, the second
-        after 20-40%. Each is
-        compact, f-consistent, closed and manifold like the final mesh, but not yet cleaned
-        up: short edges not collapsed, singular cores not untangled, ``converged`` False; the
-        one after the phase has every edge of M' within ``max_edge``.
+        after 20-40%. Each is compact, f-consistent, closed and manifold like the final mesh,
+        but not yet cleaned up: short edges not collapsed, singular cores not untangled,
+        ``converged`` False; the one after the phase has every edge of M' within ``max_edge``.
     local_order : bool
         Number the result's vertices along a space-filling (Morton) curve of M' and its faces
         by their lowest vertex (the result without it, renumbered), so neighbours lie close in
-        memory. For a result that will be
-        remeshed again (the app's incremental remeshes): the compiled kernels' accesses follow
-        the numbering, and a remeshed mesh's own (its new points appended as made) made the
-        next remesh 5-40% slower on the app's captured jobs. Costs a few sorts and gathers
+        memory. For a result that will be remeshed again (the app's incremental remeshes):
+        the compiled kernels' accesses follow the numbering, and a remeshed mesh's own (its
+        new points appended as made) made the next remesh 5-40% slower on the app's captured
+        jobs. Costs a few sorts and gathers
         (about 80 ms at 240k faces).
 
     Returns
@@ -830,6 +821,16 @@ def remesh(
     return result
 
 
+def _spans(n: int, check: Callable[[], None],
+           size: int | None = None) -> Iterator[tuple[int, int]]:
+    """The chunks ``(lo, hi)`` of ``range(n)`` (``_SORT_CHUNK`` long unless ``size``), with
+    ``check`` called after each."""
+    step = _SORT_CHUNK if size is None else size
+    for lo in range(0, n, step):
+        yield lo, min(n, lo + step)
+        check()
+
+
 def _sorted_order(keys: list[NDArray[np.uint64]], check: Callable[[], None], *,
                   direct: int | None = None) -> ArrayI:
     """``np.lexsort(keys)`` (the last key primary, a stable sort), in passes of bounded work
@@ -840,23 +841,20 @@ def _sorted_order(keys: list[NDArray[np.uint64]], check: Callable[[], None], *,
     if n <= (_SORT_DIRECT if direct is None else direct):
         return np.lexsort(keys).astype(np.int64, copy=False)
     order, out = np.empty(n, np.int64), np.empty(n, np.int64)
-    for lo in range(0, n, _SORT_CHUNK):
-        order[lo:lo + _SORT_CHUNK] = np.arange(lo, min(n, lo + _SORT_CHUNK))
-        out[lo:lo + _SORT_CHUNK] = 0  # touched here: a scatter's first chunk faulted it all in
-        check()
+    for lo, hi in _spans(n, check):
+        order[lo:hi] = np.arange(lo, hi)
+        out[lo:hi] = 0  # touched here: a scatter's first chunk faulted it all in
     for key in keys:
         key = np.ascontiguousarray(key)
         counts = np.zeros((4, 1 << 16), np.int64)
-        for lo in range(0, n, _SORT_CHUNK):
-            K.radix_counts(key, lo, min(n, lo + _SORT_CHUNK), counts)
-            check()
+        for lo, hi in _spans(n, check):
+            K.radix_counts(key, lo, hi, counts)
         for d in range(4):
             if counts[d].max() == n:  # one digit everywhere: the pass would change nothing
                 continue
             offsets = np.concatenate([[0], np.cumsum(counts[d][:-1])])
-            for lo in range(0, n, _SORT_CHUNK):
-                K.radix_scatter(key, order, lo, min(n, lo + _SORT_CHUNK), 16 * d, offsets, out)
-                check()
+            for lo, hi in _spans(n, check):
+                K.radix_scatter(key, order, lo, hi, 16 * d, offsets, out)
             order, out = out, order
     return order
 
@@ -886,21 +884,18 @@ def _local_order(rest: ArrayF, deformed: ArrayF, faces: ArrayI, owner: NDArray[n
     span = np.maximum(np.array([deformed[:, k].max() for k in range(3)]) - lo, 1e-300)
     check()
     codes = np.empty(len(rest), np.uint64)
-    for at in range(0, len(rest), _SORT_CHUNK):
-        codes[at:at + _SORT_CHUNK] = _morton(deformed[at:at + _SORT_CHUNK], lo, span)
-        check()
+    for a, b in _spans(len(rest), check):
+        codes[a:b] = _morton(deformed[a:b], lo, span)
     order = _sorted_order([codes], check)
     del codes
     inverse = np.empty(len(order), np.int64)
-    for at in range(0, len(order), _SORT_CHUNK):
-        inverse[order[at:at + _SORT_CHUNK]] = np.arange(at, min(len(order), at + _SORT_CHUNK))
-        check()
+    for a, b in _spans(len(order), check):
+        inverse[order[a:b]] = np.arange(a, b)
     renumbered = _gathered(inverse, faces.ravel(), check).reshape(-1, 3)
     low = np.empty(len(renumbered), np.uint64)
-    for at in range(0, len(renumbered), _SORT_CHUNK):
-        r = renumbered[at:at + _SORT_CHUNK]  # (np.minimum of columns: min(axis=1) took 3x)
-        low[at:at + _SORT_CHUNK] = np.minimum(np.minimum(r[:, 0], r[:, 1]), r[:, 2])
-        check()
+    for a, b in _spans(len(renumbered), check):
+        r = renumbered[a:b]  # (np.minimum of columns: min(axis=1) took 3x)
+        low[a:b] = np.minimum(np.minimum(r[:, 0], r[:, 1]), r[:, 2])
     by_low = _sorted_order([low], check)
     return (_gathered(rest, order, check), _gathered(deformed, order, check),
             _gathered(renumbered, by_low, check), _gathered(owner, order, check))
@@ -909,10 +904,9 @@ def _local_order(rest: ArrayF, deformed: ArrayF, faces: ArrayI, owner: NDArray[n
 def _gathered(values: NDArray[Any], order: ArrayI, check: Callable[[], None]) -> NDArray[Any]:
     """``values[order]``, in chunks with ``check`` between them."""
     out = np.empty((order.size,) + values.shape[1:], values.dtype)
-    for lo in range(0, order.size, _SORT_CHUNK):
+    for lo, hi in _spans(order.size, check):
         # (np.take: a third of fancy indexing's time on rows of 3 here)
-        np.take(values, order[lo:lo + _SORT_CHUNK], axis=0, out=out[lo:lo + _SORT_CHUNK])
-        check()
+        np.take(values, order[lo:hi], axis=0, out=out[lo:hi])
     return out
 
 
@@ -936,12 +930,8 @@ def _long_edges(deformed: ArrayF, faces: ArrayI, max_edge: float,
     key = np.concatenate(keys).view(np.uint64)
     del keys
     key = _gathered(key, _sorted_order([key], poll), poll)
-    distinct = 1
-    for lo in range(1, key.size, _SORT_CHUNK):
-        hi = min(key.size, lo + _SORT_CHUNK)
-        distinct += int(np.count_nonzero(key[lo:hi] != key[lo - 1:hi - 1]))
-        poll()
-    return distinct
+    return 1 + sum(int(np.count_nonzero(key[lo + 1:hi + 1] != key[lo:hi]))  # neighbours differ
+                   for lo, hi in _spans(key.size - 1, poll))
 
 
 def warm_up() -> float:
