@@ -40,8 +40,11 @@ import math
 import os
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -124,6 +127,16 @@ _REST_FLOOR = 1e-6
 # Clamp of the normalised curvature weights of the curvature-weighted edge length.
 _CURVATURE_CLAMP = (0.25, 4.0)
 _WARM = False  # warm_up() ran in this process
+# Work of a phase below which both halves run on the calling thread (a hand-over to the
+# helper thread costs about 0.1 ms); the result is the same either way.
+_THREAD_MIN = 4096
+# Seconds between polls of ``cancel`` while waiting for the helper thread's half.
+_HELPER_WAIT = 0.02
+_HELPER: ThreadPoolExecutor | None = None
+_HELPER_LOCK = threading.Lock()
+#: Whether the remesher runs the second half of its parallel phases on a helper thread (False:
+#: both halves on the calling thread, in turn; the result is the same).
+THREADS = os.cpu_count() != 1
 # _KEEP: vertices made by the split phases after the second are never collapsed, so what a
 # collapse undid and a split redid cannot alternate for ever.
 
@@ -263,6 +276,26 @@ _VERTEX_ARRAYS = (("R", 0.0), ("D", 0.0), ("owner", 0), ("labels", 0), ("gen", 0
                   ("weight", 1.0), ("vhe", -1), ("flags", 0), ("touched", K.ALL), ("vn", 0.0))
 
 
+def _helper() -> ThreadPoolExecutor:
+    """The one helper thread of every remesh in this process (a remesh in another thread
+    queues its halves behind this one's: slower, never wrong)."""
+    global _HELPER
+    with _HELPER_LOCK:
+        if _HELPER is None:
+            _HELPER = ThreadPoolExecutor(max_workers=1, thread_name_prefix="marble-core-helper")
+        return _HELPER
+
+
+def _forget_helper() -> None:
+    # A forked child has the executor but not its thread: it would wait for ever.
+    global _HELPER, _HELPER_LOCK
+    _HELPER, _HELPER_LOCK = None, threading.Lock()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_helper)
+
+
 class _Remesher:
     """State of one :func:`remesh` call: the half-edge arrays of
     :mod:`marble_core.remesh_kernels`, grown by splits, compacted at the end."""
@@ -338,6 +371,7 @@ class _Remesher:
         self.vhe[:n] = vhe
         self.flags = np.zeros(vcap, np.int8)
         self.flags[:n] = flags
+        self.part = np.zeros(vcap, np.int8)  # the half of M' a vertex lies in (split_parts)
         # Which candidates must be judged again around each vertex (remesh_kernels.SPLIT ...).
         self.touched = np.full(vcap, K.ALL, np.uint8)
         # Unit vertex normals of M', kept current by refreshing the touched ones (NORMAL).
@@ -361,6 +395,60 @@ class _Remesher:
         """Raise :class:`RemeshCancelled` when the ``cancel`` callback says so."""
         if self.cancel_cb is not None and self.cancel_cb():
             raise RemeshCancelled("remeshing cancelled")
+
+    def both(self, first: Callable[[Callable[[], None]], Any],
+             second: Callable[[Callable[[], None]], Any], work: int) -> tuple[Any, Any]:
+        """``first(poll)`` here and ``second(poll)`` on the helper thread (both here, in turn,
+        when ``work`` is small or threads are off); the two must touch disjoint entries.
+        ``cancel`` is polled here while the helper runs; once it says stop, the helper stops at
+        its next ``poll`` and the cancellation is raised when it has."""
+        if not THREADS or work < _THREAD_MIN:
+            return first(self.check), second(self.check)
+        stop = threading.Event()
+
+        def poll() -> None:
+            if stop.is_set():
+                raise RemeshCancelled("remeshing cancelled")
+
+        future: Future[Any] = _helper().submit(second, poll)
+        try:
+            a = first(self.check)
+            while True:
+                try:
+                    b = future.result(timeout=_HELPER_WAIT)
+                    break
+                except FutureTimeout:
+                    self.check()
+        except BaseException:
+            stop.set()
+            while not future.done():  # its arrays are ours: wait until it lets go
+                try:
+                    future.result(timeout=_HELPER_WAIT)
+                except BaseException:  # noqa: BLE001 - the first error is the one raised
+                    pass
+            raise
+        return a, b
+
+    def halves(self, n: int, step: int, run: Callable[[int, int], Any]) -> list[Any]:
+        """``run(lo, hi)`` over the chunks of ``range(n)`` (``step`` long), the second half of
+        them on the helper thread (:meth:`both`), results in chunk order: for kernels whose
+        chunks write disjoint entries, the result of one loop."""
+        chunks = [(lo, min(n, lo + step)) for lo in range(0, n, step)]
+        if len(chunks) == 1:  # one chunk: split it, so two threads share it
+            chunks = [(0, n // 2), (n // 2, n)]
+        mid = len(chunks) // 2
+
+        def part(span: list[tuple[int, int]]) -> Callable[[Callable[[], None]], list[Any]]:
+            def go(poll: Callable[[], None]) -> list[Any]:
+                out = []
+                for lo, hi in span:
+                    out.append(run(lo, hi))
+                    poll()
+                return out
+            return go
+
+        a, b = self.both(part(chunks[:mid]), part(chunks[mid:]), n)
+        return a + b
 
     def report(self, fraction: float, message: str) -> None:
         """Report nondecreasing progress, then poll ``cancel``."""
@@ -460,10 +548,8 @@ class _Remesher:
 
     def normals(self) -> ArrayF:
         """The current unit vertex normals of M' (a view of the first ``nv`` rows)."""
-        for lo in range(0, self.nv, _NORMAL_CHUNK):
-            K.refresh_normals(self.F, self.opp, self.vhe, self.D, self.vn, self.touched, lo,
-                              min(self.nv, lo + _NORMAL_CHUNK))
-            self.check()
+        self.halves(self.nv, _NORMAL_CHUNK, lambda lo, hi: K.refresh_normals(
+            self.F, self.opp, self.vhe, self.D, self.vn, self.touched, lo, hi))
         return self.vn[: self.nv]
 
     def weights(self) -> None:
@@ -486,16 +572,7 @@ class _Remesher:
             vn = self.normals()
             faces = self.around(K.SPLIT, K.STAR_FACES)
             mark = np.zeros(3 * self.nf, dtype=bool)
-            # Room for every half-edge of the faces: split_marks then never grows it (a copy of
-            # millions between two polls); the closure may.
-            marked, m = np.empty(3 * faces.size + 16, np.int64), 0
-            for lo in range(0, faces.size, _NORMAL_CHUNK):
-                marked, m = K.split_marks(
-                    faces, lo, min(faces.size, lo + _NORMAL_CHUNK), self.F, self.opp, self.R,
-                    self.D, self.labels, self.gen, self.weight, vn, s.max_edge, s.min_edge,
-                    self.cos_max, self.rest_floor, _MAX_ANGLE_GENERATION,
-                    _MAX_LENGTH_GENERATION, mark, marked, m, self.touched)
-                self.check()
+            marked, m = self.split_marks(faces, vn, mark)
             ea, eb, el, eh = self.split_edges(mark, marked, m)
             # Longest in M first, ties in half-edge order (rest lengths are positive: their
             # bits order as they do, inverted for descending; in place, in chunks: a fresh
@@ -538,6 +615,29 @@ class _Remesher:
             self.flip_phase(sweeps=2)
         self.splits += total
         return total
+
+    def split_marks(self, faces: ArrayI, vn: ArrayF, mark: NDArray[np.bool_]
+                    ) -> tuple[ArrayI, int]:
+        """:func:`~marble_core.remesh_kernels.split_marks` over ``faces``: the marked
+        half-edges ``marked[:m]``, in face order (room for a few more, for the closure)."""
+        s = self.s
+
+        def marks(lo: int, hi: int) -> ArrayI:
+            # Each chunk lists its marks apart (a face marks only its own half-edges), in room
+            # for all of its half-edges: split_marks then never grows it.
+            out, k = K.split_marks(
+                faces, lo, hi, self.F, self.opp, self.R, self.D, self.labels, self.gen,
+                self.weight, vn, s.max_edge, s.min_edge, self.cos_max, self.rest_floor,
+                _MAX_ANGLE_GENERATION, _MAX_LENGTH_GENERATION, mark,
+                np.empty(3 * (hi - lo) + 16, np.int64), 0, self.touched)
+            return out[:k]
+
+        lists = self.halves(faces.size, _NORMAL_CHUNK, marks)
+        m = sum(x.size for x in lists)
+        marked = np.empty(m + m // 4 + 16, np.int64)
+        if lists:
+            marked[:m] = np.concatenate(lists)
+        return marked, m
 
     def split_edges(self, mark: NDArray[np.bool_], marked: ArrayI, m: int
                     ) -> tuple[ArrayI, ArrayI, ArrayF, ArrayI]:
@@ -582,13 +682,10 @@ class _Remesher:
         vn = self.normals()
         cls = np.full(self.nv, -1, np.int8)
         hs = self.around(K.COLLAPSE, K.STAR_EDGES)
-        found = []
-        for lo in range(0, hs.size, _SPLIT_CHUNK):
-            found.append(K.collapse_candidates(
-                hs, lo, min(hs.size, lo + _SPLIT_CHUNK), self.F, self.opp, self.vhe,
-                self.R, self.D, self.flags, self.weight, vn, cls, s.min_edge, s.max_edge,
-                self.cos_min, self.touched))
-            self.check()
+        # (Both threads may fill one entry of the class cache, with the same value.)
+        found = self.halves(hs.size, _SPLIT_CHUNK, lambda lo, hi: K.collapse_candidates(
+            hs, lo, hi, self.F, self.opp, self.vhe, self.R, self.D, self.flags, self.weight,
+            vn, cls, s.min_edge, s.max_edge, self.cos_min, self.touched))
         if not found:
             found.append(tuple(np.zeros(0, t) for t in (np.int64, np.int64, float, bool)))
         ea, eb, el, em = (np.concatenate([c[k] for c in found]) for k in range(4))
@@ -605,14 +702,53 @@ class _Remesher:
         if m.size:
             mr[m], md[m], ml[m] = self.new_points(ea[m], eb[m])
         moved = np.zeros(self.nv, dtype=bool)
-        total = 0
-        for lo in range(0, ea.size, _COLLAPSE_CHUNK):
-            total += K.apply_collapses(
-                ea, eb, em, mr, md, ml, lo, min(ea.size, lo + _COLLAPSE_CHUNK), self.F, self.opp,
-                self.vhe, self.R, self.D, self.labels, self.gen, self.flags, self.weight, vn,
-                moved, s.min_edge, s.max_edge, self.cos_min, self.cos_max, self.touched)
-            self.check()
-        return total
+
+        def collapse(idx: ArrayI, which: int, poll: Callable[[], None]) -> tuple[int, ArrayI]:
+            a, b, m, r, d, lab = (np.take(x, idx, axis=0) for x in (ea, eb, em, mr, md, ml))
+            deferred = np.empty(idx.size, np.int64)
+            done = nd = 0
+            for lo in range(0, idx.size, _COLLAPSE_CHUNK):
+                c, k = K.apply_collapses(
+                    a, b, m, r, d, lab, lo, min(idx.size, lo + _COLLAPSE_CHUNK), self.F,
+                    self.opp, self.vhe, self.R, self.D, self.labels, self.gen, self.flags,
+                    self.weight, vn, moved, s.min_edge, s.max_edge, self.cos_min, self.cos_max,
+                    self.touched, self.part, which, deferred[nd:])
+                done, nd = done + c, nd + k
+                poll()
+            return done, idx[deferred[:nd]]
+
+        self.split_parts(ea)
+        return self.in_parts(self.part[ea], self.part[eb], collapse)
+
+    def in_parts(self, pa: NDArray[np.int8], pb: NDArray[np.int8],
+                 edit: Callable[[ArrayI, int, Callable[[], None]], tuple[int, ArrayI]]) -> int:
+        """Edits of a list, in its order, by part: ``edit(indices, part, poll)`` makes those of
+        the entries ``indices`` that lie in ``part`` and returns (count, the indices it
+        deferred). Entries whose ends ``pa``, ``pb`` are both in part 0 go to one thread,
+        both in part 1 to the other; the rest and what they deferred are edited after them,
+        in list order, anywhere (``part`` -1)."""
+        same = pa == pb
+        zero = np.flatnonzero(same & (pa == 0))
+        one = np.flatnonzero(same & (pa == 1))
+        (d0, left0), (d1, left1) = self.both(
+            lambda poll: edit(zero, 0, poll), lambda poll: edit(one, 1, poll),
+            min(zero.size, one.size))
+        rest = np.sort(np.concatenate([np.flatnonzero(~same), left0, left1]))
+        d2, _ = edit(rest, -1, self.check)
+        return d0 + d1 + d2
+
+    def split_parts(self, work: ArrayI) -> None:
+        """Part of each vertex, for one :meth:`in_parts`: the side of M' it lies on of a plane
+        that halves the work, across the longest extent of the vertices ``work`` (sampled)
+        through their median there (see :func:`~marble_core.remesh_kernels.in_part`)."""
+        d = self.D[: self.nv]
+        sample = d[work[:: max(1, work.size // 1024)]]
+        axis = int(np.argmax(np.ptp(sample, axis=0))) if len(sample) else 0
+        cut = float(np.median(sample[:, axis])) if len(sample) else 0.0
+        if len(self.part) < self.nv:
+            self.part = np.zeros(len(self.R), np.int8)
+        for lo, hi in _spans(self.nv, self.check):
+            np.greater(d[lo:hi, axis], cut, out=self.part[lo:hi], casting="unsafe")
 
     def around(self, bit: int | np.integer, what: int | np.integer) -> NDArray[np.int64]:
         """The :func:`~marble_core.remesh_kernels.star` (``what``) of the vertices whose
@@ -624,39 +760,55 @@ class _Remesher:
         if what != K.STAR_LINKS and 4 * verts.size > self.nv:
             return np.arange(self.nf if what == K.STAR_FACES else 3 * self.nf, dtype=np.int64)
         seen = np.zeros(self.nf if what == K.STAR_FACES else 3 * self.nf, dtype=bool)
-        parts = []
-        for lo in range(0, verts.size, _SPLIT_CHUNK):
-            parts.append(K.star(verts[lo:lo + _SPLIT_CHUNK], self.F, self.opp, self.vhe,
-                                seen, what))
-            self.check()
+        # (The two threads may both list an element that both see unseen: np.unique.)
+        parts = self.halves(verts.size, _SPLIT_CHUNK, lambda lo, hi: K.star(
+            verts[lo:hi], self.F, self.opp, self.vhe, seen, what))
         if not parts:
             return np.zeros(0, np.int64)
         found = sum(p.size for p in parts)
         # ``seen`` marks exactly what star returned: its nonzeros are those, sorted, and
         # cheaper to read than a sort of many (0.2 s at 4M faces, between two polls).
-        return np.flatnonzero(seen) if 16 * found > seen.size else np.sort(np.concatenate(parts))
+        return np.flatnonzero(seen) if 16 * found > seen.size else np.unique(np.concatenate(parts))
 
     def flip_phase(self, sweeps: int = _FLIP_SWEEPS) -> int:
         """Sweeps of edge flips that raise the minimum angle of M', until none is left (or
         ``sweeps`` of them)."""
-        s = self.s
         vn = self.normals()
         total = 0
         for _ in range(sweeps):
             dirty = (self.touched[: self.nv] & K.FLIP) != 0
             hs = self.around(K.FLIP, K.STAR_LINKS)
             self.touched[: self.nv] &= ~K.FLIP
-            done = 0
-            for lo in range(0, hs.size, _FLIP_CHUNK):
-                done += K.flip_sweep(hs, lo, min(hs.size, lo + _FLIP_CHUNK), self.F, self.opp,
-                                     self.vhe, self.R, self.D, self.labels, self.flags, vn,
-                                     dirty, self.touched, s.max_edge, s.min_edge, self.cos_max)
-                self.check()
+            done = self.flip_sweep(hs, vn, dirty)
             total += done
             if done == 0:
                 break
         self.flips += total
         return total
+
+    def flip_sweep(self, hs: ArrayI, vn: ArrayF, dirty: NDArray[np.bool_]) -> int:
+        """One sweep of :func:`~marble_core.remesh_kernels.flip_sweep` over the half-edges
+        ``hs``, by part (:meth:`in_parts`); returns the flips made."""
+        s = self.s
+
+        def flip(idx: ArrayI, which: int, poll: Callable[[], None]) -> tuple[int, ArrayI]:
+            h = np.take(hs, idx)
+            deferred = np.empty(idx.size, np.int64)
+            done = nd = 0
+            for lo in range(0, idx.size, _FLIP_CHUNK):
+                c, k = K.flip_sweep(h, lo, min(idx.size, lo + _FLIP_CHUNK), self.F, self.opp,
+                                    self.vhe, self.R, self.D, self.labels, self.flags, vn,
+                                    dirty, self.touched, s.max_edge, s.min_edge, self.cos_max,
+                                    self.part, which, deferred[nd:])
+                done, nd = done + c, nd + k
+                poll()
+            return done, idx[deferred[:nd]]
+
+        # By the part of the half-edge's origin (the kernel checks the other corners).
+        origin = np.maximum(self.F.reshape(-1)[hs], 0)
+        self.split_parts(origin)
+        side = self.part[origin]
+        return self.in_parts(side, side, flip)
 
     def show_refined(self, splits: int) -> None:
         """Hand the current mesh, ``splits`` made, to the ``refined`` callback."""

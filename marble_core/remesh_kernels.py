@@ -640,6 +640,21 @@ def apply_splits(ea, eb, start, stop, mid_r, mid_d, mid_label, F, opp, vhe, R, D
 
 
 @njit(cache=True, nogil=True)
+def in_part(verts, n, part, which):
+    """Whether ``verts[:n]`` all have ``part == which``.
+
+    The remesher edits two parts of the mesh at once, one a thread (the kernels release the
+    interpreter lock). An edit of part p reads and writes only vertices of part p and faces
+    whose corners are all of part p, or (a flip's outer twins) two of them: so the two
+    threads never touch the same entry, and the result does not depend on their timing.
+    """
+    for i in range(n):
+        if part[verts[i]] != which:
+            return False
+    return True
+
+
+@njit(cache=True, nogil=True)
 def _collapsible(a, b, D, vn, weight, min_edge, max_edge, cos_min):
     """The measured length of edge a-b if it is short (below ``min_edge``) or flat (vertex
     normals within ``min_angle``, shorter than ``max_edge / 2``), else -1."""
@@ -859,10 +874,15 @@ def _collapse(h, F, opp, vhe, hbuf):
 @njit(cache=True, nogil=True)
 def apply_collapses(ea, eb, has_mid, mid_r, mid_d, mid_label, start, stop, F, opp, vhe, R, D,
                     labels, gen, flags, weight, vn, moved, min_edge, max_edge, cos_min,
-                    cos_max, touched):
+                    cos_max, touched, part, which, deferred):
     """Collapse edges ``start:stop`` of a :func:`collapse_candidates` list where they are still
     short or flat and every check passes. ``moved`` marks vertices moved this pass (their
-    precomputed midpoints are stale: only the end points remain targets). Returns the count."""
+    precomputed midpoints are stale: only the end points remain targets). Returns (count,
+    deferred count).
+
+    With ``which >= 0`` only collapses whose ends and their neighbours all have
+    ``part == which`` are made (see :func:`in_part`); the others are listed in ``deferred``
+    (their indices) for a later call with ``which = -1``, which makes any."""
     hbuf = np.empty(_FAN, np.int64)
     hbuf2 = np.empty(2 * _FAN, np.int64)
     nbuf = np.empty(2 * _FAN, np.int64)
@@ -874,6 +894,7 @@ def apply_collapses(ea, eb, has_mid, mid_r, mid_d, mid_label, start, stop, F, op
     pr = np.empty((3, 3))
     pd = np.empty((3, 3))
     done = 0
+    n_def = 0
     for i in range(start, stop):
         a, b = ea[i], eb[i]
         if vhe[a] < 0 or vhe[b] < 0:
@@ -892,6 +913,11 @@ def apply_collapses(ea, eb, has_mid, mid_r, mid_d, mid_label, start, stop, F, op
         na, ca_closed = _neighbours(a, F, opp, vhe, hbuf, nbuf)
         nb, cb_closed = _neighbours(b, F, opp, vhe, hbuf, hbuf2)
         if na < 0 or nb < 0:
+            continue
+        if which >= 0 and not (in_part(nbuf, na, part, which)
+                               and in_part(hbuf2, nb, part, which)):
+            deferred[n_def] = i
+            n_def += 1
             continue
         common = 0
         for p in range(na):
@@ -976,7 +1002,7 @@ def apply_collapses(ea, eb, has_mid, mid_r, mid_d, mid_label, start, stop, F, op
         for p in range(n):
             touched[nbuf[p]] = ALL
         done += 1
-    return done
+    return done, n_def
 
 
 # --------------------------------------------------------------------------- flips
@@ -1053,14 +1079,19 @@ def star(verts, F, opp, vhe, seen, what):
 
 @njit(cache=True, nogil=True)
 def flip_sweep(hs, start, stop, F, opp, vhe, R, D, labels, flags, vn, dirty, touched, max_edge,
-               min_edge, cos_max):
+               min_edge, cos_max, part, which, deferred):
     """Flip edges among half-edges ``hs[start:stop]`` (see :func:`star`) that raise the
     smaller minimum angle of their two triangles in M' by more than 0.5°, where M and M' stay
     sound. Only edges with an end or opposite corner in ``dirty`` are judged; flips mark their
-    corners in ``touched``. Returns the number of flips."""
+    corners in ``touched``. Returns (flips, deferred count).
+
+    With ``which >= 0`` only edges whose ends and opposite corners all have
+    ``part == which`` are flipped; the others are listed in ``deferred`` (their indices in
+    ``hs``) for a later call with ``which = -1``."""
     hbuf = np.empty(_FAN, np.int64)
     nbuf = np.empty(2 * _FAN, np.int64)
     done = 0
+    n_def = 0
     for i in range(start, stop):
         h = hs[i]
         f0 = h // 3
@@ -1074,6 +1105,11 @@ def flip_sweep(hs, start, stop, F, opp, vhe, R, D, labels, flags, vn, dirty, tou
         c = _org(F, _prv(h))
         d = _org(F, _prv(h1))
         if not (dirty[a] or dirty[b] or dirty[c] or dirty[d]):
+            continue
+        if which >= 0 and not (part[a] == which and part[b] == which and part[c] == which
+                               and part[d] == which):
+            deferred[n_def] = i
+            n_def += 1
             continue
         if c == d or ((flags[a] | flags[b] | flags[c] | flags[d]) & PINNED):
             continue
@@ -1163,7 +1199,7 @@ def flip_sweep(hs, start, stop, F, opp, vhe, R, D, labels, flags, vn, dirty, tou
         vhe[a], vhe[b], vhe[c], vhe[d] = e0, e1 + 1, e0 + 2, e1
         touched[a] = touched[b] = touched[c] = touched[d] = ALL
         done += 1
-    return done
+    return done, n_def
 
 
 # --------------------------------------------------------------------------- weights
@@ -1394,7 +1430,7 @@ SIGNATURES = {
                        "int64[::1], int64, int64, int64[:, ::1], int64[::1], int64[::1], "
                        "float64[:, ::1], float64[:, ::1], int64[::1], int32[::1], int8[::1], "
                        "float64[::1], float64[:, ::1], bool[::1], float64, float64, float64, "
-                       "float64, uint8[::1])",
+                       "float64, uint8[::1], int8[::1], int64, int64[::1])",
     "apply_splits": "(int64[::1], int64[::1], int64, int64, float64[:, ::1], float64[:, ::1], "
                     "int64[::1], int64[:, ::1], int64[::1], int64[::1], float64[:, ::1], "
                     "float64[:, ::1], int32[::1], int64[::1], int32[::1], int8[::1], "
@@ -1409,7 +1445,8 @@ SIGNATURES = {
                          "float64)",
     "flip_sweep": "(int64[::1], int64, int64, int64[:, ::1], int64[::1], int64[::1], "
                   "float64[:, ::1], float64[:, ::1], int64[::1], int8[::1], float64[:, ::1], "
-                  "bool[::1], uint8[::1], float64, float64, float64)",
+                  "bool[::1], uint8[::1], float64, float64, float64, int8[::1], int64, "
+                  "int64[::1])",
     "folded_faces": "(int64[:, ::1], float64[:, ::1], float64[:, ::1], float64, int64, int64, "
                     "bool[::1])",
     "half_edges": "(int64[:, ::1], int64)",

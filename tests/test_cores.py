@@ -366,7 +366,9 @@ def _sphere_case(tool):
 
 
 @pytest.mark.parametrize("tool", [
-    Shell(point=(0.1, 0.0, 0.0), direction=(0.4, 0.0, 1.0), radius=0.5, alpha=0.3, lam=0.5,
+    # Strong enough that its axis tangles the surface (at alpha 0.3, below, the remesh's edits
+    # leave no crossing: no core to untangle).
+    Shell(point=(0.1, 0.0, 0.0), direction=(0.4, 0.0, 1.0), radius=0.5, alpha=0.4, lam=0.5,
           shape="cylindrical"),
     # A spherical vortex centred on the surface, its axis across it (along the normal, tilted).
     Vortex(point=(0.0, 0.0, 1.0), direction=(0.0, 0.0, 1.0), radius=0.4, alpha=0.3, lam=0.5,
@@ -377,6 +379,16 @@ def _sphere_case(tool):
 def test_other_singular_tools_are_untangled(tool):
     res = _sphere_case(tool)
     assert res.cores >= 1 and res.tangled == 0 and res.converged
+    assert len(self_intersections(res.deformed, res.faces)) == 0
+    assert mu.is_closed(res.faces) and mu.is_manifold_oriented(res.faces)
+    assert mu.euler_characteristic(len(res.rest), res.faces) == 2
+
+
+def test_a_weaker_shell_through_the_surface_comes_out_clean():
+    # Whether a tangle forms there depends on the edits; either way none is left.
+    res = _sphere_case(Shell(point=(0.1, 0.0, 0.0), direction=(0.4, 0.0, 1.0), radius=0.5,
+                             alpha=0.3, lam=0.5, shape="cylindrical"))
+    assert res.tangled == 0 and res.converged
     assert len(self_intersections(res.deformed, res.faces)) == 0
     assert mu.is_closed(res.faces) and mu.is_manifold_oriented(res.faces)
     assert mu.euler_characteristic(len(res.rest), res.faces) == 2

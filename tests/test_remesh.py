@@ -211,6 +211,11 @@ def test_judging_only_around_changes_decides_as_judging_everything(monkeypatch, 
     open meshes, colour labels, curvature-weighted lengths)."""
     (rest, d, faces, ev, settings), kw = _region_case(case)
     owner = np.zeros(len(rest), np.int32)
+    # The plane between the two parts (see test_the_helper_thread_changes_nothing) halves the
+    # work, which judging everything changes: here it halves the vertices in both runs.
+    halve = _Remesher.split_parts
+    monkeypatch.setattr(_Remesher, "split_parts",
+                        lambda self, work: halve(self, np.arange(self.nv)))
     local = remesh(rest, d, faces, owner, ev, settings, **kw)
     split, collapse, sweep = K.split_marks, K.collapse_candidates, K.flip_sweep
 
@@ -444,6 +449,69 @@ def test_progress_and_cancel():
                RemeshSettings(max_edge=0.15), project=project,
                progress=lambda fr, msg: calls.append(fr), cancel=lambda: len(calls) > 0)
     assert len(calls) == 1
+
+
+@pytest.mark.parametrize("case", ["sphere", "open grid", "labels", "swirl"])
+def test_the_helper_thread_changes_nothing(monkeypatch, case):
+    """Half of the parallel phases run on a helper thread: the result must be the one of
+    running both halves in turn on the calling thread, bit for bit (the halves write
+    disjoint entries, so the threads' timing cannot matter)."""
+    from marble_core import remesh as RM
+
+    if case == "swirl":
+        args, kw = _swirled_sphere()
+    else:
+        (rest, d, faces, ev, settings), kw = _region_case(case)
+        args = (rest, d, faces, np.zeros(len(rest), np.int32), ev, settings)
+    monkeypatch.setattr(RM, "_THREAD_MIN", 1)  # the helper even on these small meshes
+    handed = []
+    helper = RM._helper
+    monkeypatch.setattr(RM, "_helper", lambda: handed.append(1) or helper())
+    monkeypatch.setattr(RM, "THREADS", False)
+    alone = remesh(*args, **kw)
+    assert not handed
+    monkeypatch.setattr(RM, "THREADS", True)
+    for _ in range(2):
+        both = remesh(*args, **kw)
+        assert len(handed) > 20
+        for field in ("rest", "deformed", "faces", "owner"):
+            np.testing.assert_array_equal(getattr(both, field), getattr(alone, field))
+        assert (both.splits, both.collapses, both.flips, both.passes, both.cores) == (
+            alone.splits, alone.collapses, alone.flips, alone.passes, alone.cores)
+    assert alone.collapses > 20 and alone.flips > 20
+
+
+@pytest.mark.parametrize("where", ["here", "helper"])
+def test_a_cancel_stops_the_helper_before_it_is_raised(where):
+    """A cancel seen here (or while waiting for the helper) stops the helper's half at its
+    next poll, and is raised only once the helper has let go of the arrays."""
+    from marble_core import remesh as RM
+
+    rest, deformed, faces, evaluate, project, _ = _twisted_sphere()
+    stop = [False]
+    state = _Remesher(rest, deformed, faces, np.zeros(len(rest), np.int32), evaluate,
+                      RemeshSettings(max_edge=0.15), project, None, lambda: stop[0], 4)
+    events = []
+
+    def first(poll):
+        if where == "here":
+            stop[0] = True
+            poll()
+        return "first"
+
+    def second(poll):
+        try:
+            for i in range(10**9):
+                if where == "helper" and i == 1000:
+                    stop[0] = True  # seen by the calling thread while it waits
+                poll()
+        finally:
+            events.append("helper let go")
+
+    assert RM.THREADS
+    with pytest.raises(RemeshCancelled):
+        state.both(first, second, work=10**6)
+    assert events == ["helper let go"]
 
 
 def test_the_first_refinement_is_handed_over_before_the_clean_up():

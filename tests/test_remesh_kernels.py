@@ -241,3 +241,82 @@ def test_a_kernel_compiled_ahead_is_loaded_from_the_cache_by_a_later_call(tmp_pa
     second = subprocess.run([sys.executable, "-c", later], env=env, capture_output=True,
                             text=True, timeout=300, check=True)
     assert second.stdout.split() == ["True", "False"]  # the right answer, and no compile
+
+
+def _snapshot(state: _Remesher) -> dict[str, np.ndarray]:
+    names = ("F", "opp", "vhe", "R", "D", "labels", "gen", "weight", "vn", "touched")
+    return {n: getattr(state, n).copy() for n in names}
+
+
+def _changed_rows(before: np.ndarray, after: np.ndarray) -> np.ndarray:
+    diff = before != after
+    return np.flatnonzero(diff.reshape(len(diff), -1).any(axis=1))
+
+
+@pytest.mark.parametrize("edit", ["collapse", "flip"])
+def test_an_edit_of_one_part_touches_only_that_part(edit):
+    """The remesher collapses and flips in two parts of the mesh at once, one a thread. With
+    ``which`` 0 a kernel must write only vertices of part 0 and faces whose corners are all
+    of part 0 (a flip also the twins along its quad's sides, both ends of part 0), and defer
+    what it may not make: so two threads never write what the other reads."""
+    state = _sphere_state([Vortex((0.1, 0, 0), (0.3, 0, 1), 0.5, 0.3, 0.5,
+                                  shape="cylindrical")], max_edge=0.08)
+    if edit == "flip":  # splits without their flips: many edges to flip
+        state.flip_phase = lambda sweeps=0: 0
+    state.split_phase(0.0, 0.0)
+    vars(state).pop("flip_phase", None)
+    state.split_parts(np.arange(state.nv))
+    part = state.part[: state.nv]
+    assert 0.3 < part.mean() < 0.7
+    vn = state.normals()
+    state.touched[:] = K.ALL
+    s = state.s
+    before = _snapshot(state)
+    if edit == "collapse":
+        hs = np.arange(3 * state.nf, dtype=np.int64)
+        cls = np.full(state.nv, -1, np.int8)
+        ea, eb, el, em = K.collapse_candidates(
+            hs, 0, hs.size, state.F, state.opp, state.vhe, state.R, state.D, state.flags,
+            state.weight, vn, cls, s.min_edge, s.max_edge, state.cos_min, state.touched)
+        order = np.argsort(el, kind="stable")
+        ea, eb, em = ea[order], eb[order], em[order]
+        mr, md, ml = state.new_points(ea, eb)
+        before = _snapshot(state)
+        deferred = np.empty(ea.size, np.int64)
+        done, nd = K.apply_collapses(
+            ea, eb, em, mr, md, ml, 0, ea.size, state.F, state.opp, state.vhe, state.R,
+            state.D, state.labels, state.gen, state.flags, state.weight, vn,
+            np.zeros(state.nv, dtype=bool), s.min_edge, s.max_edge, state.cos_min,
+            state.cos_max, state.touched, state.part, 0, deferred)
+        outside = (part[ea] == 1) | (part[eb] == 1)
+    else:
+        hs = np.arange(3 * state.nf, dtype=np.int64)
+        deferred = np.empty(hs.size, np.int64)
+        done, nd = K.flip_sweep(
+            hs, 0, hs.size, state.F, state.opp, state.vhe, state.R, state.D, state.labels,
+            state.flags, vn, np.ones(state.nv, dtype=bool), state.touched, s.max_edge,
+            s.min_edge, state.cos_max, state.part, 0, deferred)
+        outside = part[state.F.reshape(-1)[np.maximum(hs, 0)]] == 1
+    assert done > 20 and nd > 0 and outside.sum() > 20
+    after = _snapshot(state)
+    for name in ("vhe", "R", "D", "labels", "gen", "weight", "vn", "touched"):
+        rows = _changed_rows(before[name][: state.nv], after[name][: state.nv])
+        assert (part[rows] == 0).all(), name
+    assert _changed_rows(before["vhe"], after["vhe"]).size > 0
+    faces = _changed_rows(before["F"], after["F"])
+    assert faces.size > 0
+    for F in (before["F"], after["F"]):
+        corners = F[faces]
+        alive = corners[:, 0] >= 0
+        assert (part[corners[alive]] == 0).all()
+    # Twins: for a collapse in faces all of part 0, for a flip along edges of part 0.
+    h = np.flatnonzero(before["opp"] != after["opp"])
+    for F in (before["F"], after["F"]):
+        org, dst = F.reshape(-1)[h], F[h // 3, (h % 3 + 1) % 3]
+        alive = org >= 0
+        assert (part[org[alive]] == 0).all() and (part[dst[alive]] == 0).all()
+        if edit == "collapse":
+            rows = F[h // 3][alive]
+            assert (part[rows] == 0).all()
+    # What was deferred was not made: a second call anywhere may make it.
+    assert (deferred[:nd] >= 0).all() and np.unique(deferred[:nd]).size == nd
