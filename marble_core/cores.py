@@ -58,6 +58,7 @@ from scipy.spatial import Delaunay, QhullError, cKDTree
 
 from marble_core import meshutil as mu
 from marble_core import remesh_kernels as K
+from marble_core.threads import in_two
 
 __all__ = ["TooManyPairs", "Untangled", "folded_faces", "intersecting_faces", "untangle"]
 
@@ -117,6 +118,10 @@ class Untangled:
     faces_replaced: int = 0
 
 
+#: Whether every cluster is first repaired against the faces as they are (on two threads),
+#: before those whose surroundings an earlier core changed are repaired in turn (False: all
+#: in turn; the same result).
+AHEAD = True
 # Faces per compiled call between two calls of ``check`` (about 10 ms each).
 _FACE_CHUNK = 500_000
 
@@ -464,6 +469,59 @@ def _retriangulate(points: ArrayF, faces: ArrayI, region: ArrayI, max_edge: floa
     return None
 
 
+@dataclass(frozen=True)
+class _Repair:
+    """What :func:`_repair` made of one cluster: ``new`` faces for ``faces[local[region]]``
+    (None: left as it was), and the counts it adds."""
+
+    local: ArrayI
+    region: ArrayI
+    new: ArrayI | None
+    cores: int = 0
+    failed: int = 0
+    replaced: int = 0
+
+
+def _repair(points: ArrayF, faces: ArrayI, incidence: _VertexFaces, cluster: Mask,
+            max_edge: float, check: Callable[[], None]) -> _Repair:
+    """A new core for one folded cluster (``cluster``: its vertices) that crosses itself:
+    the smallest disk around it, grown ring by ring, whose retriangulation crosses nothing
+    around it. Reads only the faces within ``MAX_RINGS + CHECK_RINGS`` rings of it."""
+    local = incidence.near(np.flatnonzero(cluster), MAX_RINGS + CHECK_RINGS)
+    none = np.zeros(0, np.int64)
+    lf = faces[local]
+    region_v = _grow(cluster, lf, 1)
+    near = np.flatnonzero(region_v[lf].any(axis=1))
+    crosses = _crosses(points, lf[near], check)
+    if crosses is None:  # over the bound: not repaired
+        return _Repair(local, none, None, failed=1)
+    if not crosses:
+        return _Repair(local, none, None)  # a fold, not a tangle
+    for rings in range(1, MAX_RINGS + 1):
+        check()
+        if rings > 1:
+            region_v = _grow(region_v, lf, 1)
+        region = np.flatnonzero(region_v[lf].all(axis=1))
+        if region.size > MAX_REGION_FACES:
+            break
+        new = _retriangulate(points, lf, region, max_edge)
+        check()
+        if new is None:
+            continue
+        outside = np.ones(len(lf), dtype=bool)
+        outside[region] = False
+        candidate = np.concatenate([lf[outside], new])
+        core_v = np.zeros(len(points), dtype=bool)
+        core_v[new.ravel()] = True
+        around = _grow(core_v, candidate, CHECK_RINGS)
+        check()
+        checked = np.flatnonzero(around[candidate].any(axis=1))
+        if _crosses(points, candidate[checked], check) is not False:
+            continue  # it crosses, or is not known not to: not taken
+        return _Repair(local, region, new, cores=1, replaced=int(region.size))
+    return _Repair(local, none, None, failed=1)
+
+
 def untangle(points: ArrayF, faces: ArrayI, max_edge: float, *,
              seeds: Mask | None = None, check: Callable[[], None] | None = None) -> Untangled:
     """Replace the tangled cores of a mesh by graphs over their loops' planes.
@@ -511,7 +569,6 @@ def untangle(points: ArrayF, faces: ArrayI, max_edge: float, *,
     inner = faces[vmask[faces].all(axis=1)]
     label = _components(inner[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), n)
     check()
-    cores = failed = replaced = 0
     # One intersection test over every cluster's surroundings: most folds (a weld's crease, a
     # shell's rim) cross nothing, and then no cluster needs its own.
     around = _grow(vmask, faces, 1)
@@ -535,52 +592,44 @@ def untangle(points: ArrayF, faces: ArrayI, max_edge: float, *,
     # Each cluster's rings run on the faces it can reach (every test below grows at most
     # MAX_RINGS + CHECK_RINGS rings from it), not on the whole mesh: on a scene of 240k faces
     # with a few dozen folded clusters, whole-mesh rings took seconds.
-    reach = MAX_RINGS + CHECK_RINGS
-    incidence: _VertexFaces | None = None  # built at the first crossing cluster, if any
-    for comp in mu.unique_ints(label[vmask & _grow(crossing, faces, 1)]):
+    comps = mu.unique_ints(label[vmask & _grow(crossing, faces, 1)])
+    if not comps.size:
+        return Untangled(faces)
+    # Every cluster is first repaired against the faces as they are, half of them on a helper
+    # thread. A repair reads only the faces it can reach, so one whose reach holds no face an
+    # earlier core replaced is the repair the cluster gets after those cores, face for face;
+    # from the first that does on, the clusters are repaired in turn (the same result as
+    # repairing every cluster in turn, whatever the threads' timing).
+    incidence = _VertexFaces(faces, n)
+
+    def repairs(which: ArrayI) -> Callable[[Callable[[], None]], list[_Repair]]:
+        return lambda poll: [_repair(points, faces, incidence, vmask & (label == c), max_edge,
+                                     poll) for c in which]
+
+    ahead = comps if AHEAD else comps[:0]
+    here, there = in_two(repairs(ahead[0::2]), repairs(ahead[1::2]), check,
+                         threaded=ahead.size > 1)
+    first: list[_Repair] = [None] * ahead.size  # type: ignore[list-item]
+    first[0::2], first[1::2] = here, there
+    cores = failed = replaced = 0
+    gone = np.zeros(len(faces), dtype=bool)  # faces replaced so far
+    news = []
+    k = 0
+    while k < ahead.size and not gone[first[k].local].any():
+        fix = first[k]
+        cores, failed, replaced = cores + fix.cores, failed + fix.failed, replaced + fix.replaced
+        if fix.new is not None:
+            gone[fix.local[fix.region]] = True
+            news.append(fix.new)
+        k += 1
+    faces = np.concatenate([faces[~gone], *news]) if news else faces
+    for comp in comps[k:]:
         check()
-        cluster = vmask & (label == comp)
-        if incidence is None:
-            incidence = _VertexFaces(faces, n)
-        local = incidence.near(np.flatnonzero(cluster), reach)
-        lf = faces[local]
-        region_v = _grow(cluster, lf, 1)
-        near = np.flatnonzero(region_v[lf].any(axis=1))
-        crosses = _crosses(points, lf[near], check)
-        if crosses is None:  # over the bound: not repaired
-            failed += 1
-            continue
-        if not crosses:
-            continue  # a fold, not a tangle
-        done = False
-        for rings in range(1, MAX_RINGS + 1):
-            check()
-            if rings > 1:
-                region_v = _grow(region_v, lf, 1)
-            region = np.flatnonzero(region_v[lf].all(axis=1))
-            if region.size > MAX_REGION_FACES:
-                break
-            new = _retriangulate(points, lf, region, max_edge)
-            check()
-            if new is None:
-                continue
-            outside = np.ones(len(lf), dtype=bool)
-            outside[region] = False
-            candidate = np.concatenate([lf[outside], new])
-            core_v = np.zeros(n, dtype=bool)
-            core_v[new.ravel()] = True
-            around = _grow(core_v, candidate, CHECK_RINGS)
-            check()
-            checked = np.flatnonzero(around[candidate].any(axis=1))
-            if _crosses(points, candidate[checked], check) is not False:
-                continue  # it crosses, or is not known not to: not taken
+        fix = _repair(points, faces, _VertexFaces(faces, n), vmask & (label == comp), max_edge,
+                      check)
+        cores, failed, replaced = cores + fix.cores, failed + fix.failed, replaced + fix.replaced
+        if fix.new is not None:
             keep = np.ones(len(faces), dtype=bool)
-            keep[local[region]] = False
-            faces = np.concatenate([faces[keep], new])
-            incidence = None  # the face ids changed
-            replaced += region.size
-            cores += 1
-            done = True
-            break
-        failed += not done
+            keep[fix.local[fix.region]] = False
+            faces = np.concatenate([faces[keep], fix.new])
     return Untangled(faces, cores=cores, failed=failed, faces_replaced=replaced)

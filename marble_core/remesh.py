@@ -40,11 +40,8 @@ import math
 import os
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable, Iterator
-from concurrent.futures import Future, ThreadPoolExecutor
-from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -53,6 +50,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from marble_core import remesh_kernels as K
+from marble_core import threads
 from marble_core.cores import folded_faces
 from marble_core.cores import untangle as untangle_cores
 from marble_core.remesh_rules import MIN_REMESH_VERTICES, default_min_edge, min_edge_fits
@@ -130,13 +128,6 @@ _WARM = False  # warm_up() ran in this process
 # Work of a phase below which both halves run on the calling thread (a hand-over to the
 # helper thread costs about 0.1 ms); the result is the same either way.
 _THREAD_MIN = 4096
-# Seconds between polls of ``cancel`` while waiting for the helper thread's half.
-_HELPER_WAIT = 0.02
-_HELPER: ThreadPoolExecutor | None = None
-_HELPER_LOCK = threading.Lock()
-#: Whether the remesher runs the second half of its parallel phases on a helper thread (False:
-#: both halves on the calling thread, in turn; the result is the same).
-THREADS = os.cpu_count() != 1
 # _KEEP: vertices made by the split phases after the second are never collapsed, so what a
 # collapse undid and a split redid cannot alternate for ever.
 
@@ -276,26 +267,6 @@ _VERTEX_ARRAYS = (("R", 0.0), ("D", 0.0), ("owner", 0), ("labels", 0), ("gen", 0
                   ("weight", 1.0), ("vhe", -1), ("flags", 0), ("touched", K.ALL), ("vn", 0.0))
 
 
-def _helper() -> ThreadPoolExecutor:
-    """The one helper thread of every remesh in this process (a remesh in another thread
-    queues its halves behind this one's: slower, never wrong)."""
-    global _HELPER
-    with _HELPER_LOCK:
-        if _HELPER is None:
-            _HELPER = ThreadPoolExecutor(max_workers=1, thread_name_prefix="marble-core-helper")
-        return _HELPER
-
-
-def _forget_helper() -> None:
-    # A forked child has the executor but not its thread: it would wait for ever.
-    global _HELPER, _HELPER_LOCK
-    _HELPER, _HELPER_LOCK = None, threading.Lock()
-
-
-if hasattr(os, "register_at_fork"):
-    os.register_at_fork(after_in_child=_forget_helper)
-
-
 class _Remesher:
     """State of one :func:`remesh` call: the half-edge arrays of
     :mod:`marble_core.remesh_kernels`, grown by splits, compacted at the end."""
@@ -396,38 +367,12 @@ class _Remesher:
         if self.cancel_cb is not None and self.cancel_cb():
             raise RemeshCancelled("remeshing cancelled")
 
-    def both(self, first: Callable[[Callable[[], None]], Any],
-             second: Callable[[Callable[[], None]], Any], work: int) -> tuple[Any, Any]:
-        """``first(poll)`` here and ``second(poll)`` on the helper thread (both here, in turn,
-        when ``work`` is small or threads are off); the two must touch disjoint entries.
-        ``cancel`` is polled here while the helper runs; once it says stop, the helper stops at
-        its next ``poll`` and the cancellation is raised when it has."""
-        if not THREADS or work < _THREAD_MIN:
-            return first(self.check), second(self.check)
-        stop = threading.Event()
-
-        def poll() -> None:
-            if stop.is_set():
-                raise RemeshCancelled("remeshing cancelled")
-
-        future: Future[Any] = _helper().submit(second, poll)
-        try:
-            a = first(self.check)
-            while True:
-                try:
-                    b = future.result(timeout=_HELPER_WAIT)
-                    break
-                except FutureTimeout:
-                    self.check()
-        except BaseException:
-            stop.set()
-            while not future.done():  # its arrays are ours: wait until it lets go
-                try:
-                    future.result(timeout=_HELPER_WAIT)
-                except BaseException:  # noqa: BLE001 - the first error is the one raised
-                    pass
-            raise
-        return a, b
+    def both(self, first: Callable[[threads.Poll], Any], second: Callable[[threads.Poll], Any],
+             work: int) -> tuple[Any, Any]:
+        """``first(poll)`` here and ``second(poll)`` on the helper thread
+        (:func:`marble_core.threads.in_two`; both here when ``work`` is small); the two must
+        touch disjoint entries. A cancel stops the helper before it is raised."""
+        return threads.in_two(first, second, self.check, threaded=work >= _THREAD_MIN)
 
     def halves(self, n: int, step: int, run: Callable[[int, int], Any]) -> list[Any]:
         """``run(lo, hi)`` over the chunks of ``range(n)`` (``step`` long), the second half of
@@ -635,8 +580,11 @@ class _Remesher:
         lists = self.halves(faces.size, _NORMAL_CHUNK, marks)
         m = sum(x.size for x in lists)
         marked = np.empty(m + m // 4 + 16, np.int64)
-        if lists:
-            marked[:m] = np.concatenate(lists)
+        at = 0
+        for x in lists:  # one at a time, polled: at 4M faces they are 10M entries
+            marked[at:at + x.size] = x
+            at += x.size
+            self.check()
         return marked, m
 
     def split_edges(self, mark: NDArray[np.bool_], marked: ArrayI, m: int
@@ -717,32 +665,48 @@ class _Remesher:
                 poll()
             return done, idx[deferred[:nd]]
 
-        self.split_parts(ea)
-        return self.in_parts(self.part[ea], self.part[eb], collapse)
+        self.split_parts(ea[:: max(1, ea.size // 1024)])
+        return self.in_parts(ea.size, lambda lo, hi: (self.part[ea[lo:hi]],
+                                                      self.part[eb[lo:hi]]), collapse)
 
-    def in_parts(self, pa: NDArray[np.int8], pb: NDArray[np.int8],
+    def in_parts(self, n: int, ends: Callable[[int, int], tuple[NDArray[np.int8], ...]],
                  edit: Callable[[ArrayI, int, Callable[[], None]], tuple[int, ArrayI]]) -> int:
-        """Edits of a list, in its order, by part: ``edit(indices, part, poll)`` makes those of
-        the entries ``indices`` that lie in ``part`` and returns (count, the indices it
-        deferred). Entries whose ends ``pa``, ``pb`` are both in part 0 go to one thread,
-        both in part 1 to the other; the rest and what they deferred are edited after them,
-        in list order, anywhere (``part`` -1)."""
-        same = pa == pb
-        zero = np.flatnonzero(same & (pa == 0))
-        one = np.flatnonzero(same & (pa == 1))
-        (d0, left0), (d1, left1) = self.both(
-            lambda poll: edit(zero, 0, poll), lambda poll: edit(one, 1, poll),
-            min(zero.size, one.size))
-        rest = np.sort(np.concatenate([np.flatnonzero(~same), left0, left1]))
-        d2, _ = edit(rest, -1, self.check)
-        return d0 + d1 + d2
+        """Edits of a list of ``n`` entries, in its order, by part: ``edit(indices, part,
+        poll)`` makes those of the entries ``indices`` that lie in ``part`` and returns (count,
+        the indices it deferred). ``ends(lo, hi)``: the parts of the ends of entries ``lo:hi``.
+        Entries with every end in part 0 go to one thread, in part 1 to the other; the rest
+        and what the two deferred are edited after them, in list order, anywhere (``part``
+        -1). In chunks with polls between them (millions of entries at 4M faces)."""
+        code = np.empty(n, np.int8)  # the entry's part, 2 for both
+        for lo, hi in _spans(n, self.check):
+            first, *others = ends(lo, hi)
+            out = code[lo:hi]
+            out[:] = first
+            for other in others:
+                out[other != first] = 2
+
+        def part(which: int) -> Callable[[Callable[[], None]], int]:
+            def go(poll: Callable[[], None]) -> int:
+                done = 0
+                for lo, hi in _spans(n, poll):
+                    d, left = edit(np.flatnonzero(code[lo:hi] == which) + lo, which, poll)
+                    code[left] = 2  # (the other thread reads only its own part's entries)
+                    done += d
+                return done
+            return go
+
+        done = sum(self.both(part(0), part(1), n))
+        for lo, hi in _spans(n, self.check):
+            done += edit(np.flatnonzero(code[lo:hi] == 2) + lo, -1, self.check)[0]
+        return done
 
     def split_parts(self, work: ArrayI) -> None:
         """Part of each vertex, for one :meth:`in_parts`: the side of M' it lies on of a plane
-        that halves the work, across the longest extent of the vertices ``work`` (sampled)
-        through their median there (see :func:`~marble_core.remesh_kernels.in_part`)."""
+        that halves the work, across the longest extent of the vertices ``work`` (a sample of
+        the work's) through their median there (see
+        :func:`~marble_core.remesh_kernels.in_part`)."""
         d = self.D[: self.nv]
-        sample = d[work[:: max(1, work.size // 1024)]]
+        sample = d[work]
         axis = int(np.argmax(np.ptp(sample, axis=0))) if len(sample) else 0
         cut = float(np.median(sample[:, axis])) if len(sample) else 0.0
         if len(self.part) < self.nv:
@@ -805,10 +769,10 @@ class _Remesher:
             return done, idx[deferred[:nd]]
 
         # By the part of the half-edge's origin (the kernel checks the other corners).
-        origin = np.maximum(self.F.reshape(-1)[hs], 0)
-        self.split_parts(origin)
-        side = self.part[origin]
-        return self.in_parts(side, side, flip)
+        flat = self.F.reshape(-1)
+        self.split_parts(np.maximum(flat[hs[:: max(1, hs.size // 1024)]], 0))
+        return self.in_parts(hs.size, lambda lo, hi: (self.part[np.maximum(flat[hs[lo:hi]], 0)],),
+                             flip)
 
     def show_refined(self, splits: int) -> None:
         """Hand the current mesh, ``splits`` made, to the ``refined`` callback."""

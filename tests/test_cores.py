@@ -263,6 +263,35 @@ def test_a_shuffled_middle_is_ordered_again():
     assert kept <= {tuple(f) for f in out.faces}
 
 
+def test_clusters_repaired_ahead_on_two_threads_are_the_clusters_repaired_in_turn(monkeypatch):
+    """Every cluster is first repaired against the faces as they are (half of them on a
+    helper thread); from the first whose surroundings an earlier core changed on, the rest
+    are repaired in turn. The result must be that of repairing every cluster in turn, face
+    for face: here three tangles, two near each other (the second is repaired again)."""
+    from marble_core import threads
+
+    centres = [(-0.6, -0.5), (-0.6, 0.1), (0.5, 0.5), (0.5, -0.3)]
+    pts, faces = _sheet(n=41, shuffle=lambda x, y: np.min(
+        [np.hypot(x - a, y - b) for a, b in centres], axis=0) < 0.15)
+    calls = []
+    repair = cores._repair
+    monkeypatch.setattr(cores, "_repair", lambda *a: calls.append(1) or repair(*a))
+    monkeypatch.setattr(cores, "AHEAD", False)
+    in_turn = cores.untangle(pts, faces, max_edge=0.2)
+    clusters = len(calls)
+    assert (in_turn.cores, in_turn.failed) == (3, 0) and clusters == 3
+    assert len(self_intersections(pts, in_turn.faces)) == 0
+    monkeypatch.setattr(cores, "AHEAD", True)
+    for threaded in (True, False):
+        monkeypatch.setattr(threads, "THREADS", threaded)
+        calls.clear()
+        ahead = cores.untangle(pts, faces, max_edge=0.2)
+        assert len(calls) > clusters  # some were repaired again, in turn
+        np.testing.assert_array_equal(ahead.faces, in_turn.faces)
+        assert (ahead.cores, ahead.failed, ahead.faces_replaced) == (
+            in_turn.cores, in_turn.failed, in_turn.faces_replaced)
+
+
 def test_untangle_polls_its_check_and_stops_when_it_raises():
     pts, faces = _sheet(n=25, shuffle=lambda x, y: np.hypot(x, y) < 0.45)
     calls = []

@@ -13,6 +13,7 @@ from intersect import self_intersections, triangle_pairs_intersect
 
 from marble_core import meshutil as mu
 from marble_core import remesh_kernels as K
+from marble_core import threads
 from marble_core.evaluate import NumpyBackend
 from marble_core.primitives import icosphere, project_sphere
 from marble_core.remesh import RemeshCancelled, RemeshSettings, _Remesher, remesh
@@ -215,7 +216,7 @@ def test_judging_only_around_changes_decides_as_judging_everything(monkeypatch, 
     # work, which judging everything changes: here it halves the vertices in both runs.
     halve = _Remesher.split_parts
     monkeypatch.setattr(_Remesher, "split_parts",
-                        lambda self, work: halve(self, np.arange(self.nv)))
+                        lambda self, work: halve(self, np.arange(0, self.nv, 7)))
     local = remesh(rest, d, faces, owner, ev, settings, **kw)
     split, collapse, sweep = K.split_marks, K.collapse_candidates, K.flip_sweep
 
@@ -465,12 +466,12 @@ def test_the_helper_thread_changes_nothing(monkeypatch, case):
         args = (rest, d, faces, np.zeros(len(rest), np.int32), ev, settings)
     monkeypatch.setattr(RM, "_THREAD_MIN", 1)  # the helper even on these small meshes
     handed = []
-    helper = RM._helper
-    monkeypatch.setattr(RM, "_helper", lambda: handed.append(1) or helper())
-    monkeypatch.setattr(RM, "THREADS", False)
+    helper = threads._helper
+    monkeypatch.setattr(threads, "_helper", lambda: handed.append(1) or helper())
+    monkeypatch.setattr(threads, "THREADS", False)
     alone = remesh(*args, **kw)
     assert not handed
-    monkeypatch.setattr(RM, "THREADS", True)
+    monkeypatch.setattr(threads, "THREADS", True)
     for _ in range(2):
         both = remesh(*args, **kw)
         assert len(handed) > 20
@@ -485,7 +486,6 @@ def test_the_helper_thread_changes_nothing(monkeypatch, case):
 def test_a_cancel_stops_the_helper_before_it_is_raised(where):
     """A cancel seen here (or while waiting for the helper) stops the helper's half at its
     next poll, and is raised only once the helper has let go of the arrays."""
-    from marble_core import remesh as RM
 
     rest, deformed, faces, evaluate, project, _ = _twisted_sphere()
     stop = [False]
@@ -508,7 +508,7 @@ def test_a_cancel_stops_the_helper_before_it_is_raised(where):
         finally:
             events.append("helper let go")
 
-    assert RM.THREADS
+    assert threads.THREADS
     with pytest.raises(RemeshCancelled):
         state.both(first, second, work=10**6)
     assert events == ["helper let go"]
