@@ -3,12 +3,13 @@ decisions (no display needed)."""
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from types import SimpleNamespace
 
 import pytest
-from testhelpers import child_die, child_double, child_fail, child_sleep
+from testhelpers import child_die, child_double, child_fail, child_niceness, child_sleep
 
 from app.gui.jobs import ChildProcess, JobCancelled, JobLane, JobOutcome
 from app.gui.playback import Frame, Playback
@@ -142,6 +143,19 @@ def test_a_child_process_stays_warm_reports_and_restarts_after_cancel_or_death()
     finally:
         child.close()
     assert child.pid is None
+
+
+def test_a_child_process_yields_to_the_window():
+    """The background child runs at a lower priority than the window (a drag's frames first
+    where both want the cores)."""
+    from app.gui.jobs import CHILD_NICENESS
+
+    child = ChildProcess("test")
+    try:
+        assert child.call(child_niceness, (), cancel=lambda: False) == min(
+            os.nice(0) + CHILD_NICENESS, 19)
+    finally:
+        child.close()
 
 
 def test_playback_grows_every_step_and_follows_a_shrinking_history():

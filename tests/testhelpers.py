@@ -27,6 +27,13 @@ def child_double(x: float, send) -> float:
     return 2 * x
 
 
+def child_niceness(send) -> int:
+    """The child's niceness (``os.nice(0)``)."""
+    import os
+
+    return os.nice(0)
+
+
 def child_fail(message: str, send) -> None:
     """Raise ``ValueError(message)`` in the child."""
     raise ValueError(message)

@@ -247,9 +247,19 @@ def _exit_with_parent(parent: int) -> None:
     threading.Thread(target=watch, daemon=True).start()
 
 
+#: How much a :class:`ChildProcess` yields to the window (``os.nice``): the remesher runs on
+#: two threads, and where a drag and a remesh both want the cores the drag's frames come first.
+CHILD_NICENESS = 5
+
+
 def _serve(conn: Any, parent: int) -> None:
     """A :class:`ChildProcess`'s loop: ``(fn, args)`` in; ``fn(*args, send)``'s messages out."""
     _exit_with_parent(parent)
+    if hasattr(os, "nice"):
+        try:
+            os.nice(CHILD_NICENESS)
+        except OSError:  # not allowed here: run at the window's priority
+            pass
 
     def send(kind: str, *rest: Any) -> None:
         conn.send((kind, *rest))
