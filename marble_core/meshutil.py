@@ -43,6 +43,22 @@ def unique_ints(values: np.ndarray) -> np.ndarray:
     return s[np.concatenate(([True], s[1:] != s[:-1]))]
 
 
+def morton_codes(points: np.ndarray, lo: np.ndarray, span: np.ndarray,
+                 bits: int = 21) -> np.ndarray:
+    """Morton (Z-order) codes of 3D ``points``, ``bits`` an axis (at most 21) over the box
+    ``lo``, ``lo + span``: bit ``i`` of axis ``a`` at bit ``3 i + a``; uint64."""
+    q = ((points - lo) / span * ((1 << bits) - 1)).astype(np.uint64)
+    code = np.zeros(len(points), np.uint64)
+    for axis in range(3):
+        x = q[:, axis]
+        for shift, mask in ((32, 0x1F00000000FFFF), (16, 0x1F0000FF0000FF),
+                            (8, 0x100F00F00F00F00F), (4, 0x10C30C30C30C30C3),
+                            (2, 0x1249249249249249)):
+            x = (x | (x << np.uint64(shift))) & np.uint64(mask)
+        code |= x << np.uint64(axis)
+    return code
+
+
 def _as_faces(faces: np.ndarray) -> np.ndarray:
     f = np.asarray(faces)
     if f.ndim != 2 or f.shape[1] != 3:

@@ -53,6 +53,7 @@ from marble_core import remesh_kernels as K
 from marble_core import threads
 from marble_core.cores import folded_faces
 from marble_core.cores import untangle as untangle_cores
+from marble_core.meshutil import morton_codes
 from marble_core.remesh_rules import MIN_REMESH_VERTICES, default_min_edge, min_edge_fits
 
 __all__ = [
@@ -264,7 +265,8 @@ class RemeshResult:
 
 #: The per-vertex arrays of :class:`_Remesher` and the value of a row not yet used.
 _VERTEX_ARRAYS = (("R", 0.0), ("D", 0.0), ("owner", 0), ("labels", 0), ("gen", 0),
-                  ("weight", 1.0), ("vhe", -1), ("flags", 0), ("touched", K.ALL), ("vn", 0.0))
+                  ("weight", 1.0), ("vhe", -1), ("flags", 0), ("touched", K.ALL), ("vn", 0.0),
+                  ("part", 0))
 
 
 class _Remesher:
@@ -653,30 +655,26 @@ class _Remesher:
 
         def collapse(idx: ArrayI, which: int, poll: Callable[[], None]) -> tuple[int, ArrayI]:
             a, b, m, r, d, lab = (np.take(x, idx, axis=0) for x in (ea, eb, em, mr, md, ml))
-            deferred = np.empty(idx.size, np.int64)
-            done = nd = 0
-            for lo in range(0, idx.size, _COLLAPSE_CHUNK):
-                c, k = K.apply_collapses(
-                    a, b, m, r, d, lab, lo, min(idx.size, lo + _COLLAPSE_CHUNK), self.F,
-                    self.opp, self.vhe, self.R, self.D, self.labels, self.gen, self.flags,
-                    self.weight, vn, moved, s.min_edge, s.max_edge, self.cos_min, self.cos_max,
-                    self.touched, self.part, which, deferred[nd:])
-                done, nd = done + c, nd + k
-                poll()
-            return done, idx[deferred[:nd]]
+            return _deferring(idx, _COLLAPSE_CHUNK, poll, lambda lo, hi, out: K.apply_collapses(
+                a, b, m, r, d, lab, lo, hi, self.F, self.opp, self.vhe, self.R, self.D,
+                self.labels, self.gen, self.flags, self.weight, vn, moved, s.min_edge,
+                s.max_edge, self.cos_min, self.cos_max, self.touched, self.part, which, out))
 
-        self.split_parts(ea[:: max(1, ea.size // 1024)])
-        return self.in_parts(ea.size, lambda lo, hi: (self.part[ea[lo:hi]],
-                                                      self.part[eb[lo:hi]]), collapse)
+        return self.in_parts(ea.size, ea[:: max(1, ea.size // 1024)],
+                             lambda lo, hi: (self.part[ea[lo:hi]], self.part[eb[lo:hi]]),
+                             collapse)
 
-    def in_parts(self, n: int, ends: Callable[[int, int], tuple[NDArray[np.int8], ...]],
+    def in_parts(self, n: int, sample: ArrayI,
+                 ends: Callable[[int, int], tuple[NDArray[np.int8], ...]],
                  edit: Callable[[ArrayI, int, Callable[[], None]], tuple[int, ArrayI]]) -> int:
-        """Edits of a list of ``n`` entries, in its order, by part: ``edit(indices, part,
-        poll)`` makes those of the entries ``indices`` that lie in ``part`` and returns (count,
-        the indices it deferred). ``ends(lo, hi)``: the parts of the ends of entries ``lo:hi``.
-        Entries with every end in part 0 go to one thread, in part 1 to the other; the rest
-        and what the two deferred are edited after them, in list order, anywhere (``part``
-        -1). In chunks with polls between them (millions of entries at 4M faces)."""
+        """Edits of a list of ``n`` entries, in its order, by part (:meth:`split_parts` of the
+        vertices ``sample``, a sample of the list's): ``edit(indices, part, poll)`` makes those
+        of the entries ``indices`` that lie in ``part`` and returns (count, the indices it
+        deferred). ``ends(lo, hi)``: the parts of the ends of entries ``lo:hi``. Entries with
+        every end in part 0 go to one thread, in part 1 to the other; the rest and what the
+        two deferred are edited after them, in list order, anywhere (``part`` -1). In chunks
+        with polls between them (millions of entries at 4M faces)."""
+        self.split_parts(sample)
         code = np.empty(n, np.int8)  # the entry's part, 2 for both
         for lo, hi in _spans(n, self.check):
             first, *others = ends(lo, hi)
@@ -702,15 +700,12 @@ class _Remesher:
 
     def split_parts(self, work: ArrayI) -> None:
         """Part of each vertex, for one :meth:`in_parts`: the side of M' it lies on of a plane
-        that halves the work, across the longest extent of the vertices ``work`` (a sample of
-        the work's) through their median there (see
-        :func:`~marble_core.remesh_kernels.in_part`)."""
+        that halves the work, across the longest extent of the vertices ``work`` through their
+        median there (see :func:`~marble_core.remesh_kernels.in_part`)."""
         d = self.D[: self.nv]
         sample = d[work]
         axis = int(np.argmax(np.ptp(sample, axis=0))) if len(sample) else 0
         cut = float(np.median(sample[:, axis])) if len(sample) else 0.0
-        if len(self.part) < self.nv:
-            self.part = np.zeros(len(self.R), np.int8)
         for lo, hi in _spans(self.nv, self.check):
             np.greater(d[lo:hi, axis], cut, out=self.part[lo:hi], casting="unsafe")
 
@@ -757,22 +752,15 @@ class _Remesher:
 
         def flip(idx: ArrayI, which: int, poll: Callable[[], None]) -> tuple[int, ArrayI]:
             h = np.take(hs, idx)
-            deferred = np.empty(idx.size, np.int64)
-            done = nd = 0
-            for lo in range(0, idx.size, _FLIP_CHUNK):
-                c, k = K.flip_sweep(h, lo, min(idx.size, lo + _FLIP_CHUNK), self.F, self.opp,
-                                    self.vhe, self.R, self.D, self.labels, self.flags, vn,
-                                    dirty, self.touched, s.max_edge, s.min_edge, self.cos_max,
-                                    self.part, which, deferred[nd:])
-                done, nd = done + c, nd + k
-                poll()
-            return done, idx[deferred[:nd]]
+            return _deferring(idx, _FLIP_CHUNK, poll, lambda lo, hi, out: K.flip_sweep(
+                h, lo, hi, self.F, self.opp, self.vhe, self.R, self.D, self.labels, self.flags,
+                vn, dirty, self.touched, s.max_edge, s.min_edge, self.cos_max, self.part, which,
+                out))
 
         # By the part of the half-edge's origin (the kernel checks the other corners).
         flat = self.F.reshape(-1)
-        self.split_parts(np.maximum(flat[hs[:: max(1, hs.size // 1024)]], 0))
-        return self.in_parts(hs.size, lambda lo, hi: (self.part[np.maximum(flat[hs[lo:hi]], 0)],),
-                             flip)
+        return self.in_parts(hs.size, np.maximum(flat[hs[:: max(1, hs.size // 1024)]], 0),
+                             lambda lo, hi: (self.part[np.maximum(flat[hs[lo:hi]], 0)],), flip)
 
     def show_refined(self, splits: int) -> None:
         """Hand the current mesh, ``splits`` made, to the ``refined`` callback."""
@@ -886,8 +874,7 @@ def remesh(
         memory. For a result that will be remeshed again (the app's incremental remeshes):
         the compiled kernels' accesses follow the numbering, and a remeshed mesh's own (its
         new points appended as made) made the next remesh 5-40% slower on the app's captured
-        jobs. Costs a few sorts and gathers
-        (about 80 ms at 240k faces).
+        jobs. Costs a few sorts and gathers (about 80 ms at 240k faces).
 
     Returns
     -------
@@ -947,6 +934,21 @@ def _spans(n: int, check: Callable[[], None],
         check()
 
 
+def _deferring(idx: ArrayI, step: int, poll: Callable[[], None],
+               run: Callable[[int, int, ArrayI], tuple[int, int]]) -> tuple[int, ArrayI]:
+    """``run(lo, hi, deferred)`` of a kernel that edits entries ``lo:hi`` of a gathered list
+    and writes the ones it defers into ``deferred``, returning (edits, deferred count), over
+    chunks of ``step`` with ``poll`` after each; returns the edits and the deferred entries
+    as indices of ``idx``."""
+    deferred = np.empty(idx.size, np.int64)
+    done = nd = 0
+    for lo in range(0, idx.size, step):
+        c, k = run(lo, min(idx.size, lo + step), deferred[nd:])
+        done, nd = done + c, nd + k
+        poll()
+    return done, idx[deferred[:nd]]
+
+
 def _sorted_order(keys: list[NDArray[np.uint64]], check: Callable[[], None], *,
                   direct: int | None = None) -> ArrayI:
     """``np.lexsort(keys)`` (the last key primary, a stable sort), in passes of bounded work
@@ -975,20 +977,6 @@ def _sorted_order(keys: list[NDArray[np.uint64]], check: Callable[[], None], *,
     return order
 
 
-def _morton(points: ArrayF, lo: ArrayF, span: ArrayF) -> NDArray[np.uint64]:
-    """Morton codes of ``points`` (21 bits an axis over the box ``lo``, ``lo + span``)."""
-    q = ((points - lo) / span * ((1 << 21) - 1)).astype(np.uint64)
-    code = np.zeros(len(points), np.uint64)
-    for axis in range(3):
-        x = q[:, axis]
-        for shift, mask in ((32, 0x1F00000000FFFF), (16, 0x1F0000FF0000FF),
-                            (8, 0x100F00F00F00F00F), (4, 0x10C30C30C30C30C3),
-                            (2, 0x1249249249249249)):
-            x = (x | (x << np.uint64(shift))) & np.uint64(mask)
-        code |= x << np.uint64(axis)
-    return code
-
-
 def _local_order(rest: ArrayF, deformed: ArrayF, faces: ArrayI, owner: NDArray[np.int32],
                  check: Callable[[], None]) -> tuple[ArrayF, ArrayF, ArrayI, NDArray[np.int32]]:
     """The mesh renumbered: vertices along the Morton curve of ``deformed``, faces by their
@@ -1001,7 +989,7 @@ def _local_order(rest: ArrayF, deformed: ArrayF, faces: ArrayI, owner: NDArray[n
     check()
     codes = np.empty(len(rest), np.uint64)
     for a, b in _spans(len(rest), check):
-        codes[a:b] = _morton(deformed[a:b], lo, span)
+        codes[a:b] = morton_codes(deformed[a:b], lo, span)
     order = _sorted_order([codes], check)
     del codes
     inverse = np.empty(len(order), np.int64)

@@ -11,6 +11,8 @@ import math
 
 import numpy as np
 
+from marble_core.meshutil import morton_codes
+
 __all__ = ["WindingTree", "winding_number"]
 
 _FOUR_PI = 4.0 * math.pi
@@ -64,12 +66,7 @@ def _morton_order(centroids: np.ndarray) -> np.ndarray:
     """Permutation sorting points along a 3D Morton (Z-order) curve, 10 bits per axis."""
     lo = centroids.min(axis=0)
     span = np.maximum(centroids.max(axis=0) - lo, 1e-300)
-    cells = np.clip(((centroids - lo) / span * 1023.0).astype(np.int64), 0, 1023)
-    code = np.zeros(len(centroids), dtype=np.int64)
-    for bit in range(10):  # 10 iterations over bits, vectorised over all points
-        for axis in range(3):
-            code |= ((cells[:, axis] >> bit) & 1) << (3 * bit + axis)
-    return np.argsort(code, kind="stable")
+    return np.argsort(morton_codes(centroids, lo, span, bits=10), kind="stable")
 
 
 class WindingTree:

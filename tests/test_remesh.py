@@ -314,7 +314,7 @@ def test_local_order_numbers_the_same_mesh_along_a_morton_curve(case):
     """``local_order`` renumbers the result (vertices along the Morton curve of M', faces by
     their lowest vertex) and changes nothing else: the same vertices and faces as without it,
     up to the renumbering (also where the cores step acted: it runs before)."""
-    from marble_core.remesh import _morton
+    from marble_core.meshutil import morton_codes as _morton
 
     if case == "swirl":
         args, kw = _swirled_sphere()
