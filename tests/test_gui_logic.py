@@ -466,6 +466,53 @@ def test_undo_across_an_added_object_shows_the_kept_view_without_evaluating():
     np.testing.assert_allclose(moved, ref2, rtol=0, atol=1e-9)
 
 
+def test_a_kept_view_restored_before_assembly_is_what_the_assembly_shows(monkeypatch):
+    """Undo and redo across an added object restore the kept view without assembling the
+    objects' meshes, and leave the engine as the assembly path does: with every object
+    showing its remesh, and with one object's cached remesh swapped in."""
+    import app.gui.engine as eng
+    from marble_core.session import BoxShape
+
+    base = _two_object_session()
+    box = ObjectStep(shape=BoxShape(center=(0, 3, 0), size=(0.5, 0.5, 0.5)))
+    weld = build_step("weld", (0, 0, 0), (0, 0.7, 0), V)
+    with_box = append_step(base, box)
+    with_weld = append_step(base, weld)
+    # Shown in turn; None: remesh after showing it. Back to the box from the weld, objects 0
+    # and 1 show their remeshes for the weld: their remeshes without it are swapped in.
+    script = [(base, True), (with_box, True), (base, False), (with_box, False),
+              (base, False), (with_weld, True), (with_box, False), (with_weld, False),
+              (base, False)]
+    fields = ("rest", "faces", "owner", "colors", "face_owner", "points", "normals", "birth")
+
+    def run(first: bool) -> tuple[list[tuple[object, ...]], int]:
+        monkeypatch.setattr(eng, "KEPT_VIEW_FIRST", first)
+        assembled = []
+        real = SceneEngine._assemble
+        monkeypatch.setattr(SceneEngine, "_assemble",
+                            lambda self, parts: assembled.append(1) or real(self, parts))
+        engine = SceneEngine()
+        states = []
+        for session, remesh in script:
+            changed = engine.set_session(session)
+            if remesh:
+                _remesh_engine(engine)
+            states.append((changed, [getattr(engine, k).copy() for k in fields],
+                           engine.needs_remesh(), engine.remeshed, list(engine._remeshed_for),
+                           engine._rest_volume, engine.closed_faces.copy()))
+        return states, len(assembled)
+
+    fast, fast_assembled = run(True)
+    slow, slow_assembled = run(False)
+    for a, b in zip(fast, slow, strict=True):
+        assert a[0] == b[0] and a[2:6] == b[2:6]
+        for x, y in zip([*a[1], a[6]], [*b[1], b[6]], strict=True):
+            np.testing.assert_array_equal(x, y)
+    # The undo and redo steps across the box (five of the script's) assemble nothing.
+    assert slow_assembled - fast_assembled >= 5
+    assert all(s[2] == [] for s in fast)  # every state shown remeshed
+
+
 def test_a_remesh_job_deforms_its_new_points_with_the_backend_it_is_given():
     """The window gives its remesh jobs the worker's backend (OpenCL where the window deforms
     on OpenCL): every new point goes through it, and the result is the numpy job's."""

@@ -148,6 +148,9 @@ _TESSELLATIONS_KEPT = 32
 
 #: Step keys that change how an object looks, not its geometry (edited without re-tessellating).
 _LOOK_KEYS = {"color", "pattern", "name", "label"}
+#: Undo and redo across an added or removed object restore a kept view before assembling the
+#: objects' meshes (tests switch it off to compare with the assembly path).
+KEPT_VIEW_FIRST = True
 
 
 def _topology_key(session: Session) -> tuple[Any, ...]:
@@ -174,6 +177,12 @@ def _object_keys(session: Session, scene: Scene) -> list[Any]:
     base = (session.remesh.max_edge, str(session.base_dir))
     return [(base, repr(session.steps[o.step_index].model_dump(exclude=_LOOK_KEYS)))
             for o in scene.objects]
+
+
+def _view_key(obj_keys: list[Any], eff: list[Any], session: Session) -> Any:
+    """Key of a whole shown state whose objects (``obj_keys``) show their remeshes for the
+    effective histories ``eff``, in the looks of ``session``."""
+    return ("view", tuple(zip(obj_keys, eff, strict=True)), _look_key(session))
 
 
 def compact_faces(faces: np.ndarray) -> np.ndarray:
@@ -393,6 +402,17 @@ class SceneEngine:
                                        mesh_cache=self._mesh_files)
             while len(self._tessellations) > _TESSELLATIONS_KEPT:
                 self._tessellations.popitem(last=False)
+            view = self._view_before_assembly(session, scene) if KEPT_VIEW_FIRST else None
+            if view is not None:
+                # Undo or redo across an added or removed object, to a state shown before:
+                # the kept view replaces the whole mesh, so assembling the objects' meshes
+                # first (their rest volume and normals operator: 70-90 ms at 155k faces, the
+                # most of such a step) would only be thrown away.
+                self.scene, self.session, self._key = scene, session, key
+                self._obj_keys = _object_keys(session, scene)
+                self._mesh_files = {}
+                self._restore_view(view, self._effective_keys(session, scene))
+                return True
             parts = dict(zip(self._obj_keys, self._object_parts(), strict=True))
             self.scene, self.session, self._key = scene, session, key
             self._obj_keys = _object_keys(session, scene)
@@ -423,6 +443,32 @@ class SceneEngine:
         if not swapped and not self._use_kept_view():
             self._evaluate_committed()
         return rebuilt or recolored or swapped
+
+    def _view_before_assembly(self, session: Session, scene: Scene) -> tuple[Any, ...] | None:
+        """The kept view that showing ``session`` (whose objects changed: ``scene``) would end
+        on, found before the objects' meshes are assembled, or None.
+
+        That is the view :meth:`_use_cached_remeshes` or :meth:`_use_kept_view` would restore
+        after the assembly: with some object's remesh for its history cached and not shown,
+        the view kept for the new objects and histories; with every object showing its remesh
+        for its history already, that view when it has as many vertices as they do.
+        """
+        if not len(self.cache):
+            return None
+        keys = _object_keys(session, scene)
+        eff = self._effective_keys(session, scene)
+        shown = dict(zip(self._obj_keys, self._remeshed_for, strict=True))
+        for_now = [shown.get(ok) == e for ok, e in zip(keys, eff, strict=True)]
+        swap = any(not now and (ok, e) in self.cache
+                   for ok, e, now in zip(keys, eff, for_now, strict=True))
+        if not swap and not all(for_now):
+            return None
+        view = self.cache.get(_view_key(keys, eff, session))
+        if view is None or swap:
+            return view
+        counts = dict(zip(self._obj_keys, np.bincount(self.owner, minlength=len(self._obj_keys)),
+                          strict=False))
+        return view if len(view[0]) == sum(int(counts[ok]) for ok in keys) else None
 
     def _use_kept_view(self) -> bool:
         """Show the kept view of the current history when every object shows its remesh for
@@ -456,7 +502,7 @@ class SceneEngine:
     def _view_key(self, eff: list[Any]) -> Any:
         """Key of the whole shown state when every object shows its remesh for ``eff``."""
         assert self.session is not None
-        return ("view", tuple(zip(self._obj_keys, eff, strict=True)), _look_key(self.session))
+        return _view_key(self._obj_keys, eff, self.session)
 
     def _keep_view(self, eff: list[Any]) -> None:
         """Cache everything shown (mesh, colours, points, normals and the normals operator),
@@ -487,12 +533,22 @@ class SceneEngine:
         """Per object: what its deformed surface, and so its remesh, depends on besides its
         rest shape: the enabled tool steps after its creation and the remesh settings."""
         assert self.scene is not None and self.session is not None
-        session = self.session
+        return self._effective_keys(self.session, self.scene, self.tool_steps, self.enabled)
+
+    @staticmethod
+    def _effective_keys(session: Session, scene: Scene, tool_steps: list[int] | None = None,
+                        enabled: list[bool] | None = None) -> list[Any]:
+        """:meth:`effective_keys` of ``session`` shown as ``scene`` (``tool_steps`` and
+        ``enabled``: its tool steps and their switches, found from it when not given)."""
+        if tool_steps is None:
+            tool_steps = tool_steps_of(session)
+        if enabled is None:
+            enabled = [bool(session.steps[i].enabled) for i in tool_steps]
         settings = repr(session.remesh.model_dump())
         out = []
-        for o in self.scene.objects:
+        for o in scene.objects:
             steps = tuple(repr(session.steps[i].model_dump()) for k, i in
-                          enumerate(self.tool_steps) if self.enabled[k] and i > o.step_index)
+                          enumerate(tool_steps) if enabled[k] and i > o.step_index)
             out.append((settings, repr(o.pattern), steps))
         return out
 
