@@ -237,9 +237,18 @@ def test_fast_normals_match_the_reference():
     normals = operator(engine.points)
     assert np.allclose(normals, vertex_normals(engine.points, engine.faces), atol=1e-5)
     # The undo cache keeps one operator a revision: int32 gathers and the incidence matrix
-    # only (three gathers and a CSR entry of 4 + 4 bytes per corner), no int64 copies.
-    faces, n = len(engine.faces), engine.n_vertices
-    assert operator.nbytes <= 3 * 4 * faces + 3 * 8 * faces + 4 * (n + 1)
+    # only (three gathers, a CSC entry of 4 + 4 bytes per corner and a column start per
+    # face), no int64 copies.
+    faces = len(engine.faces)
+    assert operator.nbytes <= 3 * 4 * faces + 3 * 8 * faces + 4 * (faces + 1)
+    # The normals of the CSR matrix built from (vertex, face) pairs, sums in the same order.
+    import scipy.sparse as sp
+
+    f = engine.faces
+    pairs = sp.csr_matrix((np.ones(f.size, np.float32), (f.ravel(), np.repeat(
+        np.arange(len(f)), 3))), shape=(engine.n_vertices, len(f)))
+    fn = operator.face_normals(engine.points)
+    np.testing.assert_array_equal(np.asarray(operator._matrix @ fn), np.asarray(pairs @ fn))
 
 
 def test_pattern_edit_recolours_without_retessellating():

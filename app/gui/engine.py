@@ -55,18 +55,23 @@ class FastNormals:
         if len(f) and (f.min() < 0 or f.max() >= n_points):
             raise ValueError("face index out of range")
         self.n_points = int(n_points)
+        m = len(f)
         # int32 gathers: half the memory a cached revision keeps (the undo cache holds more of
-        # them), and np.take is no slower.
-        index = np.int32 if self.n_points < 2**31 else np.int64
+        # them), and np.take is no slower (than from contiguous int64; from strided columns of
+        # the corners it was 3 ms slower a call at 236k faces, every frame of a drag).
+        index = np.int32 if max(self.n_points, 3 * m) < 2**31 else np.int64
         self._f = [np.ascontiguousarray(f[:, i], dtype=index) for i in range(3)]
         self._flat: np.ndarray | None = None
         self._matrix: Any = None
         try:
             import scipy.sparse as sp
 
-            m = len(f)
-            self._matrix = sp.csr_matrix(
-                (np.ones(3 * m, np.float32), (f.ravel(), np.repeat(np.arange(m), 3))),
+            # By column (a face's three corners), so the matrix is the corners as they are: a
+            # CSR one from (row, column) pairs took 23 ms to sort at 236k faces, this 1 ms;
+            # its product sums each vertex's faces in the same order (the same normals).
+            self._matrix = sp.csc_matrix(
+                (np.ones(3 * m, np.float32), np.ascontiguousarray(f, dtype=index).reshape(-1),
+                 np.arange(0, 3 * m + 1, 3, dtype=index)),
                 shape=(self.n_points, m),
             )
         except ImportError:  # pragma: no cover - scipy is a dependency; bincount fallback
@@ -118,13 +123,16 @@ class FastNormals:
 
 def face_volume(points: np.ndarray, faces: np.ndarray) -> float:
     """Signed volume enclosed by ``faces`` (sum of tetrahedra against the origin)."""
-    if len(faces) == 0:
-        return 0.0
     v = np.asarray(points, dtype=np.float64)
-    a = np.take(v, faces[:, 0], axis=0)
-    b = np.take(v, faces[:, 1], axis=0)
-    c = np.take(v, faces[:, 2], axis=0)
-    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
+    total = 0.0
+    # In chunks that stay in cache (the whole at once: 20 ms at 236k faces, this 14 ms).
+    for lo in range(0, len(faces), _VOLUME_CHUNK):
+        f = faces[lo:lo + _VOLUME_CHUNK]
+        a = np.take(v, f[:, 0], axis=0)
+        b = np.take(v, f[:, 1], axis=0)
+        c = np.take(v, f[:, 2], axis=0)
+        total += float(np.einsum("ij,ij->", a, np.cross(b, c)))
+    return total / 6.0
 
 
 def tool_steps_of(session: Session) -> list[int]:
@@ -148,6 +156,8 @@ _TESSELLATIONS_KEPT = 32
 
 #: Step keys that change how an object looks, not its geometry (edited without re-tessellating).
 _LOOK_KEYS = {"color", "pattern", "name", "label"}
+#: Faces a pass of :func:`face_volume`.
+_VOLUME_CHUNK = 1 << 15
 #: Undo and redo across an added or removed object restore a kept view before assembling the
 #: objects' meshes (tests switch it off to compare with the assembly path).
 KEPT_VIEW_FIRST = True
@@ -552,11 +562,16 @@ class SceneEngine:
             out.append((settings, repr(o.pattern), steps))
         return out
 
-    def _object_parts(self) -> list[tuple[np.ndarray, np.ndarray, Any]]:
+    def _object_parts(self, skip: frozenset[int] = frozenset()
+                      ) -> list[tuple[np.ndarray, np.ndarray, Any]]:
         """The current rest mesh of each object: (rest, faces numbered from 0, the effective
-        history it was remeshed for)."""
-        out = []
+        history it was remeshed for); empty for the objects ``skip`` (their mesh is replaced:
+        the rose's parts took 15-18 ms at 245k faces)."""
+        out: list[tuple[np.ndarray, np.ndarray, Any]] = []
         for oid in range(len(self._obj_keys)):
+            if oid in skip:
+                out.append((np.zeros((0, 3)), np.zeros((0, 3), np.int64), None))
+                continue
             vid = np.flatnonzero(self.owner == oid)
             local = np.full(len(self.rest), -1, np.int64)
             local[vid] = np.arange(vid.size)
@@ -893,10 +908,11 @@ class SceneEngine:
             raise ValueError("remesh result does not match the scene's objects")
         if len(faces) and (faces.min() < 0 or faces.max() >= len(rest)):
             raise ValueError("face index out of range")
-        new_parts = [p[:2] for p in self._object_parts()]
+        replaced = [int(o) for o in np.unique(owner)]
+        new_parts = [p[:2] for p in self._object_parts(frozenset(replaced))]
         face_owner = owner[faces[:, 0]] if len(faces) else np.zeros(0, np.int32)
         current = self.effective_keys()
-        for oid in (int(o) for o in np.unique(owner)):
+        for oid in replaced:
             vid = np.flatnonzero(owner == oid)
             local = np.full(len(rest), -1, np.int64)
             local[vid] = np.arange(vid.size)
