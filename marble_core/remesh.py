@@ -116,6 +116,18 @@ _MIN_BATCH = 256
 # crumples the surface (near a vortex axis) the normals never settle. A crease of f (a weld's
 # plane) is followed down to edges of 2 * min_edge, never resolved further.
 _MAX_ANGLE_GENERATION = 8
+# A split owed to the vertex normals alone, of an edge shorter at rest than _FLAT_REST times
+# max_edge (where f has stretched the rest mesh that much), is made only where f's midpoint of
+# the edge lies off its chord in M' by at least _FLAT_SHARE of what a circular bend of
+# max_angle would put it (a third: about 1% of the chord at 15 degrees). There, normals that
+# differ across an edge along which f is flat come from the crumpled fans of a sheared,
+# twisted region, not from a curve to resolve: on the app's incremental remeshes their splits
+# cascaded for generations and were collapsed again (a line gesture on the worked rose: 50k
+# splits and 47k collapses for 6k new vertices). Edges longer at rest are split as before: on
+# a tessellation the test also skipped splits that kept a sharp fold of a narrow line tool
+# from crossing itself (the rose demo at one resolution of six).
+_FLAT_SHARE = 1.0 / 3.0
+_FLAT_REST = 1.0 / 16.0
 # Safety net for length-driven splits (generations of midpoints); edges left longer than
 # max_edge are counted in RemeshResult.long_edges and the result is not converged.
 _MAX_LENGTH_GENERATION = 64
@@ -150,7 +162,8 @@ class RemeshSettings:
         less than ``max_edge / 2``, so splits and collapses cannot oscillate.
     max_angle : float
         θ_max in degrees: split an edge whose vertex normals differ by more, while it is longer
-        than ``2 * min_edge``.
+        than ``2 * min_edge`` (an edge shorter at rest than ``max_edge / 16`` only where f bends
+        across it: see ``_FLAT_SHARE``).
     min_angle : float
         θ_min in degrees: an edge whose vertex normals differ by less may be collapsed when no
         resulting edge would exceed ``max_edge``.
@@ -317,6 +330,8 @@ class _Remesher:
         self.batch = int(min(_BATCH, max(_MIN_BATCH, getattr(evaluate, "batch", _BATCH))))
         self.cos_max = math.cos(math.radians(settings.max_angle))
         self.cos_min = math.cos(math.radians(settings.min_angle))
+        # A circular arc whose end normals differ by theta: sagitta / chord = tan(theta / 4) / 2.
+        self.flat_tol = _FLAT_SHARE * math.tan(math.radians(settings.max_angle) / 4) / 2
         size = float(np.linalg.norm(np.ptp(rest, axis=0))) if n else 0.0
         self.rest_floor = _REST_FLOOR * (size if size > 0 else settings.max_edge)
         self.splits = self.collapses = self.flips = 0
@@ -519,7 +534,10 @@ class _Remesher:
             vn = self.normals()
             faces = self.around(K.SPLIT, K.STAR_FACES)
             mark = np.zeros(3 * self.nf, dtype=bool)
-            marked, m = self.split_marks(faces, vn, mark)
+            hard = np.zeros(3 * self.nf, dtype=bool)
+            marked, m = self.split_marks(faces, vn, mark, hard)
+            m = self.drop_flat(mark, hard, marked, m)
+            del hard
             ea, eb, el, eh = self.split_edges(mark, marked, m)
             # Longest in M first, ties in half-edge order (rest lengths are positive: their
             # bits order as they do, inverted for descending; in place, in chunks: a fresh
@@ -563,10 +581,11 @@ class _Remesher:
         self.splits += total
         return total
 
-    def split_marks(self, faces: ArrayI, vn: ArrayF, mark: NDArray[np.bool_]
-                    ) -> tuple[ArrayI, int]:
+    def split_marks(self, faces: ArrayI, vn: ArrayF, mark: NDArray[np.bool_],
+                    hard: NDArray[np.bool_]) -> tuple[ArrayI, int]:
         """:func:`~marble_core.remesh_kernels.split_marks` over ``faces``: the marked
-        half-edges ``marked[:m]``, in face order (room for a few more, for the closure)."""
+        half-edges ``marked[:m]``, in face order (room for a few more, for the closure), and
+        in ``hard`` those owed to more than the normals."""
         s = self.s
 
         def marks(lo: int, hi: int) -> ArrayI:
@@ -576,7 +595,7 @@ class _Remesher:
                 faces, lo, hi, self.F, self.opp, self.R, self.D, self.labels, self.gen,
                 self.weight, vn, s.max_edge, s.min_edge, self.cos_max, self.rest_floor,
                 _MAX_ANGLE_GENERATION, _MAX_LENGTH_GENERATION, mark,
-                np.empty(3 * (hi - lo) + 16, np.int64), 0, self.touched)
+                np.empty(3 * (hi - lo) + 16, np.int64), 0, hard, self.touched)
             return out[:k]
 
         lists = self.halves(faces.size, _NORMAL_CHUNK, marks)
@@ -588,6 +607,54 @@ class _Remesher:
             at += x.size
             self.check()
         return marked, m
+
+    def drop_flat(self, mark: NDArray[np.bool_], hard: NDArray[np.bool_], marked: ArrayI,
+                  m: int) -> int:
+        """Unmark the edges of ``marked[:m]`` marked for their normals alone (not ``hard`` on
+        either side), shorter at rest than ``_FLAT_REST * max_edge``, where f is flat across
+        them: f's midpoint lies within ``flat_tol`` times the chord of the chord's midpoint in
+        M' (see ``_FLAT_SHARE``). Compacts ``marked[:m]`` in place (before the closure:
+        nothing is closed around a dropped mark) and returns its new length. The test reads
+        only the edge's ends, so a dropped edge is dropped again until an edit there touches
+        it: judging only around changes still decides as judging everything."""
+        soft = np.empty(m, dtype=bool)
+        flat_f = self.F.reshape(-1)
+        short = (_FLAT_REST * self.s.max_edge) ** 2
+        for lo, hi in _spans(m, self.check):
+            h = marked[lo:hi]
+            t = self.opp[h]
+            tw = np.maximum(t, 0)
+            edge_soft = ~hard[h] & ~((t >= 0) & hard[tw])
+            # One entry per edge: the smaller half-edge where both sides are marked.
+            edge_soft &= (t < 0) | ~mark[tw] | (h < t)
+            rest = self.R[flat_f[h - h % 3 + (h % 3 + 1) % 3]] - self.R[flat_f[h]]
+            soft[lo:hi] = edge_soft & (np.einsum("ij,ij->i", rest, rest) < short)
+        idx = np.flatnonzero(soft)
+        del soft
+        if idx.size == 0:
+            return m
+        h = marked[idx]
+        a, b = flat_f[h], flat_f[h - h % 3 + (h % 3 + 1) % 3]
+        _, md, _ = self.new_points(a, b)
+        drop = np.empty(idx.size, dtype=bool)
+        for lo, hi in _spans(idx.size, self.check):
+            da, db = self.D[a[lo:hi]], self.D[b[lo:hi]]
+            off = md[lo:hi] - 0.5 * (da + db)
+            chord = db - da
+            drop[lo:hi] = (np.einsum("ij,ij->i", off, off)
+                           < self.flat_tol ** 2 * np.einsum("ij,ij->i", chord, chord))
+        gone = h[drop]
+        del a, b, md, idx, h
+        mark[gone] = False
+        twins = self.opp[gone]
+        mark[twins[twins >= 0]] = False
+        del gone, twins
+        n = 0
+        for lo, hi in _spans(m, self.check):  # in place: n never passes lo
+            kept = marked[lo:hi][mark[marked[lo:hi]]]
+            marked[n:n + kept.size] = kept
+            n += kept.size
+        return n
 
     def split_edges(self, mark: NDArray[np.bool_], marked: ArrayI, m: int
                     ) -> tuple[ArrayI, ArrayI, ArrayF, ArrayI]:

@@ -404,7 +404,8 @@ def half_edges(F, nv):
 
 @njit(cache=True, nogil=True)
 def split_marks(faces, start, stop, F, opp, R, D, labels, gen, weight, vn, max_edge, min_edge,
-                cos_max, rest_floor, max_angle_gen, max_length_gen, mark, marked, m, touched):
+                cos_max, rest_floor, max_angle_gen, max_length_gen, mark, marked, m, hard,
+                touched):
     """Mark the half-edges to split this round among ``faces[start:stop]`` (all faces, or
     those around touched vertices), in ``mark`` (per half-edge) and ``marked[:m]`` (the list,
     as set); returns ``(marked, m)``. :func:`split_closure` then closes them.
@@ -415,6 +416,9 @@ def split_marks(faces, start, stop, F, opp, R, D, labels, gen, weight, vn, max_e
     normals (a kink of f) splits its longest rest edge, so the rest triangles shrink there.
     Only faces with a corner whose ``touched`` has the ``SPLIT`` bit are judged: nothing
     else changed since they were last judged. ``vn``: current unit vertex normals.
+
+    ``hard`` (per half-edge) is set where a mark is owed to length, a fold or colour; a mark
+    owed to the normals alone is left soft, for the caller to test f across it.
     """
     two_min = 2.0 * min_edge
     for j in range(start, stop):
@@ -454,6 +458,8 @@ def split_marks(faces, start, stop, F, opp, R, D, labels, gen, weight, vn, max_e
                 longest, longest_len = h, measured
             if length > two_min and g < max_angle_gen:
                 cos = vn[a, 0] * vn[b, 0] + vn[a, 1] * vn[b, 1] + vn[a, 2] * vn[b, 2]
+                if labels[a] != labels[b]:
+                    hard[h] = True
                 if (cos < cos_max or labels[a] != labels[b]) and not mark[h]:
                     mark[h] = True
                     if m >= marked.shape[0]:
@@ -463,6 +469,8 @@ def split_marks(faces, start, stop, F, opp, R, D, labels, gen, weight, vn, max_e
             if fold and length > two_min and g < max_angle_gen and rest > best_len:
                 best, best_len = h, rest
         for h in (longest, best):
+            if h >= 0:
+                hard[h] = True
             if h >= 0 and not mark[h]:
                 mark[h] = True
                 if m >= marked.shape[0]:
@@ -1464,7 +1472,7 @@ SIGNATURES = {
     "split_marks": "(int64[::1], int64, int64, int64[:, ::1], int64[::1], float64[:, ::1], "
                    "float64[:, ::1], int64[::1], int32[::1], float64[::1], float64[:, ::1], "
                    "float64, float64, float64, float64, int64, int64, bool[::1], int64[::1], "
-                   "int64, uint8[::1])",
+                   "int64, bool[::1], uint8[::1])",
     "star": "(int64[::1], int64[:, ::1], int64[::1], int64[::1], bool[::1], int64)",
     "vertex_faces": "(int64[:, ::1], int64)",
     "vertex_normals": "(int64[:, ::1], int64, float64[:, ::1], int64)",

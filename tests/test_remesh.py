@@ -672,3 +672,62 @@ def test_a_long_history_asks_for_smaller_batches():
     assert evaluate_callback([line] * 14, np.zeros(1, np.int32)).batch >= 16_384
     long = evaluate_callback([line] * 5000, np.zeros(1, np.int32))
     assert 256 <= long.batch <= 2000
+
+
+def _helicoid_strip(n=21, m=9, spacing=0.05, rate=8.0):
+    """A planar grid of the (x, z) strip, short edges at rest, and f twisting it about the x
+    axis by ``rate`` radians a unit (a helicoid: its rulings stay straight, its normals turn
+    along them)."""
+    x, z = np.meshgrid(np.arange(n) * spacing, (np.arange(m) - m // 2) * spacing, indexing="ij")
+    rest = np.stack([x.ravel(), np.zeros(n * m), z.ravel()], 1)
+    idx = np.arange(n * m).reshape(n, m)
+    a, b = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel()
+    c, d = idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    faces = np.concatenate([np.stack([a, c, b], 1), np.stack([a, d, c], 1)])
+
+    def f(p, o=None):
+        t = rate * p[:, 0]
+        return np.stack([p[:, 0], -p[:, 2] * np.sin(t), p[:, 2] * np.cos(t)], 1)
+
+    return rest, f(rest), faces, f
+
+
+def _bent_edges_left(res, f, settings):
+    """Edges of ``res`` longer than ``2 * min_edge`` in M' whose end normals differ by more
+    than ``max_angle``: (their rest lengths, f's midpoint's distance from the chord / chord)."""
+    e = mu.unique_edges(res.faces)[0]
+    vn = mu.vertex_normals(res.deformed, res.faces)
+    a, b = e[:, 0], e[:, 1]
+    chord = res.deformed[b] - res.deformed[a]
+    length = np.linalg.norm(chord, axis=1)
+    bent = ((length > 2 * settings.min_edge)
+            & ((vn[a] * vn[b]).sum(1) < math.cos(math.radians(settings.max_angle))))
+    mid = f(0.5 * (res.rest[a] + res.rest[b]))
+    off = np.linalg.norm(mid - 0.5 * (res.deformed[a] + res.deformed[b]), axis=1)
+    return (np.linalg.norm(res.rest[b] - res.rest[a], axis=1)[bent], (off / length)[bent])
+
+
+def test_normal_splits_of_short_rest_edges_need_a_bend_of_f(monkeypatch):
+    """A split owed to the vertex normals alone, of an edge short at rest (below max_edge /
+    16), is made only where f bends across it: on a helicoid the rulings stay straight while
+    the normals turn along them. Every bent edge the remesher leaves is such an edge, flat in
+    f (an independent check with the exact map); without the rule it splits them all."""
+    import marble_core.remesh as RM
+
+    rest, d, faces, f = _helicoid_strip()
+    settings = RemeshSettings(max_edge=1.0, min_edge=0.01)
+    owner = np.zeros(len(rest), np.int32)
+    res = remesh(rest, d, faces, owner, f, settings)
+    assert res.converged
+    rest_len, off = _bent_edges_left(res, f, settings)
+    assert rest_len.size > 0  # the rule left some
+    assert (rest_len < settings.max_edge / 16).all()
+    # A third of the sagitta / chord of a circular arc whose end normals differ by max_angle.
+    tol = math.tan(math.radians(settings.max_angle) / 4) / 2 / 3
+    assert (off < tol * (1 + 1e-9)).all()
+    # Without it every such edge is split (down to 2 * min_edge), at the cost of more points.
+    monkeypatch.setattr(RM, "_FLAT_REST", 0.0)
+    every = remesh(rest, d, faces, owner, f, settings)
+    assert every.converged
+    assert _bent_edges_left(every, f, settings)[0].size == 0
+    assert every.splits > res.splits
