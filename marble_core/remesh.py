@@ -534,10 +534,10 @@ class _Remesher:
             vn = self.normals()
             faces = self.around(K.SPLIT, K.STAR_FACES)
             mark = np.zeros(3 * self.nf, dtype=bool)
-            hard = np.zeros(3 * self.nf, dtype=bool)
-            marked, m = self.split_marks(faces, vn, mark, hard)
-            m = self.drop_flat(mark, hard, marked, m)
-            del hard
+            kind = np.zeros(3 * self.nf, dtype=np.int8)
+            marked, m = self.split_marks(faces, vn, mark, kind)
+            m = self.drop_flat(mark, kind, marked, m)
+            del kind
             ea, eb, el, eh = self.split_edges(mark, marked, m)
             # Longest in M first, ties in half-edge order (rest lengths are positive: their
             # bits order as they do, inverted for descending; in place, in chunks: a fresh
@@ -582,10 +582,10 @@ class _Remesher:
         return total
 
     def split_marks(self, faces: ArrayI, vn: ArrayF, mark: NDArray[np.bool_],
-                    hard: NDArray[np.bool_]) -> tuple[ArrayI, int]:
+                    kind: NDArray[np.int8]) -> tuple[ArrayI, int]:
         """:func:`~marble_core.remesh_kernels.split_marks` over ``faces``: the marked
         half-edges ``marked[:m]``, in face order (room for a few more, for the closure), and
-        in ``hard`` those owed to more than the normals."""
+        in ``kind`` why (``HARD``, ``SOFT``)."""
         s = self.s
 
         def marks(lo: int, hi: int) -> ArrayI:
@@ -594,8 +594,8 @@ class _Remesher:
             out, k = K.split_marks(
                 faces, lo, hi, self.F, self.opp, self.R, self.D, self.labels, self.gen,
                 self.weight, vn, s.max_edge, s.min_edge, self.cos_max, self.rest_floor,
-                _MAX_ANGLE_GENERATION, _MAX_LENGTH_GENERATION, mark,
-                np.empty(3 * (hi - lo) + 16, np.int64), 0, hard, self.touched)
+                _FLAT_REST * s.max_edge, _MAX_ANGLE_GENERATION, _MAX_LENGTH_GENERATION, mark,
+                np.empty(3 * (hi - lo) + 16, np.int64), 0, kind, self.touched)
             return out[:k]
 
         lists = self.halves(faces.size, _NORMAL_CHUNK, marks)
@@ -608,43 +608,36 @@ class _Remesher:
             self.check()
         return marked, m
 
-    def drop_flat(self, mark: NDArray[np.bool_], hard: NDArray[np.bool_], marked: ArrayI,
+    def drop_flat(self, mark: NDArray[np.bool_], kind: NDArray[np.int8], marked: ArrayI,
                   m: int) -> int:
-        """Unmark the edges of ``marked[:m]`` marked for their normals alone (not ``hard`` on
-        either side), shorter at rest than ``_FLAT_REST * max_edge``, where f is flat across
-        them: f's midpoint lies within ``flat_tol`` times the chord of the chord's midpoint in
-        M' (see ``_FLAT_SHARE``). Compacts ``marked[:m]`` in place (before the closure:
-        nothing is closed around a dropped mark) and returns its new length. The test reads
-        only the edge's ends, so a dropped edge is dropped again until an edit there touches
-        it: judging only around changes still decides as judging everything."""
-        soft = np.empty(m, dtype=bool)
-        flat_f = self.F.reshape(-1)
-        short = (_FLAT_REST * self.s.max_edge) ** 2
-        for lo, hi in _spans(m, self.check):
-            h = marked[lo:hi]
-            t = self.opp[h]
-            tw = np.maximum(t, 0)
-            edge_soft = ~hard[h] & ~((t >= 0) & hard[tw])
-            # One entry per edge: the smaller half-edge where both sides are marked.
-            edge_soft &= (t < 0) | ~mark[tw] | (h < t)
-            rest = self.R[flat_f[h - h % 3 + (h % 3 + 1) % 3]] - self.R[flat_f[h]]
-            soft[lo:hi] = edge_soft & (np.einsum("ij,ij->i", rest, rest) < short)
-        idx = np.flatnonzero(soft)
-        del soft
-        if idx.size == 0:
+        """Unmark the edges marked for their normals alone and short at rest (``kind`` ``SOFT``,
+        neither side ``HARD``: see :func:`~marble_core.remesh_kernels.split_marks`) where f is
+        flat across them: f's midpoint lies within ``flat_tol`` times the chord of the chord's
+        midpoint in M' (see ``_FLAT_SHARE``). Compacts ``marked[:m]`` in place (before the
+        closure: nothing is closed around a dropped mark) and returns its new length. The test
+        reads only the edge's ends, so a dropped edge is dropped again until an edit there
+        touches it: judging only around changes still decides as judging everything."""
+        h = np.flatnonzero(kind == K.SOFT)  # few, or none (one pass over an int8 a half-edge)
+        if h.size == 0:
             return m
-        h = marked[idx]
+        t = self.opp[h]
+        tk = np.where(t >= 0, kind[np.maximum(t, 0)], 0)
+        # Neither side hard; one entry per edge (the smaller half-edge where both are soft).
+        h = h[(tk != K.HARD) & ((tk != K.SOFT) | (h < t))]
+        if h.size == 0:
+            return m
+        flat_f = self.F.reshape(-1)
         a, b = flat_f[h], flat_f[h - h % 3 + (h % 3 + 1) % 3]
         _, md, _ = self.new_points(a, b)
-        drop = np.empty(idx.size, dtype=bool)
-        for lo, hi in _spans(idx.size, self.check):
-            da, db = self.D[a[lo:hi]], self.D[b[lo:hi]]
-            off = md[lo:hi] - 0.5 * (da + db)
-            chord = db - da
-            drop[lo:hi] = (np.einsum("ij,ij->i", off, off)
-                           < self.flat_tol ** 2 * np.einsum("ij,ij->i", chord, chord))
+        da, db = self.D[a], self.D[b]
+        off = md - 0.5 * (da + db)
+        chord = db - da
+        drop = (np.einsum("ij,ij->i", off, off)
+                < self.flat_tol ** 2 * np.einsum("ij,ij->i", chord, chord))
         gone = h[drop]
-        del a, b, md, idx, h
+        del a, b, md, da, db, off, chord, h
+        if gone.size == 0:
+            return m
         mark[gone] = False
         twins = self.opp[gone]
         mark[twins[twins >= 0]] = False

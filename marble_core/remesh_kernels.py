@@ -25,6 +25,10 @@ from numba import njit
 
 PINNED = np.int8(1)
 KEEP = np.int8(2)
+# Why split_marks marked a half-edge (its ``kind`` output): for more than the normals, or for
+# the normals alone with the edge short at rest (the caller then tests f across it).
+HARD = np.int8(1)
+SOFT = np.int8(2)
 # Bits of ``touched``: the vertex's position or star changed since the split / collapse / flip
 # candidates around it were last judged. Every edit sets all three on the vertices it changes.
 SPLIT = np.uint8(1)
@@ -404,8 +408,8 @@ def half_edges(F, nv):
 
 @njit(cache=True, nogil=True)
 def split_marks(faces, start, stop, F, opp, R, D, labels, gen, weight, vn, max_edge, min_edge,
-                cos_max, rest_floor, max_angle_gen, max_length_gen, mark, marked, m, hard,
-                touched):
+                cos_max, rest_floor, flat_rest, max_angle_gen, max_length_gen, mark, marked, m,
+                kind, touched):
     """Mark the half-edges to split this round among ``faces[start:stop]`` (all faces, or
     those around touched vertices), in ``mark`` (per half-edge) and ``marked[:m]`` (the list,
     as set); returns ``(marked, m)``. :func:`split_closure` then closes them.
@@ -417,8 +421,9 @@ def split_marks(faces, start, stop, F, opp, R, D, labels, gen, weight, vn, max_e
     Only faces with a corner whose ``touched`` has the ``SPLIT`` bit are judged: nothing
     else changed since they were last judged. ``vn``: current unit vertex normals.
 
-    ``hard`` (per half-edge) is set where a mark is owed to length, a fold or colour; a mark
-    owed to the normals alone is left soft, for the caller to test f across it.
+    ``kind`` (per half-edge) is set to :data:`HARD` where a mark is owed to length, a fold or
+    colour, to :data:`SOFT` where it is owed to the normals alone and the edge is shorter at
+    rest than ``flat_rest`` (for the caller to test f across it); left 0 otherwise.
     """
     two_min = 2.0 * min_edge
     for j in range(start, stop):
@@ -459,7 +464,9 @@ def split_marks(faces, start, stop, F, opp, R, D, labels, gen, weight, vn, max_e
             if length > two_min and g < max_angle_gen:
                 cos = vn[a, 0] * vn[b, 0] + vn[a, 1] * vn[b, 1] + vn[a, 2] * vn[b, 2]
                 if labels[a] != labels[b]:
-                    hard[h] = True
+                    kind[h] = HARD
+                elif cos < cos_max and rest < flat_rest and kind[h] != HARD:
+                    kind[h] = SOFT
                 if (cos < cos_max or labels[a] != labels[b]) and not mark[h]:
                     mark[h] = True
                     if m >= marked.shape[0]:
@@ -470,7 +477,7 @@ def split_marks(faces, start, stop, F, opp, R, D, labels, gen, weight, vn, max_e
                 best, best_len = h, rest
         for h in (longest, best):
             if h >= 0:
-                hard[h] = True
+                kind[h] = HARD
             if h >= 0 and not mark[h]:
                 mark[h] = True
                 if m >= marked.shape[0]:
@@ -1471,8 +1478,8 @@ SIGNATURES = {
                   "int64, int64[::1], int64[::1], float64[::1], int64[::1], int64)",
     "split_marks": "(int64[::1], int64, int64, int64[:, ::1], int64[::1], float64[:, ::1], "
                    "float64[:, ::1], int64[::1], int32[::1], float64[::1], float64[:, ::1], "
-                   "float64, float64, float64, float64, int64, int64, bool[::1], int64[::1], "
-                   "int64, bool[::1], uint8[::1])",
+                   "float64, float64, float64, float64, float64, int64, int64, bool[::1], "
+                   "int64[::1], int64, int8[::1], uint8[::1])",
     "star": "(int64[::1], int64[:, ::1], int64[::1], int64[::1], bool[::1], int64)",
     "vertex_faces": "(int64[:, ::1], int64)",
     "vertex_normals": "(int64[:, ::1], int64, float64[:, ::1], int64)",
