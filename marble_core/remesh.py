@@ -282,6 +282,17 @@ _VERTEX_ARRAYS = (("R", 0.0), ("D", 0.0), ("owner", 0), ("labels", 0), ("gen", 0
                   ("part", 0))
 
 
+@dataclass(frozen=True)
+class _Midpoints:
+    """New points made for edges (one half-edge of each, increasing): rest, deformed,
+    labels."""
+
+    half_edges: ArrayI
+    rest: ArrayF
+    deformed: ArrayF
+    labels: ArrayI
+
+
 class _Remesher:
     """State of one :func:`remesh` call: the half-edge arrays of
     :mod:`marble_core.remesh_kernels`, grown by splits, compacted at the end."""
@@ -536,7 +547,7 @@ class _Remesher:
             mark = np.zeros(3 * self.nf, dtype=bool)
             kind = np.zeros(3 * self.nf, dtype=np.int8)
             marked, m = self.split_marks(faces, vn, mark, kind)
-            m = self.drop_flat(mark, kind, marked, m)
+            m, tested = self.drop_flat(mark, kind, marked, m)
             del kind
             ea, eb, el, eh = self.split_edges(mark, marked, m)
             # Longest in M first, ties in half-edge order (rest lengths are positive: their
@@ -547,19 +558,23 @@ class _Remesher:
                 np.invert(key[lo:hi], out=key[lo:hi])
             order = _sorted_order([eh.view(np.uint64), key], self.check)
             ea, eb = _gathered(ea, order, self.check), _gathered(eb, order, self.check)
+            if tested is not None:
+                eh = _gathered(eh, order, self.check)
             self.touched[: self.nv] &= ~K.SPLIT
             self.check()
             if ea.size == 0:
                 break
             room = s.max_vertices - self.nv
             if ea.size > room:
-                ea, eb = ea[:max(room, 0)], eb[:max(room, 0)]
+                ea, eb, eh = ea[:max(room, 0)], eb[:max(room, 0)], eh[:max(room, 0)]
                 self.stopped = True
                 if ea.size == 0:
                     break
             self.grow(ea.size, 2 * ea.size)  # first: the old arrays go before the points come
             self.check()
-            mr, md, ml = self.new_points(ea, eb)
+            mr, md, ml = (self.new_points(ea, eb) if tested is None
+                          else self.known_points(ea, eb, eh, tested))
+            del tested
             for lo in range(0, ea.size, _SPLIT_CHUNK):
                 self.nf, self.nv, done = K.apply_splits(
                     ea, eb, lo, min(ea.size, lo + _SPLIT_CHUNK), mr, md, ml, self.F, self.opp,
@@ -609,35 +624,50 @@ class _Remesher:
         return marked, m
 
     def drop_flat(self, mark: NDArray[np.bool_], kind: NDArray[np.int8], marked: ArrayI,
-                  m: int) -> int:
+                  m: int) -> tuple[int, _Midpoints | None]:
         """Unmark the edges marked for their normals alone and short at rest (``kind`` ``SOFT``,
         neither side ``HARD``: see :func:`~marble_core.remesh_kernels.split_marks`) where f is
         flat across them: f's midpoint lies within ``flat_tol`` times the chord of the chord's
         midpoint in M' (see ``_FLAT_SHARE``). Compacts ``marked[:m]`` in place (before the
-        closure: nothing is closed around a dropped mark) and returns its new length. The test
+        closure: nothing is closed around a dropped mark); returns its new length and the
+        midpoints made for the edges kept (:meth:`known_points`; None when none). The test
         reads only the edge's ends, so a dropped edge is dropped again until an edit there
         touches it: judging only around changes still decides as judging everything."""
-        h = np.flatnonzero(kind == K.SOFT)  # few, or none (one pass over an int8 a half-edge)
+        # Few, or none (one pass over an int8 a half-edge, in chunks: 12M at 4M faces).
+        found = []
+        for lo, hi in _spans(kind.size, self.check):
+            hh = np.flatnonzero(kind[lo:hi] == K.SOFT) + lo
+            if hh.size:
+                t = self.opp[hh]
+                tk = np.where(t >= 0, kind[np.maximum(t, 0)], 0)
+                # Neither side hard; one entry per edge (the smaller where both are soft).
+                found.append(hh[(tk != K.HARD) & ((tk != K.SOFT) | (hh < t))])
+        h = np.concatenate(found) if found else np.zeros(0, np.int64)  # increasing
+        del found
         if h.size == 0:
-            return m
-        t = self.opp[h]
-        tk = np.where(t >= 0, kind[np.maximum(t, 0)], 0)
-        # Neither side hard; one entry per edge (the smaller half-edge where both are soft).
-        h = h[(tk != K.HARD) & ((tk != K.SOFT) | (h < t))]
-        if h.size == 0:
-            return m
+            return m, None
         flat_f = self.F.reshape(-1)
-        a, b = flat_f[h], flat_f[h - h % 3 + (h % 3 + 1) % 3]
-        _, md, _ = self.new_points(a, b)
-        da, db = self.D[a], self.D[b]
-        off = md - 0.5 * (da + db)
-        chord = db - da
-        drop = (np.einsum("ij,ij->i", off, off)
-                < self.flat_tol ** 2 * np.einsum("ij,ij->i", chord, chord))
+        a, b = np.empty_like(h), np.empty_like(h)
+        for lo, hi in _spans(h.size, self.check):
+            hh = h[lo:hi]
+            a[lo:hi], b[lo:hi] = flat_f[hh], flat_f[hh - hh % 3 + (hh % 3 + 1) % 3]
+        mr, md, ml = self.new_points(a, b)
+        drop = np.empty(h.size, dtype=bool)
+        for lo, hi in _spans(h.size, self.check):
+            da, db = self.D[a[lo:hi]], self.D[b[lo:hi]]
+            off = md[lo:hi] - 0.5 * (da + db)
+            chord = db - da
+            drop[lo:hi] = (np.einsum("ij,ij->i", off, off)
+                           < self.flat_tol ** 2 * np.einsum("ij,ij->i", chord, chord))
+        del a, b
+        left = np.flatnonzero(~drop)
+        known = None if left.size == 0 else _Midpoints(
+            h[left], _gathered(mr, left, self.check), _gathered(md, left, self.check),
+            _gathered(ml, left, self.check))
         gone = h[drop]
-        del a, b, md, da, db, off, chord, h
+        del mr, md, ml, h, left, drop
         if gone.size == 0:
-            return m
+            return m, known
         mark[gone] = False
         twins = self.opp[gone]
         mark[twins[twins >= 0]] = False
@@ -647,7 +677,37 @@ class _Remesher:
             kept = marked[lo:hi][mark[marked[lo:hi]]]
             marked[n:n + kept.size] = kept
             n += kept.size
-        return n
+        return n, known
+
+    def known_points(self, ea: ArrayI, eb: ArrayI, eh: ArrayI, known: _Midpoints
+                     ) -> tuple[ArrayF, ArrayF, ArrayI]:
+        """:meth:`new_points` of the edges ``ea``-``eb`` (half-edges ``eh``), those that
+        :meth:`drop_flat` made this round taken from ``known`` (the same points: each point
+        is made on its own; with a long history f costs the most, made once)."""
+        k = len(ea)
+        at = np.empty(k, np.int64)
+        hk = known.half_edges
+        for lo, hi in _spans(k, self.check):  # the listed half-edge, or its twin
+            e = eh[lo:hi]
+            pos = np.minimum(np.searchsorted(hk, e), hk.size - 1)
+            got = np.where(hk[pos] == e, pos, -1)
+            t = self.opp[e]
+            pos = np.minimum(np.searchsorted(hk, t), hk.size - 1)
+            at[lo:hi] = np.where((got < 0) & (t >= 0) & (hk[pos] == t), pos, got)
+        rest = np.flatnonzero(at < 0)
+        made = self.new_points(ea[rest], eb[rest])
+        out = (np.empty((k, 3)), np.empty((k, 3)), np.empty(k, np.int64))
+        at[rest] = -1 - np.arange(rest.size)  # -1 - its row in made
+        del rest
+        for lo, hi in _spans(k, self.check):  # in chunks: millions of rows at 4M faces
+            sel = at[lo:hi]
+            old = sel >= 0
+            for arr, src, new in zip(out, (known.rest, known.deformed, known.labels), made,
+                                     strict=True):
+                part = arr[lo:hi]
+                part[old] = src[sel[old]]
+                part[~old] = new[-1 - sel[~old]]
+        return out
 
     def split_edges(self, mark: NDArray[np.bool_], marked: ArrayI, m: int
                     ) -> tuple[ArrayI, ArrayI, ArrayF, ArrayI]:

@@ -725,6 +725,13 @@ def test_normal_splits_of_short_rest_edges_need_a_bend_of_f(monkeypatch):
     # A third of the sagitta / chord of a circular arc whose end normals differ by max_angle.
     tol = math.tan(math.radians(settings.max_angle) / 4) / 2 / 3
     assert (off < tol * (1 + 1e-9)).all()
+    # The points the test made for the edges it kept are the ones their splits use: the
+    # same mesh, bit for bit, as evaluating them again.
+    monkeypatch.setattr(_Remesher, "known_points",
+                        lambda self, ea, eb, eh, known: self.new_points(ea, eb))
+    again = remesh(rest, d, faces, owner, f, settings)
+    for name in ("rest", "deformed", "faces"):
+        np.testing.assert_array_equal(getattr(again, name), getattr(res, name))
     # Without it every such edge is split (down to 2 * min_edge), at the cost of more points.
     monkeypatch.setattr(RM, "_FLAT_REST", 0.0)
     every = remesh(rest, d, faces, owner, f, settings)
