@@ -547,7 +547,12 @@ class _Remesher:
             mark = np.zeros(3 * self.nf, dtype=bool)
             kind = np.zeros(3 * self.nf, dtype=np.int8)
             marked, m = self.split_marks(faces, vn, mark, kind)
-            m, tested = self.drop_flat(mark, kind, marked, m)
+            # Not in a round that max_vertices cuts short (its longest edges at rest are split,
+            # and refinement stops): there the test's points would be thrown away (the 2,500
+            # swirls tested 1.7M edges, 10 s of f, in a round cut to 216k).
+            tested = None
+            if m <= s.max_vertices - self.nv:
+                m, tested = self.drop_flat(mark, kind, marked, m)
             del kind
             ea, eb, el, eh = self.split_edges(mark, marked, m)
             # Longest in M first, ties in half-edge order (rest lengths are positive: their
