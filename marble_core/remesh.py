@@ -550,8 +550,9 @@ class _Remesher:
             # Not in a round that max_vertices cuts short (its longest edges at rest are split,
             # and refinement stops): there the test's points would be thrown away (the 2,500
             # swirls tested 1.7M edges, 10 s of f, in a round cut to 216k).
+            room = s.max_vertices - self.nv
             tested = None
-            if m <= s.max_vertices - self.nv:
+            if m <= room:
                 m, tested = self.drop_flat(mark, kind, marked, m)
             del kind
             ea, eb, el, eh = self.split_edges(mark, marked, m)
@@ -569,7 +570,6 @@ class _Remesher:
             self.check()
             if ea.size == 0:
                 break
-            room = s.max_vertices - self.nv
             if ea.size > room:
                 ea, eb, eh = ea[:max(room, 0)], eb[:max(room, 0)], eh[:max(room, 0)]
                 self.stopped = True
