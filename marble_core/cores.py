@@ -76,6 +76,8 @@ MAX_REGION_FACES = 20_000
 CHECK_RINGS = 3
 #: Interior points of a new core are thinned to this spacing (times ``max_edge``).
 SPACING = 0.45
+#: At most this many faces of a retriangulated core too long for the flips that shorten them.
+FLIP_LONG_SIDES = 64
 #: Grid cells per face, on average, at most (the grid coarsens beyond).
 _CELLS_PER_FACE = 8
 #: Candidate pairs generated and tested at a time.
@@ -401,6 +403,42 @@ def _thin(pts: ArrayF, fixed: ArrayF, spacing: float) -> NDArray[np.int64]:
     return np.flatnonzero(chosen)
 
 
+def _flip_long_sides(tri: ArrayI, xy: ArrayF, pts: ArrayF, max_edge: float) -> ArrayI:
+    """``tri`` (counter-clockwise in the plane ``xy``) with its inner sides longer than
+    ``max_edge`` in space (``pts``) flipped where the two faces form a convex quad in the
+    plane and the other diagonal is shorter in space. Only for a few such sides
+    (:data:`FLIP_LONG_SIDES`; more need points, not flips), in a few sweeps."""
+    tri = tri.copy()
+    nxt = [1, 2, 0]
+    for _ in range(4):
+        p = pts[tri]
+        lengths = np.linalg.norm(p - p[:, nxt], axis=2)
+        long = np.flatnonzero(lengths.max(axis=1) > max_edge)
+        if long.size == 0 or long.size > FLIP_LONG_SIDES:
+            break
+        changed = np.zeros(len(tri), dtype=bool)
+        for f in long:
+            if changed[f]:
+                continue
+            k = int(np.argmax(lengths[f]))
+            a, b, c = tri[f, k], tri[f, (k + 1) % 3], tri[f, (k + 2) % 3]
+            other = np.flatnonzero(((tri == b) & (tri[:, nxt] == a)).any(axis=1))
+            if other.size != 1 or changed[other[0]]:
+                continue  # a side of the loop, or a face flipped this sweep
+            g = int(other[0])
+            d = int(tri[g][(tri[g] != a) & (tri[g] != b)][0])
+            if np.linalg.norm(pts[c] - pts[d]) >= lengths[f, k]:
+                continue
+            q = xy[[a, d, b, c]]
+            if _orient(q[[0, 1]], q[[1, 2]], q[[3, 3]]).min() <= 0:
+                continue  # not convex: the other diagonal leaves the quad
+            tri[f], tri[g] = (a, d, c), (d, b, c)
+            changed[f] = changed[g] = True
+        if not changed.any():
+            break
+    return tri
+
+
 def _retriangulate(points: ArrayF, faces: ArrayI, region: ArrayI, max_edge: float
                    ) -> ArrayI | None:
     """New faces for the disk ``faces[region]`` (same boundary loop), or None."""
@@ -457,6 +495,15 @@ def _retriangulate(points: ArrayF, faces: ArrayI, region: ArrayI, max_edge: floa
         p3 = points[new]
         lengths = np.linalg.norm(p3 - p3[:, [1, 2, 0]], axis=2)
         long = lengths.max(axis=1) > max_edge
+        if long.any():
+            # Delaunay in the plane may pick the longer diagonal in space (a chord between
+            # loop points, which no point brought back can cut: the loop's sides keep them
+            # off): flip it where that shortens it.
+            tri = _flip_long_sides(tri, xy, points[ids], max_edge)
+            new = ids[tri]
+            p3 = points[new]
+            lengths = np.linalg.norm(p3 - p3[:, [1, 2, 0]], axis=2)
+            long = lengths.max(axis=1) > max_edge
         if not long.any():
             return new
         if not dropped.size:

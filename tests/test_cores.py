@@ -535,3 +535,31 @@ def test_thousands_of_singular_swirls_remesh_in_bounded_memory():
     np.testing.assert_allclose(res.deformed, backend.deform(scene.tools, res.rest),
                                atol=1e-4)
     assert peak < 2_000 * len(res.rest) + 20e6, peak  # about 1.7 kB per vertex here
+
+
+def _rhombus(lift: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Two counter-clockwise triangles of a rhombus a, b (its short diagonal, shared), c, d
+    in the plane, and its corners in space with a and b lifted apart by ``lift``."""
+    xy = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, 1.2], [0.0, -1.2]])
+    pts = np.column_stack([xy, [lift, -lift, 0.0, 0.0]])
+    return np.array([[0, 1, 2], [1, 0, 3]]), xy, pts
+
+
+def test_a_long_inner_side_of_a_new_core_is_flipped_where_that_shortens_it():
+    tri, xy, pts = _rhombus(0.8)  # a-b: 2.56 in space, c-d: 2.4
+    out = cores._flip_long_sides(tri, xy, pts, max_edge=2.45)
+    sides = {frozenset((int(f[k]), int(f[(k + 1) % 3]))) for f in out for k in range(3)}
+    assert frozenset((2, 3)) in sides and frozenset((0, 1)) not in sides
+    p = xy[out]
+    assert (cores._orient(p[:, 0], p[:, 1], p[:, 2]) > 0).all()  # still counter-clockwise
+    # Both outer sides of every face stay: the loop (a, d, b, c) is unchanged.
+    assert {frozenset(s) for s in ((0, 3), (3, 1), (1, 2), (2, 0))} <= sides
+    # Not where the other diagonal is longer, and not where the quad is not convex.
+    np.testing.assert_array_equal(cores._flip_long_sides(tri, xy, pts, max_edge=2.0), out)
+    kept, xy2, pts2 = _rhombus(0.0)  # a-b: 2 in space, c-d 2.4: a-b stays
+    np.testing.assert_array_equal(cores._flip_long_sides(kept, xy2, pts2, max_edge=1.9), kept)
+    xy3 = xy2.copy()
+    xy3[3] = [1.5, -0.1]  # d beyond b: the quad a, d, b, c is a dart (c-d would leave it)
+    bent = np.array([[0, 1, 2], [1, 0, 3]])
+    pts3 = np.column_stack([xy3, [3.0, -3.0, 0.0, 0.0]])
+    np.testing.assert_array_equal(cores._flip_long_sides(bent, xy3, pts3, max_edge=1.0), bent)
