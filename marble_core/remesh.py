@@ -528,8 +528,14 @@ class _Remesher:
     def weights(self) -> None:
         """Curvature weights of the current mesh (all ones unless curvature-weighted)."""
         if self.s.curvature_weighted:
-            self.weight[: self.nv] = K.curvature_weights(
-                self.F, self.nf, self.opp, self.D, self.nv, *_CURVATURE_CLAMP)
+            new = K.curvature_weights(self.F, self.nf, self.opp, self.D, self.nv,
+                                      *_CURVATURE_CLAMP)
+            # Over their mean: an edit anywhere changes every weight, and with it measured
+            # lengths far from the edit, so the vertices whose weight changed are judged again
+            # (else judging only around edits decides otherwise than judging everything).
+            changed = (new != self.weight[: self.nv]) & (self.vhe[: self.nv] >= 0)
+            self.touched[: self.nv][changed] |= K.SPLIT | K.COLLAPSE
+            self.weight[: self.nv] = new
 
     def split_phase(self, base: float, span: float, first: bool = False) -> int:
         """Split rounds until no edge qualifies (one batched ``evaluate`` a round); in the
