@@ -46,8 +46,12 @@ _FLIP_GAIN = math.radians(0.5)
 # midpoints onto existing vertices.
 _REST_MIN_QUALITY = math.radians(1.0)
 # Rest triangles thinner than this are split along their longest rest edge (see
-# split_closure).
-_CLOSURE_SIN = math.sin(math.radians(25.0))
+# split_closure). Not more: where f shears, a good triangle of M' is a thin one of M, and a
+# closure at 25 degrees forced the cuts across the shear that the collapses then undid (the
+# app's captured release jobs: 12-18% fewer edits at 15 degrees, the same quality). Not
+# less: at 5-10 degrees the rose's narrow folds crossed themselves at one resolution of six
+# (none at all let rest triangles degenerate).
+_CLOSURE_SIN = math.sin(math.radians(15.0))
 _COLLAPSE_MIN_SIN = math.sin(_COLLAPSE_MIN_QUALITY)
 _REST_MIN_SIN = math.sin(_REST_MIN_QUALITY)
 NORMAL = np.uint8(8)

@@ -403,6 +403,28 @@ def test_an_affine_stretch_is_refined_without_churn():
     assert mu.is_closed(res.faces) and mu.euler_characteristic(len(res.rest), res.faces) == 2
 
 
+def test_a_shear_is_refined_without_forced_cuts_across_it():
+    # Under a shear good triangles of M' are thin ones of M: a longest-edge closure of rest
+    # triangles thinner than 25 degrees cut across the shear, and the collapse rounds undid
+    # 24.5% as many edges as were split here (17.4% with the closure below 15 degrees).
+    rest, faces = icosphere((0, 0, 0), 1.0, 0.2)
+
+    def shear(p):
+        q = np.array(p, dtype=np.float64)
+        q[:, 0] += 3.0 * q[:, 1]
+        return q
+
+    res = remesh(rest, shear(rest), faces, np.zeros(len(rest), np.int32),
+                 lambda p, o: shear(p), RemeshSettings(max_edge=0.1),
+                 project=lambda p, o: project_sphere(p, (0, 0, 0), 1.0))
+    assert res.converged and _edges_len(res.deformed, res.faces).max() <= 0.1 * (1 + 1e-12)
+    assert res.collapses < 0.2 * res.splits
+    assert np.mean(_min_angles_deg(res.deformed, res.faces) >= 15) >= 0.95
+    np.testing.assert_allclose(res.deformed, shear(res.rest), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(res.rest, axis=1), 1.0, atol=1e-12)
+    assert mu.is_closed(res.faces) and mu.euler_characteristic(len(res.rest), res.faces) == 2
+
+
 def test_open_mesh_keeps_boundary():
     # A grid of the unit square, bent by a twist; the boundary must survive.
     rest, d, faces, ev = _open_twisted_grid()
