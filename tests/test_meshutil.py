@@ -107,6 +107,20 @@ def test_cube_measures() -> None:
     assert mu.signed_volume(v, f[:, ::-1]) == pytest.approx(-1.0, abs=1e-12)
 
 
+def test_volume_in_chunks_is_the_analytic_one_centred_or_not() -> None:
+    # More faces than one chunk of the sum: an icosphere's volume, against the analytic
+    # volume of its polyhedron (tetrahedra from the centre, each face's own).
+    from marble_core.primitives import icosphere
+
+    v, f = icosphere((0.3, -0.2, 0.1), 1.0, 0.02)
+    assert len(f) > 2 * mu._VOLUME_CHUNK
+    p = v[f] - np.array([0.3, -0.2, 0.1])
+    exact = float(np.sum(np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2])))) / 6
+    assert mu.signed_volume(v, f) == pytest.approx(exact, rel=1e-12)
+    assert mu.signed_volume(v, f, centred=False) == pytest.approx(exact, rel=1e-12)
+    assert mu.signed_volume(v, f[: len(f) // 2]) != pytest.approx(exact, rel=0.1)
+
+
 def test_cube_volume_translation_invariant_far_from_origin() -> None:
     v, f = unit_cube()
     assert mu.signed_volume(v + 1e7, f) == pytest.approx(1.0, rel=1e-9)

@@ -26,13 +26,14 @@ import numpy as np
 
 from marble_core import shapes
 from marble_core.evaluate import NumpyBackend
+from marble_core.meshutil import signed_volume
 from marble_core.pattern import pattern_colors
 from marble_core.scene import Scene, SceneMesh, object_births
 from marble_core.session import ObjectStep, Session, SphereStep, Step
 from marble_core.text import one_line
 from marble_core.tools import Tool
 
-__all__ = ["EngineStats", "FastNormals", "SceneEngine", "face_volume", "tool_steps_of"]
+__all__ = ["EngineStats", "FastNormals", "SceneEngine", "tool_steps_of"]
 
 
 class FastNormals:
@@ -121,20 +122,6 @@ class FastNormals:
         return n
 
 
-def face_volume(points: np.ndarray, faces: np.ndarray) -> float:
-    """Signed volume enclosed by ``faces`` (sum of tetrahedra against the origin)."""
-    v = np.asarray(points, dtype=np.float64)
-    total = 0.0
-    # In chunks that stay in cache (the whole at once: 20 ms at 236k faces, this 14 ms).
-    for lo in range(0, len(faces), _VOLUME_CHUNK):
-        f = faces[lo:lo + _VOLUME_CHUNK]
-        a = np.take(v, f[:, 0], axis=0)
-        b = np.take(v, f[:, 1], axis=0)
-        c = np.take(v, f[:, 2], axis=0)
-        total += float(np.einsum("ij,ij->", a, np.cross(b, c)))
-    return total / 6.0
-
-
 def tool_steps_of(session: Session) -> list[int]:
     """Indices of the steps that are in the engine's tool history.
 
@@ -156,8 +143,6 @@ _TESSELLATIONS_KEPT = 32
 
 #: Step keys that change how an object looks, not its geometry (edited without re-tessellating).
 _LOOK_KEYS = {"color", "pattern", "name", "label"}
-#: Faces a pass of :func:`face_volume`.
-_VOLUME_CHUNK = 1 << 15
 #: Undo and redo across an added or removed object restore a kept view before assembling the
 #: objects' meshes (tests switch it off to compare with the assembly path).
 KEPT_VIEW_FIRST = True
@@ -659,7 +644,7 @@ class SceneEngine:
         assert self.scene is not None
         closed = np.array([bool(o.closed) for o in self.scene.objects] or [False])
         self._closed_faces = closed[self.face_owner] if len(faces) else np.zeros(0, bool)
-        self._rest_volume = face_volume(self.rest, self.faces[self._closed_faces])
+        self._rest_volume = signed_volume(self.rest, self.faces[self._closed_faces], centred=False)
         self._normals = FastNormals(self.faces, len(self.rest))
         self._evaluator = None
         self.birth = np.zeros(0, np.int32)
@@ -945,7 +930,7 @@ class SceneEngine:
         kept = self._volume
         if kept is not None and kept[0] is self.points and kept[1] is self.faces:
             return kept[2], self._rest_volume
-        now = face_volume(self.points, self.faces[self._closed_faces])
+        now = signed_volume(self.points, self.faces[self._closed_faces], centred=False)
         self._volume = (self.points, self.faces, now)
         return now, self._rest_volume
 
