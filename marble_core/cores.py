@@ -78,6 +78,8 @@ CHECK_RINGS = 3
 SPACING = 0.45
 #: At most this many faces of a retriangulated core too long for the flips that shorten them.
 FLIP_LONG_SIDES = 64
+# Rounds of a new core's Delaunay, each bringing back points where a face is too long.
+_FILL_ROUNDS = 8
 #: Grid cells per face, on average, at most (the grid coarsens beyond).
 _CELLS_PER_FACE = 8
 #: Candidate pairs generated and tested at a time.
@@ -410,22 +412,28 @@ def _flip_long_sides(tri: ArrayI, xy: ArrayF, pts: ArrayF, max_edge: float) -> A
     (:data:`FLIP_LONG_SIDES`; more need points, not flips), in a few sweeps."""
     tri = tri.copy()
     nxt = [1, 2, 0]
+    n = np.int64(len(xy))
     for _ in range(4):
         p = pts[tri]
         lengths = np.linalg.norm(p - p[:, nxt], axis=2)
         long = np.flatnonzero(lengths.max(axis=1) > max_edge)
         if long.size == 0 or long.size > FLIP_LONG_SIDES:
             break
+        # The face of each directed side, looked up by key (a scan of every face for each
+        # side took 0.2 ms at 20k faces: up to 180 ms between two polls of cancel).
+        keys = (tri * n + tri[:, nxt]).ravel()
+        order = np.argsort(keys)
+        keys = keys[order]
         changed = np.zeros(len(tri), dtype=bool)
         for f in long:
             if changed[f]:
                 continue
             k = int(np.argmax(lengths[f]))
             a, b, c = tri[f, k], tri[f, (k + 1) % 3], tri[f, (k + 2) % 3]
-            other = np.flatnonzero(((tri == b) & (tri[:, nxt] == a)).any(axis=1))
-            if other.size != 1 or changed[other[0]]:
+            at = int(np.searchsorted(keys, b * n + a))
+            if at == keys.size or keys[at] != b * n + a or changed[order[at] // 3]:
                 continue  # a side of the loop, or a face flipped this sweep
-            g = int(other[0])
+            g = int(order[at] // 3)
             d = int(tri[g][(tri[g] != a) & (tri[g] != b)][0])
             if np.linalg.norm(pts[c] - pts[d]) >= lengths[f, k]:
                 continue
@@ -476,7 +484,7 @@ def _retriangulate(points: ArrayF, faces: ArrayI, region: ArrayI, max_edge: floa
     dropped = np.setdiff1d(cand, keep)
     # Crack-free: every side of the loop must be an edge, in the loop's direction.
     want = loop * np.int64(len(points)) + np.roll(loop, -1)
-    for _ in range(8):
+    for attempt in range(_FILL_ROUNDS):
         ids = np.concatenate([loop, inner[keep]])
         xy = np.concatenate([poly, ip[keep]])
         try:
@@ -495,18 +503,16 @@ def _retriangulate(points: ArrayF, faces: ArrayI, region: ArrayI, max_edge: floa
         p3 = points[new]
         lengths = np.linalg.norm(p3 - p3[:, [1, 2, 0]], axis=2)
         long = lengths.max(axis=1) > max_edge
-        if long.any():
-            # Delaunay in the plane may pick the longer diagonal in space (a chord between
-            # loop points, which no point brought back can cut: the loop's sides keep them
-            # off): flip it where that shortens it.
-            tri = _flip_long_sides(tri, xy, points[ids], max_edge)
-            new = ids[tri]
-            p3 = points[new]
-            lengths = np.linalg.norm(p3 - p3[:, [1, 2, 0]], axis=2)
-            long = lengths.max(axis=1) > max_edge
         if not long.any():
             return new
-        if not dropped.size:
+        if not dropped.size or attempt == _FILL_ROUNDS - 1:
+            # Last: Delaunay in the plane may have picked the longer diagonal in space (a chord
+            # between loop points, which no point brought back can cut: the loop's sides keep
+            # them off); flip it where that shortens it (once: 20 ms at 700 faces).
+            tri = _flip_long_sides(tri, xy, points[ids], max_edge)
+            p3 = points[ids[tri]]
+            if np.linalg.norm(p3 - p3[:, [1, 2, 0]], axis=2).max() <= max_edge:
+                return ids[tri]
             return None
         # Fill the gaps: bring back the dropped point nearest to each long face's centroid.
         _, near = cKDTree(ip[dropped]).query(xy[tri[long]].mean(axis=1))
