@@ -441,41 +441,54 @@ class SceneEngine:
 
     def _view_before_assembly(self, session: Session, scene: Scene) -> tuple[Any, ...] | None:
         """The kept view that showing ``session`` (whose objects changed: ``scene``) would end
-        on, found before the objects' meshes are assembled, or None.
-
-        That is the view :meth:`_use_cached_remeshes` or :meth:`_use_kept_view` would restore
-        after the assembly: with some object's remesh for its history cached and not shown,
-        the view kept for the new objects and histories; with every object showing its remesh
-        for its history already, that view when it has as many vertices as they do.
-        """
+        on, found before the objects' meshes are assembled, or None: :meth:`_kept_view` of the
+        new objects, each showing what the current object of its key shows (as the assembly
+        carries the objects' meshes over by key)."""
         if not len(self.cache):
             return None
         keys = _object_keys(session, scene)
-        eff = self._effective_keys(session, scene)
-        shown = dict(zip(self._obj_keys, self._remeshed_for, strict=True))
-        for_now = [shown.get(ok) == e for ok, e in zip(keys, eff, strict=True)]
-        swap = any(not now and (ok, e) in self.cache
-                   for ok, e, now in zip(keys, eff, for_now, strict=True))
-        if not swap and not all(for_now):
-            return None
+        old = dict(zip(self._obj_keys, self._remeshed_for, strict=True))
+
+        def vertices() -> int:
+            counts = dict(zip(self._obj_keys, np.bincount(
+                self.owner, minlength=len(self._obj_keys)), strict=False))
+            return sum(int(counts[ok]) for ok in keys)
+
+        _, view = self._kept_view(keys, self._effective_keys(session, scene),
+                                  [old.get(ok) for ok in keys], vertices, session)
+        return view
+
+    def _kept_view(self, keys: list[Any], eff: list[Any], shown: list[Any],
+                   vertices: Callable[[], int], session: Session
+                   ) -> tuple[bool, tuple[Any, ...] | None]:
+        """What the cache holds for objects ``keys`` with effective histories ``eff``, whose
+        shown remeshes are for ``shown`` (None: not remeshed): (swap, view). ``swap``: some
+        object's remesh for its history is cached and not shown; ``view``: the kept view of
+        the whole state to restore, with ``swap`` the one kept for ``eff``, without it that
+        one only when every object shows its remesh for its history already and the view has
+        as many vertices (``vertices()``) as they do (undo and redo across an added or removed
+        object)."""
+        if not len(self.cache):
+            return False, None
+        now = [s is not None and s == e for s, e in zip(shown, eff, strict=True)]
+        swap = any(not n and (ok, e) in self.cache
+                   for ok, e, n in zip(keys, eff, now, strict=True))
+        if not swap and not all(now):
+            return False, None
         view = self.cache.get(_view_key(keys, eff, session))
-        if view is None or swap:
-            return view
-        counts = dict(zip(self._obj_keys, np.bincount(self.owner, minlength=len(self._obj_keys)),
-                          strict=False))
-        return view if len(view[0]) == sum(int(counts[ok]) for ok in keys) else None
+        if view is not None and not swap and len(view[0]) != vertices():
+            view = None
+        return swap, view
 
     def _use_kept_view(self) -> bool:
         """Show the kept view of the current history when every object shows its remesh for
-        it (undo and redo across an added or removed object); True if there was one."""
-        if self.scene is None or not len(self.cache):
+        it (:meth:`_kept_view`); True if there was one."""
+        if self.scene is None or self.session is None:
             return False
         eff = self.effective_keys()
-        if not all(r is not None and r == e for r, e in zip(self._remeshed_for, eff,
-                                                             strict=True)):
-            return False
-        view = self.cache.get(self._view_key(eff))
-        if view is None or len(view[0]) != len(self.rest):
+        swap, view = self._kept_view(self._obj_keys, eff, self._remeshed_for,
+                                     lambda: len(self.rest), self.session)
+        if swap or view is None:
             return False
         self._restore_view(view, eff)
         return True
@@ -583,13 +596,13 @@ class SceneEngine:
 
     def _use_cached_remeshes(self) -> bool:
         """Swap in cached remeshes of objects whose effective history has one; True if any."""
-        if self.scene is None or not len(self.cache):
+        if self.scene is None or self.session is None:
             return False
         eff = self.effective_keys()
-        if not any(self._remeshed_for[oid] != eff[oid] and (ok, eff[oid]) in self.cache
-                   for oid, ok in enumerate(self._obj_keys)):
+        swap, view = self._kept_view(self._obj_keys, eff, self._remeshed_for,
+                                     lambda: len(self.rest), self.session)
+        if not swap:
             return False
-        view = self.cache.get(self._view_key(eff))
         if view is not None:  # shown before, whole: undo and redo land here
             self._restore_view(view, eff)
             return True
