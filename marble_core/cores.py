@@ -447,9 +447,10 @@ def _flip_long_sides(tri: ArrayI, xy: ArrayF, pts: ArrayF, max_edge: float) -> A
     return tri
 
 
-def _retriangulate(points: ArrayF, faces: ArrayI, region: ArrayI, max_edge: float
-                   ) -> ArrayI | None:
-    """New faces for the disk ``faces[region]`` (same boundary loop), or None."""
+def _retriangulate(points: ArrayF, faces: ArrayI, region: ArrayI, max_edge: float,
+                   check: Callable[[], None] = lambda: None) -> ArrayI | None:
+    """New faces for the disk ``faces[region]`` (same boundary loop), or None; ``check`` is
+    polled between its Delaunay rounds (up to 20 ms each at 1,600 faces)."""
     sub = faces[region]
     loops = mu.boundary_loops(sub)
     if len(loops) != 1:
@@ -485,6 +486,7 @@ def _retriangulate(points: ArrayF, faces: ArrayI, region: ArrayI, max_edge: floa
     # Crack-free: every side of the loop must be an edge, in the loop's direction.
     want = loop * np.int64(len(points)) + np.roll(loop, -1)
     for attempt in range(_FILL_ROUNDS):
+        check()
         ids = np.concatenate([loop, inner[keep]])
         xy = np.concatenate([poly, ip[keep]])
         try:
@@ -509,6 +511,7 @@ def _retriangulate(points: ArrayF, faces: ArrayI, region: ArrayI, max_edge: floa
             # Last: Delaunay in the plane may have picked the longer diagonal in space (a chord
             # between loop points, which no point brought back can cut: the loop's sides keep
             # them off); flip it where that shortens it (once: 20 ms at 700 faces).
+            check()
             tri = _flip_long_sides(tri, xy, points[ids], max_edge)
             p3 = points[ids[tri]]
             if np.linalg.norm(p3 - p3[:, [1, 2, 0]], axis=2).max() <= max_edge:
@@ -557,7 +560,7 @@ def _repair(points: ArrayF, faces: ArrayI, incidence: _VertexFaces, cluster: Mas
         region = np.flatnonzero(region_v[lf].all(axis=1))
         if region.size > MAX_REGION_FACES:
             break
-        new = _retriangulate(points, lf, region, max_edge)
+        new = _retriangulate(points, lf, region, max_edge, check)
         check()
         if new is None:
             continue
