@@ -68,8 +68,10 @@ Mask = NDArray[np.bool_]
 
 #: A face is folded when its normal makes more than 120° with one of its corners' normals.
 FOLD_COS = -0.5
-#: Rings by which a core's region may grow before the core is given up.
-MAX_RINGS = 8
+#: Rings by which a core's region may grow before the core is given up (the bunny's vortex
+#: and weld need 10 for one core; a region's rounds that stall stop early, so the clusters
+#: given up cost about what they did at 8).
+MAX_RINGS = 10
 #: A region of more faces is not retriangulated (the 2D tests are quadratic in its size).
 MAX_REGION_FACES = 20_000
 #: Rings around a new core checked for intersections with it.
@@ -80,6 +82,8 @@ SPACING = 0.45
 FLIP_LONG_SIDES = 64
 # Rounds of a new core's Delaunay, each bringing back points where a face is too long.
 _FILL_ROUNDS = 8
+# Rounds in a row without fewer long faces after which they stop (the last resort follows).
+_FILL_STALLED = 2
 #: Grid cells per face, on average, at most (the grid coarsens beyond).
 _CELLS_PER_FACE = 8
 #: Candidate pairs generated and tested at a time.
@@ -485,6 +489,7 @@ def _retriangulate(points: ArrayF, faces: ArrayI, region: ArrayI, max_edge: floa
     dropped = np.setdiff1d(cand, keep)
     # Crack-free: every side of the loop must be an edge, in the loop's direction.
     want = loop * np.int64(len(points)) + np.roll(loop, -1)
+    fewest, stalled = len(loop) * len(points), 0
     for attempt in range(_FILL_ROUNDS):
         check()
         ids = np.concatenate([loop, inner[keep]])
@@ -507,7 +512,11 @@ def _retriangulate(points: ArrayF, faces: ArrayI, region: ArrayI, max_edge: floa
         long = lengths.max(axis=1) > max_edge
         if not long.any():
             return new
-        if not dropped.size or attempt == _FILL_ROUNDS - 1:
+        count = int(np.count_nonzero(long))
+        fewest, stalled = (count, 0) if count < fewest else (fewest, stalled + 1)
+        # Rounds that bring points back but leave no fewer long faces than before rarely get
+        # anywhere later (the clusters the cores step gives up on spent most of its time there).
+        if not dropped.size or attempt == _FILL_ROUNDS - 1 or stalled >= _FILL_STALLED:
             # Last: Delaunay in the plane may have picked the longer diagonal in space (a chord
             # between loop points, which no point brought back can cut: the loop's sides keep
             # them off); flip it where that shortens it (once: 20 ms at 700 faces).

@@ -1,7 +1,8 @@
 """Issue 4 acceptance on a real scan: the closed bunny after a cylindrical vortex through its body.
 
-The case is the one ``marble bench`` times (:func:`app.bench.remesh_bunny_case`): the vortex
-axis pierces the surface twice, where the swirl is unbounded, which is what makes it hard.
+The cases are the ones ``marble bench`` times (:func:`app.bench.remesh_bunny_case`): the vortex
+alone, then a weld through the body, or after a line across it. The vortex axis pierces the
+surface twice, where the swirl is unbounded, which is what makes them hard.
 """
 
 from __future__ import annotations
@@ -11,14 +12,14 @@ import pytest
 from intersect import self_intersections
 from test_remesh import _edges_len, _min_angles_deg
 
-from app.bench import remesh_bunny_case
+from app.bench import BUNNY_CASES, remesh_bunny_case
 from marble_core import meshutil as mu
 from marble_core.evaluate import NumpyBackend
 
 
-@pytest.fixture(scope="module")
-def bunny():
-    return remesh_bunny_case(NumpyBackend())
+@pytest.fixture(scope="module", params=BUNNY_CASES)
+def bunny(request):
+    return remesh_bunny_case(NumpyBackend(), case=request.param)
 
 
 def test_converges_closed_and_within_the_edge_bound(bunny):
@@ -38,7 +39,7 @@ def test_deformed_is_f_of_rest(bunny):
 
 def test_volume_and_quality(bunny):
     mesh, _, _, res = bunny
-    # The vortex preserves volume: the remeshed surface keeps the rest mesh's volume.
+    # The tools preserve volume: the remeshed surface keeps the rest mesh's volume.
     rest_volume = mu.signed_volume(mesh.vertices, mesh.faces)
     assert abs(mu.signed_volume(res.deformed, res.faces) / rest_volume - 1) < 5e-3
     q = _min_angles_deg(res.deformed, res.faces)
@@ -47,7 +48,8 @@ def test_volume_and_quality(bunny):
 
 def test_no_self_intersections(bunny):
     """Where the vortex axis pierces the surface the swirl turns faster than any finite mesh
-    resolves; the remesher retriangulates those two cores (and nothing else crosses)."""
+    resolves; the remesher retriangulates those two cores (and nothing else crosses). After
+    the weld one of them needs a wider disk than the others (10 rings of faces)."""
     _, _, _, res = bunny
-    assert res.cores == 2
+    assert res.cores == 2 and res.tangled == 0
     assert len(self_intersections(res.deformed, res.faces)) == 0
