@@ -46,6 +46,7 @@ True
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -489,7 +490,7 @@ def _retriangulate(points: ArrayF, faces: ArrayI, region: ArrayI, max_edge: floa
     dropped = np.setdiff1d(cand, keep)
     # Crack-free: every side of the loop must be an edge, in the loop's direction.
     want = loop * np.int64(len(points)) + np.roll(loop, -1)
-    fewest, stalled = len(loop) * len(points), 0
+    fewest, stalled = math.inf, 0  # the fewest long faces of a round so far
     for attempt in range(_FILL_ROUNDS):
         check()
         ids = np.concatenate([loop, inner[keep]])

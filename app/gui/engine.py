@@ -397,8 +397,9 @@ class SceneEngine:
                                        mesh_cache=self._mesh_files)
             while len(self._tessellations) > _TESSELLATIONS_KEPT:
                 self._tessellations.popitem(last=False)
-            view = self._view_before_assembly(session, scene) if KEPT_VIEW_FIRST else None
-            if view is not None:
+            found = self._view_before_assembly(session, scene) if KEPT_VIEW_FIRST else None
+            if found is not None:
+                view, eff = found
                 # Undo or redo across an added or removed object, to a state shown before:
                 # the kept view replaces the whole mesh, so assembling the objects' meshes
                 # first (their rest volume and normals operator: 70-90 ms at 155k faces, the
@@ -406,7 +407,7 @@ class SceneEngine:
                 self.scene, self.session, self._key = scene, session, key
                 self._obj_keys = _object_keys(session, scene)
                 self._mesh_files = {}
-                self._restore_view(view, self._effective_keys(session, scene))
+                self._restore_view(view, eff)
                 return True
             parts = dict(zip(self._obj_keys, self._object_parts(), strict=True))
             self.scene, self.session, self._key = scene, session, key
@@ -434,18 +435,20 @@ class SceneEngine:
         self.session = session
         self._mesh_files = {}  # they served this session; later edits read files afresh
         self._set_history(session)
-        swapped = self._use_cached_remeshes()
-        if not swapped and not self._use_kept_view():
+        swapped, shown = self._use_cache(kept_view=True)
+        if not shown:
             self._evaluate_committed()
         return rebuilt or recolored or swapped
 
-    def _view_before_assembly(self, session: Session, scene: Scene) -> tuple[Any, ...] | None:
+    def _view_before_assembly(self, session: Session, scene: Scene
+                              ) -> tuple[tuple[Any, ...], list[Any]] | None:
         """The kept view that showing ``session`` (whose objects changed: ``scene``) would end
-        on, found before the objects' meshes are assembled, or None: :meth:`_kept_view` of the
-        new objects, each showing what the current object of its key shows (as the assembly
-        carries the objects' meshes over by key)."""
+        on, found before the objects' meshes are assembled, and the objects' effective
+        histories; or None. :meth:`_kept_view` of the new objects, each showing what the
+        current object of its key shows (as the assembly carries the meshes over by key)."""
         if not len(self.cache):
             return None
+        eff = self._effective_keys(session, scene)
         keys = _object_keys(session, scene)
         old = dict(zip(self._obj_keys, self._remeshed_for, strict=True))
 
@@ -454,9 +457,8 @@ class SceneEngine:
                 self.owner, minlength=len(self._obj_keys)), strict=False))
             return sum(int(counts[ok]) for ok in keys)
 
-        _, view = self._kept_view(keys, self._effective_keys(session, scene),
-                                  [old.get(ok) for ok in keys], vertices, session)
-        return view
+        _, view = self._kept_view(keys, eff, [old.get(ok) for ok in keys], vertices, session)
+        return None if view is None else (view, eff)
 
     def _kept_view(self, keys: list[Any], eff: list[Any], shown: list[Any],
                    vertices: Callable[[], int], session: Session
@@ -479,19 +481,6 @@ class SceneEngine:
         if view is not None and not swap and len(view[0]) != vertices():
             view = None
         return swap, view
-
-    def _use_kept_view(self) -> bool:
-        """Show the kept view of the current history when every object shows its remesh for
-        it (:meth:`_kept_view`); True if there was one."""
-        if self.scene is None or self.session is None:
-            return False
-        eff = self.effective_keys()
-        swap, view = self._kept_view(self._obj_keys, eff, self._remeshed_for,
-                                     lambda: len(self.rest), self.session)
-        if swap or view is None:
-            return False
-        self._restore_view(view, eff)
-        return True
 
     def _evaluate_committed(self) -> None:
         """Evaluate the committed history, and keep each remeshed object's points in
@@ -594,18 +583,24 @@ class SceneEngine:
         self.remeshed = any(k is not None for k in self._remeshed_for)
         self.refining = False
 
-    def _use_cached_remeshes(self) -> bool:
-        """Swap in cached remeshes of objects whose effective history has one; True if any."""
+    def _use_cache(self, *, kept_view: bool) -> tuple[bool, bool]:
+        """Show what the cache holds for the current histories (:meth:`_kept_view`): cached
+        remeshes swapped in for the objects whose history has one, or, with none to swap and
+        ``kept_view``, the kept view of the whole state when every object shows its remesh for
+        it (undo and redo across an added or removed object). Returns (swapped, shown)."""
         if self.scene is None or self.session is None:
-            return False
+            return False, False
         eff = self.effective_keys()
         swap, view = self._kept_view(self._obj_keys, eff, self._remeshed_for,
                                      lambda: len(self.rest), self.session)
         if not swap:
-            return False
+            if kept_view and view is not None:
+                self._restore_view(view, eff)
+                return False, True
+            return False, False
         if view is not None:  # shown before, whole: undo and redo land here
             self._restore_view(view, eff)
-            return True
+            return True, True
         parts = self._object_parts()
         new_parts, changed = [], False
         for oid, ok in enumerate(self._obj_keys):
@@ -618,7 +613,7 @@ class SceneEngine:
                     changed = True
             new_parts.append((rest, faces))
         if not changed:
-            return False
+            return False, False
         # Every object remeshed for its history, with its points kept: nothing to evaluate.
         known = [self.cache.get((ok, eff[oid])) if self._remeshed_for[oid] == eff[oid]
                  else None for oid, ok in enumerate(self._obj_keys)]
@@ -631,7 +626,7 @@ class SceneEngine:
             self._keep_view(eff)
         else:
             self._evaluate_committed()
-        return True
+        return True, True
 
     def needs_remesh(self) -> list[int]:
         """Objects whose rest mesh was not remeshed for their current effective history."""
@@ -879,7 +874,7 @@ class SceneEngine:
 
     def use_cached_remeshes(self) -> bool:
         """Show cached remeshes of objects whose current history has one; True if any."""
-        return self._use_cached_remeshes()
+        return self._use_cache(kept_view=False)[0]
 
     def apply_remesh(
         self, rest: np.ndarray, faces: np.ndarray, owner: np.ndarray, key: Any = None,
